@@ -1,0 +1,212 @@
+"""Generate C from a ``casadi.Function``, compile it once, load it through ctypes.
+
+The build is cached by the SHA-256 of the generated source, the compiler and its
+flags, so a second run (or a second process) loads the shared object without
+recompiling. :class:`CompiledFunction` calls the generated entry point directly with
+preallocated buffers: the per-call overhead is a few microseconds, far below a
+``casadi.Function`` call from Python, which matters when a closed-loop simulation
+calls the plant 10^4 times. Without a C compiler the CasADi virtual machine is used
+instead, with a warning.
+
+The cache folder is ``$OPTCTL_CACHE_DIR`` or ``~/.cache/optctl``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from optctl.exceptions import CodegenError
+
+__all__ = ["CompiledFunction", "compile_function", "find_compiler", "cache_dir", "BuildInfo"]
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC`` if set, else the first of gcc, cc, clang."""
+    cc = os.environ.get("CC")
+    if cc and shutil.which(cc):
+        return cc
+    for name in ("gcc", "cc", "clang"):
+        if shutil.which(name):
+            return name
+    return None
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("OPTCTL_CACHE_DIR", Path.home() / ".cache" / "optctl"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _dense(f: ca.Function) -> ca.Function:
+    """``f`` with every input and output dense, so buffers map 1:1 to numpy arrays."""
+    if all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and all(
+        f.sparsity_out(i).is_dense() for i in range(f.n_out())
+    ):
+        return f
+    xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
+    ys = f.call(xs)
+    return ca.Function(
+        f.name(),
+        xs,
+        [ca.densify(y) for y in ys],
+        [f.name_in(i) for i in range(f.n_in())],
+        [f.name_out(i) for i in range(f.n_out())],
+    )
+
+
+class BuildInfo:
+    """How a compiled function was obtained (for benchmarks and logs)."""
+
+    def __init__(self, path: Path | None, cached: bool, seconds: float, backend: str) -> None:
+        self.path = path
+        self.cached = cached
+        self.seconds = seconds  # [s] generation + compile (or load) time
+        self.backend = backend  # "c" or "casadi-vm"
+
+    def __repr__(self) -> str:
+        return f"BuildInfo(backend={self.backend!r}, cached={self.cached}, seconds={self.seconds:.3f}, path={self.path})"
+
+
+class CompiledFunction:
+    """A compiled CasADi function called through ctypes.
+
+    Call it like the ``casadi.Function`` it came from, with numpy arrays (or
+    scalars); it returns a tuple of numpy arrays (column-major reshaped to each
+    output's shape), or a single array when the function has one output. The
+    returned arrays are fresh copies unless ``out`` views are requested via
+    :meth:`call_into`.
+    """
+
+    def __init__(self, f: ca.Function, so_path: Path, info: BuildInfo) -> None:
+        self.function = f
+        self.info = info
+        self._lib = ctypes.CDLL(str(so_path))
+        name = f.name()
+        self._fn = getattr(self._lib, name)
+        self._fn.restype = ctypes.c_int
+        sz_arg, sz_res, sz_iw, sz_w = (ctypes.c_longlong() for _ in range(4))
+        work = getattr(self._lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        work(ctypes.byref(sz_arg), ctypes.byref(sz_res), ctypes.byref(sz_iw), ctypes.byref(sz_w))
+        self._iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
+        self._w = np.zeros(max(1, sz_w.value), dtype=np.float64)
+        self.n_in = f.n_in()
+        self.n_out = f.n_out()
+        self._in_bufs = [np.zeros(f.nnz_in(i)) for i in range(self.n_in)]
+        self._out_bufs = [np.zeros(f.nnz_out(i)) for i in range(self.n_out)]
+        self._out_shapes = [(f.size1_out(i), f.size2_out(i)) for i in range(self.n_out)]
+        self._in_sizes = [f.nnz_in(i) for i in range(self.n_in)]
+        P = ctypes.POINTER(ctypes.c_double)
+        self._arg = (P * max(1, sz_arg.value))()
+        self._res = (P * max(1, sz_res.value))()
+        for i, b in enumerate(self._in_bufs):
+            self._arg[i] = b.ctypes.data_as(P)
+        for i, b in enumerate(self._out_bufs):
+            self._res[i] = b.ctypes.data_as(P)
+        self._iw_p = self._iw.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong))
+        self._w_p = self._w.ctypes.data_as(P)
+        checkout = getattr(self._lib, f"{name}_checkout", None)
+        self._mem = int(checkout()) if checkout is not None else 0
+
+    def _run(self, args: Sequence) -> None:
+        if len(args) != self.n_in:
+            raise CodegenError(f"{self.function.name()}: expected {self.n_in} inputs, got {len(args)}")
+        for buf, a, n in zip(self._in_bufs, args, self._in_sizes):
+            arr = np.asarray(a, dtype=float)
+            if arr.size != n:
+                raise CodegenError(
+                    f"{self.function.name()}: input of size {arr.size} where {n} is expected"
+                )
+            buf[:] = arr.reshape(-1, order="F")
+        rc = self._fn(self._arg, self._res, self._iw_p, self._w_p, self._mem)
+        if rc != 0:
+            raise CodegenError(f"{self.function.name()}: generated code returned {rc}")
+
+    def __call__(self, *args):
+        self._run(args)
+        outs = tuple(
+            b.reshape(s, order="F").copy() for b, s in zip(self._out_bufs, self._out_shapes)
+        )
+        return outs[0] if self.n_out == 1 else outs
+
+    def call_flat(self, *args) -> list[np.ndarray]:
+        """Like ``__call__`` but returns the internal flat output buffers (no copy).
+
+        The buffers are overwritten by the next call; use this on hot paths.
+        """
+        self._run(args)
+        return self._out_bufs
+
+
+def compile_function(
+    f: ca.Function, *, extra_flags: Sequence[str] = (), verbose: bool = False
+) -> CompiledFunction | ca.Function:
+    """Generate, compile (cached) and load ``f``.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Function to compile. Sparse inputs/outputs are densified.
+    extra_flags : sequence of str
+        Extra compiler flags (part of the cache key).
+
+    Returns
+    -------
+    CompiledFunction or casadi.Function
+        The compiled function; without a C compiler, ``f`` itself (CasADi VM) after
+        a ``RuntimeWarning``. Either has ``.info`` (:class:`BuildInfo`) when
+        compiled.
+    """
+    t0 = time.perf_counter()
+    cc = find_compiler()
+    if cc is None:
+        warnings.warn(
+            f"no C compiler found (set $CC or install gcc); {f.name()} runs in the CasADi "
+            "virtual machine, much slower",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return f
+    fd = _dense(f)
+    name = fd.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_int": "long long"})
+        cg.add(fd)
+        src_path = Path(cg.generate(tmp + os.sep))
+        src = src_path.read_text()
+    flags = tuple(CFLAGS) + tuple(extra_flags)
+    key = hashlib.sha256(
+        (src + "\0" + cc + "\0" + " ".join(flags) + "\0" + ca.__version__).encode()
+    ).hexdigest()[:20]
+    d = cache_dir()
+    so = d / f"{name}_{key}.so"
+    cached = so.exists()
+    if not cached:
+        c_file = d / f"{name}_{key}.c"
+        c_file.write_text(src)
+        tmp_so = so.with_suffix(f".{os.getpid()}.tmp.so")
+        cmd = [cc, *flags, str(c_file), "-o", str(tmp_so), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CodegenError(
+                f"compiling {name} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}"
+            )
+        os.replace(tmp_so, so)  # atomic: concurrent processes never load a half file
+    info = BuildInfo(so, cached, time.perf_counter() - t0, "c")
+    if verbose:
+        print(info)
+    return CompiledFunction(fd, so, info)

@@ -1,0 +1,201 @@
+r"""The one step protocol shared by every law and estimator.
+
+Every controller and estimator in optctl is a discrete-time map with explicit state,
+
+.. math::
+
+    (u_k,\; x_{k+1},\; \mathrm{info}_k) = \mathrm{step}(x_k,\; y_k,\; r_k,\; p),
+
+where :math:`x` is everything the law remembers (integrators, observer states,
+filters, the previous command), :math:`y` what a real controller measures, :math:`r`
+the reference sample and :math:`p` the retunable parameters (gains, model constants).
+Nothing is hidden in Python attributes, so the same object runs in the simulator, is
+differentiated for MPC, is emitted as C and can be reset or replayed.
+
+Multi-rate laws (a 100 Hz outer loop over a 500 Hz inner loop) are *one* step at the
+fast rate with a sample counter in the state; the slow part updates its held output
+when the counter wraps. The runner therefore only ever sees one rate per law.
+
+Status codes follow the generated-C convention: ``0`` ok, positive = degraded but the
+command is valid (saturated, held, max iterations, fallback), negative = error (the
+command is a safe hold value).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from optctl.exceptions import ConfigError
+
+__all__ = ["Status", "StepInfo", "Controller", "CasadiLaw", "worst_status"]
+
+
+class Status(IntEnum):
+    """Step status; positive = degraded but output valid, negative = error."""
+
+    OK = 0
+    SATURATED = 1
+    HELD = 2
+    MAX_ITER = 3
+    FALLBACK = 4
+    E_NONFINITE = -1
+    E_NOT_INIT = -2
+    E_SOLVER = -3
+
+
+def worst_status(a: int, b: int) -> int:
+    """Combine two statuses: any error wins, then the larger degradation code."""
+    if a < 0 or b < 0:
+        return min(a, b)
+    return max(a, b)
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What a step reports besides its command.
+
+    Attributes
+    ----------
+    status : int
+        A :class:`Status` value.
+    diag : numpy.ndarray
+        Diagnostics, named by the controller's ``diag_names`` (estimates, errors,
+        iteration counts, ...).
+    """
+
+    status: int
+    diag: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class Controller(ABC):
+    """A discrete-time law or estimator with explicit state.
+
+    Subclasses set the dimension and name attributes and implement the three
+    methods. ``nx`` state, ``ny`` measurement, ``nr`` reference, ``nu`` command and
+    ``np_`` parameter dimensions.
+    """
+
+    name: str
+    dt_s: float  # [s] sample period
+    nx: int
+    ny: int
+    nr: int
+    nu: int
+    np_: int
+    y_names: Sequence[str] = ()
+    r_names: Sequence[str] = ()
+    u_names: Sequence[str] = ()
+    diag_names: Sequence[str] = ()
+
+    @abstractmethod
+    def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
+        """State to start from, optionally initialised from a first measurement."""
+
+    @abstractmethod
+    def default_params(self) -> np.ndarray:
+        """Parameter vector the law was designed with."""
+
+    @abstractmethod
+    def step(
+        self,
+        state: np.ndarray,
+        y: np.ndarray,
+        ref: np.ndarray,
+        params: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, StepInfo]:
+        """One control period: ``(u, new_state, info)``; never mutates its inputs."""
+
+
+class CasadiLaw(Controller):
+    r"""A law whose step is one ``casadi.Function``.
+
+    The function has the signature ``(x, y, r, p) -> (u, x_next, status, diag)``
+    with named inputs and outputs; ``status`` is a scalar holding a :class:`Status`
+    value. The same function object is simulated, differentiated and code-generated.
+
+    Parameters
+    ----------
+    name : str
+        Controller name (used in metrics and generated C prefixes).
+    function : casadi.Function
+        The step map.
+    dt_s : float
+        Sample period [s].
+    x0 : array_like
+        Default initial state.
+    p0 : array_like
+        Default parameters.
+    init : callable, optional
+        ``init(y0) -> x0`` building the initial state from a first measurement.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        function: ca.Function,
+        dt_s: float,
+        x0: np.ndarray,
+        p0: np.ndarray,
+        *,
+        init=None,
+        y_names: Sequence[str] = (),
+        r_names: Sequence[str] = (),
+        u_names: Sequence[str] = (),
+        diag_names: Sequence[str] = (),
+    ) -> None:
+        if function.n_in() != 4 or function.n_out() != 4:
+            raise ConfigError(
+                f"law {name!r}: step function must map (x, y, r, p) -> (u, x_next, status, diag); "
+                f"got {function.n_in()} inputs and {function.n_out()} outputs"
+            )
+        if not dt_s > 0:
+            raise ConfigError(f"law {name!r}: dt_s must be > 0, got {dt_s}")
+        self.name = name
+        self.function = function
+        self.dt_s = float(dt_s)
+        self.nx = function.size1_in(0)
+        self.ny = function.size1_in(1)
+        self.nr = function.size1_in(2)
+        self.np_ = function.size1_in(3)
+        self.nu = function.size1_out(0)
+        self._x0 = np.asarray(x0, dtype=float).reshape(self.nx)
+        self._p0 = np.asarray(p0, dtype=float).reshape(self.np_)
+        self._init = init
+        self.y_names = tuple(y_names)
+        self.r_names = tuple(r_names)
+        self.u_names = tuple(u_names)
+        self.diag_names = tuple(diag_names)
+        self._call = function  # replaced by a compiled callable in compiled()
+
+    def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
+        if self._init is not None and y0 is not None:
+            return np.asarray(self._init(np.asarray(y0, dtype=float)), dtype=float).reshape(self.nx)
+        return self._x0.copy()
+
+    def default_params(self) -> np.ndarray:
+        return self._p0.copy()
+
+    def step(self, state, y, ref, params=None):
+        p = self._p0 if params is None else params
+        u, xn, st, dg = self._call(state, y, ref, p)
+        return (
+            np.asarray(u, dtype=float).reshape(-1),
+            np.asarray(xn, dtype=float).reshape(-1),
+            StepInfo(int(np.asarray(st).reshape(-1)[0]), np.asarray(dg, dtype=float).reshape(-1)),
+        )
+
+    def compiled(self) -> "CasadiLaw":
+        """The same law with its step running as compiled C (cached build)."""
+        from optctl.codegen.build import compile_function
+
+        law = CasadiLaw.__new__(CasadiLaw)
+        law.__dict__.update(self.__dict__)
+        fast = compile_function(self.function)
+        law._call = fast
+        return law

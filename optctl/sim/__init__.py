@@ -1,0 +1,7 @@
+"""Closed-loop simulation: plants, sensors, the loop and metrics."""
+
+from __future__ import annotations
+
+from optctl.sim.loop import Plant, Trace, simulate
+
+__all__ = ["Plant", "Trace", "simulate"]
