@@ -1,0 +1,546 @@
+r"""n-leg parallel platform (6-UPU Stewart platform; 8-leg redundant tables), symbolic.
+
+Conventions, stated once and used everywhere in optctl:
+
+- Base frame: origin at the centre of the base joint circle, z up, gravity along −z.
+- Platform frame: origin at the centre of the platform joint plane; at the neutral
+  pose it is parallel to the base frame, ``h0_m`` above it.
+- Pose :math:`X = [x, y, z, \phi, \theta, \psi]` [m, rad]: position of the platform
+  frame origin in the base frame and Z-Y-X Euler angles,
+  :math:`R = R_z(\psi) R_y(\theta) R_x(\phi)` (roll :math:`\phi` about x, pitch
+  :math:`\theta` about y, yaw :math:`\psi` about z).
+- Angular velocity in the base frame :math:`\omega = T(\Theta)\dot\Theta` with
+
+  .. math::
+
+      T = \begin{bmatrix} c_\psi c_\theta & -s_\psi & 0 \\ s_\psi c_\theta & c_\psi & 0 \\
+          -s_\theta & 0 & 1 \end{bmatrix}
+
+  (singular at :math:`\theta = \pm\pi/2`, far outside any platform workspace).
+- Twist :math:`t = [v; \omega]`: velocity of the platform frame origin and angular
+  velocity, both in the base frame.
+
+Inverse kinematics (seed 000 Eq. 1): :math:`\mathbf q_i = p + R b_i - a_i`,
+:math:`q_i = \|\mathbf q_i\|`, :math:`n_i = \mathbf q_i / q_i`. Velocity Jacobians:
+:math:`\dot q = J_t t` with rows :math:`[n_i^T,\ ((R b_i) \times n_i)^T]`, and
+:math:`\dot q = J \dot X` with :math:`J = J_t \operatorname{blkdiag}(I_3, T)`.
+Leg forces :math:`F_i` (positive pushes the platform away from the base) act along
+:math:`n_i`; by virtual work the generalised force is :math:`J^T F`.
+
+Dynamics, Lagrangian form in pose coordinates (seed 000 Eq. 5):
+
+.. math::
+
+    M(X)\ddot X + C(X,\dot X)\dot X + G(X) = J(X)^T F + J_w(X)^T w
+
+where :math:`w` is an external wrench (force at the platform origin, moment) in the
+base frame and :math:`J_w = \operatorname{blkdiag}(I_3, T)`. The moving body is the
+platform + payload + the leg rods: each rod/piston mass (``m_rod_kg``) is **lumped** as
+a point mass at its platform joint (so the whole moving mass is one rigid body and
+the cylinder barrels are part of the base). :math:`M` is the Hessian of the kinetic
+energy in :math:`\dot X`, :math:`C\dot X = \partial(M\dot X)/\partial X\,\dot X -
+\partial T/\partial X`, :math:`G = \partial V/\partial X`.
+
+Newton–Euler form in twist coordinates (for simulation speed): state
+:math:`[r_c, \mathbf{q}, v_c, \omega_b]` (COM position, unit quaternion w-x-y-z,
+COM velocity in the base frame, angular velocity in the body frame) with
+:math:`m \dot v_c = \sum_i F_i n_i + f + m g`,
+:math:`I_b \dot\omega_b + \omega_b \times I_b \omega_b = R^T \tau_c` — no Euler-angle
+singularity, no 6×6 solve, ~10x cheaper than the Lagrangian form per evaluation.
+
+Forward kinematics: damped Newton–Raphson on the IK residual with an iteration cap
+and a status (never a silent wrong answer).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from optctl.exceptions import ConfigError, ModelError
+from optctl.models.config import Field, load_params, params_path, validate
+from optctl.models.hydraulics import CYLINDER_SCHEMA, CylinderParams, cylinder_from_sections
+
+__all__ = [
+    "PLATFORM_SCHEMA",
+    "PlatformParams",
+    "Platform",
+    "load_platform",
+    "rotation_zyx",
+    "euler_rate_map",
+    "quat_to_rot",
+    "rot_to_euler_zyx",
+    "euler_to_quat",
+    "FK_OK",
+    "FK_MAX_ITER",
+    "FK_SINGULAR",
+]
+
+FK_OK = 0
+FK_MAX_ITER = 3
+FK_SINGULAR = -1
+
+_GEOMETRY = {
+    "R0_m": Field(positive=True, optional=True),
+    "R1_m": Field(positive=True, optional=True),
+    "theta0_rad": Field(nonneg=True, optional=True),
+    "theta1_rad": Field(nonneg=True, optional=True),
+    "a_m": Field("matrix", cols=3, optional=True),  # explicit base joints (n rows)
+    "b_m": Field("matrix", cols=3, optional=True),  # explicit platform joints (n rows)
+    "h0_m": Field(positive=True),
+    "q_min_m": Field(positive=True),
+}
+_BODY = {
+    "m_platform_kg": Field(positive=True),
+    "I_platform_kgm2": Field("vector", length=3, positive=True),
+    "c_platform_m": Field("vector", length=3),
+    "m_payload_kg": Field(nonneg=True),
+    "I_payload_kgm2": Field("vector", length=3, nonneg=True),
+    "c_payload_m": Field("vector", length=3),
+    "m_rod_kg": Field(nonneg=True),
+    "g_m_s2": Field(positive=True),
+}
+_SENSORS = {
+    "q_noise_m": Field(nonneg=True),
+    "q_quant_m": Field(nonneg=True),
+    "p_noise_Pa": Field(nonneg=True),
+    "p_quant_Pa": Field(nonneg=True),
+    "f_noise_N": Field(nonneg=True),
+    "f_quant_N": Field(nonneg=True),
+    "f_lpf_Hz": Field(positive=True),
+    "acc_noise_m_s2": Field(nonneg=True, optional=True, default=0.02),
+}
+PLATFORM_SCHEMA: dict[str, dict[str, Field]] = {
+    "geometry": _GEOMETRY,
+    "body": _BODY,
+    "sensors": _SENSORS,
+    **CYLINDER_SCHEMA,
+}
+
+
+def rotation_zyx(phi, theta, psi):
+    """:math:`R_z(\\psi) R_y(\\theta) R_x(\\phi)` for CasADi symbols or floats."""
+    cf, sf = ca.cos(phi), ca.sin(phi)
+    ct, st = ca.cos(theta), ca.sin(theta)
+    cp, sp = ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        ca.horzcat(sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        ca.horzcat(-st, ct * sf, ct * cf),
+    )
+
+
+def euler_rate_map(theta, psi):
+    """:math:`T(\\Theta)` with :math:`\\omega_{base} = T \\dot\\Theta` (Z-Y-X angles)."""
+    ct, st = ca.cos(theta), ca.sin(theta)
+    cp, sp = ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(cp * ct, -sp, 0),
+        ca.horzcat(sp * ct, cp, 0),
+        ca.horzcat(-st, 0, 1),
+    )
+
+
+def quat_to_rot(q):
+    """Rotation matrix of a unit quaternion ``q = [w, x, y, z]``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def rot_to_euler_zyx(R):
+    """Z-Y-X Euler angles ``[phi, theta, psi]`` of ``R`` (|theta| < pi/2)."""
+    phi = ca.atan2(R[2, 1], R[2, 2])
+    theta = -ca.asin(ca.fmin(ca.fmax(R[2, 0], -1.0), 1.0))
+    psi = ca.atan2(R[1, 0], R[0, 0])
+    return ca.vertcat(phi, theta, psi)
+
+
+def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Unit quaternion ``[w, x, y, z]`` of :math:`R_z(\\psi) R_y(\\theta) R_x(\\phi)`."""
+    cf, sf = math.cos(phi / 2), math.sin(phi / 2)
+    ct, st = math.cos(theta / 2), math.sin(theta / 2)
+    cp, sp = math.cos(psi / 2), math.sin(psi / 2)
+    return np.array(
+        [
+            cp * ct * cf + sp * st * sf,
+            cp * ct * sf - sp * st * cf,
+            cp * st * cf + sp * ct * sf,
+            sp * ct * cf - cp * st * sf,
+        ]
+    )
+
+
+def _skew(v):
+    return ca.vertcat(
+        ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0)
+    )
+
+
+@dataclass(frozen=True)
+class PlatformParams:
+    """Geometry and inertia of an n-leg platform (SI).
+
+    ``a`` (n×3) base joints in the base frame, ``b`` (n×3) platform joints in the
+    platform frame; ``m``, ``c`` (3,) and ``I_c`` (3×3) the composite moving body
+    (platform + payload + lumped rods) about its COM, in the platform frame.
+    """
+
+    a: np.ndarray  # [m] (n, 3)
+    b: np.ndarray  # [m] (n, 3)
+    h0_m: float
+    q_min_m: float  # [m] fully retracted leg length
+    stroke_m: float
+    m_kg: float
+    c_m: np.ndarray  # [m] composite COM in the platform frame
+    I_c_kgm2: np.ndarray  # [kg m^2] composite inertia about the COM, platform frame
+    m_rod_kg: float
+    g_m_s2: float
+    sensors: dict[str, float]
+    source: str
+
+    @property
+    def n(self) -> int:
+        return int(self.a.shape[0])
+
+
+def _circle_joints(R: float, theta: float, base: bool) -> np.ndarray:
+    """Joint circle of the classic 6-6 layout, ordered by leg.
+
+    Leg ``2k`` and ``2k+1`` share the base pair centred at ``120k`` deg (joints at
+    ``120k -+ theta0/2``); they reach the neighbouring platform pairs centred at
+    ``120k -+ 60`` deg (joints at ``120k - 60 + theta1/2`` and ``120k + 60 - theta1/2``).
+    """
+    pts = []
+    for k in range(3):
+        c = 2 * math.pi * k / 3
+        if base:
+            angs = (c - theta / 2, c + theta / 2)
+        else:
+            angs = (c - math.pi / 3 + theta / 2, c + math.pi / 3 - theta / 2)
+        for ang in angs:
+            pts.append([R * math.cos(ang), R * math.sin(ang), 0.0])
+    return np.array(pts)
+
+
+def composite_body(sec: dict[str, Any], b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass, COM and inertia about the COM of platform + payload + rod point masses."""
+    parts = [
+        (sec["m_platform_kg"], np.array(sec["c_platform_m"]), np.diag(sec["I_platform_kgm2"])),
+        (sec["m_payload_kg"], np.array(sec["c_payload_m"]), np.diag(sec["I_payload_kgm2"])),
+    ]
+    parts += [(sec["m_rod_kg"], bi.copy(), np.zeros((3, 3))) for bi in b]
+    m = sum(p[0] for p in parts)
+    c = sum(p[0] * p[1] for p in parts) / m
+    I = np.zeros((3, 3))
+    for mi, ci, Ii in parts:
+        d = ci - c
+        I += Ii + mi * (d @ d * np.eye(3) - np.outer(d, d))  # parallel-axis theorem
+    return float(m), c, I
+
+
+def platform_params_from_sections(sec: dict[str, dict[str, Any]], source: str) -> PlatformParams:
+    g = sec["geometry"]
+    if g["a_m"] is not None or g["b_m"] is not None:
+        if g["a_m"] is None or g["b_m"] is None:
+            raise ConfigError(f"{source}: [geometry] give both a_m and b_m, or neither")
+        a, b = np.array(g["a_m"]), np.array(g["b_m"])
+        if a.shape != b.shape or a.shape[0] < 6:
+            raise ConfigError(f"{source}: [geometry] a_m, b_m: need the same number (>= 6) of rows")
+    else:
+        for k in ("R0_m", "R1_m", "theta0_rad", "theta1_rad"):
+            if g[k] is None:
+                raise ConfigError(f"{source}: [geometry] {k}: missing (or give a_m and b_m)")
+        a = _circle_joints(g["R0_m"], g["theta0_rad"], base=True)
+        b = _circle_joints(g["R1_m"], g["theta1_rad"], base=False)
+    m, c, I = composite_body(sec["body"], b)
+    return PlatformParams(
+        a=a,
+        b=b,
+        h0_m=g["h0_m"],
+        q_min_m=g["q_min_m"],
+        stroke_m=sec["cylinder"]["stroke_m"],
+        m_kg=m,
+        c_m=c,
+        I_c_kgm2=I,
+        m_rod_kg=sec["body"]["m_rod_kg"],
+        g_m_s2=sec["body"]["g_m_s2"],
+        sensors=dict(sec["sensors"]),
+        source=source,
+    )
+
+
+class Platform:
+    """Symbolic model of an n-leg parallel platform; every map a ``casadi.Function``.
+
+    Attributes
+    ----------
+    params : PlatformParams
+    cylinder : CylinderParams
+        The legs' cylinder/valve/fluid parameters (same file).
+    n : int
+        Number of legs.
+    X0 : ndarray (6,)
+        Neutral pose ``[0, 0, h0, 0, 0, 0]``.
+    ik : casadi.Function
+        ``X[6] -> q[n]`` leg lengths [m].
+    legs : casadi.Function
+        ``X -> (q[n], n_hat[3×n])`` lengths and unit leg vectors.
+    jacobian : casadi.Function
+        ``X -> (J[n×6], Jt[n×6])``: ``dq/dt = J Xdot = Jt [v; omega]``.
+    dynamics : casadi.Function
+        ``(X, Xd) -> (M[6×6], Cxd[6], G[6])`` Lagrangian form.
+    forward_dynamics : casadi.Function
+        ``(X, Xd, F[n], w[6]) -> Xdd[6]`` from the Lagrangian form.
+    ne_rates : casadi.Function
+        ``(s[13], F[n], w[6]) -> sdot[13]`` Newton–Euler form, ``s = [r_c, quat, v_c, omega_b]``.
+    ne_legs : casadi.Function
+        ``s[13] -> (q[n], qd[n], n_hat[3×n])``.
+    ne_pose : casadi.Function
+        ``s[13] -> (X[6], t[6])`` pose and twist (origin velocity, omega in base frame).
+    """
+
+    def __init__(self, params: PlatformParams, cylinder: CylinderParams) -> None:
+        self.params = params
+        self.cylinder = cylinder
+        self.n = params.n
+        self.X0 = np.array([0.0, 0.0, params.h0_m, 0.0, 0.0, 0.0])
+        self._build()
+        q0 = self.lengths(self.X0)
+        lo, hi = params.q_min_m, params.q_min_m + params.stroke_m
+        if np.any(q0 <= lo) or np.any(q0 >= hi):
+            raise ConfigError(
+                f"{params.source}: [geometry] q_min_m: neutral leg lengths {np.round(q0, 4)} m "
+                f"lie outside the stroke [{lo:.4f}, {hi:.4f}] m"
+            )
+        sv = np.linalg.svd(self.jacobian_num(self.X0), compute_uv=False)
+        if sv[-1] / sv[0] < 1e-3:
+            raise ConfigError(
+                f"{params.source}: [geometry]: the geometry is singular at the neutral pose "
+                f"(Jacobian condition number {sv[0] / max(sv[-1], 1e-300):.3g})"
+            )
+
+    # -- construction ----------------------------------------------------------------
+    def _build(self) -> None:
+        P = self.params
+        n = self.n
+        a = ca.DM(P.a.T)  # 3×n
+        b = ca.DM(P.b.T)
+        X = ca.SX.sym("X", 6)
+        Xd = ca.SX.sym("Xd", 6)
+        R = rotation_zyx(X[3], X[4], X[5])
+        T = euler_rate_map(X[4], X[5])
+        p = X[:3]
+        Rb = R @ b  # 3×n
+        lv = ca.repmat(p, 1, n) + Rb - a
+        q = ca.sqrt(ca.sum1(lv * lv)).T  # n×1
+        nh = lv / ca.repmat(q.T, 3, 1)
+        Jt = ca.SX(n, 6)
+        for i in range(n):
+            Jt[i, 0:3] = nh[:, i].T
+            Jt[i, 3:6] = ca.cross(Rb[:, i], nh[:, i]).T
+        Jw = ca.diagcat(ca.SX.eye(3), T)
+        J = Jt @ Jw
+        self.ik = ca.Function("ik", [X], [q], ["X"], ["q"])
+        self.legs = ca.Function("legs", [X], [q, nh], ["X"], ["q", "n_hat"])
+        self.jacobian = ca.Function("jacobian", [X], [J, Jt], ["X"], ["J", "Jt"])
+        self.wrench_map = ca.Function("wrench_map", [X], [Jw], ["X"], ["Jw"])
+
+        # Lagrangian dynamics of the composite rigid body.
+        m, c, Ic = P.m_kg, ca.DM(P.c_m), ca.DM(P.I_c_kgm2)
+        omega = T @ Xd[3:]
+        Rc = R @ c
+        v_c = Xd[:3] + ca.cross(omega, Rc)
+        Tkin = 0.5 * m * ca.dot(v_c, v_c) + 0.5 * ca.dot(omega, R @ Ic @ R.T @ omega)
+        V = m * P.g_m_s2 * (p[2] + Rc[2])
+        M = ca.hessian(Tkin, Xd)[0]
+        M = 0.5 * (M + M.T)
+        Cxd = ca.jacobian(M @ Xd, X) @ Xd - ca.gradient(Tkin, X)
+        G = ca.gradient(V, X)
+        self.dynamics = ca.Function(
+            "dynamics", [X, Xd], [ca.simplify(M), Cxd, G], ["X", "Xd"], ["M", "Cxd", "G"]
+        )
+        F = ca.SX.sym("F", n)
+        w = ca.SX.sym("w", 6)
+        Xdd = ca.solve(M, J.T @ F + Jw.T @ w - Cxd - G)
+        self.forward_dynamics = ca.Function(
+            "forward_dynamics", [X, Xd, F, w], [Xdd], ["X", "Xd", "F", "w"], ["Xdd"]
+        )
+
+        # FK: one damped Gauss-Newton step on the IK residual.
+        qm = ca.SX.sym("q", n)
+        mu = ca.SX.sym("mu")
+        r = q - qm
+        H = J.T @ J + mu * ca.SX.eye(6)
+        dX = -ca.solve(H, J.T @ r)
+        self._fk_step = ca.Function("fk_step", [X, qm, mu], [X + dX, ca.norm_inf(r)])
+
+        # Newton–Euler form, s = [r_c(3), quat(4), v_c(3), omega_b(3)].
+        s = ca.SX.sym("s", 13)
+        rc, qt, vc, wb = s[0:3], s[3:7], s[7:10], s[10:13]
+        Rq = quat_to_rot(qt)
+        po = rc - Rq @ c  # platform origin
+        Rbq = Rq @ b
+        lvq = ca.repmat(po, 1, n) + Rbq - a
+        qq = ca.sqrt(ca.sum1(lvq * lvq)).T
+        nq = lvq / ca.repmat(qq.T, 3, 1)
+        ww = Rq @ wb  # omega in the base frame
+        arms = Rbq - ca.repmat(Rq @ c, 1, n)  # joint points relative to the COM
+        vj = ca.repmat(vc, 1, n) + ca.cross(ca.repmat(ww, 1, n), arms)
+        qdq = ca.sum1(nq * vj).T
+        fl = nq @ F  # total leg force
+        tl = ca.SX.zeros(3)
+        for i in range(n):
+            tl += ca.cross(arms[:, i], nq[:, i]) * F[i]
+        # external wrench w = [force at the platform origin, moment], base frame
+        tau = tl + w[3:] + ca.cross(-(Rq @ c), w[:3])
+        acc = (fl + w[:3]) / m + ca.vertcat(0, 0, -P.g_m_s2)
+        wbd = ca.solve(Ic, Rq.T @ tau - ca.cross(wb, Ic @ wb))
+        qdot = 0.5 * ca.vertcat(
+            -qt[1] * wb[0] - qt[2] * wb[1] - qt[3] * wb[2],
+            qt[0] * wb[0] + qt[2] * wb[2] - qt[3] * wb[1],
+            qt[0] * wb[1] - qt[1] * wb[2] + qt[3] * wb[0],
+            qt[0] * wb[2] + qt[1] * wb[1] - qt[2] * wb[0],
+        )
+        sdot = ca.vertcat(vc, qdot, acc, wbd)
+        self.ne_rates = ca.Function("ne_rates", [s, F, w], [sdot], ["s", "F", "w"], ["sdot"])
+        self.ne_legs = ca.Function("ne_legs", [s], [qq, qdq, nq], ["s"], ["q", "qd", "n_hat"])
+        v_o = vc - ca.cross(ww, Rq @ c)
+        self.ne_pose = ca.Function(
+            "ne_pose", [s], [ca.vertcat(po, rot_to_euler_zyx(Rq)), ca.vertcat(v_o, ww)], ["s"], ["X", "t"]
+        )
+
+    # -- numeric conveniences ---------------------------------------------------------
+    def lengths(self, X: np.ndarray) -> np.ndarray:
+        """Leg lengths [m] at pose ``X``."""
+        return np.asarray(self.ik(X)).reshape(-1)
+
+    def jacobian_num(self, X: np.ndarray) -> np.ndarray:
+        """Pose-rate Jacobian ``dq/dX`` (n×6) at ``X``."""
+        return np.asarray(self.jacobian(X)[0])
+
+    def fk(
+        self,
+        q: np.ndarray,
+        X_guess: np.ndarray | None = None,
+        *,
+        tol_m: float = 1e-12,
+        max_iter: int = 50,
+        mu: float = 1e-9,
+    ) -> tuple[np.ndarray, int, int]:
+        """Forward kinematics by damped Newton–Raphson.
+
+        Parameters
+        ----------
+        q : (n,) leg lengths [m]
+        X_guess : (6,) initial pose (neutral pose if omitted)
+        tol_m : residual tolerance on the leg lengths [m]
+        max_iter : iteration cap
+        mu : Levenberg damping (grows when a step does not reduce the residual)
+
+        Returns
+        -------
+        X : (6,) pose
+        status : ``FK_OK`` (converged), ``FK_MAX_ITER`` (cap hit; X is the best
+            iterate) or ``FK_SINGULAR`` (non-finite iterate or input)
+        iters : iterations used
+        """
+        q = np.asarray(q, dtype=float).reshape(-1)
+        X = self.X0.copy() if X_guess is None else np.array(X_guess, dtype=float).reshape(6)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)) or not np.all(np.isfinite(X)):
+            return X, FK_SINGULAR, 0
+        res_prev = math.inf
+        for it in range(1, max_iter + 1):
+            Xn, res = self._fk_step(X, q, mu)
+            res = float(res)
+            if not math.isfinite(res):
+                return X, FK_SINGULAR, it
+            if res <= tol_m:
+                return X, FK_OK, it
+            if res > res_prev:
+                mu = min(mu * 10.0, 1.0)
+            res_prev = res
+            X = np.asarray(Xn).reshape(-1)
+            if not np.all(np.isfinite(X)):
+                return X, FK_SINGULAR, it
+        res = float(np.max(np.abs(self.lengths(X) - q)))
+        return X, (FK_OK if res <= tol_m else FK_MAX_ITER), max_iter
+
+    def fk_trajectory(self, Q: np.ndarray, X_guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """FK along a length trajectory (N, n), warm-started sample to sample."""
+        Xs = np.zeros((len(Q), 6))
+        st = np.zeros(len(Q), dtype=int)
+        Xg = self.X0 if X_guess is None else X_guess
+        for k, qk in enumerate(Q):
+            Xg, st[k], _ = self.fk(qk, Xg, tol_m=1e-10, max_iter=20)
+            Xs[k] = Xg
+        return Xs, st
+
+    def ne_state(self, X: np.ndarray, Xd: np.ndarray | None = None) -> np.ndarray:
+        """Newton–Euler state ``[r_c, quat, v_c, omega_b]`` of pose ``X`` and rate ``Xd``."""
+        X = np.asarray(X, dtype=float)
+        Xd = np.zeros(6) if Xd is None else np.asarray(Xd, dtype=float)
+        R = np.asarray(rotation_zyx(*X[3:]))
+        Tm = np.asarray(euler_rate_map(X[4], X[5]))
+        w = Tm @ Xd[3:]
+        c = self.params.c_m
+        rc = X[:3] + R @ c
+        vc = Xd[:3] + np.cross(w, R @ c)
+        return np.concatenate([rc, euler_to_quat(*X[3:]), vc, R.T @ w])
+
+    def static_leg_forces(self, X: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Leg forces [N] holding the platform still at ``X`` (``J^T F = G - Jw^T w``)."""
+        _, _, G = self.dynamics(X, np.zeros(6))
+        Jw = np.asarray(self.wrench_map(X))
+        rhs = np.asarray(G).reshape(-1) - (Jw.T @ (np.zeros(6) if w is None else w))
+        J = self.jacobian_num(X)
+        return np.linalg.lstsq(J.T, rhs, rcond=None)[0]
+
+    def check_reachable(self, X: np.ndarray) -> None:
+        """Raise :class:`ModelError` if ``X`` needs a leg outside its stroke."""
+        q = self.lengths(X)
+        lo, hi = self.params.q_min_m, self.params.q_min_m + self.params.stroke_m
+        bad = np.where((q < lo) | (q > hi))[0]
+        if bad.size:
+            i = int(bad[0])
+            raise ModelError(
+                f"pose {np.round(X, 4)} needs leg {i + 1} at {q[i]:.4f} m, outside its stroke "
+                f"[{lo:.4f}, {hi:.4f}] m: reduce the reference amplitude"
+            )
+
+
+def load_platform(name_or_path: str | Path = "zju6dof", **overrides: Any) -> Platform:
+    """Load a platform parameter file (validated) and build its symbolic model.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        Shipped name (``"zju6dof"``) or path to a TOML file.
+    overrides : dict
+        ``section__key=value`` replacements applied after loading (e.g.
+        ``body__m_payload_kg=300.0``); validated like the file.
+    """
+    import tomllib
+
+    path = params_path(name_or_path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    for k, v in overrides.items():
+        sec, _, key = k.partition("__")
+        if not key:
+            raise ConfigError(f"override {k!r}: use section__key=value")
+        data.setdefault(sec, {})[key] = v
+    sec = validate(data, PLATFORM_SCHEMA, str(path))
+    cyl = cylinder_from_sections(sec, str(path))
+    return Platform(platform_params_from_sections(sec, str(path)), cyl)
