@@ -1,0 +1,325 @@
+r"""The realistic 6-DOF hydraulic platform plant (one compiled call per control period).
+
+Plant = rigid moving body (Newton–Euler, quaternion state, :mod:`optctl.models.stewart`)
++ one valve-controlled cylinder per leg (:mod:`optctl.models.hydraulics`): chamber
+pressure dynamics with the orifice law on both branches, leakage, position-dependent
+volumes, air-release bulk modulus (cavitation floor), a second-order servo-valve spool
+with rate and stroke limits, valve null bias, and seal friction. The piston
+displacement is :math:`x_{L,i} = q_i - q_{min}`. Each leg pushes the platform with
+:math:`F_i = A_1 P_{1,i} - A_2 P_{2,i} - F_{f,i}(\dot q_i)`.
+
+State (``nx = 13 + 4 n``): ``[r_c(3), quat(4), v_c(3), omega_b(3), P1(n), P2(n), xv(n), vv(n)]``.
+
+Integration: fixed-step RK4 at ``plant_rate_hz`` (default 5 kHz, 10 substeps per 2 ms
+control period) with the valve command held (zero-order hold). Why 5 kHz: the fastest
+modes are the valve spool (:math:`\omega_v = 628` rad/s, :math:`\zeta = 0.7`) and the
+hydraulic leg modes (~45 Hz at mid-stroke, ~120 Hz near the stroke ends where a
+chamber's volume is small); RK4's stability limit is :math:`|\lambda| h < 2.8`, and at
+:math:`h = 0.2` ms the fastest eigenvalue (~1.5e3 rad/s near the ends) gives
+:math:`|\lambda| h \approx 0.3`, an accuracy margin of ~10 (checked in
+``tests/test_hydraulic_platform.py`` against a 20 kHz reference). The whole period —
+10 RK4 steps and the quaternion renormalisation — is one CasADi function compiled to C
+(``mapaccum`` keeps the generated code small), cached by content hash.
+
+Sensors (what a controller sees): leg lengths, chamber pressures, optionally load-cell
+leg forces; each with Gaussian noise, quantisation and a first-order low-pass at the
+control rate (the seeds low-pass filter all measured signals). Parameter mismatch
+(``mismatch=True``) perturbs the plant against the design parameter file: valve flow
+gains per leg, bulk modulus, friction, leakage and payload mass; the perturbation is
+drawn from ``mismatch_seed`` and recorded in :attr:`HydraulicPlatformPlant.mismatch_report`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from optctl.codegen.build import compile_function
+from optctl.models import hydraulics as hy
+from optctl.models.stewart import Platform, load_platform
+from optctl.sim.loop import Plant
+
+__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions"]
+
+
+@dataclass(frozen=True)
+class MismatchSpec:
+    """How the simulated plant differs from the design parameter file.
+
+    Each ``*_sd`` is the standard deviation of a per-leg relative perturbation; the
+    ``*_scale`` entries are deterministic biases (what real rigs show: entrained air
+    lowers the bulk modulus, seals wear, payloads are not what the file says).
+    """
+
+    kq_sd: float = 0.05  # valve flow gain spread between legs [-]
+    beta_scale: float = 0.85  # effective bulk modulus vs file [-]
+    friction_scale: float = 1.3  # Coulomb and viscous friction vs file [-]
+    friction_sd: float = 0.2  # spread between legs [-]
+    leakage_scale: float = 2.0  # internal leakage vs file [-]
+    payload_scale: float = 1.1  # payload mass vs file [-]
+    omega_v_sd: float = 0.1  # valve bandwidth spread [-]
+    null_bias_sd: float = 0.0  # valve null bias [normalised command]
+
+
+def build_plant_functions(
+    platform: Platform,
+    cylinders: Sequence[hy.CylinderParams],
+    u_bias: np.ndarray,
+    dt_s: float,
+    n_sub: int,
+    name: str = "hpp",
+) -> tuple[ca.Function, ca.Function]:
+    """The plant's period map ``(x, u, w) -> x_next`` and output map ``x -> y_true``.
+
+    Output map rows: ``q, qd, qdd, P1, P2, Fp, Fleg, xv`` (each n), then pose X (6)
+    and twist t (6).
+    """
+    n = platform.n
+    nx = 13 + 4 * n
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", n)
+    w = ca.SX.sym("w", 6)
+    s = x[:13]
+    P1, P2, xv, vv = (x[13 + k * n : 13 + (k + 1) * n] for k in range(4))
+    q, qd, _ = platform.ne_legs(s)
+    qmin = platform.params.q_min_m
+    Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
+    for i, c in enumerate(cylinders):
+        xL = q[i] - qmin
+        op = hy.spool_opening(xv[i])
+        a, b = hy.pressure_rates(xL, qd[i], P1[i], P2[i], op, c, air_release=True)
+        dP1.append(a)
+        dP2.append(b)
+        Fp.append(hy.fluid_force(P1[i], P2[i], c))
+        Ff.append(hy.friction_force(qd[i], c))
+        e, f = hy.valve_rates(xv[i], vv[i], u[i] + float(u_bias[i]), c)
+        dxv.append(e)
+        dvv.append(f)
+    Fp_v, Ff_v = ca.vertcat(*Fp), ca.vertcat(*Ff)
+    Fleg = Fp_v - Ff_v
+    sdot = platform.ne_rates(s, Fleg, w)
+    xdot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv)
+    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot])
+    h = dt_s / n_sub
+    k1 = ode(x, u, w)
+    k2 = ode(x + h / 2 * k1, u, w)
+    k3 = ode(x + h / 2 * k2, u, w)
+    k4 = ode(x + h * k3, u, w)
+    rk4 = ca.Function(f"{name}_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    xm = ca.MX.sym("x", nx)
+    um = ca.MX.sym("u", n)
+    wm = ca.MX.sym("w", 6)
+    acc = ca.Function(f"{name}_acc", [xm, ca.vertcat(um, wm)], [rk4(xm, um, wm)])
+    multi = acc.mapaccum(f"{name}_multi", n_sub)
+    xe = multi(xm, ca.repmat(ca.vertcat(um, wm), 1, n_sub))[:, -1]
+    qn = xe[3:7] / ca.norm_2(xe[3:7])
+    x_next = ca.vertcat(xe[:3], qn, xe[7:])
+    step = ca.Function(f"{name}_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
+    # outputs, with the true leg acceleration from the rates at u, w = current
+    qdd = ca.jtimes(qd, s, sdot)
+    X, tw = platform.ne_pose(s)
+    y = ca.vertcat(q, qd, qdd, P1, P2, Fp_v, Fleg, xv, X, tw)
+    out = ca.Function(f"{name}_out", [x, u, w], [y], ["x", "u", "w"], ["y"])
+    return step, out
+
+
+class HydraulicPlatformPlant(Plant):
+    """6-DOF (n-leg) hydraulic platform plant with sensors, for :func:`optctl.sim.simulate`.
+
+    Parameters
+    ----------
+    platform : str or Platform
+        Design parameter file name/path, or a built :class:`Platform` (the *design*
+        model; the plant is derived from it, perturbed if ``mismatch``).
+    dt_s : float
+        Control period [s] (500 Hz default, as the seeds).
+    plant_rate_hz : float
+        RK4 rate [Hz]; must be an integer multiple of the control rate.
+    mismatch : bool or MismatchSpec
+        Perturb the plant against the design file (``True`` = default spec).
+    mismatch_seed : int
+        Seed of the perturbation draw (kept apart from the sensor-noise seed so all
+        controllers of an experiment see the same plant).
+    load_cells : bool
+        Add per-leg load-cell forces to the measurement.
+    payload_kg, payload_com_m : optional
+        Payload mass and COM (platform frame) of the *true* plant.
+    X_init : (6,) optional
+        Initial pose (at rest, pressures at static equilibrium).
+    noise : bool
+        Sensor noise and quantisation on (off only for tests of the loop itself).
+    """
+
+    def __init__(
+        self,
+        platform: str | Platform = "zju6dof",
+        *,
+        dt_s: float = 0.002,
+        plant_rate_hz: float = 5000.0,
+        mismatch: bool | MismatchSpec = True,
+        mismatch_seed: int = 0,
+        load_cells: bool = False,
+        payload_kg: float | None = None,
+        payload_com_m: Sequence[float] | None = None,
+        X_init: np.ndarray | None = None,
+        noise: bool = True,
+        compiled: bool = True,
+    ) -> None:
+        design = load_platform(platform) if isinstance(platform, str) else platform
+        self.design = design
+        self.dt_s = float(dt_s)
+        n_sub = plant_rate_hz * dt_s
+        if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
+            raise ValueError("plant_rate_hz * dt_s must be a positive integer")
+        self.n_sub = int(round(n_sub))
+        spec = MismatchSpec() if mismatch is True else (mismatch or None)
+        rng = np.random.default_rng(mismatch_seed)
+        src = design.params.source
+        overrides: dict[str, object] = {}
+        base_payload = _file_body(src)["m_payload_kg"]
+        pay = base_payload if payload_kg is None else float(payload_kg)
+        if spec is not None:
+            pay *= spec.payload_scale
+        overrides["body__m_payload_kg"] = pay
+        if payload_com_m is not None:
+            overrides["body__c_payload_m"] = [float(v) for v in payload_com_m]
+        self.true_platform = load_platform(src, **overrides)
+        n = design.n
+        self.n = n
+        c0 = design.cylinder
+        cyls = []
+        u_bias = np.zeros(n)
+        report: dict[str, object] = {"payload_kg": pay}
+        for i in range(n):
+            if spec is None:
+                cyls.append(c0)
+                continue
+            cyls.append(
+                c0.with_(
+                    kq=c0.kq * (1 + spec.kq_sd * rng.standard_normal()),
+                    beta_e_Pa=c0.beta_e_Pa * spec.beta_scale,
+                    F_coulomb_N=c0.F_coulomb_N * spec.friction_scale * max(0.2, 1 + spec.friction_sd * rng.standard_normal()),
+                    b_viscous_Ns_per_m=c0.b_viscous_Ns_per_m * spec.friction_scale,
+                    Ct_m3_per_s_Pa=c0.Ct_m3_per_s_Pa * spec.leakage_scale,
+                    omega_v_rad_s=c0.omega_v_rad_s * max(0.3, 1 + spec.omega_v_sd * rng.standard_normal()),
+                )
+            )
+            u_bias[i] = spec.null_bias_sd * rng.standard_normal()
+        if spec is not None:
+            report.update(
+                kq_rel=[c.kq / c0.kq for c in cyls],
+                F_coulomb_N=[c.F_coulomb_N for c in cyls],
+                omega_v_rad_s=[c.omega_v_rad_s for c in cyls],
+                beta_e_Pa=cyls[0].beta_e_Pa,
+                u_bias=u_bias.tolist(),
+            )
+        self.cylinders = cyls
+        self.u_bias = u_bias
+        self.mismatch_report = report
+        self.nu = n
+        self.nw = 6
+        self.load_cells = load_cells
+        self.noise = noise
+        self.X_init = design.X0.copy() if X_init is None else np.asarray(X_init, dtype=float)
+        self._step_f, self._out_f = build_plant_functions(
+            self.true_platform, cyls, u_bias, self.dt_s, self.n_sub
+        )
+        if compiled:
+            self._step = compile_function(self._step_f)
+            self._out = compile_function(self._out_f)
+        else:
+            self._step = lambda *a: np.asarray(self._step_f(*a)).reshape(-1)
+            self._out = lambda *a: np.asarray(self._out_f(*a)).reshape(-1)
+        sens = design.params.sensors
+        self._ny = 3 * n + (n if load_cells else 0)
+        sd = [sens["q_noise_m"]] * n + [sens["p_noise_Pa"]] * 2 * n
+        qu = [sens["q_quant_m"]] * n + [sens["p_quant_Pa"]] * 2 * n
+        if load_cells:
+            sd += [sens["f_noise_N"]] * n
+            qu += [sens["f_quant_N"]] * n
+        self._sd = np.array(sd) if noise else np.zeros(self._ny)
+        self._quant = np.array(qu) if noise else np.zeros(self._ny)
+        self._alpha = math.exp(-2 * math.pi * sens["f_lpf_Hz"] * self.dt_s)
+        self.q_min_m = self.true_platform.params.q_min_m
+        self.q_max_m = self.q_min_m + self.true_platform.params.stroke_m
+        self._u_last = np.zeros(n)
+        self._w_last = np.zeros(6)
+
+    # -- layout helpers ------------------------------------------------------------
+    @property
+    def ny(self) -> int:
+        return self._ny
+
+    def y_names(self) -> list[str]:
+        n = self.n
+        names = [f"q{i + 1}_m" for i in range(n)] + [f"P1_{i + 1}_Pa" for i in range(n)]
+        names += [f"P2_{i + 1}_Pa" for i in range(n)]
+        if self.load_cells:
+            names += [f"F{i + 1}_N" for i in range(n)]
+        return names
+
+    # -- Plant interface -------------------------------------------------------------
+    def initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        tp = self.true_platform
+        s = tp.ne_state(self.X_init)
+        F = tp.static_leg_forces(self.X_init)
+        P = np.array([hy.equilibrium_pressures(Fi, c) for Fi, c in zip(F, self.cylinders)])
+        return np.concatenate([s, P[:, 0], P[:, 1], -self.u_bias, np.zeros(self.n)])
+
+    def _outputs(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self._out(x, self._u_last, self._w_last)).reshape(-1)
+
+    def _raw_y(self, o: np.ndarray) -> np.ndarray:
+        n = self.n
+        parts = [o[0:n], o[3 * n : 4 * n], o[4 * n : 5 * n]]
+        if self.load_cells:
+            parts.append(o[6 * n : 7 * n])
+        return np.concatenate(parts)
+
+    def initial_sensor_state(self, x0: np.ndarray) -> np.ndarray:
+        return self._raw_y(self._outputs(x0))
+
+    def measure(self, x, s, rng):
+        raw = self._raw_y(self._outputs(x))
+        if self.noise:
+            raw = raw + self._sd * rng.standard_normal(raw.size)
+            raw = np.where(self._quant > 0, np.round(raw / np.where(self._quant > 0, self._quant, 1.0)) * self._quant, raw)
+        y = self._alpha * s + (1 - self._alpha) * raw
+        return y, y
+
+    def advance(self, x, u, w):
+        self._u_last = np.asarray(u, dtype=float)
+        self._w_last = np.asarray(w, dtype=float)
+        return np.asarray(self._step(x, self._u_last, self._w_last)).reshape(-1)
+
+    def truth(self, x):
+        o = self._outputs(x)
+        n = self.n
+        names = ("q", "qd", "qdd", "P1", "P2", "Fp", "Fleg", "xv")
+        d = {k: o[i * n : (i + 1) * n].copy() for i, k in enumerate(names)}
+        d["X"] = o[8 * n : 8 * n + 6].copy()
+        d["twist"] = o[8 * n + 6 : 8 * n + 12].copy()
+        return d
+
+    def check(self, x):
+        if not np.all(np.isfinite(x)):
+            return "non-finite plant state"
+        q = self._outputs(x)[: self.n]
+        lo = np.where(q < self.q_min_m)[0]
+        hi = np.where(q > self.q_max_m)[0]
+        if lo.size:
+            return f"leg {lo[0] + 1} hit its retracted end stop (q = {q[lo[0]]:.4f} m)"
+        if hi.size:
+            return f"leg {hi[0] + 1} hit its extended end stop (q = {q[hi[0]]:.4f} m)"
+        return None
+
+
+def _file_body(source: str) -> dict:
+    import tomllib
+
+    with open(source, "rb") as fh:
+        return tomllib.load(fh)["body"]
