@@ -1,0 +1,562 @@
+r"""Embedded C package generator for any :class:`optctl.protocol.CasadiLaw`.
+
+:func:`generate_package` turns a law's step function
+
+.. math::
+
+    (u_k,\; x_{k+1},\; s_k,\; d_k) = f(x_k,\; y_k,\; r_k,\; p)
+
+into a self-contained C99 package (``prefix`` = the law name, lower-cased and
+sanitised, unless given):
+
+==========================  =========================================================
+``<prefix>.h``              public API: dimension macros, status enum (values of
+                            :class:`optctl.protocol.Status` + ``E_ARG = -4``),
+                            parameter-id enum, caller-owned workspace struct,
+                            ``init/reset/step/set_param/get_param/set_params/
+                            set_state/get_state/status_str/param_name``; documents
+                            the bad-input policy.
+``<prefix>.c``              the wrapper: workspace, hold-on-bad-input, status.
+``<prefix>_core.c/.h``      CasADi-generated core (``with_header``, every internal
+                            symbol prefixed ``<prefix>_cs_``, ``avoid_stack``,
+                            no heap, ``casadi_int = long long``).
+``<prefix>_testdata.c/.h``  a recorded Python trajectory (inputs, expected outputs,
+                            per-channel scales), written with ``repr`` (exact).
+``test_<prefix>.c``         replays it through the C; fails on a status difference
+                            or a deviation ``> 1e-9`` x channel scale; checks the
+                            bad-input policy.
+``fuzz_<prefix>.c``         random/adversarial inputs and parameters (``make
+                            sanitize`` runs it under ASan/UBSan).
+``bench_<prefix>.c``        step timing in C (median, p99, batch mean).
+``main.c``                  minimal example.
+``Makefile``, ``CMakeLists.txt``
+``<prefix>.json``           manifest (dimensions, names, defaults, hashes, the
+                            workspace layout) read by :mod:`optctl.codegen.sil`.
+==========================  =========================================================
+
+Reproducibility and caching: nothing depends on the clock or the machine; the
+*source hash* written into every file is the SHA-256 of the law's serialized
+``casadi.Function``, its defaults and names, the prefix, the test trajectory, the
+generator and CasADi versions. The package is built once into
+``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` and copied from there on the next
+request, so repeated generation is a file copy.
+
+The test trajectory comes, in order of preference, from the ``trajectory``
+argument, the target registry (:mod:`optctl.codegen.targets`) or a seeded
+synthetic excitation (:func:`synthetic_trajectory`); it must give finite Python
+outputs (else :class:`~optctl.exceptions.CodegenError`).
+
+The CLI (``optctl codegen --list`` and ``optctl codegen NAME --out DIR``) calls
+:func:`list_targets` and :func:`generate`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Callable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from optctl.codegen import templates as T
+from optctl.codegen.build import cache_dir
+from optctl.exceptions import CodegenError
+from optctl.protocol import CasadiLaw, Status
+
+__all__ = [
+    "GENERATOR_VERSION",
+    "E_ARG",
+    "generate_package",
+    "package_files",
+    "package_hash",
+    "record_trajectory",
+    "synthetic_trajectory",
+    "sanitize_prefix",
+    "list_targets",
+    "generate",
+]
+
+GENERATOR_VERSION = "0.1.0"
+E_ARG = -4  # C-only status: bad argument (NULL pointer, unknown id, non-finite setter value)
+
+_STATUS_TEXT = {
+    "OK": "ok",
+    "SATURATED": "degraded: command saturated",
+    "HELD": "degraded: command held",
+    "MAX_ITER": "degraded: maximum iterations reached",
+    "FALLBACK": "degraded: fallback law used",
+    "E_NONFINITE": "error: non-finite input or result, command held",
+    "E_NOT_INIT": "error: workspace not initialised, command zero",
+    "E_SOLVER": "error: core/solver failed, command held",
+    "E_ARG": "error: bad argument, command held",
+}
+
+
+def sanitize_prefix(name: str) -> str:
+    """A valid lower-case C identifier prefix from ``name`` (``"PID-3 axes"`` -> ``pid_3_axes``)."""
+    p = re.sub(r"[^0-9a-zA-Z_]+", "_", name).strip("_").lower()
+    p = re.sub(r"_+", "_", p)
+    if not p:
+        raise CodegenError(f"cannot make a C prefix from {name!r}; pass prefix=")
+    if p[0].isdigit():
+        p = "c_" + p
+    return p
+
+
+def _c_ident(name: str, fallback: str) -> str:
+    s = re.sub(r"[^0-9a-zA-Z_]+", "_", str(name)).strip("_").upper()
+    return s if s else fallback
+
+
+def _unique_idents(names: Sequence[str], n: int, stem: str) -> list[str]:
+    if len(names) != n:
+        return [f"{stem}{i}" for i in range(n)]
+    out: list[str] = []
+    seen: set[str] = set()
+    for i, nm in enumerate(names):
+        s = _c_ident(nm, f"{stem}{i}")
+        if s[0].isdigit():
+            s = f"{stem}{s}"
+        if s in seen:
+            s = f"{s}_{i}"
+        seen.add(s)
+        out.append(s)
+    return out
+
+
+def _num(v: float) -> str:
+    """Exact C literal of a finite double (``repr`` round-trips)."""
+    v = float(v)
+    if not np.isfinite(v):
+        raise CodegenError(f"non-finite value {v} cannot be written as generated data")
+    s = repr(v)
+    if "e" not in s and "." not in s and "inf" not in s:
+        s += ".0"
+    return s
+
+
+def _c_array(vals: np.ndarray, per_line: int = 6) -> str:
+    v = np.asarray(vals, dtype=float).reshape(-1)
+    if v.size == 0:
+        return "0.0"
+    items = [_num(a) for a in v]
+    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
+    return "\n    " + ",\n    ".join(lines) + "\n"
+
+
+def _c_int_array(vals: Sequence[int], per_line: int = 20) -> str:
+    items = [str(int(a)) for a in vals]
+    if not items:
+        return "0"
+    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
+    return "\n    " + ",\n    ".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# trajectories
+
+
+def synthetic_trajectory(law: CasadiLaw, n_steps: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    r"""A seeded open-loop excitation for laws without a recorded closed loop.
+
+    Each channel is a sum of three sines of random phase (periods 20–200 samples)
+    plus 1 % seeded noise, with unit amplitude; the reference channels likewise.
+    Use a law-specific closed-loop trajectory (targets registry or the
+    ``trajectory`` argument) wherever one exists: it exercises the law where it
+    operates.
+    """
+    rng = np.random.default_rng(seed)
+    k = np.arange(n_steps)[:, None]
+
+    def sig(n: int) -> np.ndarray:
+        if n == 0:
+            return np.zeros((n_steps, 0))
+        out = np.zeros((n_steps, n))
+        for _ in range(3):
+            per = rng.uniform(20, 200, n)
+            ph = rng.uniform(0, 2 * np.pi, n)
+            out += np.sin(2 * np.pi * k / per + ph) / 3
+        return out + 0.01 * rng.standard_normal((n_steps, n))
+
+    return sig(law.ny), sig(law.nr)
+
+
+def record_trajectory(
+    law: CasadiLaw, Y: np.ndarray, R: np.ndarray, params: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Run the Python law (CasADi VM) along ``(Y, R)`` and record every output.
+
+    Returns
+    -------
+    dict
+        ``x0, p, y, r, u, x (state after each step), status, diag`` arrays.
+
+    Raises
+    ------
+    CodegenError
+        If the shapes do not match the law or an output is non-finite.
+    """
+    Y = np.atleast_2d(np.asarray(Y, dtype=float))
+    R = np.atleast_2d(np.asarray(R, dtype=float))
+    if law.ny == 0:
+        Y = Y.reshape(-1, 0) if Y.size == 0 else Y
+    if Y.shape[1] != law.ny or R.shape[1] != law.nr or Y.shape[0] != R.shape[0]:
+        raise CodegenError(
+            f"trajectory shapes Y {Y.shape}, R {R.shape} do not match law {law.name!r} "
+            f"(ny={law.ny}, nr={law.nr})"
+        )
+    N = Y.shape[0]
+    p = law.default_params() if params is None else np.asarray(params, dtype=float)
+    x = law.initial_state(Y[0] if law.ny else None)
+    x0 = x.copy()
+    nd = law.function.nnz_out(3)
+    U = np.zeros((N, law.nu))
+    X = np.zeros((N, law.nx))
+    D = np.zeros((N, nd))
+    S = np.zeros(N, dtype=int)
+    f = law.function
+    for k in range(N):
+        u, xn, st, dg = f(x, Y[k], R[k], p)
+        U[k] = np.asarray(ca.densify(u)).reshape(-1)
+        X[k] = np.asarray(ca.densify(xn)).reshape(-1)
+        D[k] = np.asarray(ca.densify(dg)).reshape(-1, order="F")[:nd] if nd else D[k]
+        s = float(np.asarray(ca.densify(st)).reshape(-1)[0])
+        if not np.isfinite(s):
+            raise CodegenError(f"law {law.name!r}: non-finite status at step {k}")
+        S[k] = int(s)
+        x = X[k]
+    for nm, arr in (("u", U), ("x_next", X), ("diag", D)):
+        if not np.all(np.isfinite(arr)):
+            k = int(np.argmax(~np.all(np.isfinite(arr.reshape(N, -1)), axis=1)))
+            raise CodegenError(
+                f"law {law.name!r}: non-finite {nm} at step {k} of the test trajectory; "
+                "pass a trajectory inside the law's domain (trajectory=(Y, R))"
+            )
+    return {"x0": x0, "p": p, "y": Y, "r": R, "u": U, "x": X, "status": S, "diag": D}
+
+
+# ---------------------------------------------------------------------------
+# hashing and generation
+
+
+def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
+    f = law.function
+    if f.size2_out(2) * f.size1_out(2) != 1:
+        raise CodegenError(f"law {law.name!r}: status output must be a scalar")
+    for i in range(4):
+        if f.size2_in(i) != 1:
+            raise CodegenError(f"law {law.name!r}: input {i} must be a column vector")
+    xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
+    ys = f.call(xs)
+    ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in ys]
+    g = ca.Function(f"{prefix}_core", xs, ys, ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+    try:
+        return g.expand()  # SX: one flat routine, no nested call
+    except Exception:  # noqa: BLE001 - MX-only nodes (solvers, callbacks) stay MX
+        return g
+
+
+def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> str:
+    """SHA-256 identifying everything the generated package depends on."""
+    h = hashlib.sha256()
+    for part in (
+        GENERATOR_VERSION,
+        ca.__version__,
+        prefix,
+        law.name,
+        repr(law.dt_s),
+        law.function.serialize(),
+        json.dumps(_names(law), sort_keys=True),
+        repr([int(s) for s in Status]) + repr([s.name for s in Status]),
+        T.HEADER,
+        T.WRAPPER,
+        T.TEST,
+        T.FUZZ,
+        T.BENCH,
+        T.MAKEFILE,
+        T.CMAKE,
+        T.EXAMPLE,
+        T.TESTDATA_H,
+    ):
+        h.update(part.encode())
+        h.update(b"\0")
+    for k in sorted(traj):
+        a = np.ascontiguousarray(traj[k], dtype=float)
+        h.update(k.encode())
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(np.ascontiguousarray(law._x0, dtype=float).tobytes())  # the reset state
+    return h.hexdigest()
+
+
+def _names(law: CasadiLaw) -> dict[str, list[str]]:
+    return {
+        "x": list(getattr(law, "x_names", ())),
+        "y": list(law.y_names),
+        "r": list(law.r_names),
+        "u": list(law.u_names),
+        "p": list(getattr(law, "p_names", ())),
+        "diag": list(law.diag_names),
+    }
+
+
+def _status_members() -> list[tuple[str, int]]:
+    members = [(s.name, int(s)) for s in Status]
+    if "E_ARG" not in {n for n, _ in members}:
+        if E_ARG in {v for _, v in members}:
+            raise CodegenError(f"Status already uses {E_ARG}; the C-only E_ARG needs a new value")
+        members.append(("E_ARG", E_ARG))
+    return members
+
+
+def _ws_layout(nx: int, ny: int, nu: int, np_: int, nd: int, sz: tuple[int, int, int, int]) -> list[list]:
+    a = lambda n: max(1, int(n))  # noqa: E731
+    return [
+        ["x", "double", a(nx)],
+        ["p", "double", a(np_)],
+        ["u_hold", "double", a(nu)],
+        ["x_next", "double", a(nx)],
+        ["u_core", "double", a(nu)],
+        ["diag", "double", a(nd)],
+        ["status_core", "double", 0],
+        ["arg", "pointer", a(sz[0])],
+        ["res", "pointer", a(sz[1])],
+        ["iw", "longlong", a(sz[2])],
+        ["w", "double", a(sz[3])],
+        ["n_steps", "ulong", 0],
+        ["n_held", "ulong", 0],
+        ["valid", "int", 0],
+        ["magic", "int", 0],
+    ]
+
+
+def package_files(
+    law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray], src_hash: str
+) -> dict[str, str]:
+    """Render every file of the package (name -> text). Pure: no file system writes
+    except a temporary folder for the CasADi code generator."""
+    P, U = prefix, prefix.upper()
+    core = _core_function(law, P)
+    sz_arg, sz_res, sz_iw, sz_w = (int(v) for v in (core.sz_arg(), core.sz_res(), core.sz_iw(), core.sz_w()))
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(
+            f"{P}_core",
+            {"with_header": True, "prefix": f"{P}_cs_", "casadi_int": "long long", "avoid_stack": True},
+        )
+        cg.add(core)
+        cg.generate(tmp + os.sep)
+        core_c = (Path(tmp) / f"{P}_core.c").read_text()
+        core_h = (Path(tmp) / f"{P}_core.h").read_text()
+    if "malloc" in core_c or "stdio" in core_c:
+        raise CodegenError(f"CasADi core of {law.name!r} uses the heap or stdio; not embeddable")
+    note = f"/* optctl codegen {GENERATOR_VERSION}: core of \"{law.name}\", source hash {src_hash}. */\n"
+    core_c = note + core_c
+    core_h = note + core_h
+    nx, ny, nr, nu, np_ = law.nx, law.ny, law.nr, law.nu, law.np_
+    nd = law.function.nnz_out(3)
+    names = _names(law)
+    pid = _unique_idents(names["p"], np_, "P")
+    members = _status_members()
+    status_enum = ",\n".join(f"    {U}_{n} = {v}" for n, v in members)
+    status_cases = "\n".join(
+        f'    case {U}_{n}:\n        return "{_STATUS_TEXT.get(n, n.lower())}";' for n, v in members
+    )
+    param_enum = "".join(f"    {U}_P_{s} = {i},\n" for i, s in enumerate(pid)) + f"    {U}_P_COUNT = {np_}"
+    index_enums = ""
+    for key, n, stem in (("y", ny, "Y"), ("r", nr, "R"), ("u", nu, "U"), ("diag", nd, "DIAG"), ("x", nx, "X")):
+        if len(names[key]) == n and n > 0:
+            ids = _unique_idents(names[key], n, stem)
+            body = ",\n".join(f"    {U}_{stem}_{s} = {i}" for i, s in enumerate(ids))
+            index_enums += f"\n/* indices into {key} */\nenum {{\n{body}\n}};\n"
+    pnames = ", ".join(f'"{(names["p"][i] if len(names["p"]) == np_ else f"p{i}")}"' for i in range(np_)) or '"?"'
+    vals = {
+        "P": P,
+        "U": U,
+        "LAW": law.name,
+        "GENVER": GENERATOR_VERSION,
+        "CASADI": ca.__version__,
+        "HASH": src_hash,
+        "HASHSHORT": src_hash[:16],
+        "NX": str(nx),
+        "NY": str(ny),
+        "NR": str(nr),
+        "NU": str(nu),
+        "NP": str(np_),
+        "ND": str(nd),
+        "DT": _num(law.dt_s),
+        "SZ_ARG": str(sz_arg),
+        "SZ_RES": str(sz_res),
+        "SZ_IW": str(sz_iw),
+        "SZ_W": str(sz_w),
+        "STATUS_ENUM": status_enum,
+        "STATUS_CASES": status_cases,
+        "PARAM_ENUM": param_enum,
+        "INDEX_ENUMS": index_enums,
+        "FIRSTP": pid[0] if pid else "COUNT",
+        "X0": _c_array(law._x0),
+        "P0": _c_array(law._p0),
+        "PNAMES": pnames,
+        "TDN": str(len(traj["status"])),
+    }
+    files = {
+        f"{P}.h": T.render(T.HEADER, vals),
+        f"{P}.c": T.render(T.WRAPPER, vals),
+        f"{P}_core.c": core_c,
+        f"{P}_core.h": core_h,
+        f"{P}_testdata.h": T.render(T.TESTDATA_H, vals),
+        f"test_{P}.c": T.render(T.TEST, vals),
+        f"fuzz_{P}.c": T.render(T.FUZZ, vals),
+        f"bench_{P}.c": T.render(T.BENCH, vals),
+        "main.c": T.render(T.EXAMPLE, vals),
+        "Makefile": T.render(T.MAKEFILE, vals),
+        "CMakeLists.txt": T.render(T.CMAKE, vals),
+    }
+
+    def scale(a: np.ndarray) -> np.ndarray:
+        return np.max(np.abs(a), axis=0) if a.size else np.zeros(a.shape[1] if a.ndim > 1 else 0)
+
+    td = [
+        f"/* {P}_testdata.c -- recorded Python trajectory of \"{law.name}\" (optctl codegen "
+        f"{GENERATOR_VERSION}).\n * Source hash: {src_hash}. Generated; do not edit. */",
+        f'#include "{P}_testdata.h"',
+        "",
+    ]
+    for nm, key in (("x0", "x0"), ("p", "p")):
+        td.append(f"const double {P}_td_{nm}[{U}_ALLOC({U}_N{'X' if key == 'x0' else 'P'})] = {{{_c_array(traj[key])}}};")
+    dims = {"y": "NY", "r": "NR", "u": "NU", "x": "NX", "diag": "NDIAG"}
+    for key, dim in dims.items():
+        td.append(
+            f"const double {P}_td_{key}[{U}_ALLOC({U}_TD_N * {U}_{dim})] = {{{_c_array(traj[key])}}};"
+        )
+    td.append(f"const int {P}_td_status[{U}_TD_N] = {{{_c_int_array(traj['status'])}}};")
+    for key, dim in (("u", "NU"), ("x", "NX"), ("diag", "NDIAG")):
+        td.append(
+            f"const double {P}_td_{key}_scale[{U}_ALLOC({U}_{dim})] = {{{_c_array(scale(traj[key]))}}};"
+        )
+    files[f"{P}_testdata.c"] = "\n".join(td) + "\n"
+    manifest = {
+        "generator": "optctl codegen",
+        "generator_version": GENERATOR_VERSION,
+        "casadi_version": ca.__version__,
+        "law": law.name,
+        "prefix": P,
+        "source_hash": src_hash,
+        "dt_s": law.dt_s,
+        "dims": {"nx": nx, "ny": ny, "nr": nr, "nu": nu, "np": np_, "ndiag": nd},
+        "casadi_work": {"sz_arg": sz_arg, "sz_res": sz_res, "sz_iw": sz_iw, "sz_w": sz_w},
+        "names": names,
+        "x0": [float(v) for v in law._x0],
+        "p0": [float(v) for v in law._p0],
+        "status": {n: v for n, v in members},
+        "ws_layout": _ws_layout(nx, ny, nu, np_, nd, (sz_arg, sz_res, sz_iw, sz_w)),
+        "files": sorted(list(files) + [f"{P}.json"]),
+        "test_steps": int(len(traj["status"])),
+    }
+    files[f"{P}.json"] = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    return files
+
+
+def generate_package(
+    law: CasadiLaw,
+    out_dir: str | os.PathLike,
+    prefix: str | None = None,
+    *,
+    trajectory: tuple[np.ndarray, np.ndarray] | None = None,
+    use_cache: bool = True,
+) -> Path:
+    """Emit the embedded C package of ``law`` into ``out_dir``.
+
+    Parameters
+    ----------
+    law : CasadiLaw
+        Any step-protocol law. Optional attributes ``p_names`` / ``x_names`` name
+        the parameter ids and state indices in the header.
+    out_dir : path
+        Folder to write (created; existing generated files are overwritten, other
+        files are left alone).
+    prefix : str, optional
+        C prefix of every symbol and file; default ``sanitize_prefix(law.name)``.
+    trajectory : (Y, R), optional
+        Measurements and references to record the Python reference on for the C
+        test; default: the registry's trajectory for this law name, else
+        :func:`synthetic_trajectory`.
+    use_cache : bool
+        Reuse ``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` (default). ``False``
+        regenerates from scratch (used to check byte-identical regeneration).
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir``.
+    """
+    if not isinstance(law, CasadiLaw):
+        raise CodegenError(f"generate_package needs a CasadiLaw, got {type(law).__name__}")
+    P = sanitize_prefix(law.name) if prefix is None else sanitize_prefix(prefix)
+    if trajectory is None:
+        from optctl.codegen.targets import trajectory_for
+
+        maker = trajectory_for(law.name)
+        trajectory = maker(law) if maker is not None else synthetic_trajectory(law)
+    traj = record_trajectory(law, *trajectory)
+    src_hash = package_hash(law, P, traj)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cached = cache_dir() / "packages" / f"{P}-{src_hash[:20]}"
+    if use_cache and (cached / f"{P}.json").exists():
+        manifest = json.loads((cached / f"{P}.json").read_text())
+        for name in manifest["files"]:
+            shutil.copyfile(cached / name, out / name)
+        return out
+    files = package_files(law, P, traj, src_hash)
+    for name, text in files.items():
+        (out / name).write_text(text)
+    if use_cache:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{P}-", dir=cached.parent))
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+        try:
+            os.replace(tmp, cached)  # atomic publish; a concurrent writer may have won
+        except OSError:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# CLI entry points
+
+
+def list_targets() -> list[tuple[str, str]]:
+    """``(name, description)`` of every generatable target, sorted by name.
+
+    ``optctl codegen --list`` prints one ``name  description`` line per entry.
+    """
+    from optctl.codegen.targets import targets
+
+    return [(name, t[0]) for name, t in sorted(targets().items())]
+
+
+def generate(name: str, out_dir: str | os.PathLike) -> Path:
+    """Build target ``name`` of the registry and generate its package into ``out_dir``.
+
+    Raises
+    ------
+    CodegenError
+        If ``name`` is not a registered target (the message lists them).
+    """
+    from optctl.codegen.targets import targets, trajectory_for
+
+    reg = targets()
+    if name not in reg:
+        raise CodegenError(f"unknown codegen target {name!r}; known: {', '.join(sorted(reg))}")
+    _, factory = reg[name]
+    law = factory()
+    maker: Callable | None = trajectory_for(name)
+    traj = maker(law) if maker is not None else None
+    return generate_package(law, out_dir, prefix=name, trajectory=traj)

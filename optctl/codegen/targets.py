@@ -1,0 +1,122 @@
+"""Registry of code-generation targets: every law the team writes becomes a C package.
+
+:func:`targets` maps a target name (also the C prefix) to ``(description,
+factory)`` where ``factory() -> CasadiLaw`` builds the law with its default
+parameters. A target may also register a closed-loop trajectory maker
+``trajectory(law) -> (Y, R)`` used to record the C test data and for the SIL
+equivalence test (:func:`trajectory_for`); without one a seeded synthetic
+excitation is used.
+
+Adding a law
+------------
+Either call :func:`register` from this module's ``_builtin()`` list, or define in
+any module of ``optctl.laws``, ``optctl.estimators`` or ``optctl.mpc``::
+
+    CODEGEN_TARGETS = {"name": ("description", factory)}            # or
+    CODEGEN_TARGETS = {"name": ("description", factory, trajectory)}
+
+which is discovered automatically (a module that fails to import is skipped with a
+warning so one broken law never hides the others).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import warnings
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from optctl.protocol import CasadiLaw
+
+__all__ = ["Target", "targets", "register", "trajectory_for", "DISCOVERY_PACKAGES"]
+
+DISCOVERY_PACKAGES = ("optctl.laws", "optctl.estimators", "optctl.mpc")
+
+TrajectoryMaker = Callable[[CasadiLaw], tuple[np.ndarray, np.ndarray]]
+
+
+class Target(NamedTuple):
+    """A generatable law: unpacks as ``(description, factory)``."""
+
+    description: str
+    factory: Callable[[], CasadiLaw]
+
+
+_REGISTRY: dict[str, Target] = {}
+_TRAJ: dict[str, TrajectoryMaker] = {}
+_DISCOVERED = False
+
+
+def register(
+    name: str,
+    description: str,
+    factory: Callable[[], CasadiLaw],
+    trajectory: TrajectoryMaker | None = None,
+) -> None:
+    """Add (or replace) target ``name``; ``name`` must be a valid C prefix."""
+    from optctl.codegen.package import sanitize_prefix
+    from optctl.exceptions import ConfigError
+
+    if sanitize_prefix(name) != name:
+        raise ConfigError(f"codegen target name {name!r} must be a lower-case C identifier")
+    _REGISTRY[name] = Target(description, factory)
+    if trajectory is not None:
+        _TRAJ[name] = trajectory
+
+
+def _builtin() -> None:
+    from optctl.codegen import _demo_laws as demo
+
+    register(
+        "pid_axes",
+        "3-axis discrete PID, derivative on measurement, back-calculation anti-windup, "
+        "output saturation (Astrom & Hagglund 2006)",
+        lambda: demo.pid_axes_law(3),
+        lambda law: demo.demo_pid_trajectory(law, 400, seed=0),
+    )
+    register(
+        "pid_axes6",
+        "6-axis variant of pid_axes (one loop per actuator of a Stewart platform)",
+        lambda: demo.pid_axes_law(6, name="pid_axes6"),
+        lambda law: demo.demo_pid_trajectory(law, 400, seed=1),
+    )
+
+
+def _discover() -> None:
+    for pkg_name in DISCOVERY_PACKAGES:
+        try:
+            pkg = importlib.import_module(pkg_name)
+        except Exception:  # noqa: BLE001 - an absent package simply has no targets
+            continue
+        for m in sorted(pkgutil.iter_modules(getattr(pkg, "__path__", [])), key=lambda m: m.name):
+            if m.name.startswith("_"):
+                continue
+            try:
+                mod = importlib.import_module(f"{pkg_name}.{m.name}")
+            except Exception as exc:  # noqa: BLE001
+                warnings.warn(f"codegen targets: skipping {pkg_name}.{m.name}: {exc}", RuntimeWarning)
+                continue
+            for name, entry in sorted(getattr(mod, "CODEGEN_TARGETS", {}).items()):
+                register(name, entry[0], entry[1], entry[2] if len(entry) > 2 else None)
+
+
+def _ensure() -> None:
+    global _DISCOVERED
+    if not _DISCOVERED:
+        _DISCOVERED = True
+        _builtin()
+        _discover()
+
+
+def targets() -> dict[str, Target]:
+    """Every generatable target by name: ``{name: (description, factory)}``."""
+    _ensure()
+    return dict(_REGISTRY)
+
+
+def trajectory_for(name: str) -> TrajectoryMaker | None:
+    """The closed-loop trajectory maker registered for ``name``, if any."""
+    _ensure()
+    return _TRAJ.get(name)
