@@ -840,6 +840,9 @@ int main(int argc, char **argv)
     t0 = now_ns();
     for (k = 0; k < n; ++k) {
         long row = k % @U@_TD_N;
+        if (row == 0) {
+            @P@_set_state(&ws, @P@_td_x0); /* included in the batch time */
+        }
         @P@_step(&ws, &@P@_td_y[row * @U@_NY], &@P@_td_r[row * @U@_NR], u, &info);
         sink += u[0];
     }
@@ -847,9 +850,9 @@ int main(int argc, char **argv)
     qsort(s_t, (size_t)n, sizeof(double), cmp);
     printf("{\"prefix\": \"@P@\", \"n\": %ld, \"median_ns\": %.1f, \"p99_ns\": %.1f, "
            "\"max_ns\": %.1f, \"timer_overhead_ns\": %.1f, \"batch_mean_ns\": %.1f, "
-           "\"sizeof_ws\": %lu, \"sink\": %g}\n",
+           "\"sizeof_ws\": %lu, \"sink_finite\": %d}\n",
            n, s_t[n / 2] - overhead, s_t[(long)(0.99 * (double)n)] - overhead, s_t[n - 1],
-           overhead, batch, (unsigned long)sizeof(ws), sink != sink ? 0.0 : 1.0);
+           overhead, batch, (unsigned long)sizeof(ws), sink == sink);
     return 0;
 }
 """

@@ -1,0 +1,154 @@
+"""Benchmark of the generated embedded C packages (``optctl bench codegen``).
+
+For every code-generation target (or the ones named on the command line):
+
+- **C step time**, timed in C by the package's generated ``bench_<prefix>.c``
+  (``make bench``): per-step ``clock_gettime(CLOCK_MONOTONIC)`` samples along the
+  recorded trajectory, median and p99 minus the median timer overhead, and the
+  batch mean (total time / steps), over ``--steps`` (default 2e5, at least 1e5);
+- **CasADi from Python**: the law's ``casadi.Function`` called from Python with
+  numpy arguments (median and p99 over ``--py-calls``), and the same function
+  through :func:`optctl.codegen.build.compile_function` (ctypes);
+- **SIL step**: the package through :class:`optctl.codegen.sil.CController`
+  (ctypes, including the state copies of the explicit-state protocol);
+- **static RAM**: ``sizeof(<prefix>_ws)``; **code size**: ``size`` of the two
+  library objects (text, data, bss).
+
+Output: a table on stdout and, with ``--json PATH``, every number as JSON. The
+machine is shared (2 cores), so medians are the meaningful figure; p99 and max
+include preemption by other processes. No goal is asserted here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DESCRIPTION", "main", "bench_target"]
+
+DESCRIPTION = "generated C packages: C step median/p99, CasADi-from-Python call, SIL call, sizeof(ws), code size"
+
+
+def _time_calls(fn, n: int) -> tuple[float, float]:
+    t = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter_ns()
+        fn()
+        t[i] = time.perf_counter_ns() - t0
+    return float(np.median(t)), float(np.percentile(t, 99))
+
+
+def _size(objs: list[Path]) -> dict[str, int]:
+    out = subprocess.run(["size", *map(str, objs)], capture_output=True, text=True, check=True).stdout
+    tot = {"text": 0, "data": 0, "bss": 0}
+    for line in out.splitlines()[1:]:
+        parts = line.split()
+        tot["text"] += int(parts[0])
+        tot["data"] += int(parts[1])
+        tot["bss"] += int(parts[2])
+    return tot
+
+
+def bench_target(name: str, steps: int = 200_000, py_calls: int = 3000, workdir: Path | None = None) -> dict:
+    """Generate, build and time target ``name``; return the numbers (ns, bytes)."""
+    from optctl.codegen.build import compile_function
+    from optctl.codegen.package import generate
+    from optctl.codegen.sil import CController
+    from optctl.codegen.targets import targets
+
+    tmp = tempfile.TemporaryDirectory() if workdir is None else None
+    root = Path(tmp.name) if tmp is not None else Path(workdir)
+    try:
+        t0 = time.perf_counter()
+        d = generate(name, root / name)
+        gen_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        gen2 = generate(name, root / (name + "_again"))
+        gen_cached_s = time.perf_counter() - t0
+        del gen2
+        mk = subprocess.run(["make", "-s", "-C", str(d), "all", f"bench_{name}"], capture_output=True, text=True)
+        if mk.returncode != 0:
+            raise RuntimeError(f"make failed for {name}:\n{mk.stderr[-2000:]}")
+        run = subprocess.run([str(d / f"bench_{name}"), str(steps)], capture_output=True, text=True, check=True)
+        c = json.loads(run.stdout.strip().splitlines()[-1])
+        law = targets()[name][1]()
+        traj = json.loads((d / f"{name}.json").read_text())
+        x = law.initial_state()
+        p = law.default_params()
+        rng = np.random.default_rng(0)
+        y = rng.standard_normal(law.ny) * 1e-3
+        r = rng.standard_normal(law.nr) * 1e-3
+        f = law.function
+        py_med, py_p99 = _time_calls(lambda: f(x, y, r, p), py_calls)
+        cf = compile_function(f)
+        cf_med, cf_p99 = _time_calls(lambda: cf.call_flat(x, y, r, p), py_calls)
+        sil = CController(d, law)
+        s = sil.initial_state()
+        sil_med, sil_p99 = _time_calls(lambda: sil.step(s, y, r, p), py_calls)
+        sizes = _size([d / f"{name}.o", d / f"{name}_core.o"])
+        return {
+            "target": name,
+            "dims": traj["dims"],
+            "c_steps": c["n"],
+            "c_median_ns": c["median_ns"],
+            "c_p99_ns": c["p99_ns"],
+            "c_max_ns": c["max_ns"],
+            "c_batch_mean_ns": c["batch_mean_ns"],
+            "timer_overhead_ns": c["timer_overhead_ns"],
+            "casadi_py_median_ns": py_med,
+            "casadi_py_p99_ns": py_p99,
+            "compiled_ctypes_median_ns": cf_med,
+            "sil_step_median_ns": sil_med,
+            "sil_step_p99_ns": sil_p99,
+            "sizeof_ws_bytes": c["sizeof_ws"],
+            "code_text_bytes": sizes["text"],
+            "code_data_bytes": sizes["data"],
+            "code_bss_bytes": sizes["bss"],
+            "generate_s": gen_s,
+            "generate_cached_s": gen_cached_s,
+        }
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``optctl bench codegen [NAME ...] [--steps N] [--py-calls N] [--json PATH]``."""
+    from optctl.codegen.targets import targets
+
+    ap = argparse.ArgumentParser(prog="optctl bench codegen", description=DESCRIPTION)
+    ap.add_argument("names", nargs="*", help="targets (default: all)")
+    ap.add_argument("--steps", type=int, default=200_000, help="C steps timed (>= 1e5)")
+    ap.add_argument("--py-calls", type=int, default=3000)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    steps = max(100_000, a.steps)
+    names = a.names or sorted(targets())
+    rows = []
+    hdr = (f"{'target':24s} {'C med':>8s} {'C p99':>8s} {'C mean':>8s} {'casadi py':>10s} "
+           f"{'ctypes':>8s} {'SIL':>8s} {'ws [B]':>8s} {'text [B]':>9s} {'gen [s]':>8s} {'cached':>7s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for n in names:
+        try:
+            row = bench_target(n, steps, a.py_calls)
+        except Exception as exc:  # noqa: BLE001 - report and continue with the others
+            print(f"{n:24s} FAILED: {exc}")
+            rows.append({"target": n, "error": str(exc)})
+            continue
+        rows.append(row)
+        us = lambda v: f"{v / 1000:.3f}"  # noqa: E731
+        print(f"{n:24s} {us(row['c_median_ns']):>8s} {us(row['c_p99_ns']):>8s} {us(row['c_batch_mean_ns']):>8s} "
+              f"{us(row['casadi_py_median_ns']):>10s} {us(row['compiled_ctypes_median_ns']):>8s} "
+              f"{us(row['sil_step_median_ns']):>8s} {row['sizeof_ws_bytes']:>8d} {row['code_text_bytes']:>9d} "
+              f"{row['generate_s']:>8.2f} {row['generate_cached_s']:>7.3f}")
+    print("times in microseconds; C timed in C over", steps, "steps (clock_gettime, overhead subtracted)")
+    if a.json is not None:
+        a.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0 if all("error" not in r for r in rows) else 1
