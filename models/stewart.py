@@ -403,7 +403,8 @@ class Platform:
         # external wrench w = [force at the platform origin, moment], base frame
         tau = tl + w[3:] + ca.cross(-(Rq @ c), w[:3])
         acc = (fl + w[:3]) / m + ca.vertcat(0, 0, -P.g_m_s2)
-        wbd = ca.solve(Ic, Rq.T @ tau - ca.cross(wb, Ic @ wb))
+        Ic_inv = ca.DM(np.linalg.inv(P.I_c_kgm2))  # constant: no symbolic 3x3 solve
+        wbd = Ic_inv @ (Rq.T @ tau - ca.cross(wb, Ic @ wb))
         qdot = 0.5 * ca.vertcat(
             -qt[1] * wb[0] - qt[2] * wb[1] - qt[3] * wb[2],
             qt[0] * wb[0] + qt[2] * wb[2] - qt[3] * wb[1],

@@ -126,6 +126,9 @@ class CompiledFunction:
         if len(args) != self.n_in:
             raise CodegenError(f"{self.function.name()}: expected {self.n_in} inputs, got {len(args)}")
         for buf, a, n in zip(self._in_bufs, args, self._in_sizes):
+            if type(a) is np.ndarray and a.ndim == 1 and a.shape[0] == n:
+                buf[:] = a  # hot path: flat vectors
+                continue
             arr = np.asarray(a, dtype=float)
             if arr.size != n:
                 raise CodegenError(

@@ -103,13 +103,13 @@ def build_plant_functions(
     Fleg = Fp_v - Ff_v
     sdot = platform.ne_rates(s, Fleg, w)
     xdot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv)
-    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot])
+    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot], {"cse": True})
     h = dt_s / n_sub
     k1 = ode(x, u, w)
     k2 = ode(x + h / 2 * k1, u, w)
     k3 = ode(x + h / 2 * k2, u, w)
     k4 = ode(x + h * k3, u, w)
-    rk4 = ca.Function(f"{name}_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    rk4 = ca.Function(f"{name}_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], {"cse": True})
     xm = ca.MX.sym("x", nx)
     um = ca.MX.sym("u", n)
     wm = ca.MX.sym("w", 6)
@@ -243,11 +243,15 @@ class HydraulicPlatformPlant(Plant):
             qu += [sens["f_quant_N"]] * n
         self._sd = np.array(sd) if noise else np.zeros(self._ny)
         self._quant = np.array(qu) if noise else np.zeros(self._ny)
+        self._inv_quant = np.where(self._quant > 0, 1.0 / np.where(self._quant > 0, self._quant, 1.0), 0.0)
+        self._quant_safe = np.where(self._quant > 0, self._quant, 0.0)
+        self._no_quant = (self._quant <= 0).astype(float)
         self._alpha = math.exp(-2 * math.pi * sens["f_lpf_Hz"] * self.dt_s)
         self.q_min_m = self.true_platform.params.q_min_m
         self.q_max_m = self.q_min_m + self.true_platform.params.stroke_m
         self._u_last = np.zeros(n)
         self._w_last = np.zeros(6)
+        self._o_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- layout helpers ------------------------------------------------------------
     @property
@@ -271,7 +275,12 @@ class HydraulicPlatformPlant(Plant):
         return np.concatenate([s, P[:, 0], P[:, 1], -self.u_bias, np.zeros(self.n)])
 
     def _outputs(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(self._out(x, self._u_last, self._w_last)).reshape(-1)
+        # measure, truth and check all read the same x: evaluate the output map once
+        if self._o_cache is not None and self._o_cache[0] is x:
+            return self._o_cache[1]
+        o = np.asarray(self._out(x, self._u_last, self._w_last)).reshape(-1)
+        self._o_cache = (x, o)
+        return o
 
     def _raw_y(self, o: np.ndarray) -> np.ndarray:
         n = self.n
@@ -287,7 +296,7 @@ class HydraulicPlatformPlant(Plant):
         raw = self._raw_y(self._outputs(x))
         if self.noise:
             raw = raw + self._sd * rng.standard_normal(raw.size)
-            raw = np.where(self._quant > 0, np.round(raw / np.where(self._quant > 0, self._quant, 1.0)) * self._quant, raw)
+            raw = np.round(raw * self._inv_quant) * self._quant_safe + raw * self._no_quant
         y = self._alpha * s + (1 - self._alpha) * raw
         return y, y
 
@@ -309,6 +318,8 @@ class HydraulicPlatformPlant(Plant):
         if not np.all(np.isfinite(x)):
             return "non-finite plant state"
         q = self._outputs(x)[: self.n]
+        if q.min() >= self.q_min_m and q.max() <= self.q_max_m:
+            return None
         lo = np.where(q < self.q_min_m)[0]
         hi = np.where(q > self.q_max_m)[0]
         if lo.size:

@@ -1,0 +1,159 @@
+"""pid-sine — the foundation demo: a tuned joint-space PID tracking a heave sinusoid.
+
+Plant: the realistic 6-DOF hydraulic platform (``zju6dof``: valve dynamics, friction,
+sensor noise/quantisation/low-pass, 500 Hz sample-and-hold, plant parameters
+mismatched against the design file; mismatch seed 0). Reference: heave
+``z = 1.540 + 0.050 sin(2 pi 0.5 t)`` m with a 1 s fade-in, other pose coordinates
+held; legs referenced by inverse kinematics.
+
+Controllers:
+
+- ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.pid.joint_pid_law`).
+- ``pid-ff``: the same plus velocity feed-forward ``Kv qd_d``.
+
+Tuning procedure (recorded in ``settings.json``): coordinate search on a 4 s tuning run
+with noise seed ``seed + 1000`` (never the reported seed): for each gain in turn
+(Kp, Ki, Kd, then Kv for ``pid-ff``), try the multiples 0.5, 0.7, 1.4, 2 of the current
+value and keep the best cost; three sweeps. Cost = RMS joint error x (1 + 10 x fraction
+of samples with the valve command saturated); a diverged run costs infinity.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from optctl.laws.pid import joint_pid_law, pid_params
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.metrics import peak, rms, settle_mask, task_errors
+from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+__all__ = ["EXPERIMENT", "PidSine", "coordinate_search"]
+
+DT = 0.002  # [s] control period (500 Hz)
+HEAVE = SineAxis(axis=2, amplitude=0.050, freq_hz=0.5)
+RAMP_S = 1.0
+TUNE_S = 4.0
+
+
+def coordinate_search(cost, x0: dict[str, float], grids: dict[str, np.ndarray], sweeps: int = 2):
+    """Minimise ``cost(params)`` one coordinate at a time over multiplicative grids.
+
+    Returns ``(best_params, best_cost, log)`` with every evaluation in ``log``.
+    """
+    best = dict(x0)
+    best_c = cost(best)
+    log = [{"params": dict(best), "cost": best_c}]
+    for _ in range(sweeps):
+        for k, grid in grids.items():
+            base = best[k]
+            for g in grid:
+                trial = dict(best)
+                trial[k] = base * g if base != 0 else g
+                c = cost(trial)
+                log.append({"params": dict(trial), "cost": c})
+                if c < best_c:
+                    best, best_c = trial, c
+    return best, best_c, log
+
+
+class PidSine(Experiment):
+    name = "pid-sine"
+    description = "joint-space PID (auto-tuned) tracking a 50 mm, 0.5 Hz heave sinusoid on the 6-DOF hydraulic platform"
+    default_duration_s = 20.0
+    ci_duration_s = 4.0
+
+    def _reference(self, plant: HydraulicPlatformPlant, duration_s: float):
+        t = np.arange(int(round(duration_s / DT))) * DT
+        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [HEAVE], t, ramp_s=RAMP_S)
+        return t, X, joint_reference(plant.design, X, Xd, Xdd)
+
+    def _tune(self, plant, law, seed: int, with_ff: bool):
+        _, _, ref = self._reference(plant, TUNE_S)
+        n = plant.n
+
+        def cost(g: dict[str, float]) -> float:
+            p = pid_params(n, g["Kp"], g["Ki"], g["Kd"], g.get("Kv", 0.0))
+            tr = simulate(plant, law, ref, seed=seed + 1000, params=p)
+            if tr.diverged:
+                return float("inf")
+            # valve saturation (bang-bang limit cycles) is penalised: it wears the
+            # valve and hides instability behind the command limit
+            sat = float(np.mean(tr.status == 1))
+            return rms(tr.ref[:, :n] - tr.truth["q"]) * (1.0 + 10.0 * sat)
+
+        x0 = {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}
+        mult = np.array([0.5, 0.7, 1.4, 2.0])
+        grids = {"Kp": mult, "Ki": mult, "Kd": mult}
+        if with_ff:
+            # Kv: the cylinder's velocity gain inverse, A1 / (kq sqrt(dp)) ~ 1 / 0.3 [s/m]
+            x0["Kv"] = 3.0
+            grids["Kv"] = mult
+        return coordinate_search(cost, x0, grids, sweeps=3)
+
+    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+        plant = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0)
+        law = joint_pid_law(plant.n, DT).compiled()
+        t, X_ref, ref = self._reference(plant, duration_s)
+        runs, extra = [], {"mismatch": plant.mismatch_report, "tuning": {}}
+        for name, ff in (("pid", False), ("pid-ff", True)):
+            progress.start(f"{name} (tuning)")
+            gains, c, log = self._tune(plant, law, seed, ff)
+            extra["tuning"][name] = {"gains": gains, "tuning_rmse_m": c, "evaluations": len(log),
+                                     "procedure": "coordinate search, 3 sweeps, 4 s run, seed+1000, cost rms_e*(1+10*sat)"}
+            progress.start(name)
+            p = pid_params(plant.n, gains["Kp"], gains["Ki"], gains["Kd"], gains.get("Kv", 0.0))
+            tr = simulate(plant, law, ref, seed=seed, params=p, progress=progress.update)
+            progress.done()
+            runs.append(self._metrics(name, plant, tr, X_ref))
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def _metrics(self, name, plant, tr, X_ref) -> ControllerRun:
+        n = plant.n
+        m = settle_mask(tr.t_s, RAMP_S)
+        e_joint = tr.ref[:, :n] - tr.truth["q"]
+        pos, rot = task_errors(plant.design, tr.y[:, :n], X_ref[: tr.n], stride=5)
+        m5 = m[::5]
+        metrics = {
+            "rmse_joint_mm": 1e3 * rms(e_joint[m]),
+            "max_joint_mm": 1e3 * peak(e_joint[m]),
+            "max_task_mm": 1e3 * peak(np.linalg.norm(pos[m5], axis=1)),
+            "rmse_task_mm": 1e3 * rms(np.linalg.norm(pos[m5], axis=1)),
+            "sat_fraction": float(np.mean(tr.status[m] == 1)),
+        }
+        series = {"t_s": tr.t_s, "q_ref_m": tr.ref[:, :n], "q_true_m": tr.truth["q"], "q_meas_m": tr.y[:, :n],
+                  "u": tr.u, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n]}
+        units = {"t_s": "s", "q_ref_m": "m", "q_true_m": "m", "q_meas_m": "m", "u": "1 (normalised valve)",
+                 "X_true": "m, rad", "X_ref": "m, rad"}
+        return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
+
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for r in result.runs:
+            s = r.series
+            ax[0].plot(s["t_s"], s["X_true"][:, 2], label=f"{r.name} z")
+            ax[1].plot(s["t_s"], 1e3 * (s["q_ref_m"][:, 0] - s["q_true_m"][:, 0]), label=f"{r.name} leg 1")
+        s0 = result.runs[0].series
+        ax[0].plot(s0["t_s"], s0["X_ref"][:, 2], "k--", label="reference")
+        ax[0].set_ylabel("heave z [m]")
+        ax[1].set_ylabel("leg 1 error [mm]")
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            a.grid(True)
+            a.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        path = out_dir / "tracking.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+
+
+EXPERIMENT = PidSine()

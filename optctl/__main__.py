@@ -1,0 +1,7 @@
+"""``python -m optctl`` = the ``optctl`` command."""
+
+import sys
+
+from optctl.cli import main
+
+sys.exit(main())
