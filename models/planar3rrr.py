@@ -231,6 +231,7 @@ class Planar3RRR:
     f_jac : (q_e) -> (J[3x2], J_p[3x2])
     f_sing : (q_e) -> (measure)
     f_task : (q_e, v_e[2]) -> (M_e[2x2], C_e[2x2], J[3x2], Jdot_v[3])   # Jdot_v = J' v_e
+    f_jdot : (q_e, v_e) -> (Jdot[3x2])   # time derivative of J along v_e
     f_active : (q_e, v_a[3]) -> (M_a[3x3], C_a[3x3], A[1x3], Adot_v[1])
     f_friction : (v_a) -> (f_a[3])
     f_fd_task : (q_e, v_e, tau_a[3]) -> (a_e[2])
@@ -346,7 +347,9 @@ class Planar3RRR:
         Me = G.T @ Mo_q @ G
         Me = 0.5 * (Me + Me.T)
         Ce = self._christoffel(Me, qe, ve)
-        Jdot_v = ca.jtimes(J, qe, ve) @ ve
+        Jdot = ca.jtimes(J, qe, ve)
+        Jdot_v = Jdot @ ve
+        self.f_jdot = ca.Function("p3rrr_jdot", [qe, ve], [Jdot], ["q_e", "v_e"], ["Jdot"])
         self.f_task = ca.Function(
             "p3rrr_task", [qe, ve], [Me, Ce, J, Jdot_v], ["q_e", "v_e"], ["M_e", "C_e", "J", "Jdot_v"]
         )

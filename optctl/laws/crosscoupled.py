@@ -1,0 +1,183 @@
+r"""Task-space cross-coupled control and augmented PD of the planar 3-RRR (seed 004).
+
+Shang, Cong & Ge, "Dynamic model based cross-coupled control of parallel
+manipulators", WCICA 2011, Secs. III-IV, eqs. (4)-(29). Signs follow the optctl
+convention :math:`e = \text{measured} - \text{desired}`:
+
+.. math::
+
+    e_t = q_e - q_e^d, \qquad
+    s_{e1} = J^T S e_a \ \ (\text{eq. 10}), \qquad
+    s_{e2} = \begin{bmatrix}\sin^2\theta & -\sin\theta\cos\theta\\
+              -\sin\theta\cos\theta & \cos^2\theta\end{bmatrix} e_t \ \ (\text{eq. 14}),
+
+    e_{cc} = e_t + R\int_0^t s_e\,dt, \quad e_{cc}' = e_t' + R s_e, \quad
+    s = e_{cc}' + P e_{cc},
+
+    q_r' = q_d' - R s_e - P e_{cc}, \qquad q_r'' = q_d'' - R s_e' - P e_{cc}',
+
+    J^T\tau_a = M_e q_r'' + C_e q_r' + J^T \hat f_a - K_d s \quad (\text{eq. 21}),
+
+with :math:`e_a = q_a - \mathrm{IK}(q_e^d)` the active-joint errors, :math:`S` the
+ring matrix (eq. 8) and :math:`\theta` the tangent angle of the path (in the
+reference). The derivatives are exact:
+:math:`s_{e1}' = J^T S e_a' + (J')^T S e_a`,
+:math:`s_{e2}' = \Pi(\theta) e_t' + \Pi_\theta(\theta)\,\theta' e_t`.
+Lyapunov (004 eqs. 23-29): :math:`V = \tfrac12 s^T M_e s`, closed loop
+:math:`M_e s' + C_e s + K_d s = 0`, :math:`V' = -s^T K_d s`; here exact because the
+task coordinates are independent (no constraint residual).
+
+APD baseline (004 Sec. V, "similar dynamics and friction compensation"):
+
+.. math::
+
+    J^T\tau_a = M_e q_d'' + C_e q_d' + J^T \hat f_a - K_p e_t - K_d e_t' .
+
+Redundancy resolution (three torques, two task DOF): the minimum-norm
+:math:`\tau_a = J (J^T J)^{-1} F` (pseudo-inverse); ``optctl.allocation.QPAllocator``
+solves the torque-limited version of the same equality (compared in the seed-004
+experiment). Measurement front-end as in :mod:`optctl.laws.ajs`;
+:math:`q_e = \mathrm{FK}(q_a)`, :math:`q_e' = J^+ \hat q_a'`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from optctl.estimators.differentiator import diff_lpf_expr
+from optctl.models.planar3rrr import S_RING, Planar3RRR
+from optctl.protocol import CasadiLaw
+
+__all__ = [
+    "CC_PARAM_NAMES",
+    "APD_PARAM_NAMES",
+    "TASK_REF_NAMES",
+    "build_crosscoupled_law",
+    "build_apd_law",
+    "contour_projector",
+]
+
+CC_PARAM_NAMES = ("R_1_s", "P_1_s", "K_d_Ns_m", "wc_v_rad_s", "wc_a_rad_s")
+APD_PARAM_NAMES = ("K_p_N_m", "K_d_Ns_m", "wc_v_rad_s", "wc_a_rad_s")
+TASK_REF_NAMES = ("xd_m", "yd_m", "xd_dot_m_s", "yd_dot_m_s", "xd_ddot_m_s2", "yd_ddot_m_s2", "theta_rad", "theta_dot_rad_s")
+
+
+def contour_projector(theta):
+    r""":math:`\Pi(\theta)` of 004 eq. (14) (the normal projector) and :math:`d\Pi/d\theta`."""
+    s, c = ca.sin(theta), ca.cos(theta)
+    Pi = ca.vertcat(ca.horzcat(s * s, -s * c), ca.horzcat(-s * c, c * c))
+    dPi = ca.vertcat(ca.horzcat(2 * s * c, -(c * c - s * s)), ca.horzcat(-(c * c - s * s), -2 * s * c))
+    return Pi, dPi
+
+
+def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
+    pm = model.params
+    dt = pm.dt_s if dt_s is None else float(dt_s)
+    if kind in ("cc-se1", "cc-se2"):
+        names = CC_PARAM_NAMES
+        p0 = {"R_1_s": 30.0, "P_1_s": 100.0, "K_d_Ns_m": 210.0}  # 004 Sec. V
+    else:
+        names = APD_PARAM_NAMES
+        p0 = {"K_p_N_m": 210.0 * 100.0, "K_d_Ns_m": 210.0}  # same PD as K_d (s' + P e) at R = 0
+    p0 = {**p0, "wc_v_rad_s": 2 * math.pi * 60.0, "wc_a_rad_s": 2 * math.pi * 20.0, **(gains or {})}
+    x = ca.SX.sym("x", 14)  # [q_prev, v, a (9), zeta = int s_e (2), tau_prev (3)]
+    y = ca.SX.sym("y", 3)
+    r = ca.SX.sym("r", 8)
+    p = ca.SX.sym("p", len(names))
+    P = {n: p[i] for i, n in enumerate(names)}
+    va, aa, xd_next = diff_lpf_expr(x[0:9], y, P["wc_v_rad_s"], P["wc_a_rad_s"], dt)
+    qe = model.f_fk(y)
+    J, _ = model.f_jac(qe)
+    Jpinv = ca.solve(J.T @ J, J.T)
+    ve = Jpinv @ va
+    Me, Ce, J, _ = model.f_task(qe, ve)
+    fa = model.f_friction(va)
+    qd, vd, ad, th, thd = r[0:2], r[2:4], r[4:6], r[6], r[7]
+    et = qe - qd
+    etd = ve - vd
+    zeta = x[9:11]
+    S = ca.DM(S_RING)
+    if kind == "apd":
+        F = Me @ ad + Ce @ vd + J.T @ fa - P["K_p_N_m"] * et - P["K_d_Ns_m"] * etd
+        se = ca.SX.zeros(2)
+        s = etd
+        zeta_next = zeta
+    else:
+        if kind == "cc-se1":
+            qad, _ = model.f_ik(qd)
+            Jd, _ = model.f_jac(qd)
+            ea = y - qad
+            ead = va - Jd @ vd
+            se = J.T @ (S @ ea)
+            Jdot = model.f_jdot(qe, ve)  # J' along the measured motion
+            sed = J.T @ (S @ ead) + Jdot.T @ (S @ ea)
+        else:
+            Pi, dPi = contour_projector(th)
+            se = Pi @ et
+            sed = Pi @ etd + dPi @ et * thd
+        R_, P_ = P["R_1_s"], P["P_1_s"]
+        ecc = et + R_ * zeta
+        eccd = etd + R_ * se
+        s = eccd + P_ * ecc
+        vr = vd - R_ * se - P_ * ecc
+        ar = ad - R_ * sed - P_ * eccd
+        F = Me @ ar + Ce @ vr + J.T @ fa - P["K_d_Ns_m"] * s
+        zeta_next = zeta + dt * se
+    tau0 = J @ ca.solve(J.T @ J, F)  # minimum-norm torque, J^T tau0 = F
+    from optctl.laws.ajs import finish_torque
+
+    ncr = ca.vertcat(
+        J[1, 0] * J[2, 1] - J[2, 0] * J[1, 1],
+        J[2, 0] * J[0, 1] - J[0, 0] * J[2, 1],
+        J[0, 0] * J[1, 1] - J[1, 0] * J[0, 1],
+    )
+    A = (ncr / ca.norm_2(ncr)).T
+    tau, status, _ = finish_torque(tau0, A, pm.tau_max_Nm, y)
+    diag = ca.vertcat(et, etd, se, s, F, qe)
+    xn = ca.vertcat(xd_next, zeta_next, tau)
+    fname = "p3rrr_" + kind.replace("-", "_")
+    f = ca.Function(fname, [x, y, r, p], [tau, xn, status, diag], ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+
+    def init(y0: np.ndarray) -> np.ndarray:
+        return np.r_[np.asarray(y0, dtype=float).reshape(3), np.zeros(11)]
+
+    return CasadiLaw(
+        kind,
+        f,
+        dt,
+        np.zeros(14),
+        np.array([p0[n] for n in names], dtype=float),
+        init=init,
+        y_names=[f"q_a{i + 1}_rad" for i in range(3)],
+        r_names=TASK_REF_NAMES,
+        u_names=[f"tau_a{i + 1}_Nm" for i in range(3)],
+        diag_names=(
+            "etx_m", "ety_m", "etx_dot_m_s", "ety_dot_m_s", "sex", "sey", "sx_m_s", "sy_m_s",
+            "Fx_N", "Fy_N", "x_m", "y_m",
+        ),
+    )
+
+
+def build_crosscoupled_law(
+    model: Planar3RRR, sync: str = "se2", *, dt_s: float | None = None, gains: dict | None = None
+) -> CasadiLaw:
+    r"""Task-space cross-coupled law (004 eq. 21) with ``sync`` = ``"se1"`` or ``"se2"``.
+
+    ``y = q_a`` (3) [rad]; ``r`` = :data:`TASK_REF_NAMES` (8);
+    ``p = [R, P, K_d, wc_v, wc_a]`` (scalar diagonal gains, 004 Sec. V starts from
+    R = 30, P = 100, K_d = 210); ``u = tau_a`` (3) [N m]; state
+    ``[q_prev, v, a, zeta = int s_e dt, tau_prev]`` (14). Named ``"cc-se1"``/``"cc-se2"``.
+    """
+    if sync not in ("se1", "se2"):
+        from optctl.exceptions import ConfigError
+
+        raise ConfigError(f"sync must be 'se1' (joint-space) or 'se2' (contour), got {sync!r}")
+    return _build_task_law(model, f"cc-{sync}", dt_s, gains)
+
+
+def build_apd_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
+    """Augmented PD in task space (004 baseline), ``p = [K_p, K_d, wc_v, wc_a]``, named ``"apd"``."""
+    return _build_task_law(model, "apd", dt_s, gains)

@@ -1,0 +1,36 @@
+r"""Slotine–Li tracking controller of the planar 3-RRR in active-joint space (003 baseline).
+
+Shang et al., IEEE TCST 17(2) 2009, Sec. IV, eqs. (44)-(47), after Slotine & Li
+(1987/1991). With :math:`e = q_a - q_a^d`:
+
+.. math::
+
+    s = e' + \Lambda e, \qquad q_r' = q_d' - \Lambda e, \qquad q_r'' = q_d'' - \Lambda e',
+
+    \tau_a = M_a q_r'' + C_a q_r' + \hat f_a + A^T\lambda_c - K_D s .
+
+Same dynamics, friction and internal-force compensation, measurement front-end and
+minimum-norm projection as the AJ-S law (:mod:`optctl.laws.ajs`); only the error
+elimination differs (003 Sec. IV, last paragraph). With
+:math:`V = \tfrac12 s^T M_a s`, :math:`V' = -s^T K_D s` (same skew-symmetry argument
+and caveat as :func:`optctl.laws.ajs.build_ajs_law`).
+"""
+
+from __future__ import annotations
+
+from optctl.models.planar3rrr import Planar3RRR
+from optctl.protocol import CasadiLaw
+
+__all__ = ["TRACKING_PARAM_NAMES", "build_tracking_law"]
+
+TRACKING_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "wc_v_rad_s", "wc_a_rad_s")
+
+
+def build_tracking_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
+    """The Slotine–Li tracking law (003 eq. 47) as a :class:`CasadiLaw` named ``"tracking"``.
+
+    Signature as :func:`optctl.laws.ajs.build_ajs_law`; ``p = [Lambda, K_D, wc_v, wc_a]``.
+    """
+    from optctl.laws.ajs import build_joint_law
+
+    return build_joint_law(model, "tracking", dt_s=dt_s, gains=gains)
