@@ -542,7 +542,7 @@ def box_qp(
 
 
 # ------------------------------------------------------------------ QP allocator
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AllocationResult:
     """Outcome of one :meth:`QPAllocator.solve` (data, never an exception).
 
@@ -635,19 +635,31 @@ class _DaqpBackend(_Backend):
 
     def solve(self, d: _QPData) -> _BackendOut:
         n, k = self.n, self.k
+        fixed = d.lb >= d.ub
+        warm = False
         sense = self._sense
         sense[:] = 0
         if self.warm_start and d.active_prev is not None:
-            sense[:n][d.active_prev != 0] = 1
-        sense[:n][d.lb >= d.ub] = 5
+            act = d.active_prev
+            # never hint more active bounds than free directions (DAQP would
+            # report an over-determined initial working set)
+            if int(np.count_nonzero(act)) + int(fixed.sum()) <= n - k:
+                sense[:n][act > 0] = 1  # ACTIVE, upper
+                sense[:n][act < 0] = 3  # ACTIVE | LOWER
+                warm = bool(np.any(act))
+        sense[:n][fixed] = 5  # ACTIVE | IMMUTABLE: equality
         sense[n:] = 5
         self._bu[:n], self._bu[n:] = d.ub, d.b
         self._bl[:n], self._bl[n:] = d.lb, d.b
         try:
             x, _, flag, info = self._daqp.solve(d.P, d.q, d.A, self._bu, self._bl, sense, **self.settings)
+            it = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+            if warm and flag not in (1, 2):  # a bad hint must not cost a fallback: retry cold
+                sense[:n][~fixed] = 0
+                x, _, flag, info = self._daqp.solve(d.P, d.q, d.A, self._bu, self._bl, sense, **self.settings)
+                it += int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         except Exception as exc:  # noqa: BLE001 - a solver failure is data
             return _BackendOut(None, False, 0, f"daqp raised {exc!r}")
-        it = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         return _BackendOut(np.asarray(x, dtype=float), flag in (1, 2), it, f"daqp exitflag {flag}")
 
 
@@ -703,7 +715,7 @@ class _OsqpBackend(_Backend):
             eps_rel=1e-8,
             eps_prim_inf=1e-7,
             polishing=True,
-            max_iter=4000,
+            max_iter=1000,  # bounds the time of an infeasible demand (detected late)
             warm_starting=warm_start,
         )
         self.settings.update(settings)
@@ -911,6 +923,10 @@ class QPAllocator:
         self.backend_name = backend
         self._backend = _make_backend(backend, self.n, self.k, dict(backend_settings or {}))
         self._active_prev: np.ndarray | None = None
+        self._empty = np.zeros(0)
+        self._no_active = np.zeros(self.n, np.int8)
+        self._no_active.flags.writeable = False
+        self._empty.flags.writeable = False
 
     # --------------------------------------------------------------- configuration
     def set_bounds(self, f_min_N: float | np.ndarray, f_max_N: float | np.ndarray) -> None:
@@ -943,8 +959,9 @@ class QPAllocator:
         """Effective bounds [N] after rate limit and failures: ``(lb, ub)``."""
         if self.df_max_N is not None and f_prev_N is not None:
             fp = np.asarray(f_prev_N, float).reshape(self.n)
-            lb = np.clip(fp - self.df_max_N, self.f_min_N, self.f_max_N)
-            ub = np.clip(fp + self.df_max_N, self.f_min_N, self.f_max_N)
+            lo, hi = self.f_min_N, self.f_max_N
+            lb = np.minimum(np.maximum(fp - self.df_max_N, lo), hi)
+            ub = np.minimum(np.maximum(fp + self.df_max_N, lo), hi)
         else:
             lb, ub = self.f_min_N.copy(), self.f_max_N.copy()
         h = self.healthy if healthy is None else np.asarray(healthy, bool).reshape(self.n)
@@ -1043,19 +1060,19 @@ class QPAllocator:
         total = float(J.sum()) + float(F.sum())
         for a in (E, f_ref_N, Fr_ref_N, f_prev_N):
             if a is not None:
-                total += float(np.sum(a))
+                total += float(np.asarray(a, float).sum())
         if not math.isfinite(total):
             lb, ub = self.box(None, h)
             ok_prev = f_prev_N is not None and np.isfinite(f_prev_N).all()
             hold = np.clip(f_prev_N, lb, ub) if ok_prev else np.zeros(n)
-            return self._result(hold, Status.E_NONFINITE, "hold", 0, J, F, None, h, t0, "non-finite input", None, False)
+            return self._result(hold, Status.E_NONFINITE, "hold", 0, J, F, None, h, t0, "non-finite input", None, False, False)
         P, q = self._objective(J, E, f_ref_N, Fr_ref_N)
         lb_N, ub_N = self.box(f_prev_N, h)
         lb, ub = lb_N / s, ub_N / s
         b = F / s
         # the rank test costs an SVD: only needed when an actuator is out
         ctrl = True if h.all() else self.controllable(J, h)
-        x0 = None if f_prev_N is None else np.clip(np.asarray(f_prev_N, float) / s, lb, ub)
+        x0 = None if f_prev_N is None else np.minimum(np.maximum(np.asarray(f_prev_N, float) / s, lb), ub)
         msg = ""
         if ctrl:
             out = self._backend.solve(_QPData(P, q, J.T, b, lb, ub, x0, self._active_prev))
@@ -1065,7 +1082,8 @@ class QPAllocator:
                 eq_err = float(np.abs(J.T @ x - b).max())
                 box_err = max(float((lb - x).max()), float((x - ub).max()), 0.0)
                 if eq_err <= self.eq_tol and box_err <= self.eq_tol:
-                    np.clip(x, lb, ub, out=x)
+                    np.maximum(x, lb, out=x)
+                    np.minimum(x, ub, out=x)
                     act = self._active(x, lb, ub)
                     self._active_prev = act
                     return self._result(x * s, Status.OK, self._backend.name, out.iterations, J, F, E, h, t0, msg, act)
@@ -1085,25 +1103,20 @@ class QPAllocator:
 
     @staticmethod
     def _active(x, lb, ub, tol=1e-9):
-        a = np.zeros(x.size, dtype=np.int8)
-        a[x <= lb + tol] = -1
-        a[x >= ub - tol] = 1
+        a = (x >= ub - tol).astype(np.int8) - (x <= lb + tol).astype(np.int8)
         a[lb >= ub] = 0
         return a
 
-    def _result(self, f, status, backend, it, J, F, E, h, t0, msg, act, ctrl=True):
-        f = np.asarray(f, float)
-        finite = bool(np.all(np.isfinite(J)) and np.all(np.isfinite(F)))
+    def _result(self, f, status, backend, it, J, F, E, h, t0, msg, act, ctrl=True, finite=True):
         res = float(np.abs(J.T @ f - F).max()) if finite else float("nan")
-        internal = np.zeros(0) if E is None else np.asarray(E, float).reshape(self.n, -1).T @ f
         return AllocationResult(
             f_N=f,
             status=int(status),
             backend=backend,
             iterations=int(it),
             residual_N=res,
-            internal_N=internal,
-            active=np.zeros(self.n, np.int8) if act is None else act,
+            internal_N=self._empty if E is None else np.asarray(E, float).reshape(self.n, -1).T @ f,
+            active=self._no_active if act is None else act,
             controllable=bool(ctrl) and finite,
             solve_time_s=time.perf_counter() - t0,
             message=msg,

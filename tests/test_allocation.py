@@ -2,8 +2,8 @@
 
 Geometry: the HPM-2AR-like 8-cylinder table of ``optctl.bench.alloc`` (unit leg
 vectors u_i, moment arms (R p_i) x u_i), joints perturbed by 5 mm (seeded) and
-poses drawn inside the ±0.28 m / ±0.18 m workspace. Forces in N; QP agreement
-is stated in the allocator's scaled unit x = f / 36.4 kN where noted.
+poses drawn inside the ±0.28 m / ±0.18 m workspace. Tolerances are absolute,
+in N (N·m for moments), on forces of up to 36.4 kN.
 """
 
 from __future__ import annotations
@@ -272,8 +272,8 @@ def test_qp_without_active_bounds_equals_pseudo_inverse(backend, rho, jacobians)
         f_pinv = np.linalg.pinv(J.T) @ F
         assert r.status == Status.OK, r.message
         assert np.abs(f_pinv).max() < 0.9 * SCALE  # no bound active
-        assert np.abs(r.f_N - f_pinv).max() < 1e-9 * SCALE
-        assert r.residual_N < 1e-9 * SCALE
+        assert np.abs(r.f_N - f_pinv).max() < 1e-9  # [N]
+        assert r.residual_N < 1e-9  # [N, N m]
         assert np.all(r.active == 0)
 
 
@@ -293,8 +293,8 @@ def test_qp_with_active_bounds_matches_quadprog(backend, jacobians):
         P = d["P"] * SCALE**2
         q = d["q"] * SCALE
         x_ref = _quadprog_reference(P, q, J.T, F / SCALE, d["lb"] / SCALE, d["ub"] / SCALE)
-        np.testing.assert_allclose(r.f_N / SCALE, x_ref, atol=1e-8)
-        assert r.residual_N < 1e-9 * SCALE
+        np.testing.assert_allclose(r.f_N, x_ref * SCALE, rtol=0, atol=1e-8)  # [N]
+        assert r.residual_N < 1e-9  # [N, N m]
         assert np.all(r.f_N >= F_MIN - 1e-9) and np.all(r.f_N <= F_MAX + 1e-9)
         n_active += int(np.count_nonzero(r.active))
     assert n_active >= 5  # the test really exercised active bounds
@@ -313,7 +313,7 @@ def test_all_backends_agree(jacobians):
         ref = out["quadprog"]
         for b, r in out.items():
             assert r.status == ref.status, (b, r.message)
-            np.testing.assert_allclose(r.f_N / SCALE, ref.f_N / SCALE, atol=1e-8, err_msg=b)
+            np.testing.assert_allclose(r.f_N, ref.f_N, rtol=0, atol=1e-8, err_msg=b)  # [N]
             f_prev[b] = r.f_N
 
 
@@ -327,8 +327,8 @@ def test_internal_force_reference_closed_form(jacobians):
     for b in BACKENDS:
         r = QPAllocator(8, F_MIN, F_MAX, rho=rho, backend=b).solve(J, F, E=E, Fr_ref_N=Fr)
         assert r.status == Status.OK
-        np.testing.assert_allclose(r.internal_N, 2 * rho / (1 + 2 * rho) * Fr, atol=1e-8 * SCALE)
-        np.testing.assert_allclose(J.T @ r.f_N, F, atol=1e-9 * SCALE)
+        np.testing.assert_allclose(r.internal_N, 2 * rho / (1 + 2 * rho) * Fr, atol=1e-8)
+        np.testing.assert_allclose(J.T @ r.f_N, F, rtol=0, atol=1e-9)
     with pytest.raises(ConfigError):
         QPAllocator(8, F_MIN, F_MAX, rho=1.0).solve(J, F, Fr_ref_N=Fr)
 
@@ -362,14 +362,14 @@ def test_failed_actuator_gets_zero_force_and_equality_holds(backend, jacobians):
         assert r.status == Status.OK, (i, r.message)
         assert r.f_N[i] == 0.0
         assert r.controllable
-        assert r.residual_N < 1e-9 * SCALE
+        assert r.residual_N < 1e-9
         alloc.set_failed(i, failed=False)
         # the same via the per-call mask
         h = np.ones(8, bool)
         h[i] = False
         r2 = alloc.solve(J, F, healthy=h)
         assert r2.f_N[i] == 0.0
-        np.testing.assert_allclose(r2.f_N, r.f_N, atol=1e-8 * SCALE)
+        np.testing.assert_allclose(r2.f_N, r.f_N, rtol=0, atol=1e-8)
 
 
 def test_two_failures_in_one_group_lose_controllability():
@@ -427,7 +427,7 @@ def test_osqp_is_set_up_once_with_fixed_sparsity(geometry):
         F = J.T @ np.linspace(-5000, 5000, 8)
         r = alloc.solve(J, F)
         assert r.status == Status.OK
-        np.testing.assert_allclose(r.f_N, pinv_allocation(J, F), atol=1e-9 * SCALE)
+        np.testing.assert_allclose(r.f_N, pinv_allocation(J, F), rtol=0, atol=1e-9)
     assert alloc._backend._prob is prob
 
 

@@ -13,13 +13,16 @@ times one allocation per backend:
 * OSQP native warm-started vs cold (iterations).
 
 Usage: ``optctl bench alloc [--samples 2000] [--seed 0] [--rho 0.1] [--tight]``.
-``--tight`` scales the wrench so that bounds become active (saturating demands).
+``--tight`` uses feasible wrenches :math:`J^T f` with ``f`` near the bounds, so
+that bounds are active in many samples (:func:`tight_wrenches`).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import time
+import warnings
 
 import numpy as np
 
@@ -31,7 +34,7 @@ from optctl.allocation import (
     pinv_allocation,
 )
 
-__all__ = ["DESCRIPTION", "main", "shaking_table_geometry", "leg_jacobian", "pose_trajectory", "wrench_trajectory"]
+__all__ = ["DESCRIPTION", "main", "shaking_table_geometry", "leg_jacobian", "pose_trajectory", "wrench_trajectory", "tight_wrenches"]
 
 DESCRIPTION = "QP force allocation (8x6): time per backend (median, p99) and OSQP warm/cold iterations"
 
@@ -133,6 +136,17 @@ def wrench_trajectory(t_s: np.ndarray, seed: int = 0, mass_kg: float = 1500.0) -
     return F
 
 
+def tight_wrenches(t_s: np.ndarray, Js: list[np.ndarray], f_max_N: np.ndarray, seed: int = 0) -> np.ndarray:
+    r"""Feasible but saturating wrenches :math:`F_k = J_k^T f_k`, :math:`f_{k,i} =
+    0.95\,\overline f_i \sin(2\pi\nu_i t + \varphi_i)` (random 0.2..2 Hz, phases):
+    reachable by construction, while the minimum-norm force often hits a bound."""
+    rng = np.random.default_rng(seed + 2)
+    nu = rng.uniform(0.2, 2.0, f_max_N.size)
+    ph = rng.uniform(0, 2 * np.pi, f_max_N.size)
+    f = 0.95 * f_max_N * np.sin(2 * np.pi * np.outer(t_s, nu) + ph)
+    return np.array([J.T @ fk for J, fk in zip(Js, f)])
+
+
 def _stats(ts_s: np.ndarray) -> tuple[float, float]:
     us = np.asarray(ts_s) * 1e6
     return float(np.median(us)), float(np.percentile(us, 99))
@@ -143,19 +157,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=2000, help="changing wrenches (>= 2000 for the report)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rho", type=float, default=0.1, help="internal-force penalty")
-    ap.add_argument("--tight", action="store_true", help="scale wrenches x8 so bounds become active")
+    ap.add_argument("--tight", action="store_true", help="feasible wrenches that saturate actuators (active bounds)")
     a = ap.parse_args(argv)
+    warnings.simplefilter("ignore")  # qpsolvers/osqp deprecation chatter
 
     N = int(a.samples)
     t = np.arange(N) * 1e-3  # [s] 1 kHz
     p_m, b_m = shaking_table_geometry(perturb_m=0.005, seed=a.seed)
     poses = pose_trajectory(t, a.seed)
-    Fs = wrench_trajectory(t, a.seed) * (8.0 if a.tight else 1.0)
     Js = [leg_jacobian(q, p_m, b_m) for q in poses]
-    f_min, f_max = force_bounds(28e6, 0.0, 0.0013)  # [N] 28 MPa x 0.0013 m^2, symmetric
+    f_min, f_max = force_bounds(28e6, 0.0, np.full(8, 0.0013))  # [N] 28 MPa x 0.0013 m^2, symmetric
+    if a.tight:
+        Fs = tight_wrenches(t, Js, f_max, a.seed)
+    else:
+        Fs = wrench_trajectory(t, a.seed)
     print(f"# optctl bench alloc: n=8, k=6, {N} samples, seed {a.seed}, rho {a.rho}, "
           f"bounds ±{f_max[0]/1e3:.1f} kN, tight={a.tight}")
 
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # as a real-time loop would; keeps collector pauses out of p99
+    try:
+        return _run(a, N, Js, Fs, f_min, f_max)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+
+
+def _run(a, N, Js, Fs, f_min, f_max) -> int:
     rows: list[tuple[str, float, float, float, float, str]] = []
     # pinv (closed form)
     ts = []
@@ -167,12 +195,13 @@ def main(argv: list[str] | None = None) -> int:
 
     for name in available_backends():
         alloc = QPAllocator(8, f_min, f_max, rho=a.rho, df_max_N=4000.0, backend=name)
-        ts, raw, n_fb, f_prev = [], [], 0, None
+        ts, raw, n_fb, n_act, f_prev = [], [], 0, 0, None
         for J, F in zip(Js, Fs):
             t0 = time.perf_counter()
             r = alloc.solve(J, F, f_prev_N=f_prev)
             ts.append(time.perf_counter() - t0)
             n_fb += r.status != 0
+            n_act += bool(np.any(r.active != 0))
             f_prev = r.f_N
             # raw backend call on the same data
             P, q = alloc._objective(J, None, None, None)
@@ -184,15 +213,18 @@ def main(argv: list[str] | None = None) -> int:
             raw.append(time.perf_counter() - t0)
         med, p99 = _stats(ts)
         rmed, rp99 = _stats(raw)
-        rows.append((name, med, p99, rmed, rp99, f"{n_fb} fallbacks"))
+        rows.append((name, med, p99, rmed, rp99, f"{n_act} samples with active bounds, {n_fb} fallbacks"))
 
     print(f"{'backend':<20} {'median_us':>10} {'p99_us':>10} {'raw_med_us':>11} {'raw_p99_us':>11}  note")
     for name, med, p99, rmed, rp99, note in rows:
         print(f"{name:<20} {med:10.1f} {p99:10.1f} {rmed:11.1f} {rp99:11.1f}  {note}")
 
     # OSQP warm vs cold iterations
+    # check_termination=1 so that the iteration count is exact (OSQP's default
+    # checks every 25 iterations, which hides the warm-start gain)
     for warm in (True, False):
-        alloc = QPAllocator(8, f_min, f_max, rho=a.rho, backend="osqp")
+        alloc = QPAllocator(8, f_min, f_max, rho=a.rho, backend="osqp",
+                            backend_settings={"check_termination": 1})
         its, ts = [], []
         for J, F in zip(Js, Fs):
             if not warm:
