@@ -300,21 +300,26 @@ def test_qp_with_active_bounds_matches_quadprog(backend, jacobians):
     assert n_active >= 5  # the test really exercised active bounds
 
 
-def test_all_backends_agree(jacobians):
-    rng = np.random.default_rng(23)
+def test_all_backends_agree(geometry):
+    """Along a smooth 200 Hz trajectory with saturating wrenches and a rate limit."""
+    from optctl.bench.alloc import tight_wrenches
+
+    t = np.arange(200) * 5e-3
+    Js = [leg_jacobian(q, *geometry) for q in pose_trajectory(t, seed=7)]
+    Fs = tight_wrenches(t, Js, F_MAX, seed=7)
     allocs = {b: QPAllocator(8, F_MIN, F_MAX, rho=0.2, df_max_N=5000.0, backend=b) for b in BACKENDS}
     f_prev = {b: None for b in BACKENDS}
-    for J in jacobians:
-        F = _feasible_wrench(J, rng, 0.6)
-        out = {}
-        for b, a in allocs.items():
-            r = a.solve(J, F, f_prev_N=f_prev[b])
-            out[b] = r
+    n_ok = n_active = 0
+    for J, F in zip(Js, Fs):
+        out = {b: a.solve(J, F, f_prev_N=f_prev[b]) for b, a in allocs.items()}
         ref = out["quadprog"]
+        n_ok += ref.status == Status.OK
+        n_active += bool(np.any(ref.active != 0))
         for b, r in out.items():
             assert r.status == ref.status, (b, r.message)
             np.testing.assert_allclose(r.f_N, ref.f_N, rtol=0, atol=1e-8, err_msg=b)  # [N]
             f_prev[b] = r.f_N
+    assert n_ok >= 150 and n_active >= 30, (n_ok, n_active)
 
 
 def test_internal_force_reference_closed_form(jacobians):
@@ -442,3 +447,37 @@ def test_bad_configuration_raises_config_error():
         QPAllocator(8, F_MIN, F_MAX, rho=-1.0)
     with pytest.raises(ConfigError):
         QPAllocator(8, F_MIN, F_MAX).solve(np.zeros((8, 5)), np.zeros(6))
+
+
+def test_penalty_with_basis_equals_basis_free_projector(jacobians):
+    """rho ||E^T f||^2 with an orthonormal E equals rho f^T P_N f (any basis)."""
+    rng = np.random.default_rng(25)
+    w = rng.uniform(0.5, 2.0, 8)
+    for b in ("daqp", "quadprog"):
+        alloc = QPAllocator(8, F_MIN, F_MAX, rho=2.0, weights=w, backend=b)
+        for J in jacobians[:4]:
+            F = _feasible_wrench(J, rng, 0.7)
+            f_ref = rng.uniform(-0.3, 0.3, 8) * SCALE
+            E = reference_null_basis(J)
+            Q = np.array([[0.6, -0.8], [0.8, 0.6]])
+            r1 = alloc.solve(J, F, f_ref_N=f_ref)
+            r2 = alloc.solve(J, F, E=E @ Q, f_ref_N=f_ref)
+            np.testing.assert_allclose(r2.f_N, r1.f_N, rtol=0, atol=1e-8)
+            np.testing.assert_allclose(np.linalg.norm(r2.internal_N), np.linalg.norm(E.T @ r1.f_N), rtol=1e-9)
+
+
+def test_failed_actuator_ignores_rate_limit():
+    """A failed cylinder delivers zero force now, whatever it delivered before."""
+    alloc = QPAllocator(8, F_MIN, F_MAX, df_max_N=1000.0)
+    alloc.set_failed(5)
+    lb, ub = alloc.box(np.full(8, 20000.0))
+    assert lb[5] == 0.0 and ub[5] == 0.0
+    np.testing.assert_allclose(lb[[0, 1, 2, 3, 4, 6, 7]], 19000.0)
+    np.testing.assert_allclose(ub[[0, 1, 2, 3, 4, 6, 7]], 21000.0)
+
+
+def test_bench_runs():
+    from optctl.bench import alloc as bench
+
+    assert bench.DESCRIPTION
+    assert bench.main(["--samples", "30", "--tight"]) == 0
