@@ -303,3 +303,33 @@ def test_nonfinite_reference_trajectory_rejected(cache, tmp_path):
     Y[3, 0] = np.nan
     with pytest.raises(CodegenError, match="non-finite"):
         pkg.generate_package(law, tmp_path, trajectory=(Y, np.zeros((10, 0))))
+
+
+TEAM = [n for n in ("pid6", "cascade6", "sync_cascade6", "dob6", "diff_lpf6", "kalman6") if n in targets()]
+
+
+@pytest.mark.parametrize("name", TEAM)
+def test_team_target_package(cache, tmp_path, name):
+    """Every registered team law: strict build, C replay of its closed-loop trajectory,
+    no heap/stdio, prefixed symbols, and the SIL controller matches the Python law."""
+    d = pkg.generate(name, tmp_path / name)
+    r = _make(d, "test")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "PASS" in r.stdout
+    lib = str(d / f"lib{name}.a")
+    undef = set(subprocess.run(["nm", "-u", lib], capture_output=True, text=True).stdout.split())
+    assert not (undef & (HEAP | STDIO))
+    defined = subprocess.run(["nm", "-g", "--defined-only", lib], capture_output=True, text=True).stdout
+    syms = [ln.split()[-1] for ln in defined.splitlines() if len(ln.split()) == 3]
+    assert syms and all(s.startswith(f"{name}_") for s in syms)
+    law = targets()[name][1]()
+    c = CController(d, law)
+    Y, R = trajectory_for(name)(law)
+    x, s = law.initial_state(Y[0]), c.initial_state(Y[0])
+    U, Uc = [], []
+    for k in range(len(Y)):
+        u, x, ip = law.step(x, Y[k], R[k])
+        uc, s, ic = c.step(s, Y[k], R[k])
+        assert ip.status == ic.status
+        U.append(u), Uc.append(uc)
+    assert _rel_err(np.array(Uc), np.array(U)) <= 1e-9

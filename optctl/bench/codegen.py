@@ -14,6 +14,13 @@ For every code-generation target (or the ones named on the command line):
 - **static RAM**: ``sizeof(<prefix>_ws)``; **code size**: ``size`` of the two
   library objects (text, data, bss).
 
+With ``--fuzz`` each package is instead built and run under
+``-fsanitize=address,undefined -fno-sanitize-recover=all`` (``make sanitize``): the
+trajectory replay and ``--fuzz-steps`` (default 1e5) random and adversarial steps
+(NaN, +-Inf, +-1e308, denormals, -0, sign flips, 1e-30..1e30 magnitudes, random
+parameter writes, NaN state writes, resets); any sanitizer report, non-finite command
+or unflagged non-finite input fails the target.
+
 Output: a table on stdout and, with ``--json PATH``, every number as JSON. The
 machine is shared (2 cores), so medians are the meaningful figure; p99 and max
 include preemption by other processes. No goal is asserted here.
@@ -30,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DESCRIPTION", "main", "bench_target"]
+__all__ = ["DESCRIPTION", "main", "bench_target", "fuzz_target"]
 
 DESCRIPTION = "generated C packages: C step median/p99, CasADi-from-Python call, SIL call, sizeof(ws), code size"
 
@@ -118,6 +125,23 @@ def bench_target(name: str, steps: int = 200_000, py_calls: int = 3000, workdir:
             tmp.cleanup()
 
 
+def fuzz_target(name: str, steps: int = 100_000) -> dict:
+    """Generate target ``name`` and run ``make sanitize`` on it; return the fuzz counts."""
+    from optctl.codegen.package import generate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = generate(name, Path(tmp) / name)
+        t0 = time.perf_counter()
+        r = subprocess.run(["make", "-s", "-C", str(d), "sanitize", f"FUZZ_N={steps}"],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"sanitize failed for {name}:\n{r.stdout[-1500:]}\n{r.stderr[-1500:]}")
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        out["seconds"] = time.perf_counter() - t0
+        out["replay"] = "PASS" if "PASS" in r.stdout else "?"
+        return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """``optctl bench codegen [NAME ...] [--steps N] [--py-calls N] [--json PATH]``."""
     from optctl.codegen.targets import targets
@@ -127,9 +151,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=200_000, help="C steps timed (>= 1e5)")
     ap.add_argument("--py-calls", type=int, default=3000)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--fuzz", action="store_true", help="run the sanitizer fuzz instead of timing")
+    ap.add_argument("--fuzz-steps", type=int, default=100_000)
     a = ap.parse_args(argv)
     steps = max(100_000, a.steps)
     names = a.names or sorted(targets())
+    if a.fuzz:
+        rows = []
+        for n in names:
+            try:
+                row = {"target": n, **fuzz_target(n, max(100_000, a.fuzz_steps))}
+                print(f"{n:24s} replay {row['replay']}  steps {row['steps']}  ok {row['ok']}  degraded "
+                      f"{row['degraded']}  error {row['error']}  nonfinite-in {row['nonfinite_inputs']}  "
+                      f"param-writes {row['param_changes']}  ({row['seconds']:.1f} s)")
+            except Exception as exc:  # noqa: BLE001
+                row = {"target": n, "error": str(exc)}
+                print(f"{n:24s} FAILED: {exc}")
+            rows.append(row)
+        if a.json is not None:
+            a.json.write_text(json.dumps(rows, indent=1) + "\n")
+        return 0 if all(isinstance(r.get("error", 0), int) for r in rows) else 1
     rows = []
     hdr = (f"{'target':24s} {'C med':>8s} {'C p99':>8s} {'C mean':>8s} {'casadi py':>10s} "
            f"{'ctypes':>8s} {'SIL':>8s} {'ws [B]':>8s} {'text [B]':>9s} {'gen [s]':>8s} {'cached':>7s}")

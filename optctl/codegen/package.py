@@ -301,7 +301,7 @@ def _names(law: CasadiLaw) -> dict[str, list[str]]:
         "y": list(law.y_names),
         "r": list(law.r_names),
         "u": list(law.u_names),
-        "p": list(getattr(law, "p_names", ())),
+        "p": list(getattr(law, "p_names", None) or getattr(law, "param_names", None) or ()),
         "diag": list(law.diag_names),
     }
 

@@ -84,6 +84,78 @@ def _builtin() -> None:
     )
 
 
+def _platform():
+    from optctl.models.stewart import load_platform
+
+    return load_platform("zju6dof")
+
+
+def _team() -> None:
+    """The team's laws and estimators (each guarded: a law that does not import or
+    build is skipped with a warning, never hides the others)."""
+    from optctl.codegen import trajectories as tj
+
+    def joint_loop(law):
+        return tj.platform_closed_loop(law, seconds=0.4, seed=0)
+
+    def pose_loop(law):
+        return tj.platform_closed_loop(law, seconds=0.4, seed=0, pose=True)
+
+    entries = []
+
+    def pid6():
+        from optctl.laws.pid import joint_pid_law
+
+        return joint_pid_law(6, 0.002)
+
+    entries.append(("pid6", "joint-space PID with anti-windup, 6 legs, y=[q,P1,P2], 500 Hz "
+                    "(optctl.laws.pid, default gains)", pid6, joint_loop))
+
+    def cascade6():
+        from optctl.laws.cascade import build_cascade_law
+
+        return build_cascade_law(_platform(), outer="sliding", dob=True)
+
+    entries.append(("cascade6", "seed-001 cascade for 6 legs: velocity filter + DOB + sliding outer "
+                    "loop + force inner loop, joint reference, 500 Hz", cascade6, joint_loop))
+
+    def sync_cascade6():
+        from optctl.laws.synchronous import build_sync_cascade_law
+
+        return build_sync_cascade_law(_platform())
+
+    entries.append(("sync_cascade6", "complete 6-actuator controller: pose reference -> IK/FK, "
+                    "synchronous (seed 000) outer loop, force inner loop for all six legs, 500 Hz",
+                    sync_cascade6, pose_loop))
+
+    def dob6():
+        from optctl.estimators.dob import build_dob_law
+
+        return build_dob_law(6, 0.002, m_kg=float(_platform().params.m_rod_kg))
+
+    entries.append(("dob6", "disturbance observer (seed 001) for 6 legs, y=[v,Fp]", dob6,
+                    lambda law: tj.platform_estimator_inputs(law, "v_Fp")))
+
+    def diff6():
+        from optctl.estimators.differentiator import build_differentiator_law
+
+        return build_differentiator_law(6, 0.002)
+
+    entries.append(("diff_lpf6", "difference + low-pass velocity/acceleration estimator, 6 legs",
+                    diff6, lambda law: tj.platform_estimator_inputs(law, "q")))
+
+    def kalman6():
+        from optctl.estimators.kalman import build_kalman_law
+
+        return build_kalman_law(6, 0.002)
+
+    entries.append(("kalman6", "constant-acceleration Kalman filter per leg (covariance in the state), "
+                    "6 legs", kalman6, lambda law: tj.platform_estimator_inputs(law, "q")))
+
+    for name, desc, factory, traj in entries:
+        register(name, desc, factory, traj)
+
+
 def _discover() -> None:
     for pkg_name in DISCOVERY_PACKAGES:
         try:
@@ -107,6 +179,7 @@ def _ensure() -> None:
     if not _DISCOVERED:
         _DISCOVERED = True
         _builtin()
+        _team()
         _discover()
 
 

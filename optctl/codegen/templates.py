@@ -672,9 +672,12 @@ static double unif(void)
 }
 
 /* nominal: a recorded sample perturbed; otherwise an adversarial value */
-static double sample(double nominal, int *nonfinite)
+static double sample(double nominal, int allow_nonfinite, int *nonfinite)
 {
     unsigned long long c = rnd() % 20ULL;
+    if (!allow_nonfinite && c < 3ULL) {
+        c = 19ULL;
+    }
     switch (c) {
     case 0: *nonfinite = 1; return NAN;
     case 1: *nonfinite = 1; return INFINITY;
@@ -711,6 +714,7 @@ int main(int argc, char **argv)
     @P@_set_state(&ws, @P@_td_x0);
     for (k = 0; k < n; ++k) {
         int nonfinite = 0;
+        int allow_nf = (rnd() % 10ULL) < 3ULL; /* 30 % of the steps may see NaN/Inf */
         long row = k % @U@_TD_N;
         unsigned long long c = rnd() % 1000ULL;
         if (c == 0) {
@@ -719,7 +723,7 @@ int main(int argc, char **argv)
             /* retune one parameter to an arbitrary (possibly non-finite) value */
             int nf = 0;
             int id = (int)(rnd() % (unsigned long long)@U@_ALLOC(@U@_NP));
-            double v = sample(@P@_td_p[id], &nf);
+            double v = sample(@P@_td_p[id], 1, &nf);
             st = @P@_set_param(&ws, (@P@_param)id, v);
             if ((nf && st != @U@_E_ARG) || (!nf && st != @U@_OK)) {
                 printf("FAIL step %ld: set_param(%d, %g) returned %d\n", k, id, v, st);
@@ -737,11 +741,11 @@ int main(int argc, char **argv)
             }
         }
         for (i = 0; i < @U@_NY; ++i) {
-            y[i] = (rnd() % 4ULL == 0) ? sample(@P@_td_y[row * @U@_NY + i], &nonfinite)
+            y[i] = (rnd() % 4ULL == 0) ? sample(@P@_td_y[row * @U@_NY + i], allow_nf, &nonfinite)
                                        : @P@_td_y[row * @U@_NY + i];
         }
         for (i = 0; i < @U@_NR; ++i) {
-            r[i] = (rnd() % 4ULL == 0) ? sample(@P@_td_r[row * @U@_NR + i], &nonfinite)
+            r[i] = (rnd() % 4ULL == 0) ? sample(@P@_td_r[row * @U@_NR + i], allow_nf, &nonfinite)
                                        : @P@_td_r[row * @U@_NR + i];
         }
         st = @P@_step(&ws, y, r, u, &info);
