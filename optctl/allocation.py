@@ -42,7 +42,13 @@ without moving it.  This module provides
   O(\Delta t)` but not necessarily periodic along a periodic motion (holonomy).
   Projecting a *fixed* reference instead (``mode="reference"``) is a pure function
   of :math:`J` (periodic), valid while :math:`\sigma_{\min}(N^T E_{\rm ref})` stays
-  away from zero.
+  away from zero.  Measured on the HPM-2AR-like layout of ``optctl.bench.alloc``:
+  a 1 s closed loop (±0.2 m in x/y, ±0.08 rad roll/yaw) rotates the tracked basis
+  by 5.6e-4 per loop (linear growth), while the reference alignment stays above
+  0.98 over the whole ±0.28 m / ±0.18 m / ±0.1 rad workspace -- so for an integral
+  loop on :math:`E^T f` (seed 002(b)) prefer ``mode="reference"`` with the
+  home-pose basis; use ``"track"`` when the null space turns far from any fixed
+  reference.
 * :func:`pinv_allocation` / :func:`analytic_allocation_function`: the closed-form
   (weighted) minimum-norm allocation
 
@@ -89,17 +95,32 @@ All forces are in N, moments in N·m, pressures in Pa, areas in m².
 
 Examples
 --------
->>> alloc = QPAllocator(n=8, f_min_N=-3.6e4, f_max_N=3.6e4)      # doctest: +SKIP
->>> res = alloc.solve(J, F)                                        # doctest: +SKIP
->>> res.f_N, res.status, res.residual_N                            # doctest: +SKIP
+The shaking-table use (seed 002(b)): bounds from supply pressure, a basis for the
+internal-force loop, and the bounded allocator with a rate limit and a failure::
+
+    f_min, f_max = force_bounds(28e6, 0.0, np.full(8, 0.0013))      # ±36.4 kN
+    trk = NullSpaceTracker.from_jacobian(J_home, mode="reference")
+    E_state = trk.initial_state()
+    alloc = QPAllocator(8, f_min, f_max, rho=0.1, df_max_N=4e3)     # backend "daqp"
+    ...
+    E, E_state, info = trk.step(E_state, J)            # continuous 8x2 basis
+    res = alloc.solve(J, F, E=E, f_prev_N=f_prev)      # AllocationResult
+    f_prev = res.f_N                                   # res.status: Status.OK / FALLBACK
+    alloc.set_failed(5)                                # actuator 6 lost: f_6 = 0
+
+Inside a ``casadi.Function`` law use :func:`null_basis_function` (keeps
+:math:`E_{k-1}` in the law state) and :func:`analytic_allocation_function`; the QP
+itself runs in Python between the casadi parts.  (CasADi's ``qrqp`` conic compiled
+through ``optctl.codegen`` solves the hard-constrained QP exactly in ~26 µs, but on
+an infeasible demand the generated code returns a non-zero code, which
+``compile_function`` raises as ``CodegenError`` -- so it is not offered here.)
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -124,9 +145,11 @@ __all__ = [
     "DEFAULT_BACKEND",
 ]
 
-#: Default QP backend, chosen by the measurement of ``optctl bench alloc``
-#: (8x6, changing wrenches along a trajectory, this machine): daqp ~6 us median,
-#: quadprog ~13 us, osqp native ~50 us, qpsolvers-daqp ~14 us, qpsolvers-osqp ~0.5 ms.
+#: Default QP backend, chosen by measurement (``optctl bench alloc --tight``: 8x6,
+#: 2000 changing, saturating wrenches along a trajectory, seed 0, 2 shared cores):
+#: backend call alone, median -- daqp 10 us, quadprog 27 us, osqp native 50 us,
+#: qpsolvers:daqp 20 us, qpsolvers:quadprog 37 us, qpsolvers:osqp 650 us; the
+#: closed-form pinv 8 us. :meth:`QPAllocator.solve` adds ~45 us of numpy bookkeeping.
 DEFAULT_BACKEND = "daqp"
 
 

@@ -481,3 +481,40 @@ def test_bench_runs():
 
     assert bench.DESCRIPTION
     assert bench.main(["--samples", "30", "--tight"]) == 0
+
+
+def test_periodic_motion_track_mode_drifts_reference_mode_does_not():
+    """Parallel transport has holonomy: after a closed loop in pose space the tracked
+    basis is rotated (~5.6e-4 per loop here, growing linearly), the reference-projected
+    basis is not; and the reference stays well aligned over the whole workspace."""
+    g = shaking_table_geometry()
+    J0 = leg_jacobian(np.zeros(6), *g)
+    t = np.arange(0.0, 3.0, 2e-3)  # three 1 s loops
+    w = 2 * np.pi * t
+    poses = np.zeros((t.size, 6))
+    poses[:, 0], poses[:, 1] = 0.2 * np.sin(w), 0.2 * (np.cos(w) - 1)
+    poses[:, 3], poses[:, 5] = 0.08 * np.sin(w), 0.08 * (np.cos(w) - 1)
+    drift = {}
+    for mode in ("track", "reference"):
+        trk = NullSpaceTracker.from_jacobian(J0, mode=mode)
+        E = trk.initial_state()
+        for q in poses:
+            E, _, _ = trk.step(E, leg_jacobian(q, *g))
+        E_end, _, _ = trk.step(E, J0)  # back at the start pose
+        drift[mode] = np.linalg.norm(E_end - trk.E_ref, 2)
+    assert 3 * 2e-4 < drift["track"] < 3 * 2e-3
+    assert drift["reference"] < 1e-12
+    rng = np.random.default_rng(0)
+    lim = np.array([0.28, 0.28, 0.18, 0.1, 0.1, 0.1])
+    align = [track_null_basis(trk.E_ref, leg_jacobian(q, *g))[1] for q in rng.uniform(-1, 1, (300, 6)) * lim]
+    assert min(align) > 0.95
+
+
+@pytest.mark.parametrize("backend", ["daqp", "quadprog", "osqp"])
+def test_singular_jacobian_with_all_actuators_healthy_is_data(backend, jacobians):
+    J = jacobians[0].copy()
+    J[:, 5] = J[:, 4]  # rank 5: the demanded wrench has a component nobody can make
+    F = np.array([1000.0, -500.0, 12000.0, 300.0, -200.0, 800.0])
+    r = QPAllocator(8, F_MIN, F_MAX, backend=backend).solve(J, F)
+    assert r.status == Status.FALLBACK and not r.controllable
+    assert np.all(np.isfinite(r.f_N)) and np.all(np.abs(r.f_N) <= F_MAX + 1e-9)
