@@ -1,11 +1,13 @@
 """Simulator speed: compile time (cold, cached), wall time and real-time factor.
 
 Runs the ``pid-sine`` loop (6-DOF hydraulic platform, 500 Hz control, 5 kHz RK4, the
-tuned-gain PID) for 20 s of simulated time, three ways:
+tuned-gain PID) for 20 s of simulated time, four ways:
 
-1. plant and controller as compiled C (the default backend);
-2. plant compiled, controller through CasADi's Python call;
-3. plant through CasADi's Python call (no compilation).
+1. the fused compiled loop (plant, sensors and law in one C call per 250 samples; the
+   default whenever the law is a CasADi law);
+2. the Python loop with compiled plant and compiled law;
+3. the Python loop with compiled plant, law through CasADi's Python call;
+4. the Python loop with plant and law through CasADi's Python call (no compilation).
 
 Usage: ``optctl bench sim [--duration S] [--plant-rate HZ]``.
 """
@@ -61,19 +63,24 @@ def main(argv: list[str]) -> int:
     p = pid_params(plant.n, 56.0, 56.0, 0.025)
     law_py = joint_pid_law(plant.n, DT)
     plant_vm = HydraulicPlatformPlant(dt_s=DT, plant_rate_hz=a.plant_rate, mismatch=True, compiled=False)
-    for label, pl, law, dur in (
-        ("plant C, controller C", plant, law_c, a.duration),
-        ("plant C, controller CasADi call", plant, law_py, a.duration),
-        ("plant CasADi call, controller CasADi", plant_vm, law_py, min(a.duration, 2.0)),
+    t0 = time.perf_counter()
+    simulate(plant, law_c, ref[:10], seed=0, params=p, fused=True)  # builds the fused loop
+    print(f"fused closed-loop build (first run; cached after): {time.perf_counter() - t0:7.2f} s")
+    for label, pl, law, dur, fz in (
+        ("fused C loop (plant+sensors+law)", plant, law_c, a.duration, True),
+        ("Python loop, plant C, law C", plant, law_c, a.duration, False),
+        ("Python loop, plant C, law CasADi call", plant, law_py, a.duration, False),
+        ("Python loop, plant+law CasADi call", plant_vm, law_py, min(a.duration, 2.0), False),
     ):
         n = int(round(dur / DT))
         t0 = time.perf_counter()
-        tr = simulate(pl, law, ref[:n], seed=0, params=p)
+        tr = simulate(pl, law, ref[:n], seed=0, params=p, fused=fz)
         wall = time.perf_counter() - t0
         rows.append((label, dur, wall, dur / wall, tr.diverged))
     print(f"\n{'backend':<40} {'sim [s]':>8} {'wall [s]':>9} {'RT factor':>10}")
     for label, dur, wall, rtf, div in rows:
         print(f"{label:<40} {dur:8.1f} {wall:9.3f} {rtf:10.1f}" + ("  (diverged)" if div else ""))
-    print(f"\nspeed-up of compiled plant over CasADi call: {rows[0][3] / rows[2][3]:.1f}x")
+    print(f"\ncompiled (fused) over CasADi-call loop: {rows[0][3] / rows[-1][3]:.0f}x; "
+          f"goal RT factor >= 100: {'met' if rows[0][3] >= 100 else 'not met'}")
     print(f"plant RK4 rate {a.plant_rate:.0f} Hz, control 500 Hz, 6 legs, state dimension {plant.n * 4 + 13}")
     return 0

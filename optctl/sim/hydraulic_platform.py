@@ -292,13 +292,91 @@ class HydraulicPlatformPlant(Plant):
     def initial_sensor_state(self, x0: np.ndarray) -> np.ndarray:
         return self._raw_y(self._outputs(x0))
 
+    # -- sensor model (shared by the Python loop and the fused C loop) ---------------
+    @property
+    def alpha(self) -> float:
+        """Discrete first-order low-pass pole at the control rate."""
+        return self._alpha
+
+    @property
+    def raw_noise_dim(self) -> int:
+        return self._ny
+
+    @property
+    def noise_sd(self) -> np.ndarray:
+        return self._sd
+
+    def raw_measure(self, x: np.ndarray) -> np.ndarray:
+        """Noise-free sensor signals at ``x``: lengths, pressures (, load cells)."""
+        return self._raw_y(self._outputs(x))
+
+    def quantise(self, v):
+        """Round to the sensor resolution (``floor(v/q + 1/2) q``; identity where q = 0)."""
+        fl = np.floor if isinstance(v, np.ndarray) else ca.floor
+        return fl(v * self._inv_quant + 0.5) * self._quant_safe + v * self._no_quant
+
     def measure(self, x, s, rng):
-        raw = self._raw_y(self._outputs(x))
+        raw = self.raw_measure(x)
         if self.noise:
-            raw = raw + self._sd * rng.standard_normal(raw.size)
-            raw = np.round(raw * self._inv_quant) * self._quant_safe + raw * self._no_quant
+            raw = self.quantise(raw + self._sd * rng.standard_normal(raw.size))
         y = self._alpha * s + (1 - self._alpha) * raw
         return y, y
+
+    def fused_period(self, law, delay: int = 0) -> ca.Function:
+        """One control period (sensors, ``law``, plant) as a CasADi function; see :mod:`optctl.sim.fused`."""
+        n, ny = self.n, self._ny
+        xp = ca.MX.sym("xp", 13 + 4 * n)
+        s = ca.MX.sym("s", ny)
+        c = ca.MX.sym("c", law.nx)
+        yp = ca.MX.sym("yprev", ny)
+        r = ca.MX.sym("r", law.nr)
+        eps = ca.MX.sym("eps", ny)
+        w = ca.MX.sym("w", 6)
+        p = ca.MX.sym("p", law.np_)
+        o = self._out_f(xp, ca.DM.zeros(n), w)
+        rows = list(range(0, n)) + list(range(3 * n, 5 * n)) + (list(range(6 * n, 7 * n)) if self.load_cells else [])
+        raw = o[rows]
+        if self.noise:
+            meas = raw + ca.DM(self._sd) * eps
+            meas = ca.floor(meas * ca.DM(self._inv_quant) + 0.5) * ca.DM(self._quant_safe) + meas * ca.DM(self._no_quant)
+        else:
+            meas = raw
+        y = self._alpha * s + (1 - self._alpha) * meas
+        y_ctrl = yp if delay else y
+        u, c_next, st, dg = law.function(c, y_ctrl, r, p)
+        x_next = self._step_f(xp, u, w)
+        return ca.Function(
+            "fused_period", [xp, s, c, yp, r, eps, w, p],
+            [x_next, y, c_next, y, y, u, st, dg, o],
+            ["xp", "s", "c", "yprev", "r", "eps", "w", "p"],
+            ["xp_next", "s_next", "c_next", "yprev_next", "y", "u", "status", "diag", "truth"],
+        )
+
+    def truth_from_vector(self, O: np.ndarray) -> dict[str, np.ndarray]:
+        """Split logged output vectors (N, no) into the :meth:`truth` dictionary."""
+        n = self.n
+        names = ("q", "qd", "qdd", "P1", "P2", "Fp", "Fleg", "xv")
+        d = {k: O[:, i * n : (i + 1) * n] for i, k in enumerate(names)}
+        d["X"] = O[:, 8 * n : 8 * n + 6]
+        d["twist"] = O[:, 8 * n + 6 : 8 * n + 12]
+        return d
+
+    def check_vector(self, O: np.ndarray) -> tuple[int, str] | None:
+        """First sample (column of ``O``, outputs × N) that left the envelope, and why."""
+        q = O[: self.n, :]
+        bad = ~np.all(np.isfinite(O), axis=0) | np.any(q < self.q_min_m, axis=0) | np.any(q > self.q_max_m, axis=0)
+        if not bad.any():
+            return None
+        j = int(np.argmax(bad))
+        col = O[:, j]
+        if not np.all(np.isfinite(col)):
+            return j, "non-finite plant state"
+        qj = col[: self.n]
+        lo = np.where(qj < self.q_min_m)[0]
+        if lo.size:
+            return j, f"leg {lo[0] + 1} hit its retracted end stop (q = {qj[lo[0]]:.4f} m)"
+        hi = np.where(qj > self.q_max_m)[0]
+        return j, f"leg {hi[0] + 1} hit its extended end stop (q = {qj[hi[0]]:.4f} m)"
 
     def advance(self, x, u, w):
         self._u_last = np.asarray(u, dtype=float)

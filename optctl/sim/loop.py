@@ -103,6 +103,7 @@ def simulate(
     x0: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
     time_controller: bool = False,
+    fused: bool | None = None,
 ) -> Trace:
     """Run ``controller`` on ``plant`` along the reference samples ``ref``.
 
@@ -121,6 +122,10 @@ def simulate(
         Measurement delay in control samples.
     time_controller : bool
         Record the wall time of every controller step (``Trace.step_s``).
+    fused : bool, optional
+        Run plant, sensors and law as one compiled loop (:mod:`optctl.sim.fused`);
+        default: whenever the law is a ``CasadiLaw`` and the plant supports it, and
+        controller timing is off. Results are the same either way.
 
     Returns
     -------
@@ -129,9 +134,21 @@ def simulate(
     """
     import time
 
+    from optctl.sim.fused import simulate_fused, supports_fusion
+
     if abs(controller.dt_s - plant.dt_s) > 1e-12:
         raise ValueError(
             f"controller {controller.name} runs at {controller.dt_s} s but the plant at {plant.dt_s} s"
+        )
+    can_fuse = supports_fusion(plant, controller) and not time_controller
+    if fused is None:
+        fused = can_fuse
+    if fused:
+        if not can_fuse:
+            raise ValueError(f"plant {type(plant).__name__} cannot fuse controller {controller.name}")
+        return simulate_fused(
+            plant, controller, ref, w=w, seed=seed, params=params, delay_samples=delay_samples,
+            x0=x0, progress=progress,
         )
     rng = np.random.default_rng(seed)
     ref = np.atleast_2d(np.asarray(ref, dtype=float))

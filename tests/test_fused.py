@@ -1,0 +1,44 @@
+"""The fused compiled closed loop equals the Python loop sample for sample."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optctl.laws.pid import joint_pid_law, pid_params
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+
+@pytest.fixture(scope="module")
+def setup():
+    plant = HydraulicPlatformPlant(mismatch=True, mismatch_seed=1, load_cells=True)
+    law = joint_pid_law(6, 0.002, ny=plant.ny)
+    t = np.arange(700) * 0.002
+    X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [SineAxis(2, 0.03, 1.0), SineAxis(3, 0.03, 0.7)], t, ramp_s=0.3)
+    return plant, law, joint_reference(plant.design, X, Xd, Xdd)
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_fused_equals_python_loop(setup, delay):
+    plant, law, ref = setup
+    p = pid_params(6, 40.0, 30.0, 0.05, 2.0)
+    a = simulate(plant, law, ref, seed=5, params=p, fused=False, delay_samples=delay)
+    b = simulate(plant, law, ref, seed=5, params=p, fused=True, delay_samples=delay)
+    assert a.n == b.n == len(ref)
+    assert np.allclose(a.u, b.u, rtol=1e-9, atol=1e-12)
+    assert np.allclose(a.y, b.y, rtol=1e-9, atol=1e-9)
+    assert np.allclose(a.truth["q"], b.truth["q"], rtol=1e-9, atol=1e-12)
+    assert np.array_equal(a.status, b.status)
+
+
+def test_fused_divergence_same_sample(setup):
+    plant, law, ref = setup
+    p = pid_params(6, 50.0, 0.0, 0.0, Tt_s=1e3)
+    ref2 = ref.copy()
+    ref2[:, :6] += 0.4  # demand beyond the stroke: the legs run into their end stops
+    a = simulate(plant, law, ref2, seed=2, params=p, fused=False)
+    b = simulate(plant, law, ref2, seed=2, params=p, fused=True)
+    assert a.diverged and b.diverged
+    assert a.n == b.n and a.message == b.message
