@@ -139,6 +139,7 @@ def _ideal_force_step(platform, m_p, fip, dt):
     x = ca.SX.sym("x", 18)  # X, X', z
     r0, rm, r1 = ca.SX.sym("r0", 18), ca.SX.sym("rm", 18), ca.SX.sym("r1", 18)  # ref at t, t+dt/2, t+dt
     k = ca.SX.sym("k", 4)
+    d = ca.SX.sym("d", 6)  # constant leg force disturbance [N] (unknown to the law)
     g = platform.params.g_m_s2
 
     def f(xx, r):
@@ -147,7 +148,7 @@ def _ideal_force_step(platform, m_p, fip, dt):
         q = platform.ik(X)
         qv = J @ V
         o = law(q, qv, z, r[0:6], r[6:12], r[12:18], k)
-        F = o[0]
+        F = o[0] + d
         M, C, G = platform.dynamics(X, V)
         nz = platform.legs(X)[1][2, :].T
         A = M + m_p * J.T @ J
@@ -161,7 +162,7 @@ def _ideal_force_step(platform, m_p, fip, dt):
     xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     X, V, z = x[0:6], x[6:12], x[12:18]
     o = law(platform.ik(X), platform.jacobian(X)[0] @ V, z, r0[0:6], r0[6:12], r0[12:18], k)
-    return ca.Function("cl_step", [x, r0, rm, r1, k], [xn, o[5], o[4]])
+    return ca.Function("cl_step", [x, r0, rm, r1, k, d], [xn, o[5], o[4]])
 
 
 @pytest.mark.parametrize("fip", ["measured", "desired"])
@@ -183,7 +184,7 @@ def test_closed_loop_ideal_force_source_converges(rodless, fip):
     e_hist, eps_hist = [], []
     for n in range(int(T_end / dt)):
         r = [np.concatenate(_Xref((n + f) * dt, X0)) for f in (0.0, 0.5, 1.0)]
-        xn, e, eps = step(x, *r, gains)
+        xn, e, eps = step(x, *r, gains, np.zeros(6))
         e_hist.append(np.asarray(e).ravel())
         eps_hist.append(np.asarray(eps).ravel())
         x = np.asarray(xn).ravel()
@@ -199,3 +200,140 @@ def test_closed_loop_ideal_force_source_converges(rodless, fip):
         assert win(h, 5.0, 6.0) < 5e-3 * h0  # > 200x reduction
         assert win(h, 5.0, 6.0) < 0.8 * win(h, 3.0, 4.0)  # still decaying: no residual bias
         assert win(h, 3.0, 4.0) < 0.8 * win(h, 1.0, 2.0)
+
+
+def test_sync_integral_removes_steady_synchronisation_error(rodless):
+    """Uneven constant leg disturbances: beta = 0 leaves uneven errors (eps != 0);
+    beta > 0 drives eps to 0 (integral action on eps only) while E stays bounded."""
+    dt, T_end = 2e-3, 8.0
+    step = _ideal_force_step(rodless, 12.0, "desired", dt)
+    d = np.array([300.0, -200.0, 150.0, 0.0, -250.0, 100.0])  # [N]
+    X0 = rodless.X0
+    out = {}
+    for beta in (0.0, 2.0):
+        gains = np.array([beta, 8.0, 4.0e4, 2.0e5])
+        x = np.concatenate([X0, np.zeros(6), np.zeros(6)])
+        r = np.concatenate([X0, np.zeros(12)])  # hold the neutral pose
+        eps_tail, e_tail = [], []
+        for n in range(int(T_end / dt)):
+            xn, e, eps = step(x, r, r, r, gains, d)
+            if n * dt >= T_end - 1.0:
+                eps_tail.append(np.asarray(eps).ravel())
+                e_tail.append(np.asarray(e).ravel())
+            x = np.asarray(xn).ravel()
+        out[beta] = (np.abs(np.array(eps_tail)).max(), np.abs(np.array(e_tail)).max())
+    eps_nosync, e_nosync = out[0.0]
+    eps_sync, e_sync = out[2.0]
+    assert eps_nosync > 5e-4  # ~1 mm uneven errors without synchronisation
+    assert eps_sync < 0.1 * eps_nosync
+    assert e_sync < 3 * e_nosync  # synchronising does not blow up the tracking error
+
+
+# -- the composed CasadiLaw -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def composed(rodless):
+    from optctl.models.stewart import load_platform
+
+    design = load_platform("zju6dof")
+    g = sy.SyncGains(beta=0.2, Lam=10.0, K1=2.0e4, K2=2.0e5, k_inner=200.0)
+    law = sy.build_sync_cascade_law(rodless, design.cylinder, 0.002, m_piston_kg=12.0, gains=g)
+    return design, law
+
+
+def _sample(design, rng):
+    X = design.X0 + np.array([0.01, -0.02, 0.03, 0.02, -0.01, 0.015])
+    Xd = np.array([0.05, 0.02, -0.04, 0.03, 0.02, -0.02])
+    Xdd = np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.1])
+    q = design.lengths(X) + 1e-3 * rng.standard_normal(6)
+    P1 = 7e6 + 1e5 * rng.standard_normal(6)
+    P2 = 6e6 + 1e5 * rng.standard_normal(6)
+    return X, Xd, Xdd, q, P1, P2
+
+
+def test_composed_law_is_outer_force_plus_seed001_inner_loop(rodless, composed):
+    """The step's F_d and valve command equal the outer force law (+ friction ff) fed to
+    the seed-001 inner loop built separately: composition, not a copy."""
+    import casadi as ca
+
+    from optctl.laws.cascade import inner_loop_expr
+    from optctl.models.hydraulics import friction_force
+
+    design, law = composed
+    rng = np.random.default_rng(4)
+    X, Xd, Xdd, q, P1, P2 = _sample(design, rng)
+    y = np.concatenate([q, P1, P2])
+    r = np.concatenate([X, Xd, Xdd])
+    x0 = law.initial_state(y)
+    x0[6:12] = 0.01 * rng.standard_normal(6)  # velocity filter state
+    x0[18:24] = 1e-3 * rng.standard_normal(6)  # z
+    p = law.default_params()
+    x0_copy = x0.copy()
+    u, xn, info = law.step(x0, y, r, p)
+    assert np.array_equal(x0, x0_copy)  # no hidden mutation
+    assert info.status in (0, 1)
+    # the velocity the law used: difference + LPF of q
+    wcv = p[sy.SYNC_CASCADE_PARAMS.index("wc_v_rad_s")]
+    a = np.exp(-wcv * 0.002)
+    v = a * x0[6:12] + (1 - a) * (q - x0[0:6]) / 0.002
+    assert np.allclose(xn[6:12], v)
+    f = sy.outer_force_function(rodless, 12.0)
+    o = f(q, v, x0[18:24], X, Xd, Xdd, p[:4])
+    Fd = np.asarray(o[0]).ravel() + np.array([friction_force(float(w), design.cylinder) for w in np.asarray(o[7]).ravel()])
+    Fd_law = info.diag[6:12]
+    assert np.allclose(Fd_law, Fd, rtol=1e-9, atol=1e-6)
+    # z integrates eps; F_d is stored for the next difference
+    assert np.allclose(xn[18:24], x0[18:24] + 0.002 * np.asarray(o[4]).ravel())
+    assert np.allclose(xn[24:30], Fd_law)
+    wcF = p[sy.SYNC_CASCADE_PARAMS.index("wc_F_rad_s")]
+    aF = np.exp(-wcF * 0.002)
+    dF = aF * x0[30:36] + (1 - aF) * (Fd_law - x0[24:30]) / 0.002
+    il = inner_loop_expr(design.cylinder, ca.DM(q - design.params.q_min_m), ca.DM(v), ca.DM(P1), ca.DM(P2),
+                         ca.DM(Fd_law), ca.DM(dF), p[4])
+    assert np.allclose(u, np.asarray(il["u"]).ravel(), rtol=1e-9, atol=1e-12)
+    assert np.all(np.abs(u) <= design.cylinder.u_max)
+
+
+def test_composed_law_bad_input_and_compiled_equivalence(composed):
+    design, law = composed
+    rng = np.random.default_rng(5)
+    X, Xd, Xdd, q, P1, P2 = _sample(design, rng)
+    y = np.concatenate([q, P1, P2])
+    r = np.concatenate([X, Xd, Xdd])
+    x0 = law.initial_state(y)
+    yb = y.copy()
+    yb[3] = np.nan
+    u, xn, info = law.step(x0, yb, r)
+    assert info.status < 0 and np.all(u == 0) and np.array_equal(xn, x0)
+    fast = law.compiled()
+    u1, x1, i1 = law.step(x0, y, r)
+    u2, x2, i2 = fast.step(x0, y, r)
+    assert np.allclose(u1, u2, rtol=1e-10, atol=1e-12) and np.allclose(x1, x2, rtol=1e-10)
+    assert i1.status == i2.status
+    # measured-mode F_ip: same F_d when the legs sit exactly on the reference
+    from optctl.models.stewart import load_platform
+
+    rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+    lm = sy.build_sync_cascade_law(rodless, design.cylinder, 0.002, m_piston_kg=12.0, fip="measured")
+    ld = sy.build_sync_cascade_law(rodless, design.cylinder, 0.002, m_piston_kg=12.0, fip="desired")
+    y0 = np.concatenate([design.lengths(X), P1, P2])
+    xs = lm.initial_state(y0)
+    qdot = design.jacobian_num(X) @ Xd
+    xs[0:6] = y0[:6] - 0.002 * qdot  # previous sample: the filtered rate comes out exactly J Xd
+    xs[6:12] = qdot
+    _, xm, im = lm.step(xs, y0, r)
+    _, _, idd = ld.step(xs, y0, r)
+    assert np.allclose(xm[6:12], qdot, rtol=1e-9)
+    # symbolic FK (2 Newton steps from X_d) recovers X_d, so both modes give the same F_d
+    assert np.allclose(im.diag[6:12], idd.diag[6:12], rtol=1e-8, atol=1e-6)
+    # ... and differ once the legs are off the reference (FK sees a different pose)
+    y1 = y0.copy()
+    y1[:6] += np.array([2e-3, -1e-3, 0.0, 1e-3, 0.0, -2e-3])
+    xs1 = xs.copy()
+    xs1[0:6] = y1[:6] - 0.002 * qdot
+    _, _, im1 = lm.step(xs1, y1, r)
+    _, _, id1 = ld.step(xs1, y1, r)
+    assert 1e-3 < np.max(np.abs(im1.diag[6:12] - id1.diag[6:12])) < 0.05 * np.max(np.abs(id1.diag[6:12]))
+    with pytest.raises(ConfigError):
+        sy.build_sync_cascade_law(rodless, design.cylinder, 0.002)  # rodless model needs m_piston_kg

@@ -105,6 +105,8 @@ __all__ = [
     "outer_force_expr",
     "outer_force_function",
     "sync_error_length",
+    "SYNC_CASCADE_PARAMS",
+    "build_sync_cascade_law",
 ]
 
 
@@ -367,3 +369,168 @@ def outer_force_function(
         ["q", "q_dot", "z", "Xd", "Xd_dot", "Xd_ddot", "gains"],
         names,
     )
+
+
+# -- the composed law: synchronous outer loop + seed-001 force inner loop ---------------
+
+#: Names of the parameter vector of :func:`build_sync_cascade_law`.
+SYNC_CASCADE_PARAMS = (
+    "beta_m2_s",  # coupling gain
+    "Lam_per_s",  # sliding-surface slope
+    "K1_Ns_per_m",  # sliding feedback
+    "K2_N_per_m",  # coupled-error feedback
+    "k_inner_per_s",  # force-loop gain (seed 001 k_i; paper 000: k = 20)
+    "kff",  # weight of the dFd/dt feed-forward of the inner loop (1 = paper)
+    "k_fric",  # weight of the design-model friction feed-forward at the desired velocity
+    "wc_v_rad_s",  # cut-off of the leg-velocity filter (difference + first-order low-pass)
+    "wc_F_rad_s",  # cut-off of the dFd/dt filter
+)
+
+
+def build_sync_cascade_law(
+    platform,
+    cylinder=None,
+    dt_s: float = 0.002,
+    *,
+    m_piston_kg: float | None = None,
+    gains: SyncGains | None = None,
+    fip: str = "desired",
+    fk_iters: int = 2,
+    wc_v_rad_s: float = 2 * np.pi * 20,
+    wc_a_rad_s: float = 2 * np.pi * 10,
+    wc_F_rad_s: float = 2 * np.pi * 20,
+    kff: float = 1.0,
+    k_fric: float = 1.0,
+    ny: int | None = None,
+    name: str = "sync-cascade",
+):
+    r"""Synchronous outer loop (this module) composed with the seed-001 force inner loop.
+
+    One step at the control rate:
+
+    1. :math:`\hat{\dot q}` by difference + low-pass of the measured lengths
+       (:func:`optctl.estimators.differentiator.diff_lpf_expr`, the seeds' method);
+    2. :math:`F_d` from :func:`outer_force_expr` (+ ``k_fric`` × the design friction
+       :math:`F_f(\dot q_d)`: the inner loop controls the fluid force
+       :math:`A_1P_1 - A_2P_2`, the platform receives it minus seal friction),
+       clamped to the force range the supply allows;
+    3. :math:`z_{k+1} = z_k + h\,\varepsilon_k` (forward Euler of :math:`\dot z = \varepsilon`);
+    4. :math:`\dot F_d` by filtered backward difference, and the force loop
+       :math:`u = (v - f)/g`, :math:`v = k_{ff}\dot F_d - k (F_p - F_d)`
+       (:func:`optctl.laws.cascade.inner_loop_expr`).
+
+    Parameters
+    ----------
+    platform : Platform
+        Design model of the platform (its ``dynamics`` gives :math:`F_{ip}`). Pass a
+        model *without* the lumped rods together with ``m_piston_kg`` for the paper's
+        structure (piston mass per leg), or the lumped model with ``m_piston_kg=0``.
+    cylinder : CylinderParams, optional
+        Design model of each leg (default ``platform.cylinder``).
+    dt_s : float
+        Control period [s].
+    m_piston_kg : float, optional
+        Piston/rod mass per leg [kg]; default 0 when the platform model already lumps
+        the rods at its joints (required otherwise).
+    gains : SyncGains
+        Outer and inner gains (default: :data:`PAPER_GAINS`, hardware units — retune).
+    fip : {"desired", "measured"}
+        Where :math:`F_{ip}` is evaluated (module docstring; default ``"desired"``).
+    wc_v_rad_s, wc_F_rad_s : float
+        Default cut-offs of the velocity and force-derivative filters [rad/s] (parameters).
+    wc_a_rad_s : float
+        Cut-off of the differentiator's acceleration stage (not used by the law).
+    kff, k_fric : float
+        Default weights of the force-rate and friction feed-forwards.
+    ny : int, optional
+        Measurement length (default 18; extra entries such as load cells are ignored).
+
+    Returns
+    -------
+    CasadiLaw
+        ``y = [q (6) m, P1 (6) Pa, P2 (6) Pa, ...]`` (extra entries ignored),
+        ``r = [X_d (6), Xd_d (6), Xdd_d (6)]`` (pose, m and rad), ``u`` valve commands
+        (6, normalised). State ``[q_prev, v, a (18), z (6), F_d,k-1 (6), dF_d (6)]``.
+        ``p`` named by ``law.param_names`` (:data:`SYNC_CASCADE_PARAMS`). Diagnostics
+        ``[Fp, Fd, e, eps, s, E]`` (6 each; N, N, m, -, m/s, m).
+    """
+    from optctl.estimators.differentiator import diff_lpf_expr, lowpass_expr
+    from optctl.laws.cascade import force_limits, inner_loop_expr
+    from optctl.models.hydraulics import friction_force
+    from optctl.protocol import CasadiLaw, Status
+
+    if not dt_s > 0:
+        raise ConfigError(f"build_sync_cascade_law: dt_s must be > 0, got {dt_s}")
+    n = platform.n
+    if n != 6:
+        raise ConfigError(f"build_sync_cascade_law: the cyclic synchronisation is for 6 legs, platform has {n}")
+    cyl = platform.cylinder if cylinder is None else cylinder
+    if m_piston_kg is None:
+        if platform.params.m_rod_kg == 0:
+            raise ConfigError(
+                "build_sync_cascade_law: the platform model has no lumped rod masses; give m_piston_kg"
+            )
+        m_piston_kg = 0.0  # the rods are already part of the platform's rigid body
+    gains = PAPER_GAINS if gains is None else gains
+    q0 = platform.params.q_min_m
+    ny = 3 * n if ny is None else int(ny)
+    if ny < 3 * n:
+        raise ConfigError(f"build_sync_cascade_law: ny must be >= {3 * n} (q, P1, P2), got {ny}")
+    x = ca.SX.sym("x", 6 * n)
+    y = ca.SX.sym("y", ny)
+    r = ca.SX.sym("r", 18)
+    p = ca.SX.sym("p", len(SYNC_CASCADE_PARAMS))
+    beta, lam, K1, K2, k_in, kff_, kfr, wcv, wcF = (p[i] for i in range(len(SYNC_CASCADE_PARAMS)))
+    q, P1, P2 = y[:n], y[n : 2 * n], y[2 * n : 3 * n]
+    Xd, Xd_dot, Xd_ddot = r[0:6], r[6:12], r[12:18]
+    xs_vel, z, Fd_prev, dF_prev = x[: 3 * n], x[3 * n : 4 * n], x[4 * n : 5 * n], x[5 * n :]
+
+    v_hat, _, xn_vel = diff_lpf_expr(xs_vel, q, wcv, wc_a_rad_s, dt_s)
+    o = outer_force_expr(
+        platform, m_piston_kg, q, v_hat, z, Xd, Xd_dot, Xd_ddot, [beta, lam, K1, K2],
+        fip=fip, fk_iters=fk_iters, g_m_s2=platform.params.g_m_s2,
+    )
+    Fd_raw = o["Fd"] + kfr * friction_force(o["qd_dot"], cyl)
+    Fmin, Fmax = force_limits(cyl)
+    Fd = ca.fmin(ca.fmax(Fd_raw, Fmin), Fmax)
+    z_next = z + dt_s * o["eps"]
+    dF = lowpass_expr(dF_prev, (Fd - Fd_prev) / dt_s, wcF, dt_s)
+    il = inner_loop_expr(cyl, q - q0, v_hat, P1, P2, Fd, kff_ * dF, k_in)
+    sat_any = ca.SX(0)
+    for i in range(n):
+        sat_any = ca.fmax(sat_any, ca.fmax(il["sat"][i], ca.fabs(Fd_raw[i] - Fd[i]) > 0))
+    ok = ca.SX(1)
+    for v in ca.vertsplit(ca.vertcat(x, y, r, p)):
+        ok = ok * (ca.fabs(v) < ca.inf)
+    u = ca.if_else(ok, il["u"], ca.DM.zeros(n))
+    x_next = ca.if_else(ok, ca.vertcat(xn_vel, z_next, Fd, dF), x)
+    st = ca.if_else(ok, ca.if_else(sat_any, float(Status.SATURATED), float(Status.OK)), float(Status.E_NONFINITE))
+    diag = ca.if_else(ok, ca.vertcat(il["Fp"], Fd, o["e"], o["eps"], o["s"], o["E"]), ca.DM.zeros(6 * n))
+    fn = ca.Function(
+        name.replace("-", "_"), [x, y, r, p], [u, x_next, st, diag],
+        ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"],
+    )
+    p0 = np.concatenate([gains.vector()[:4], [gains.k_inner, kff, k_fric, wc_v_rad_s, wc_F_rad_s]])
+    A1, A2 = cyl.A1_m2, cyl.A2_m2
+
+    def init(y0: np.ndarray) -> np.ndarray:
+        y0 = np.asarray(y0, dtype=float).reshape(-1)
+        q_0 = np.where(np.isfinite(y0[:n]), y0[:n], q0)
+        Fp0 = A1 * y0[n : 2 * n] - A2 * y0[2 * n : 3 * n]
+        Fp0 = np.where(np.isfinite(Fp0), Fp0, 0.0)
+        # at rest: F_d(-1) = measured force, so the first difference is not a jump from 0
+        return np.concatenate([q_0, np.zeros(2 * n), np.zeros(n), Fp0, np.zeros(n)])
+
+    law = CasadiLaw(
+        name, fn, dt_s, init(np.concatenate([platform.lengths(platform.X0), np.zeros(ny - n)])), p0,
+        init=init,
+        y_names=([f"q{i + 1}_m" for i in range(n)] + [f"P1_{i + 1}_Pa" for i in range(n)]
+                 + [f"P2_{i + 1}_Pa" for i in range(n)] + [f"y{i}" for i in range(3 * n, ny)]),
+        r_names=[f"Xd{i}" for i in range(6)] + [f"Xd_dot{i}" for i in range(6)] + [f"Xd_ddot{i}" for i in range(6)],
+        u_names=[f"u{i + 1}" for i in range(n)],
+        diag_names=[f"{s}{i + 1}" for s in ("Fp_N", "Fd_N", "e_m", "eps", "s_m_s", "E_m") for i in range(n)],
+    )
+    law.param_names = SYNC_CASCADE_PARAMS
+    law.fip = fip
+    law.m_piston_kg = m_piston_kg
+    return law
