@@ -26,6 +26,7 @@ pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None or shutil.which("make") is None, reason="needs gcc and make"
 )
 
+_ORIG_CACHE = os.environ.get("OPTCTL_CACHE_DIR")
 STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 HEAP = {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign"}
 STDIO = {"printf", "fprintf", "sprintf", "snprintf", "puts", "putchar", "fputs", "fwrite",
@@ -305,13 +306,20 @@ def test_nonfinite_reference_trajectory_rejected(cache, tmp_path):
         pkg.generate_package(law, tmp_path, trajectory=(Y, np.zeros((10, 0))))
 
 
-TEAM = [n for n in ("pid6", "cascade6", "sync_cascade6", "dob6", "diff_lpf6", "kalman6") if n in targets()]
+# A representative subset (one per law family) keeps this file under a minute; every
+# registered target is replayed and fuzzed by `optctl bench codegen --fuzz`.
+TEAM = [n for n in ("cascade6", "sync_cascade6", "dob6", "kalman6", "ajs3", "cc_se2") if n in targets()]
 
 
 @pytest.mark.parametrize("name", TEAM)
-def test_team_target_package(cache, tmp_path, name):
-    """Every registered team law: strict build, C replay of its closed-loop trajectory,
+def test_team_target_package(tmp_path, monkeypatch, name):
+    """Team laws: strict build, C replay of the law's own closed-loop trajectory,
     no heap/stdio, prefixed symbols, and the SIL controller matches the Python law."""
+    # the shared build cache (content-hashed) keeps the plants' compiled steps
+    if _ORIG_CACHE is None:
+        monkeypatch.delenv("OPTCTL_CACHE_DIR", raising=False)
+    else:
+        monkeypatch.setenv("OPTCTL_CACHE_DIR", _ORIG_CACHE)
     d = pkg.generate(name, tmp_path / name)
     r = _make(d, "test")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]

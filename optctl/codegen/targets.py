@@ -152,6 +152,30 @@ def _team() -> None:
     entries.append(("kalman6", "constant-acceleration Kalman filter per leg (covariance in the state), "
                     "6 legs", kalman6, lambda law: tj.platform_estimator_inputs(law, "q")))
 
+    def planar(builder: str, *args):
+        def make():
+            import importlib
+
+            mod, fn = builder.rsplit(".", 1)
+            return getattr(importlib.import_module(mod), fn)(tj._planar()[1], *args)
+
+        return make
+
+    entries += [
+        ("ajs3", "planar 3-RRR active-joint synchronisation law (seed 003), joint reference",
+         planar("optctl.laws.ajs.build_ajs_law"), lambda law: tj.planar_closed_loop(law, joint=True)),
+        ("tracking3", "planar 3-RRR Slotine-Li joint tracking law (seed 003 baseline)",
+         planar("optctl.laws.slotine_li.build_tracking_law"), lambda law: tj.planar_closed_loop(law, joint=True)),
+        ("cc_se2", "planar 3-RRR cross-coupled contour law, SE(2) error (seed 004), task reference",
+         planar("optctl.laws.crosscoupled.build_crosscoupled_law", "se2"),
+         lambda law: tj.planar_closed_loop(law, joint=False)),
+        ("cc_se1", "planar 3-RRR cross-coupled contour law, contour error only (seed 004)",
+         planar("optctl.laws.crosscoupled.build_crosscoupled_law", "se1"),
+         lambda law: tj.planar_closed_loop(law, joint=False)),
+        ("apd3", "planar 3-RRR augmented PD task-space baseline (seed 004)",
+         planar("optctl.laws.crosscoupled.build_apd_law"), lambda law: tj.planar_closed_loop(law, joint=False)),
+    ]
+
     for name, desc, factory, traj in entries:
         register(name, desc, factory, traj)
 

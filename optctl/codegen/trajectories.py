@@ -15,6 +15,13 @@ loop and compares the C outputs with the Python law's. The inputs come from here
   difference of ``q`` [m/s] and :math:`F_p = A_1 P_1 - A_2 P_2` [N] from the measured
   pressures (what the DOB of seed 001 is fed).
 
+- :func:`planar_closed_loop`: a planar 3-RRR law closes the loop on
+  :class:`optctl.sim.planar_plant.PlanarPlant` (``planar3rrr`` parameters, plant
+  mismatch on, encoder noise seed ``seed``) along :func:`planar_circle` (radius 30 mm
+  about (0.29, 0.25) m, tangential acceleration 2 m/s^2 up to 0.2 m/s), given as the
+  task reference ``[p, p', p'', theta, theta']`` (8) or the active-joint reference
+  ``[q_d, q_d', q_d'']`` (9) by inverse kinematics.
+
 Every run is deterministic (seeded) and short; the plant's compiled step is cached by
 :mod:`optctl.codegen.build`.
 """
@@ -27,7 +34,7 @@ import numpy as np
 
 from optctl.protocol import CasadiLaw, Controller
 
-__all__ = ["platform_closed_loop", "platform_estimator_inputs"]
+__all__ = ["platform_closed_loop", "platform_estimator_inputs", "planar_circle", "planar_closed_loop"]
 
 
 def _pose_reference(plant, n_steps: int):
@@ -94,3 +101,60 @@ def platform_estimator_inputs(
         return np.hstack([v, Fp]), R
     raise ValueError(f"unknown estimator input kind {kind!r}")
 
+
+
+def planar_circle(dt_s: float, n: int, centre=(0.29, 0.25), radius_m: float = 0.03,
+                  speed_m_s: float = 0.2, a_t_m_s2: float = 2.0) -> np.ndarray:
+    r"""Task reference (n, 8) ``[x, y, x', y', x'', y'', theta, theta']`` on a circle.
+
+    Arc length :math:`s(t)` accelerates at ``a_t`` until ``speed`` then cruises;
+    :math:`\varphi = \pi/2 + s/R`, :math:`p = c + R e_r`, :math:`\dot p = \dot s e_t`,
+    :math:`\ddot p = \ddot s e_t - \dot s^2 / R\, e_r`, tangent angle
+    :math:`\theta = \varphi + \pi/2`.
+    """
+    c = np.asarray(centre, dtype=float)
+    ta = speed_m_s / a_t_m_s2
+    out = np.empty((n, 8))
+    for k in range(n):
+        t = k * dt_s
+        if t < ta:
+            s, sd, sdd = 0.5 * a_t_m_s2 * t * t, a_t_m_s2 * t, a_t_m_s2
+        else:
+            s, sd, sdd = 0.5 * a_t_m_s2 * ta * ta + speed_m_s * (t - ta), speed_m_s, 0.0
+        phi = np.pi / 2 + s / radius_m
+        er = np.array([np.cos(phi), np.sin(phi)])
+        et = np.array([-np.sin(phi), np.cos(phi)])
+        out[k] = np.r_[c + radius_m * er, sd * et, sdd * et - sd * sd / radius_m * er, phi + np.pi / 2, sd / radius_m]
+    return out
+
+
+@lru_cache(maxsize=2)
+def _planar():
+    from optctl.models.planar3rrr import Planar3RRR, load_planar3rrr
+
+    p = load_planar3rrr()
+    return p, Planar3RRR(p)
+
+
+def planar_closed_loop(law: Controller, *, joint: bool, seconds: float = 0.3,
+                       seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs ``(Y, R)`` a planar 3-RRR law saw closing the loop on the planar plant."""
+    from optctl.sim.loop import simulate
+    from optctl.sim.planar_plant import PlanarPlant
+
+    params, model = _planar()
+    N = int(round(seconds / params.dt_s))
+    task = planar_circle(params.dt_s, N)
+    if joint:
+        ref = np.empty((N, 9))
+        for k in range(N):
+            qa, _ = model.ik(task[k, 0:2])
+            _, _, J, Jdv = model.f_task(task[k, 0:2], task[k, 2:4])
+            J = np.asarray(J)
+            ref[k] = np.r_[np.asarray(qa, dtype=float).ravel(), J @ task[k, 2:4],
+                           J @ task[k, 4:6] + np.asarray(Jdv, dtype=float).ravel()]
+    else:
+        ref = task
+    plant = PlanarPlant(params, tuple(task[0, 0:2]))
+    tr = simulate(plant, law, ref, seed=seed)
+    return tr.y, tr.ref
