@@ -33,8 +33,10 @@ def test_bad_option_exits_2():
 
 
 @pytest.mark.parametrize("sub", ["list", "run", "bench", "codegen"])
-def test_help_on_every_subcommand(sub):
-    out = subprocess.run([sys.executable, "-m", "optctl", sub, "--help"], capture_output=True, text=True)
+def test_help_on_every_subcommand(sub, tmp_path):
+    # cwd away from the source tree: `-m` would otherwise import the unmapped sources
+    out = subprocess.run([sys.executable, "-m", "optctl", sub, "--help"], capture_output=True, text=True,
+                         cwd=tmp_path)
     assert out.returncode == 0 and "usage" in out.stdout
 
 
