@@ -152,6 +152,25 @@ def _team() -> None:
     entries.append(("kalman6", "constant-acceleration Kalman filter per leg (covariance in the state), "
                     "6 legs", kalman6, lambda law: tj.platform_estimator_inputs(law, "q")))
 
+    def parallel_force():
+        from optctl.laws.compliant import parallel_force_law
+
+        return parallel_force_law(_platform(), 0.002)
+
+    def hybrid_impedance():
+        from optctl.laws.compliant import hybrid_impedance_law
+
+        pf = _platform()
+        return hybrid_impedance_law(pf, 0.002, 0.01, X_start=pf.X0)
+
+    entries += [
+        ("parallel_force", "seed-002a parallel position/force law: 6 legs + 7th actuator PI with "
+         "high-pass force feedback, 500 Hz", parallel_force,
+         lambda law: tj.platform_compliant_inputs(law, "parallel")),
+        ("hybrid_impedance", "seed-002c hybrid impedance law, 500 Hz inner / 100 Hz outer in one step",
+         hybrid_impedance, lambda law: tj.platform_compliant_inputs(law, "hybrid")),
+    ]
+
     def planar(builder: str, *args):
         def make():
             import importlib

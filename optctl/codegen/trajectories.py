@@ -15,6 +15,12 @@ loop and compares the C outputs with the Python law's. The inputs come from here
   difference of ``q`` [m/s] and :math:`F_p = A_1 P_1 - A_2 P_2` [N] from the measured
   pressures (what the DOB of seed 001 is fed).
 
+- :func:`platform_compliant_inputs`: inputs of the seed-002 compliant laws. Leg
+  lengths and pressures come from the same PID closed loop; the contact channels
+  (load cells, 7th actuator, force plate, vision error) are *synthetic* seeded
+  sinusoids of physical size (hundreds of N, mm), because the compliant laws' own
+  contact experiments are not wired here. They exercise every branch of the
+  arithmetic, which is what the C-vs-Python replay checks.
 - :func:`planar_closed_loop`: a planar 3-RRR law closes the loop on
   :class:`optctl.sim.planar_plant.PlanarPlant` (``planar3rrr`` parameters, plant
   mismatch on, encoder noise seed ``seed``) along :func:`planar_circle` (radius 30 mm
@@ -34,7 +40,13 @@ import numpy as np
 
 from optctl.protocol import CasadiLaw, Controller
 
-__all__ = ["platform_closed_loop", "platform_estimator_inputs", "planar_circle", "planar_closed_loop"]
+__all__ = [
+    "platform_closed_loop",
+    "platform_estimator_inputs",
+    "platform_compliant_inputs",
+    "planar_circle",
+    "planar_closed_loop",
+]
 
 
 def _pose_reference(plant, n_steps: int):
@@ -158,3 +170,33 @@ def planar_closed_loop(law: Controller, *, joint: bool, seconds: float = 0.3,
     plant = PlanarPlant(params, tuple(task[0, 0:2]))
     tr = simulate(plant, law, ref, seed=seed)
     return tr.y, tr.ref
+
+
+def platform_compliant_inputs(law: CasadiLaw, kind: str, *, seconds: float = 0.4,
+                              seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs for ``parallel_force`` (``kind="parallel"``, y 26 / r 13) or
+    ``hybrid_impedance`` (``kind="hybrid"``, y 30 / r 18) laws (see module doc)."""
+    Yp, _ = _pid_run(float(law.dt_s), float(seconds), int(seed))
+    N = len(Yp)
+    n = 6
+    q, P1, P2 = Yp[:, :n], Yp[:, n : 2 * n], Yp[:, 2 * n : 3 * n]
+    t = np.arange(N)[:, None] * law.dt_s
+    ph = np.arange(n)[None, :]
+    rng = np.random.default_rng(seed + 17)
+    X, _, _ = _pose_reference(_plant(float(law.dt_s)), N)
+    if kind == "parallel":
+        f = 200.0 * np.sin(2 * np.pi * 2.0 * t + ph) + rng.normal(0, 2.0, (N, n))  # [N] load cells
+        l7 = q[:, :1] + 1e-3 * np.sin(2 * np.pi * 1.0 * t)  # [m]
+        f7 = 100.0 * np.sin(2 * np.pi * 1.5 * t)  # [N]
+        Y = np.hstack([q, f, l7, f7, P1, P2])
+        f_d = np.tile(np.array([50.0, 0, 0, 0, 0, 0]), (N, 1))  # [N] force change from tare
+        R = np.hstack([X, f_d, q[:1, :1] * np.ones((N, 1))])
+        return Y, R
+    if kind == "hybrid":
+        F = 100.0 * np.sin(2 * np.pi * 2.0 * t + ph) + rng.normal(0, 1.0, (N, n))  # [N, N m]
+        e_q = 1e-3 * np.sin(2 * np.pi * 1.0 * t + ph)  # [m, rad] vision error, held
+        e_q = np.repeat(e_q[::5], 5, axis=0)[:N]
+        Y = np.hstack([q, P1, P2, F, e_q])
+        R = np.hstack([np.zeros((N, n)), np.tile([0, 0, 20.0, 0, 0, 0], (N, 1)), np.ones((N, n))])
+        return Y, R
+    raise ValueError(f"unknown compliant input kind {kind!r}")
