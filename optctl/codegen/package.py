@@ -39,7 +39,10 @@ Reproducibility and caching: nothing depends on the clock or the machine; the
 ``casadi.Function``, its defaults and names, the prefix, the test trajectory, the
 generator and CasADi versions. The package is built once into
 ``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` and copied from there on the next
-request, so repeated generation is a file copy.
+request. For registry targets an index keyed by the law alone (serialized function,
+defaults, names, prefix, trajectory-maker name, generator) points at that folder,
+so a repeated ``generate(name)`` neither simulates nor records: it builds the law
+object and copies files.
 
 The test trajectory comes, in order of preference, from the ``trajectory``
 argument, the target registry (:mod:`optctl.codegen.targets`) or a seeded
@@ -462,12 +465,40 @@ def package_files(
     return files
 
 
+def _quick_key(law: CasadiLaw, prefix: str, trajectory_id: str) -> str:
+    """Hash of everything but the recorded data, for a registry trajectory maker.
+
+    The recorded outputs are a pure function of the law and the inputs, and the
+    inputs of a registered maker are a deterministic function of the law and the
+    maker (named by ``trajectory_id``), so this identifies the package without
+    re-running the closed loop.
+    """
+    h = hashlib.sha256()
+    for part in (GENERATOR_VERSION, ca.__version__, prefix, law.name, repr(law.dt_s), trajectory_id,
+                 law.function.serialize(), json.dumps(_names(law), sort_keys=True),
+                 T.HEADER + T.WRAPPER + T.TEST + T.FUZZ + T.BENCH + T.MAKEFILE + T.CMAKE + T.EXAMPLE + T.TESTDATA_H):
+        h.update(part.encode() + b"\0")
+    for a in (law._x0, law._p0):
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def _copy_cached(cached: Path, P: str, out: Path) -> bool:
+    mf = cached / f"{P}.json"
+    if not mf.exists():
+        return False
+    for name in json.loads(mf.read_text())["files"]:
+        shutil.copyfile(cached / name, out / name)
+    return True
+
+
 def generate_package(
     law: CasadiLaw,
     out_dir: str | os.PathLike,
     prefix: str | None = None,
     *,
-    trajectory: tuple[np.ndarray, np.ndarray] | None = None,
+    trajectory: tuple[np.ndarray, np.ndarray] | Callable[[CasadiLaw], tuple[np.ndarray, np.ndarray]] | None = None,
+    trajectory_id: str | None = None,
     use_cache: bool = True,
 ) -> Path:
     """Emit the embedded C package of ``law`` into ``out_dir``.
@@ -475,17 +506,20 @@ def generate_package(
     Parameters
     ----------
     law : CasadiLaw
-        Any step-protocol law. Optional attributes ``p_names`` / ``x_names`` name
-        the parameter ids and state indices in the header.
+        Any step-protocol law. Optional attributes ``p_names`` (or ``param_names``)
+        and ``x_names`` name the parameter ids and state indices in the header.
     out_dir : path
         Folder to write (created; existing generated files are overwritten, other
         files are left alone).
     prefix : str, optional
         C prefix of every symbol and file; default ``sanitize_prefix(law.name)``.
-    trajectory : (Y, R), optional
+    trajectory : (Y, R) or callable, optional
         Measurements and references to record the Python reference on for the C
-        test; default: the registry's trajectory for this law name, else
-        :func:`synthetic_trajectory`.
+        test, or a maker ``law -> (Y, R)``; default: the registry's maker for this
+        law name, else :func:`synthetic_trajectory`.
+    trajectory_id : str, optional
+        Names a deterministic maker; with it a cached package is found from the law
+        alone, without running the maker (what :func:`generate` uses).
     use_cache : bool
         Reuse ``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` (default). ``False``
         regenerates from scratch (used to check byte-identical regeneration).
@@ -498,33 +532,49 @@ def generate_package(
     if not isinstance(law, CasadiLaw):
         raise CodegenError(f"generate_package needs a CasadiLaw, got {type(law).__name__}")
     P = sanitize_prefix(law.name) if prefix is None else sanitize_prefix(prefix)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    root = cache_dir() / "packages"
+    index = None
     if trajectory is None:
         from optctl.codegen.targets import trajectory_for
 
         maker = trajectory_for(law.name)
-        trajectory = maker(law) if maker is not None else synthetic_trajectory(law)
+        if maker is not None:
+            trajectory, trajectory_id = maker, trajectory_id or f"registry:{law.name}"
+        else:
+            trajectory, trajectory_id = synthetic_trajectory, trajectory_id or "synthetic:200:0"
+    if callable(trajectory) and trajectory_id is not None:
+        index = root / "index" / _quick_key(law, P, trajectory_id)
+        if use_cache and index.exists() and _copy_cached(root / index.read_text().strip(), P, out):
+            return out
+    if callable(trajectory):
+        trajectory = trajectory(law)
     traj = record_trajectory(law, *trajectory)
     src_hash = package_hash(law, P, traj)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cached = cache_dir() / "packages" / f"{P}-{src_hash[:20]}"
-    if use_cache and (cached / f"{P}.json").exists():
-        manifest = json.loads((cached / f"{P}.json").read_text())
-        for name in manifest["files"]:
-            shutil.copyfile(cached / name, out / name)
-        return out
-    files = package_files(law, P, traj, src_hash)
-    for name, text in files.items():
-        (out / name).write_text(text)
+    name = f"{P}-{src_hash[:20]}"
+    cached = root / name
+    if use_cache and _copy_cached(cached, P, out):
+        files = None
+    else:
+        files = package_files(law, P, traj, src_hash)
+        for fname, text in files.items():
+            (out / fname).write_text(text)
     if use_cache:
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{P}-", dir=cached.parent))
-        for name, text in files.items():
-            (tmp / name).write_text(text)
-        try:
-            os.replace(tmp, cached)  # atomic publish; a concurrent writer may have won
-        except OSError:
-            shutil.rmtree(tmp, ignore_errors=True)
+        root.mkdir(parents=True, exist_ok=True)
+        if files is not None and not cached.exists():
+            tmp = Path(tempfile.mkdtemp(prefix=f".{P}-", dir=root))
+            for fname, text in files.items():
+                (tmp / fname).write_text(text)
+            try:
+                os.replace(tmp, cached)  # atomic publish; a concurrent writer may have won
+            except OSError:
+                shutil.rmtree(tmp, ignore_errors=True)
+        if index is not None:
+            index.parent.mkdir(parents=True, exist_ok=True)
+            tmp_i = index.with_suffix(f".{os.getpid()}.tmp")
+            tmp_i.write_text(name + "\n")
+            os.replace(tmp_i, index)
     return out
 
 
@@ -558,5 +608,8 @@ def generate(name: str, out_dir: str | os.PathLike) -> Path:
     _, factory = reg[name]
     law = factory()
     maker: Callable | None = trajectory_for(name)
-    traj = maker(law) if maker is not None else None
-    return generate_package(law, out_dir, prefix=name, trajectory=traj)
+    if maker is None:
+        maker, tid = synthetic_trajectory, "synthetic:200:0"
+    else:
+        tid = f"registry:{name}"
+    return generate_package(law, out_dir, prefix=name, trajectory=maker, trajectory_id=tid)
