@@ -17,9 +17,11 @@ sanitised, unless given):
                             set_state/get_state/status_str/param_name``; documents
                             the bad-input policy.
 ``<prefix>.c``              the wrapper: workspace, hold-on-bad-input, status.
-``<prefix>_core.c/.h``      CasADi-generated core (``with_header``, every internal
-                            symbol prefixed ``<prefix>_cs_``, ``avoid_stack``,
-                            no heap, ``casadi_int = long long``).
+``<prefix>_core.c/.h``      CasADi-generated core (the step expanded to one SX
+                            routine with common-subexpression elimination;
+                            ``with_header``, every internal symbol prefixed
+                            ``<prefix>_cs_``, ``avoid_stack``, no heap,
+                            ``casadi_int = long long``).
 ``<prefix>_testdata.c/.h``  a recorded Python trajectory (inputs, expected outputs,
                             per-channel scales), written with ``repr`` (exact).
 ``test_<prefix>.c``         replays it through the C; fails on a status difference
@@ -85,7 +87,7 @@ __all__ = [
     "generate",
 ]
 
-GENERATOR_VERSION = "0.1.0"
+GENERATOR_VERSION = "0.2.0"
 E_ARG = -4  # C-only status: bad argument (NULL pointer, unknown id, non-finite setter value)
 
 _STATUS_TEXT = {
@@ -255,14 +257,17 @@ def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
     for i in range(4):
         if f.size2_in(i) != 1:
             raise CodegenError(f"law {law.name!r}: input {i} must be a column vector")
-    xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
-    ys = f.call(xs)
-    ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in ys]
-    g = ca.Function(f"{prefix}_core", xs, ys, ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+    names = (["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
     try:
-        return g.expand()  # SX: one flat routine, no nested call
+        # SX: one flat routine, no nested call; common subexpressions merged (the
+        # same operations on the same operands, so results are bit-identical)
+        xs = [ca.SX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
+        ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
+        return ca.Function(f"{prefix}_core", xs, ys, *names, {"cse": True})
     except Exception:  # noqa: BLE001 - MX-only nodes (solvers, callbacks) stay MX
-        return g
+        xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
+        ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
+        return ca.Function(f"{prefix}_core", xs, ys, *names)
 
 
 def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> str:
