@@ -132,34 +132,53 @@ def coordinate_search(
     factors=(2.0, 1.41, 1.19),
     bounds: dict | None = None,
     max_evals: int = 60,
+    restore_steps: int = 8,
+    restore_exclude: tuple[str, ...] = ("wc_v_rad_s",),
 ) -> tuple[dict, float, list]:
     """Derivative-free coordinate search over positive gains in log scale.
 
-    For each step factor (coarse to fine) and each gain in ``names``, try
-    ``gain * f`` and ``gain / f``; keep any improvement (and keep stepping in that
-    direction while it improves). ``evaluate(gains) -> cost`` returns ``inf`` for an
-    infeasible run. Returns ``(best_gains, best_cost, history)``; ``history`` lists
-    every ``(gains, cost)`` evaluated, so the procedure is recorded.
+    If the start is infeasible (``evaluate`` returns ``inf``, e.g. a paper gain set
+    that violates the chatter budget here), all gains in ``names`` except
+    ``restore_exclude`` (filter cut-offs) are first halved together until a feasible point is found (at most ``restore_steps`` times). Then,
+    for each step factor (coarse to fine), passes over the coordinates (each gain in
+    ``names``, plus all of them scaled together) try ``gain * f`` and ``gain / f``,
+    keep any improvement and keep stepping in that direction while it improves;
+    passes repeat until one brings no improvement, then the factor is refined. Returns ``(best_gains, best_cost, history)``;
+    ``history`` lists every ``(gains, cost)`` evaluated, so the procedure is recorded.
     """
     bounds = bounds or {}
     best = dict(x0)
     best_cost = evaluate(best)
     hist = [(dict(best), best_cost)]
+    k = 0
+    while math.isinf(best_cost) and k < restore_steps:
+        best = {n: (v * 0.5 if n in names and n not in restore_exclude else v) for n, v in best.items()}
+        best_cost = evaluate(best)
+        hist.append((dict(best), best_cost))
+        k += 1
+    coords = [*names, "*"]  # "*" scales every gain in ``names`` together (pattern move)
     for f in factors:
-        for n in names:
-            for direction in (f, 1.0 / f):
-                while len(hist) < max_evals:
-                    cand = dict(best)
-                    cand[n] = best[n] * direction
-                    lo, hi = bounds.get(n, (0.0, np.inf))
-                    if not lo <= cand[n] <= hi:
-                        break
-                    c = evaluate(cand)
-                    hist.append((dict(cand), c))
-                    if c < best_cost:
-                        best, best_cost = cand, c
-                    else:
-                        break
+        improved = True
+        while improved and len(hist) < max_evals:
+            improved = False
+            for n in coords:
+                for direction in (f, 1.0 / f):
+                    while len(hist) < max_evals:
+                        cand = dict(best)
+                        for m in names if n == "*" else [n]:
+                            if n == "*" and m in restore_exclude:
+                                continue
+                            cand[m] = best[m] * direction
+                        if any(not bounds.get(m, (0.0, np.inf))[0] <= cand[m] <= bounds.get(m, (0.0, np.inf))[1]
+                               for m in names):
+                            break
+                        c = evaluate(cand)
+                        hist.append((dict(cand), c))
+                        if c < best_cost:
+                            best, best_cost = cand, c
+                            improved = True
+                        else:
+                            break
     return best, best_cost, hist
 
 
@@ -189,8 +208,9 @@ class AJSLineExperiment(Experiment):
     ci_duration_s = 0.5
     controllers = ("ajs", "tracking")
 
-    def __init__(self, params_file: str = "planar3rrr") -> None:
+    def __init__(self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM) -> None:
         self.params_file = params_file
+        self.chatter_budget_Nm = float(chatter_budget_Nm)
         self._cache: dict = {}
 
     def setup(self):
@@ -238,21 +258,21 @@ class AJSLineExperiment(Experiment):
         law = self.setup()["laws"][name]
         names = list(AJS_PARAM_NAMES if name == "ajs" else TRACKING_PARAM_NAMES)
         x0 = dict(zip(names, law.default_params()))
-        tuned = [n for n in names if not n.startswith("wc_")]
+        tuned = [n for n in names if n != "wc_a_rad_s"]  # gains + velocity filter
 
         def cost(g: dict) -> float:
             tr, met, _, _ = self.simulate_one(name, g, duration_s, seed)
-            if tr.diverged or met["chatter_Nm"] > CHATTER_BUDGET_NM or np.any(tr.status > 0):
+            if tr.diverged or met["chatter_Nm"] > self.chatter_budget_Nm or np.any(tr.status > 0):
                 return math.inf
             return met["t_rsme_mrad"] + met["s_rsme_mrad"]
 
-        best, best_cost, hist = coordinate_search(cost, x0, tuned, max_evals=40)
+        best, best_cost, hist = coordinate_search(cost, x0, tuned, max_evals=80)
         return best, [(g, c) for g, c in hist]
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
         runs, extra = [], {"tuning": {}, "params_file": self.params_file, "tuning_seed": seed + 1000,
-                           "chatter_budget_Nm": CHATTER_BUDGET_NM, "tuning_cost": "t_rsme_mrad + s_rsme_mrad"}
+                           "chatter_budget_Nm": self.chatter_budget_Nm, "tuning_cost": "t_rsme_mrad + s_rsme_mrad"}
         for name in self.controllers:
             progress.start(name)
             gains, hist = self.tune(name, duration_s, seed + 1000)
