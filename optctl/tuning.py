@@ -102,9 +102,12 @@ def coordinate_search(
     bounds: Mapping[str, tuple[float, float]] | None = None,
     sweeps: int = 2,
     additive: Sequence[str] = (),
+    refine: Sequence[float] = (),
+    refine_sweeps: int = 1,
+    stages: Sequence[tuple[Sequence[float], int]] | None = None,
     description: str = "",
 ) -> TuningResult:
-    """Cyclic coordinate search over multiplicative steps.
+    """Cyclic coordinate search over multiplicative steps, optionally refined.
 
     Parameters
     ----------
@@ -119,6 +122,14 @@ def coordinate_search(
         ``{name: (lo, hi)}``; trials outside are skipped.
     sweeps : int
         Maximum number of passes over all gains (stops early without improvement).
+    refine : sequence of float
+        Finer factors (same for every gain) for up to ``refine_sweeps`` further passes
+        once the coarse passes are done (e.g. ``(0.7, 1.4)`` after ``(0.25, ..., 4)``).
+    stages : sequence of (factors, sweeps), optional
+        Coarse-to-fine schedule, e.g. ``[((1/16, 1/4, 4, 16), 2), ((0.5, 2), 2),
+        ((0.7, 1.4), 1)]``: wide steps first so a flat region of the cost (a gain
+        that only matters once it is large) does not trap the search. Overrides
+        ``factors``/``sweeps``/``refine``.
     description : str
         What the cost is (stored in the procedure text).
 
@@ -137,25 +148,45 @@ def coordinate_search(
     J = _Memo(cost, names)
     best = {k: float(v) for k, v in x0.items()}
     best_c = J(best)
-    for _ in range(sweeps):
-        improved = False
-        for k in names:
-            base = best[k]
-            for f in fac[k]:
-                trial = dict(best)
-                trial[k] = base + f if k in additive else base * f
-                lo, hi = bounds.get(k, (-math.inf, math.inf))
-                if not lo <= trial[k] <= hi:
-                    continue
-                c = J(trial)
-                if c < best_c:
-                    best, best_c, improved = trial, c, True
-        if not improved:
-            break
+    if stages is not None:
+        if not stages or any(n < 1 or not f for f, n in stages):
+            raise ConfigError("coordinate_search: stages must be non-empty (factors, sweeps >= 1) pairs")
+        plan = [({k: tuple(f) for k in names}, int(n)) for f, n in stages]
+    else:
+        plan = [(fac, sweeps)]
+        if refine:
+            plan.append(({k: tuple(refine) for k in names}, refine_sweeps))
+    for stage_fac, n_sweeps in plan:
+        for _ in range(n_sweeps):
+            improved = False
+            for k in names:
+                base = best[k]
+                for f in stage_fac[k]:
+                    trial = dict(best)
+                    trial[k] = base + f if k in additive else base * f
+                    lo, hi = bounds.get(k, (-math.inf, math.inf))
+                    if not lo <= trial[k] <= hi:
+                        continue
+                    c = J(trial)
+                    if c < best_c:
+                        best, best_c, improved = trial, c, True
+            if not improved:
+                break
+    if stages is not None:
+        proc = (
+            f"coordinate search over {names}, multiplicative stages "
+            f"{[(tuple(round(x, 4) for x in f), int(n)) for f, n in stages]} (factors, max sweeps; a stage "
+            f"ends early when a sweep improves nothing), from {dict(x0)}"
+        )
+        if description:
+            proc += f"; cost: {description}"
+        return TuningResult(best, best_c, J.log, proc, time.perf_counter() - t0)
     proc = (
         f"coordinate search over {names}, steps {dict(fac)} "
         f"({'additive for ' + str(list(additive)) if additive else 'multiplicative'}), "
-        f"<= {sweeps} sweeps, from {dict(x0)}"
+        f"<= {sweeps} sweeps"
+        + (f", then factors {tuple(refine)} for <= {refine_sweeps} sweeps" if refine else "")
+        + f", from {dict(x0)}"
     )
     if description:
         proc += f"; cost: {description}"

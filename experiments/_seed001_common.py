@@ -1,0 +1,363 @@
+r"""Shared body of the seed-001 experiments (observer-based cascade control, joint space).
+
+Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
+
+- **Plant**: :class:`optctl.sim.hydraulic_platform.HydraulicPlatformPlant` on
+  ``zju6dof`` — rigid 6-DOF body, six valve-controlled asymmetric cylinders with
+  second-order servo valves (rate and stroke limits), friction, air-release bulk
+  modulus, sensor noise + quantisation + 200 Hz low-pass, 500 Hz sample-and-hold, and
+  plant parameters mismatched against the design file (``mismatch_seed = 0``: valve
+  flow gains +-5 %, bulk modulus x0.85, friction x1.3 +-20 %, leakage x2, payload x1.1).
+- **Reference**: heave ``z = 1.540 + A sin(w t)`` m (other pose coordinates held) with
+  a 1 s sin^2 fade-in so the run starts at rest; legs referenced by inverse
+  kinematics (``q_d, qd_d, qdd_d``). Metrics skip the fade-in.
+- **Controllers** (names in ``metrics.json``):
+
+  - ``cascade-dob``: :func:`optctl.laws.cascade.build_cascade_law` (feedback-linearising
+    force loop + nonlinear DOB + sliding outer loop), velocity from the steady-state
+    Kalman filter.
+  - ``cascade-prior-lo/mid/hi``: the same law and gains without the observer, with a
+    fixed prior disturbance estimate of 0.96 / 1.00 / 1.04 x the mean true actuator
+    load (the paper's 1200 / 1250 / 1300 N pattern, Fig. 12). The mean true load is
+    the mean over legs and time of the true lumped disturbance
+    :math:`F_d = F_p - m \ddot x_L` (eq. 11) in the ``cascade-dob`` run.
+  - ``p-ff``: P + velocity feed-forward; ``pid``: PID with anti-windup
+    (:mod:`optctl.laws.baselines`).
+
+- **Tuning** (the same recorded procedure for ``cascade-dob``, ``p-ff`` and ``pid``,
+  :func:`optctl.tuning.coordinate_search`): cost = RMS true joint error after the
+  fade-in x (1 + 10 x fraction of saturated steps), +inf if diverged, on a tuning run
+  of ``tune_s`` seconds of the *same* trajectory and plant with noise seed
+  ``seed + 1000`` (never the reported seed); each gain in turn multiplied by
+  1/16, 1/4, 4, 16 (<= 2 sweeps), then 0.5, 2 (<= 2 sweeps), then 0.7, 1.4 (1 sweep),
+  a stage ending when a sweep improves nothing. Initial guesses: cascade = the paper's gains (ki = 30,
+  lam = 1, phi = 0.3, eta = k = 10) except the design mass, which starts at the leg's
+  share of the moving mass instead of the piston mass (with the 12 kg piston mass the
+  law drifts to an end stop: see the closing note of issue 3); P-FF ``Kp = 20 /m,
+  Kv = 3 s/m`` (Kv ~ A1 / (kq sqrt(dp)), the cylinder's inverse velocity gain); PID
+  ``Kp = 20, Ki = 10, Kd = 0.05``. The chosen gains and the whole search log are in
+  ``settings.json`` (``result.extra["tuning"]``).
+
+- **Metrics**: ``rmse_joint_mm``, ``max_joint_mm`` (true lengths vs reference),
+  ``mean_joint_mm`` (signed mean of ``q_d - q``: the offset a wrong prior causes),
+  ``max_task_mm`` (forward kinematics of the *measured* lengths vs the reference
+  pose), ``rmse_force_N`` (true net fluid force vs the inner loop's demand, cascade
+  laws), ``rmse_dob_N`` (``cascade-dob``: estimate vs the true lumped disturbance),
+  ``sat_fraction``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optctl.laws.baselines import p_ff_law, p_ff_params, pid_baseline_params, pid_law
+from optctl.laws.cascade import build_cascade_law
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.metrics import peak, rms, settle_mask, task_errors
+from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+from optctl.tuning import coordinate_search
+
+__all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS"]
+
+DT = 0.002  # [s] 500 Hz control (paper: xPC Target at 500 Hz)
+RAMP_S = 1.0  # [s] fade-in of the sinusoid
+STAGES = (((1 / 16, 1 / 4, 4.0, 16.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))  # coarse -> fine
+VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds' method)
+PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
+CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "pid")
+COST_TEXT = "rms(q_d - q_true) after the fade-in * (1 + 10 * saturated fraction), inf if diverged"
+
+
+@dataclass
+class _Setup:
+    plant: HydraulicPlatformPlant
+    t: np.ndarray
+    X_ref: np.ndarray
+    ref: np.ndarray
+
+
+class Seed001Experiment(Experiment):
+    """Seed-001 comparison on a heave sinusoid ``z = 1.540 + amplitude sin(omega t)``."""
+
+    def __init__(self, name: str, description: str, omega_rad_s: float, amplitude_m: float,
+                 default_duration_s: float, ci_duration_s: float, tune_s: float,
+                 valve_attribution: bool = False) -> None:
+        self.name = name
+        self.description = description
+        self.omega_rad_s = float(omega_rad_s)
+        self.amplitude_m = float(amplitude_m)
+        self.default_duration_s = float(default_duration_s)
+        self.ci_duration_s = float(ci_duration_s)
+        self.tune_s = float(tune_s)
+        self.valve_attribution = valve_attribution
+
+    # -- set-up ----------------------------------------------------------------------
+    def _plant(self, **kw) -> HydraulicPlatformPlant:
+        return HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0, **kw)
+
+    def _setup(self, plant: HydraulicPlatformPlant, duration_s: float) -> _Setup:
+        t = np.arange(int(round(duration_s / DT))) * DT
+        axis = SineAxis(axis=2, amplitude=self.amplitude_m, freq_hz=self.omega_rad_s / (2 * np.pi))
+        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [axis], t, ramp_s=RAMP_S)
+        return _Setup(plant, t, X, joint_reference(plant.design, X, Xd, Xdd))
+
+    # -- laws -----------------------------------------------------------------------
+    @staticmethod
+    def _cascade(plant, dob: bool, prior_N: float = 0.0):
+        return build_cascade_law(plant.design, dob=dob, Fd_prior_N=prior_N, velocity=VELOCITY,
+                                 name="cascade_dob" if dob else "cascade_prior").compiled()
+
+    @staticmethod
+    def _cascade_params(law, g: dict[str, float]) -> np.ndarray:
+        p = law.default_params()
+        for k, v in g.items():
+            p[law.param_names.index(k)] = v
+        return p
+
+    # -- tuning ---------------------------------------------------------------------
+    def _cost(self, S: _Setup, law, seed: int):
+        n = S.plant.n
+
+        def run(params: np.ndarray) -> float:
+            tr = simulate(S.plant, law, S.ref, seed=seed + 1000, params=params)
+            if tr.diverged:
+                return float("inf")
+            m = settle_mask(tr.t_s, RAMP_S)
+            sat = float(np.mean(tr.status[m] == 1))
+            return rms(tr.ref[m, :n] - tr.truth["q"][m]) * (1.0 + 10.0 * sat)
+
+        return run
+
+    def _tune_all(self, plant, seed: int, progress: Progress) -> dict[str, Any]:
+        S = self._setup(plant, min(self.tune_s, self._duration))
+        n = plant.n
+        out: dict[str, Any] = {}
+        desc = f"{COST_TEXT}; {S.t[-1] + DT:g} s tuning run, noise seed {seed + 1000}"
+
+        progress.start("cascade-dob (tuning)")
+        law = self._cascade(plant, True)
+        run = self._cost(S, law, seed)
+        x0 = {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
+              "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
+        out["cascade-dob"] = coordinate_search(lambda g: run(self._cascade_params(law, g)), x0,
+                                               stages=STAGES, description=desc)
+        progress.start("p-ff (tuning)")
+        lp = p_ff_law(n, DT).compiled()
+        run = self._cost(S, lp, seed)
+        out["p-ff"] = coordinate_search(lambda g: run(p_ff_params(n, g["Kp"], g["Kv"])),
+                                        {"Kp": 20.0, "Kv": 3.0}, stages=STAGES, description=desc)
+        progress.start("pid (tuning)")
+        li = pid_law(n, DT).compiled()
+        run = self._cost(S, li, seed)
+        out["pid"] = coordinate_search(lambda g: run(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])),
+                                       {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}, stages=STAGES,
+                                       description=desc)
+        return out
+
+    # -- run ------------------------------------------------------------------------
+    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+        self._duration = float(duration_s)
+        plant = self._plant()
+        n = plant.n
+        tuned = self._tune_all(plant, seed, progress)
+        S = self._setup(plant, duration_s)
+        extra: dict[str, Any] = {
+            "mismatch": plant.mismatch_report,
+            "reference": {"z0_m": float(plant.design.X0[2]), "amplitude_m": self.amplitude_m,
+                          "omega_rad_s": self.omega_rad_s, "fade_in_s": RAMP_S},
+            "velocity_estimator": VELOCITY,
+            "tuning": {k: v.to_dict() for k, v in tuned.items()},
+        }
+        runs: list[ControllerRun] = []
+
+        # proposed
+        g = tuned["cascade-dob"].gains
+        law = self._cascade(plant, True)
+        p = self._cascade_params(law, g)
+        progress.start("cascade-dob")
+        tr = simulate(plant, law, S.ref, seed=seed, params=p, progress=progress.update)
+        progress.done()
+        m_design = g["m_kg"]
+        run_dob = self._metrics("cascade-dob", S, tr, cascade=True, m_kg=m_design)
+        runs.append(run_dob)
+        mask = settle_mask(tr.t_s, RAMP_S)
+        Fd_true = tr.truth["Fp"] - m_design * tr.truth["qdd"]
+        mean_load = float(np.mean(Fd_true[mask]))
+        extra["mean_true_load_N"] = mean_load
+        extra["cascade_params"] = dict(zip(law.param_names, map(float, p)))
+        extra["velocity_rms_error_m_s"] = self._velocity_comparison(tr, n)
+
+        # prior-estimate variants: same gains, no observer
+        for name, fac in PRIOR_FACTORS.items():
+            lp_ = self._cascade(plant, False, fac * mean_load)
+            pp = self._cascade_params(lp_, {k: v for k, v in g.items()})
+            pp[len(lp_.param_names) - n :] = fac * mean_load
+            progress.start(name)
+            trp = simulate(plant, lp_, S.ref, seed=seed, params=pp, progress=progress.update)
+            progress.done()
+            r = self._metrics(name, S, trp, cascade=True, m_kg=m_design)
+            r.metrics["prior_N"] = fac * mean_load
+            runs.append(r)
+
+        # baselines
+        gp = tuned["p-ff"].gains
+        progress.start("p-ff")
+        trb = simulate(plant, p_ff_law(n, DT).compiled(), S.ref, seed=seed,
+                       params=p_ff_params(n, gp["Kp"], gp["Kv"]), progress=progress.update)
+        progress.done()
+        runs.append(self._metrics("p-ff", S, trb))
+        gi = tuned["pid"].gains
+        progress.start("pid")
+        trb = simulate(plant, pid_law(n, DT).compiled(), S.ref, seed=seed,
+                       params=pid_baseline_params(n, gi["Kp"], gi["Ki"], gi["Kd"]), progress=progress.update)
+        progress.done()
+        runs.append(self._metrics("pid", S, trb))
+
+        if self.valve_attribution:
+            extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress)
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    # -- diagnostics ------------------------------------------------------------------
+    @staticmethod
+    def _velocity_comparison(tr, n: int) -> dict[str, float]:
+        """RMS leg-velocity error of the Kalman filter and of difference + LPF on the run's lengths."""
+        from optctl.estimators.differentiator import build_differentiator_law
+        from optctl.estimators.kalman import build_kalman_law, measurement_variance
+
+        Q = tr.y[:, :n]
+        out = {}
+        for label, est in (
+            ("kalman", build_kalman_law(n, DT, q_jerk=10.0, R_m2=measurement_variance(1e-5, 5e-6), steady_state=True)),
+            ("diff_lpf", build_differentiator_law(n, DT)),
+        ):
+            x = est.initial_state(Q[0])
+            V = np.empty_like(Q)
+            for k in range(len(Q)):
+                u, x, _ = est.step(x, Q[k], np.zeros(0))
+                V[k] = u[n : 2 * n]
+            m = settle_mask(tr.t_s, RAMP_S)
+            out[label] = rms(V[m] - tr.truth["qd"][m])
+        return out
+
+    def _valve_attribution(self, duration_s: float, seed: int, p: np.ndarray, progress: Progress) -> dict[str, Any]:
+        """``cascade-dob`` with the same gains on the same plant but a 10x faster servo valve."""
+        from optctl.models.stewart import load_platform
+
+        fast = load_platform("zju6dof", valve__omega_v_rad_s=6280.0, valve__v_spool_max_per_s=600.0)
+        plant = HydraulicPlatformPlant(fast, dt_s=DT, plant_rate_hz=20000.0, mismatch=True, mismatch_seed=0)
+        S = self._setup(plant, duration_s)
+        law = self._cascade(plant, True)
+        progress.start("cascade-dob (10x valve)")
+        tr = simulate(plant, law, S.ref, seed=seed, params=p, progress=progress.update)
+        progress.done()
+        r = self._metrics("cascade-dob-fast-valve", S, tr, cascade=True, m_kg=float(p[2]))
+        return {"omega_v_rad_s": 6280.0, "diverged": tr.diverged, **r.metrics}
+
+    def _metrics(self, name: str, S: _Setup, tr, cascade: bool = False, m_kg: float = 0.0) -> ControllerRun:
+        n = S.plant.n
+        m = settle_mask(tr.t_s, RAMP_S)
+        e = tr.ref[:, :n] - tr.truth["q"]
+        pos, _ = task_errors(S.plant.design, tr.y[:, :n], S.X_ref[: tr.n], stride=5)
+        m5 = m[::5]
+        metrics = {
+            "rmse_joint_mm": 1e3 * rms(e[m]),
+            "max_joint_mm": 1e3 * peak(e[m]),
+            "mean_joint_mm": 1e3 * float(np.mean(e[m])),
+            "max_task_mm": 1e3 * peak(np.linalg.norm(pos[m5], axis=1)),
+            "sat_fraction": float(np.mean(tr.status[m] == 1)),
+        }
+        series = {"t_s": tr.t_s, "q_ref_m": tr.ref[:, :n], "q_true_m": tr.truth["q"], "q_meas_m": tr.y[:, :n],
+                  "u": tr.u, "X_true": tr.truth["X"], "X_ref": S.X_ref[: tr.n]}
+        units = {"t_s": "s", "q_ref_m": "m", "q_true_m": "m", "q_meas_m": "m", "u": "1 (normalised valve)",
+                 "X_true": "m, rad", "X_ref": "m, rad"}
+        if cascade:
+            Fpd = tr.diag[:, n : 2 * n]
+            metrics["rmse_force_N"] = rms((tr.truth["Fp"] - Fpd)[m])
+            series.update(Fp_N=tr.truth["Fp"], Fpd_N=Fpd, Fd_hat_N=tr.diag[:, 2 * n : 3 * n],
+                          Fd_true_N=tr.truth["Fp"] - m_kg * tr.truth["qdd"])
+            units.update(Fp_N="N", Fpd_N="N", Fd_hat_N="N", Fd_true_N="N")
+            if name.startswith("cascade-dob"):
+                metrics["rmse_dob_N"] = rms((series["Fd_hat_N"] - series["Fd_true_N"])[m])
+        return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
+
+    # -- plots ----------------------------------------------------------------------
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        out_dir = Path(out_dir)
+        paths: list[Path] = []
+        leg = 0
+        # Fig. 5-6: joint tracking and error of one actuator
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        s0 = result.run("cascade-dob").series
+        ax[0].plot(s0["t_s"], s0["q_ref_m"][:, leg], "k--", label="reference")
+        for name in ("cascade-dob", "p-ff", "pid"):
+            s = result.run(name).series
+            ax[0].plot(s["t_s"], s["q_true_m"][:, leg], label=name)
+            ax[1].plot(s["t_s"], 1e3 * (s["q_ref_m"][:, leg] - s["q_true_m"][:, leg]), label=name)
+        ax[0].set_ylabel("leg 1 length [m]")
+        ax[1].set_ylabel("leg 1 error q_d - q [mm]")
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            a.grid(True)
+            a.legend(fontsize=8)
+        fig.suptitle(f"{self.name}: joint tracking (paper Fig. 5-6)")
+        paths.append(self._save(fig, out_dir / "tracking_leg1.png"))
+        # Fig. 7-8: DOB estimate vs true lumped disturbance
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        ax[0].plot(s0["t_s"], s0["Fd_true_N"][:, leg], "k", lw=0.8, label="true F_d = F_p - m x''")
+        ax[0].plot(s0["t_s"], s0["Fd_hat_N"][:, leg], "r", lw=0.8, label="DOB estimate")
+        ax[1].plot(s0["t_s"], s0["Fd_hat_N"][:, leg] - s0["Fd_true_N"][:, leg], "r", lw=0.8)
+        ax[0].set_ylabel("disturbance leg 1 [N]")
+        ax[1].set_ylabel("estimate error [N]")
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            a.grid(True)
+        ax[0].legend(fontsize=8)
+        fig.suptitle(f"{self.name}: disturbance observer (paper Fig. 7-8)")
+        paths.append(self._save(fig, out_dir / "dob_leg1.png"))
+        # Fig. 9-10: inner-loop force tracking
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        ax[0].plot(s0["t_s"], s0["Fpd_N"][:, leg], "k--", lw=0.8, label="F_pd (demand)")
+        ax[0].plot(s0["t_s"], s0["Fp_N"][:, leg], "b", lw=0.8, label="F_p (true)")
+        ax[1].plot(s0["t_s"], s0["Fp_N"][:, leg] - s0["Fpd_N"][:, leg], "b", lw=0.8)
+        ax[0].set_ylabel("net fluid force leg 1 [N]")
+        ax[1].set_ylabel("F_p - F_pd [N]")
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            a.grid(True)
+        ax[0].legend(fontsize=8)
+        fig.suptitle(f"{self.name}: inner-loop force tracking (paper Fig. 9-10)")
+        paths.append(self._save(fig, out_dir / "force_leg1.png"))
+        # Fig. 12: prior estimates without the observer
+        fig, ax = plt.subplots(1, 1, figsize=(8, 4))
+        for name in ("cascade-dob", *PRIOR_FACTORS):
+            r = result.run(name)
+            s = r.series
+            lab = name if name == "cascade-dob" else f"{name} ({r.metrics['prior_N']:.0f} N)"
+            ax.plot(s["t_s"], 1e3 * (s["q_ref_m"][:, leg] - s["q_true_m"][:, leg]), lw=0.8, label=lab)
+        ax.set_ylabel("leg 1 error [mm]")
+        ax.set_xlabel("t [s]")
+        ax.grid(True)
+        ax.legend(fontsize=8)
+        fig.suptitle(f"{self.name}: without observer, fixed prior estimates (paper Fig. 12)")
+        paths.append(self._save(fig, out_dir / "priors_leg1.png"))
+        return paths
+
+    @staticmethod
+    def _save(fig, path: Path) -> Path:
+        import matplotlib.pyplot as plt
+
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
