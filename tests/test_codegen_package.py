@@ -341,3 +341,7 @@ def test_team_target_package(tmp_path, monkeypatch, name):
         assert ip.status == ic.status
         U.append(u), Uc.append(uc)
     assert _rel_err(np.array(Uc), np.array(U)) <= 1e-9
+    # SIL: the generated C closes the loop on the simulated plant (platform or planar)
+    # and the measured trajectory equals the Python-backend run
+    Yc, Rc = trajectory_for(name)(c)
+    assert Yc.shape == Y.shape and _rel_err(Yc, Y) <= 1e-9 and np.array_equal(Rc, R)
