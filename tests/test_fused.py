@@ -42,3 +42,21 @@ def test_fused_divergence_same_sample(setup):
     b = simulate(plant, law, ref2, seed=2, params=p, fused=True)
     assert a.diverged and b.diverged
     assert a.n == b.n and a.message == b.message
+
+
+def test_no_compiler_falls_back_to_casadi_vm(setup, monkeypatch):
+    """Without a C compiler everything still runs (CasADi VM), with a warning."""
+    import optctl.codegen.build as build
+    import optctl.sim.fused as fused
+    import optctl.sim.hydraulic_platform as hp
+
+    monkeypatch.setattr(build, "find_compiler", lambda: None)
+    monkeypatch.setattr(fused, "_CHUNK_CACHE", {})
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        plant = hp.HydraulicPlatformPlant(mismatch=False)
+    _, _, ref = setup
+    law = joint_pid_law(6, 0.002, ny=plant.ny)
+    p = pid_params(6, 40.0, 30.0, 0.05, 2.0)
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        tr = simulate(plant, law, ref[:100], seed=1, params=p, fused=True)
+    assert tr.n == 100 and np.all(np.isfinite(tr.u))

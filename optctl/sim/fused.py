@@ -85,7 +85,8 @@ def simulate_fused(
     for k0 in range(0, N, chunk):
         sl = slice(k0, k0 + chunk)
         out = f(x, s, c, yprev, R[:, sl], E[:, sl], W[:, sl], P)
-        xe, se, ce, ype, y_c, u, st, dg, tr = out
+        # np.asarray: the CasADi-VM fallback (no C compiler) returns DMs
+        xe, se, ce, ype, y_c, u, st, dg, tr = (np.asarray(o, dtype=float) for o in out)
         m = min(chunk, N - k0)
         bad = plant.check_vector(tr[:, :m])
         last = m if bad is None else bad[0]
