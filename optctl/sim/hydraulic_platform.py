@@ -40,7 +40,7 @@ import numpy as np
 
 from optctl.codegen.build import compile_function
 from optctl.models import hydraulics as hy
-from optctl.models.stewart import Platform, load_platform
+from optctl.models.stewart import Platform, load_platform, quat_to_rot
 from optctl.sim.loop import Plant
 
 __all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions"]
@@ -75,8 +75,8 @@ def build_plant_functions(
 ) -> tuple[ca.Function, ca.Function]:
     """The plant's period map ``(x, u, w) -> x_next`` and output map ``x -> y_true``.
 
-    Output map rows: ``q, qd, qdd, P1, P2, Fp, Fleg, xv`` (each n), then pose X (6)
-    and twist t (6).
+    Output map rows: ``q, qd, qdd, P1, P2, Fp, Fleg, xv`` (each n), then pose X (6),
+    twist t (6) and platform acceleration (origin linear, angular; base frame) (6).
     """
     n = platform.n
     nx = 13 + 4 * n
@@ -122,7 +122,13 @@ def build_plant_functions(
     # outputs, with the true leg acceleration from the rates at u, w = current
     qdd = ca.jtimes(qd, s, sdot)
     X, tw = platform.ne_pose(s)
-    y = ca.vertcat(q, qd, qdd, P1, P2, Fp_v, Fleg, xv, X, tw)
+    # platform acceleration (what the accelerometers see): origin and angular, base frame
+    Rq = quat_to_rot(s[3:7])
+    rc_o = Rq @ ca.DM(platform.params.c_m)
+    om = Rq @ s[10:13]
+    alpha = Rq @ sdot[10:13]
+    a_o = sdot[7:10] - ca.cross(alpha, rc_o) - ca.cross(om, ca.cross(om, rc_o))
+    y = ca.vertcat(q, qd, qdd, P1, P2, Fp_v, Fleg, xv, X, tw, a_o, alpha)
     out = ca.Function(f"{name}_out", [x, u, w], [y], ["x", "u", "w"], ["y"])
     return step, out
 
@@ -152,6 +158,13 @@ class HydraulicPlatformPlant(Plant):
         Initial pose (at rest, pressures at static equilibrium).
     noise : bool
         Sensor noise and quantisation on (off only for tests of the loop itself).
+    accelerometers : bool
+        Add the platform acceleration (origin linear, angular; base frame; 6 values)
+        fused from the accelerometers to the measurement.
+    joint_error_m : float
+        Geometric model error: the true joint positions differ from the design file
+        by independent N(0, joint_error_m^2) offsets per coordinate (drawn from
+        ``mismatch_seed``), so the controller's kinematics are slightly wrong.
     """
 
     def __init__(
@@ -168,6 +181,8 @@ class HydraulicPlatformPlant(Plant):
         X_init: np.ndarray | None = None,
         noise: bool = True,
         compiled: bool = True,
+        accelerometers: bool = False,
+        joint_error_m: float = 0.0,
     ) -> None:
         design = load_platform(platform) if isinstance(platform, str) else platform
         self.design = design
@@ -189,6 +204,16 @@ class HydraulicPlatformPlant(Plant):
             overrides["body__c_payload_m"] = [float(v) for v in payload_com_m]
         self.true_platform = load_platform(src, **overrides)
         n = design.n
+        if joint_error_m > 0:
+            from dataclasses import replace as _replace
+
+            gp = np.random.default_rng([mismatch_seed, 7])
+            tp = self.true_platform.params
+            self.true_platform = Platform(
+                _replace(tp, a=tp.a + joint_error_m * gp.standard_normal(tp.a.shape),
+                         b=tp.b + joint_error_m * gp.standard_normal(tp.b.shape)),
+                self.true_platform.cylinder,
+            )
         self.n = n
         c0 = design.cylinder
         cyls = []
@@ -235,12 +260,16 @@ class HydraulicPlatformPlant(Plant):
             self._step = lambda *a: np.asarray(self._step_f(*a)).reshape(-1)
             self._out = lambda *a: np.asarray(self._out_f(*a)).reshape(-1)
         sens = design.params.sensors
-        self._ny = 3 * n + (n if load_cells else 0)
+        self.accelerometers = accelerometers
+        self._ny = 3 * n + (n if load_cells else 0) + (6 if accelerometers else 0)
         sd = [sens["q_noise_m"]] * n + [sens["p_noise_Pa"]] * 2 * n
         qu = [sens["q_quant_m"]] * n + [sens["p_quant_Pa"]] * 2 * n
         if load_cells:
             sd += [sens["f_noise_N"]] * n
             qu += [sens["f_quant_N"]] * n
+        if accelerometers:
+            sd += [sens["acc_noise_m_s2"]] * 6
+            qu += [0.0] * 6
         self._sd = np.array(sd) if noise else np.zeros(self._ny)
         self._quant = np.array(qu) if noise else np.zeros(self._ny)
         self._inv_quant = np.where(self._quant > 0, 1.0 / np.where(self._quant > 0, self._quant, 1.0), 0.0)
@@ -264,6 +293,8 @@ class HydraulicPlatformPlant(Plant):
         names += [f"P2_{i + 1}_Pa" for i in range(n)]
         if self.load_cells:
             names += [f"F{i + 1}_N" for i in range(n)]
+        if self.accelerometers:
+            names += ["ax_m_s2", "ay_m_s2", "az_m_s2", "alpha_x_rad_s2", "alpha_y_rad_s2", "alpha_z_rad_s2"]
         return names
 
     # -- Plant interface -------------------------------------------------------------
@@ -272,7 +303,7 @@ class HydraulicPlatformPlant(Plant):
         s = tp.ne_state(self.X_init)
         F = tp.static_leg_forces(self.X_init)
         P = np.array([hy.equilibrium_pressures(Fi, c) for Fi, c in zip(F, self.cylinders)])
-        return np.concatenate([s, P[:, 0], P[:, 1], -self.u_bias, np.zeros(self.n)])
+        return np.concatenate([s, P[:, 0], P[:, 1], np.zeros(2 * self.n)])  # spool centred at rest
 
     def _outputs(self, x: np.ndarray) -> np.ndarray:
         # measure, truth and check all read the same x: evaluate the output map once
@@ -282,12 +313,18 @@ class HydraulicPlatformPlant(Plant):
         self._o_cache = (x, o)
         return o
 
-    def _raw_y(self, o: np.ndarray) -> np.ndarray:
+    def _y_rows(self) -> list[int]:
+        """Rows of the output map that the sensors read, in measurement order."""
         n = self.n
-        parts = [o[0:n], o[3 * n : 4 * n], o[4 * n : 5 * n]]
+        rows = list(range(0, n)) + list(range(3 * n, 5 * n))
         if self.load_cells:
-            parts.append(o[6 * n : 7 * n])
-        return np.concatenate(parts)
+            rows += list(range(6 * n, 7 * n))
+        if self.accelerometers:
+            rows += list(range(8 * n + 12, 8 * n + 18))
+        return rows
+
+    def _raw_y(self, o: np.ndarray) -> np.ndarray:
+        return o[self._y_rows()]
 
     def initial_sensor_state(self, x0: np.ndarray) -> np.ndarray:
         return self._raw_y(self._outputs(x0))
@@ -334,8 +371,7 @@ class HydraulicPlatformPlant(Plant):
         w = ca.MX.sym("w", 6)
         p = ca.MX.sym("p", law.np_)
         o = self._out_f(xp, ca.DM.zeros(n), w)
-        rows = list(range(0, n)) + list(range(3 * n, 5 * n)) + (list(range(6 * n, 7 * n)) if self.load_cells else [])
-        raw = o[rows]
+        raw = o[self._y_rows()]
         if self.noise:
             meas = raw + ca.DM(self._sd) * eps
             meas = ca.floor(meas * ca.DM(self._inv_quant) + 0.5) * ca.DM(self._quant_safe) + meas * ca.DM(self._no_quant)
@@ -359,6 +395,7 @@ class HydraulicPlatformPlant(Plant):
         d = {k: O[:, i * n : (i + 1) * n] for i, k in enumerate(names)}
         d["X"] = O[:, 8 * n : 8 * n + 6]
         d["twist"] = O[:, 8 * n + 6 : 8 * n + 12]
+        d["acc"] = O[:, 8 * n + 12 : 8 * n + 18]
         return d
 
     def check_vector(self, O: np.ndarray) -> tuple[int, str] | None:
@@ -390,6 +427,7 @@ class HydraulicPlatformPlant(Plant):
         d = {k: o[i * n : (i + 1) * n].copy() for i, k in enumerate(names)}
         d["X"] = o[8 * n : 8 * n + 6].copy()
         d["twist"] = o[8 * n + 6 : 8 * n + 12].copy()
+        d["acc"] = o[8 * n + 12 : 8 * n + 18].copy()
         return d
 
     def check(self, x):
