@@ -212,7 +212,7 @@ def test_qp_allocation_vs_pseudo_inverse(setup):
 
 def test_mismatch_is_active(setup):
     p, m, _ = setup
-    exact = PlanarPlant(p, Q0, mismatch=False)
+    exact = PlanarPlant(p, Q0, mismatch=False, compiled=False)
     real = PlanarPlant(p, Q0)
     x = np.r_[Q0, 0.2, 0.1, 1.0, 0.5, -0.5]
     assert np.max(np.abs(exact.advance(x, np.ones(3), np.zeros(3)) - real.advance(x, np.ones(3), np.zeros(3)))) > 1e-5

@@ -51,13 +51,17 @@ def plant_step_function(model: Planar3RRR, dt_s: float, substeps: int) -> ca.Fun
         return ca.vertcat(ve, ae, wbw * (u_sat - ta))
 
     h = dt_s / substeps
-    xk = x
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    rk4 = ca.Function("p3rrr_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    # the substeps call one RK4 step function (small generated C, fast compile)
+    xm, um, wm = ca.MX.sym("x", 7), ca.MX.sym("u", 3), ca.MX.sym("w", 3)
+    xk = xm
     for _ in range(substeps):
-        k1 = f(xk)
-        k2 = f(xk + h / 2 * k1)
-        k3 = f(xk + h / 2 * k2)
-        k4 = f(xk + h * k3)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = rk4(xk, um, wm)
+    x, u, w = xm, um, wm
     return ca.Function("p3rrr_plant_step", [x, u, w], [xk], ["x", "u", "w"], ["x_next"])
 
 
