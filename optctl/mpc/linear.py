@@ -1,0 +1,563 @@
+r"""Linear MPC on the masked outer-loop model (force inner loop closed).
+
+With the seed-001 force inner loop closed (feedback linearisation, Pi & Wang,
+Mechatronics 2010, inner-loop law ``u = (v - f)/g``, ``v = dFpd/dt - ki (Fp - Fpd)``
+giving :math:`\dot e_F = -k_i e_F`), each actuator seen by the outer loop is a mass
+driven by a first-order force lag with time constant :math:`1/k_i`:
+
+.. math::
+
+    \dot q = v,\qquad m\,\dot v = F - F_d,\qquad \dot F = k_i (F^\star - F),
+
+with state :math:`[q, v, F]`, input the desired force :math:`F^\star` (``Fpd`` in
+seed 001) and the lumped load :math:`F_d` (seed 001, ``A1 P1 - A2 P2 = m x'' + Fd``) as
+a disturbance. ``masked_actuator_model`` stacks ``n`` such legs and discretises them
+exactly (zero-order hold); a caller that couples the legs through the platform
+Jacobian and mass matrix linearised at the current pose passes its own discrete
+``(A, B)`` (or a ``casadi.Function`` returning them from the measurement).
+
+:class:`LinearMPC` solves the sparse QP of :mod:`optctl.mpc.qp` every step, with the
+steady-state target of Muske & Badgwell (J. Process Control 2002, eq. 13; also
+Pannocchia & Rawlings, AIChE J. 2003, eq. 8):
+
+.. math::
+
+    \begin{bmatrix} I - A & -B \\ C & 0 \end{bmatrix}
+    \begin{bmatrix} \bar x_k \\ \bar u_k \end{bmatrix} =
+    \begin{bmatrix} E\,d + c \\ r_k \end{bmatrix},
+
+so that with ``Q = C' Q_y C`` the stage cost is the tracking error
+:math:`\|C x_k - r_k\|^2_{Q_y}` plus the input deviation from the input that holds the
+reference against the (measured) disturbance ``d``. Without constraints and with the
+terminal weight equal to the DARE solution (or a long horizon) the first move is the
+discrete LQR law :math:`u_0 = \bar u_0 - K (x_0 - \bar x_0)` (Rawlings, Mayne & Diehl,
+*Model Predictive Control*, 2nd ed., Sec. 1.3.6), checked in ``tests/test_mpc.py``.
+
+Step protocol
+-------------
+``y = [x_hat (nx), d (nd)]`` (state estimate and, if ``E`` is given, the measured
+disturbance); ``ref`` = one output reference ``r`` (held over the horizon) or, with
+``preview=True``, the ``N + 1`` future samples ``[r_0, ..., r_N]`` flattened;
+``u`` = the first planned input. The controller state carries the previous primal and
+dual plan (shifted for the warm start), the previously applied input (rate
+constraint), OSQP's step size ``rho``, a plan-valid flag, the consecutive-fallback
+counter and a step counter. On infeasibility or solver failure the step applies the
+previous feasible plan shifted by one sample with LQR ancillary feedback around it,
+or, without a plan, the clipped LQR law on the steady-state target (both status
+``FALLBACK``); it never raises (see :meth:`LinearMPC._fallback`).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from optctl.exceptions import ConfigError
+from optctl.mpc.qp import MPCQP, QPResult
+from optctl.protocol import Controller, Status, StepInfo
+
+__all__ = [
+    "discretise",
+    "masked_actuator_model",
+    "force_limits",
+    "LinearMPC",
+    "QP_STATUS_CODE",
+]
+
+#: Numeric QP outcome written to ``diag[qp_status]``.
+QP_STATUS_CODE = {"solved": 0, "inaccurate": 1, "max_iter": 2, "infeasible": -1}
+
+
+def discretise(Ac: np.ndarray, Bc: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Exact zero-order-hold discretisation.
+
+    .. math::
+
+        \exp\!\Big(\begin{bmatrix} A_c & B_c \\ 0 & 0\end{bmatrix} T_s\Big)
+        = \begin{bmatrix} A & B \\ 0 & I\end{bmatrix}
+    """
+    Ac = np.asarray(Ac, float)
+    Bc = np.asarray(Bc, float)
+    nx, nu = Bc.shape
+    M = np.zeros((nx + nu, nx + nu))
+    M[:nx, :nx] = Ac
+    M[:nx, nx:] = Bc
+    Md = sla.expm(M * dt_s)
+    return Md[:nx, :nx], Md[:nx, nx:]
+
+
+def masked_actuator_model(
+    m_kg: float | Sequence[float], ki_per_s: float, dt_s: float, n: int = 1
+) -> dict[str, np.ndarray]:
+    r"""Discrete masked outer-loop model of ``n`` independent legs.
+
+    Per leg, state ``[q, v, F]`` (m, m/s, N), input ``F_star`` (N), disturbance
+    ``F_d`` (N):
+
+    .. math::
+
+        A_c = \begin{bmatrix} 0&1&0\\0&0&1/m\\0&0&-k_i\end{bmatrix},\quad
+        B_c = \begin{bmatrix}0\\0\\k_i\end{bmatrix},\quad
+        E_c = \begin{bmatrix}0\\-1/m\\0\end{bmatrix}.
+
+    Parameters
+    ----------
+    m_kg : float or sequence of float
+        Moving mass seen by each leg [kg].
+    ki_per_s : float
+        Inner force-loop gain [1/s] (seed 001: ``ki = 30``; seed 000: ``k = 20``).
+    dt_s : float
+        Sample period [s].
+    n : int
+        Number of legs (states ordered leg by leg: ``[q1, v1, F1, q2, ...]``).
+
+    Returns
+    -------
+    dict
+        ``A`` (3n, 3n), ``B`` (3n, n), ``E`` (3n, n) discrete (ZOH, disturbance held
+        like the input), ``C`` (n, 3n) selecting the positions, and the continuous
+        ``Ac, Bc, Ec``.
+    """
+    m = np.broadcast_to(np.asarray(m_kg, float), (n,))
+    if np.any(m <= 0) or not ki_per_s > 0 or not dt_s > 0:
+        raise ConfigError("masked_actuator_model needs m_kg > 0, ki_per_s > 0, dt_s > 0")
+    Ac = np.zeros((3 * n, 3 * n))
+    Bc = np.zeros((3 * n, n))
+    Ec = np.zeros((3 * n, n))
+    C = np.zeros((n, 3 * n))
+    for i in range(n):
+        j = 3 * i
+        Ac[j, j + 1] = 1.0
+        Ac[j + 1, j + 2] = 1.0 / m[i]
+        Ac[j + 2, j + 2] = -ki_per_s
+        Bc[j + 2, i] = ki_per_s
+        Ec[j + 1, i] = -1.0 / m[i]
+        C[i, j] = 1.0
+    Ad, BEd = discretise(Ac, np.hstack([Bc, Ec]), dt_s)
+    return {"A": Ad, "B": BEd[:, :n], "E": BEd[:, n:], "C": C, "Ac": Ac, "Bc": Bc, "Ec": Ec}
+
+
+def force_limits(
+    p_supply_Pa: float, p_return_Pa: float, A1_m2: float, A2_m2: float
+) -> tuple[float, float]:
+    r"""Net cylinder force range ``Fp = A1 P1 - A2 P2`` with ``Pr <= P1, P2 <= Ps``.
+
+    .. math::
+
+        F_{\min} = A_1 P_r - A_2 P_s,\qquad F_{\max} = A_1 P_s - A_2 P_r \quad [\mathrm{N}]
+    """
+    return (A1_m2 * p_return_Pa - A2_m2 * p_supply_Pa, A1_m2 * p_supply_Pa - A2_m2 * p_return_Pa)
+
+
+def _vec(v, n: int, fill: float, name: str) -> np.ndarray:
+    if v is None:
+        return np.full(n, fill)
+    a = np.broadcast_to(np.asarray(v, float), (n,)).copy()
+    if np.any(np.isnan(a)):
+        raise ConfigError(f"{name} contains NaN")
+    return a
+
+
+class LinearMPC(Controller):
+    r"""Linear MPC with a sparse OSQP QP, fixed sparsity and explicit warm start.
+
+    Solves, every step, the problem of :mod:`optctl.mpc.qp` for the model
+
+    .. math::
+
+        x_{k+1} = A x_k + B u_k + E d + c
+
+    with the targets of the module docstring. Decision variables are scaled,
+    :math:`\tilde x = S_x^{-1} x`, :math:`\tilde u = S_u^{-1} u`, so that forces in
+    newtons and strokes in metres give a well-conditioned QP (``x_scale``, ``u_scale``).
+
+    Parameters
+    ----------
+    A, B : array_like
+        Discrete model (nx, nx), (nx, nu). Ignored (except for shapes/patterns) when
+        ``linearise`` is given.
+    dt_s : float
+        Sample period [s].
+    N : int
+        Horizon (number of predicted steps).
+    Q, R : array_like
+        Stage weights on ``x - x_bar`` (nx, nx) and ``u - u_bar`` (nu, nu); ``R`` > 0.
+    P : array_like, optional
+        Terminal weight; default the DARE solution for ``(A, B, Q, R)`` (falls back to
+        ``Q`` if the DARE has no stabilising solution).
+    C : array_like, optional
+        Reference output matrix (nr, nx); default ``I`` (the reference is a state).
+    E : array_like, optional
+        Disturbance input matrix (nx, nd); the disturbance ``d`` is read from
+        ``y[nx:nx+nd]`` and held constant over the horizon.
+    c : array_like, optional
+        Constant affine term of the dynamics (nx,).
+    x_lb, x_ub, u_lb, u_ub : array_like, optional
+        State (applied to ``x_1..x_N``) and input bounds; ``+-inf`` where absent.
+    du_lb, du_ub : array_like, optional
+        Input-rate bounds [unit of u per second]; converted to per-sample bounds.
+    soft_x : array_like of bool, optional
+        State components whose bounds are softened by one slack per component over
+        the horizon (``x_lb - s <= x_k <= x_ub + s``, ``s >= 0``); keeps the QP
+        feasible when the measured state cannot be kept inside (Kerrigan & Maciejowski,
+        CDC 2000, exact penalty). Default: hard bounds.
+    soft_weight : (float, float)
+        ``(quadratic, linear)`` slack penalty per unit of the state squared / per unit
+        of the state (e.g. per m^2 and per m for a stroke bound).
+    preview : bool
+        ``ref`` holds ``N + 1`` future reference samples instead of one.
+    linearise : casadi.Function, optional
+        ``y -> (A, B)`` evaluated every step (pose-dependent coupled model); its output
+        sparsity fixes the QP pattern.
+    x_scale, u_scale : array_like, optional
+        Typical magnitudes of the states and inputs (QP scaling).
+    backend : str
+        ``"osqp"`` (native) or a qpsolvers solver name.
+    settings : dict, optional
+        Solver settings (see :data:`optctl.mpc.qp.DEFAULT_OSQP_SETTINGS`).
+    warm_start : bool
+        Warm-start from the shifted previous plan (``False``: cold start every step,
+        for comparison).
+    name : str
+    """
+
+    def __init__(
+        self,
+        A,
+        B,
+        *,
+        dt_s: float,
+        N: int,
+        Q,
+        R,
+        P=None,
+        C=None,
+        E=None,
+        c=None,
+        x_lb=None,
+        x_ub=None,
+        u_lb=None,
+        u_ub=None,
+        du_lb=None,
+        du_ub=None,
+        soft_x=None,
+        soft_weight=(1e4, 1e2),
+        preview: bool = False,
+        linearise: ca.Function | None = None,
+        x_scale=None,
+        u_scale=None,
+        backend: str = "osqp",
+        settings: dict | None = None,
+        warm_start: bool = True,
+        name: str = "mpc-linear",
+    ) -> None:
+        A = np.atleast_2d(np.asarray(A, float))
+        B = np.asarray(B, float)
+        if B.ndim == 1:
+            B = B[:, None]
+        nx, nu = B.shape
+        if A.shape != (nx, nx):
+            raise ConfigError(f"{name}: A must be ({nx}, {nx}), got {A.shape}")
+        if not dt_s > 0 or int(N) < 1:
+            raise ConfigError(f"{name}: need dt_s > 0 and N >= 1, got dt_s={dt_s}, N={N}")
+        self.name = name
+        self.dt_s = float(dt_s)
+        self.N = int(N)
+        self.nu = nu
+        self._nx_model = nx
+        self.Qx = np.asarray(Q, float).reshape(nx, nx)
+        self.Ru = np.asarray(R, float).reshape(nu, nu)
+        if np.any(np.linalg.eigvalsh(0.5 * (self.Ru + self.Ru.T)) <= 0):
+            raise ConfigError(f"{name}: R must be positive definite")
+        self.Cr = np.eye(nx) if C is None else np.atleast_2d(np.asarray(C, float))
+        self._C_is_state = C is None
+        self.nr_stage = self.Cr.shape[0]
+        self.E = np.zeros((nx, 0)) if E is None else np.asarray(E, float).reshape(nx, -1)
+        self.nd = self.E.shape[1]
+        self.c = np.zeros(nx) if c is None else np.asarray(c, float).reshape(nx)
+        self.x_lb = _vec(x_lb, nx, -np.inf, "x_lb")
+        self.x_ub = _vec(x_ub, nx, np.inf, "x_ub")
+        self.u_lb = _vec(u_lb, nu, -np.inf, "u_lb")
+        self.u_ub = _vec(u_ub, nu, np.inf, "u_ub")
+        if np.any(self.u_lb > self.u_ub) or np.any(self.x_lb > self.x_ub):
+            raise ConfigError(f"{name}: a lower bound exceeds its upper bound")
+        self.du_lb = None if du_lb is None else _vec(du_lb, nu, -np.inf, "du_lb") * self.dt_s
+        self.du_ub = None if du_ub is None else _vec(du_ub, nu, np.inf, "du_ub") * self.dt_s
+        if self.du_lb is not None and self.du_ub is None:
+            self.du_ub = np.full(nu, np.inf)
+        if self.du_ub is not None and self.du_lb is None:
+            self.du_lb = np.full(nu, -np.inf)
+        self.preview = bool(preview)
+        self.linearise = linearise
+        self.warm = bool(warm_start)
+        self.sx = _vec(x_scale, nx, 1.0, "x_scale")
+        self.su = _vec(u_scale, nu, 1.0, "u_scale")
+        if np.any(self.sx <= 0) or np.any(self.su <= 0):
+            raise ConfigError(f"{name}: scales must be > 0")
+        if linearise is not None:
+            if linearise.n_in() != 1 or linearise.n_out() != 2:
+                raise ConfigError(f"{name}: linearise must map y -> (A, B)")
+            Apat = np.array(ca.DM(linearise.sparsity_out(0), 1)) != 0
+            Bpat = np.array(ca.DM(linearise.sparsity_out(1), 1)) != 0
+        else:
+            Apat, Bpat = A != 0, B != 0
+        self.A, self.B = A, B
+        if not self._C_is_state:  # target map of the static model (pseudo-inverse, once)
+            M = np.block([[np.eye(nx) - A, -B], [self.Cr, np.zeros((self.nr_stage, nu))]])
+            self._Mpinv = np.linalg.pinv(M)
+        if P is None:
+            try:
+                P = sla.solve_discrete_are(A, B, self.Qx, self.Ru)
+            except (np.linalg.LinAlgError, ValueError):
+                P = self.Qx
+        self.Pn = np.asarray(P, float).reshape(nx, nx)
+        Qpat = self._Q_pattern()
+        has_xb = bool(np.any(np.isfinite(self.x_lb)) or np.any(np.isfinite(self.x_ub)))
+        soft = None
+        if soft_x is not None:
+            soft = np.broadcast_to(np.asarray(soft_x, bool), (nx,)) & (
+                np.isfinite(self.x_lb) | np.isfinite(self.x_ub)
+            )
+            soft = soft if np.any(soft) else None
+        try:
+            Pd = sla.solve_discrete_are(A, B, self.Qx, self.Ru)
+            self.K = np.linalg.solve(self.Ru + B.T @ Pd @ B, B.T @ Pd @ A)
+        except (np.linalg.LinAlgError, ValueError):
+            self.K = np.zeros((nu, nx))
+        self.qp = MPCQP(
+            nx,
+            nu,
+            self.N,
+            A_pattern=Apat,
+            B_pattern=Bpat,
+            Q_pattern=Qpat | (self.Pn != 0),
+            R_pattern=self.Ru != 0,
+            x_bounded=has_xb,
+            rate_bounded=self.du_lb is not None,
+            soft=soft,
+            backend=backend,
+            settings=settings,
+        )
+        self._set_model(A, B)
+        if soft is not None:
+            ss = self.sx[soft]
+            wq, wl = soft_weight
+            self.qp.set_weights(
+                self._scaled_Q(self.Qx), self._sR(), self._sQ(self.Pn), wq * ss**2, wl * ss
+            )
+        else:
+            self.qp.set_weights(self._scaled_Q(self.Qx), self._sR(), self._sQ(self.Pn))
+        self.ny = nx + self.nd
+        self.nr = self.nr_stage * (self.N + 1 if self.preview else 1)
+        nz, m = self.qp.n, self.qp.m
+        self._sl = {
+            "z": slice(0, nz),
+            "lam": slice(nz, nz + m),
+            "u_prev": slice(nz + m, nz + m + nu),
+            "rho": nz + m + nu,
+            "valid": nz + m + nu + 1,
+            "fails": nz + m + nu + 2,
+            "k": nz + m + nu + 3,
+        }
+        self.nx = nz + m + nu + 4
+        self.np_ = 0
+        self.u_names = tuple(f"u{i}" for i in range(nu))
+        self.diag_names = ("qp_iter", "qp_cost", "qp_status", "fallback_count", "qp_violation")
+
+    # ------------------------------------------------------------------ hooks
+    def _Q_pattern(self) -> np.ndarray:
+        """Structural pattern of the stage weights (subclasses add coupling)."""
+        return self.Qx != 0
+
+    def _stage_Q(self, refs: np.ndarray) -> np.ndarray | None:
+        """Time-varying stage weights (N, nx, nx) in physical units, or ``None``."""
+        return None
+
+    # ------------------------------------------------------------------ scaling
+    def _scaled_Q(self, Q):
+        S = self.sx
+        return Q * S[:, None] * S[None, :] if Q.ndim == 2 else Q * S[None, :, None] * S[None, None, :]
+
+    def _sQ(self, Q):
+        return self._scaled_Q(np.asarray(Q))
+
+    def _sR(self):
+        return self.Ru * self.su[:, None] * self.su[None, :]
+
+    def _set_model(self, A, B) -> None:
+        As = A / self.sx[:, None] * self.sx[None, :]
+        Bs = B / self.sx[:, None] * self.su[None, :]
+        self.qp.set_model(As, Bs)
+
+    # ------------------------------------------------------------------ protocol
+    def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
+        s = np.zeros(self.nx)
+        u0 = np.clip(np.zeros(self.nu), self.u_lb, self.u_ub)
+        if y0 is not None and self.nd and self.E.size:
+            # hold the measured disturbance as the first "previous" input if it is admissible
+            d = np.asarray(y0, float)[self._nx_model : self._nx_model + self.nd]
+            if self.nd == self.nu and np.all(np.isfinite(d)):
+                u0 = np.clip(d, self.u_lb, self.u_ub)
+        s[self._sl["u_prev"]] = u0
+        s[self._sl["rho"]] = self.qp._settings.get("rho", 0.1) if self.qp.backend == "osqp" else np.nan
+        return s
+
+    def default_params(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def _ref_stages(self, ref: np.ndarray) -> np.ndarray:
+        r = np.asarray(ref, float).reshape(-1)
+        if self.preview:
+            return r.reshape(self.N + 1, self.nr_stage)
+        return np.broadcast_to(r.reshape(1, self.nr_stage), (self.N + 1, self.nr_stage))
+
+    def targets(
+        self, refs: np.ndarray, d: np.ndarray, A: np.ndarray, B: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Steady-state targets ``(x_bar (N+1, nx), u_bar (N, nu))`` (module docstring)."""
+        nx, nu = self._nx_model, self.nu
+        w = self.E @ d + self.c
+        if self._C_is_state:
+            xs = np.array(refs, float)
+            rhs = ((np.eye(nx) - A) @ xs.T).T - w
+            us = np.linalg.lstsq(B, rhs.T, rcond=None)[0].T
+            return xs, us[: self.N]
+        if self.linearise is None:
+            Mp = self._Mpinv
+        else:
+            M = np.block([[np.eye(nx) - A, -B], [self.Cr, np.zeros((self.nr_stage, nu))]])
+            Mp = np.linalg.pinv(M)
+        sol = (Mp[:, :nx] @ w)[None, :] + refs @ Mp[:, nx:].T
+        return sol[:, :nx], sol[: self.N, nx:]
+
+    def _model(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.linearise is None:
+            return self.A, self.B
+        A, B = self.linearise(y)
+        return np.array(A, float), np.array(B, float)
+
+    def _u_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.u_lb.copy(), self.u_ub.copy()
+        if self.du_lb is not None:
+            lo = np.maximum(lo, u_prev + self.du_lb)
+            hi = np.minimum(hi, u_prev + self.du_ub)
+            bad = lo > hi  # previous input outside the box: move toward it at full rate
+            lo[bad] = hi[bad] = np.clip(u_prev[bad], self.u_lb[bad], self.u_ub[bad])
+        return lo, hi
+
+    def step(self, state, y, ref, params=None):
+        sl = self._sl
+        state = np.asarray(state, float)
+        y = np.asarray(y, float).reshape(-1)
+        nx = self._nx_model
+        z_prev = state[sl["z"]]
+        lam_prev = state[sl["lam"]]
+        u_prev = state[sl["u_prev"]]
+        valid = state[sl["valid"]] > 0.5
+        fails = state[sl["fails"]]
+        new = state.copy()
+        new[sl["k"]] += 1
+        lo, hi = self._u_box(u_prev)
+        if valid:
+            z_sh, lam_sh = self.qp.shift(z_prev, lam_prev)
+        else:
+            z_sh, lam_sh = np.zeros(self.qp.n), np.zeros(self.qp.m)
+        x_hat = y[:nx]
+        d = y[nx : nx + self.nd]
+        r = np.asarray(ref, float).reshape(-1)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r))):
+            return self._fallback(new, z_sh, lam_sh, valid, fails, lo, hi, u_prev, Status.E_NONFINITE, None, None)
+        A, B = self._model(y)
+        if self.linearise is not None:
+            self._set_model(A, B)
+        refs = self._ref_stages(r)
+        xs, us = self.targets(refs, d, A, B)
+        Qk = self._stage_Q(refs)
+        if Qk is not None:
+            self.qp.set_weights(self._scaled_Q(Qk), self._sR(), self._sQ(self.Pn))
+        c = (self.E @ d + self.c) / self.sx
+        self.qp.set_vectors(
+            x_hat / self.sx,
+            xs / self.sx,
+            us / self.su,
+            c,
+            self.x_lb / self.sx,
+            self.x_ub / self.sx,
+            self.u_lb / self.su,
+            self.u_ub / self.su,
+            None if self.du_lb is None else self.du_lb / self.su,
+            None if self.du_ub is None else self.du_ub / self.su,
+            u_prev / self.su,
+        )
+        if self.warm:
+            res = self.qp.solve(z_sh, lam_sh, state[sl["rho"]])
+        else:
+            res = self.qp.solve(None, None, None)
+        ok = res.status in ("solved", "inaccurate", "max_iter") and np.all(np.isfinite(res.z))
+        if not ok:
+            return self._fallback(
+                new, z_sh, lam_sh, valid, fails, lo, hi, u_prev, Status.FALLBACK, res, (x_hat, xs[0], us[0])
+            )
+        u = np.clip(self.qp.u0(res.z) * self.su, lo, hi)
+        new[sl["z"]] = res.z
+        new[sl["lam"]] = res.y
+        new[sl["u_prev"]] = u
+        if np.isfinite(res.rho):
+            new[sl["rho"]] = res.rho
+        new[sl["valid"]] = 1.0
+        new[sl["fails"]] = 0.0
+        st = Status.OK if res.status == "solved" else Status.MAX_ITER
+        return u, new, StepInfo(int(st), self._diag(res, 0.0, self.qp.violation(res.z)))
+
+    def _diag(self, res: QPResult | None, fails: float, viol: float) -> np.ndarray:
+        if res is None:
+            return np.array([0.0, np.nan, -2.0, fails, np.nan])
+        code = QP_STATUS_CODE.get(res.status, -2)
+        return np.array([float(res.iters), res.obj, float(code), fails, viol])
+
+    def _fallback(self, new, z_sh, lam_sh, valid, fails, lo, hi, u_prev, status, res, tgt):
+        r"""Safe command when the QP gives no usable plan; never raises.
+
+        With a previous plan, the plan shifted by one sample is tracked by the LQR
+        ancillary feedback :math:`u = u^\text{plan}_1 - K (\hat x - x^\text{plan}_1)`
+        (status ``FALLBACK``); the plan is kept (shifted) for at most ``N - 1``
+        consecutive failures. Without a plan: :math:`u = \bar u_0 - K(\hat x - \bar x_0)`
+        on the steady-state target. Both clipped to the input and rate limits. If
+        the measurement itself is not finite, the previous input is held
+        (``E_NONFINITE``); ``E_SOLVER`` only if even that is not finite.
+        """
+        sl = self._sl
+        fails = fails + 1
+        st = status
+        if tgt is None:
+            u = np.clip(u_prev, lo, hi)
+        elif valid and fails < self.N:
+            xn = self.qp.states(z_sh)[0] * self.sx
+            un = self.qp.u0(z_sh) * self.su
+            u = np.clip(un - self.K @ (tgt[0] - xn), lo, hi)
+            new[sl["z"]] = z_sh
+            new[sl["lam"]] = lam_sh
+        else:
+            x_hat, xs0, us0 = tgt
+            u = np.clip(us0 - self.K @ (x_hat - xs0), lo, hi)
+            new[sl["valid"]] = 0.0
+        if not np.all(np.isfinite(u)):
+            u = np.clip(np.zeros(self.nu), self.u_lb, self.u_ub)
+            st = Status.E_SOLVER
+        new[sl["u_prev"]] = u
+        new[sl["fails"]] = fails
+        return u, new, StepInfo(int(st), self._diag(res, fails, np.nan))
+
+    # ------------------------------------------------------------------ helpers
+    def plan(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted states (N+1, nx) and inputs (N, nu) stored in a controller state."""
+        z = np.asarray(state, float)[self._sl["z"]]
+        return self.qp.states(z) * self.sx, self.qp.inputs(z) * self.su
+
+    def lqr_gain(self) -> np.ndarray:
+        """Discrete LQR gain ``K`` of ``(A, B, Q, R)`` from the DARE (for checks)."""
+        Pd = sla.solve_discrete_are(self.A, self.B, self.Qx, self.Ru)
+        return np.linalg.solve(self.Ru + self.B.T @ Pd @ self.B, self.B.T @ Pd @ self.A)

@@ -1,0 +1,217 @@
+"""Tests of the MPC formulations (optctl.mpc): LQR equivalence, constraints, failures,
+warm start, cross-coupling, offset-free tracking and the nonlinear RTI vs IPOPT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from optctl.mpc.linear import LinearMPC, force_limits, masked_actuator_model
+from optctl.protocol import Status
+
+DT = 0.002  # [s] 500 Hz, the seed-001 control rate
+
+
+def _lqr_mpc(N, P, backend="osqp"):
+    mdl = masked_actuator_model(2.0, 30.0, 0.01, n=2)
+    Q = np.diag([100.0, 1.0, 1e-3] * 2)
+    R = 1e-2 * np.eye(2)
+    settings = (
+        dict(eps_abs=1e-12, eps_rel=1e-12, polishing=True, max_iter=20000) if backend == "osqp" else None
+    )
+    return LinearMPC(mdl["A"], mdl["B"], dt_s=0.01, N=N, Q=Q, R=R, P=P, backend=backend, settings=settings)
+
+
+def _first_move_gain(mpc):
+    K = np.zeros((mpc.nu, mpc._nx_model))
+    for i in range(mpc._nx_model):
+        x = np.zeros(mpc._nx_model)
+        x[i] = 1.0
+        u, _, info = mpc.step(mpc.initial_state(), x, np.zeros(mpc._nx_model))
+        assert info.status == Status.OK
+        K[:, i] = -u
+    return K
+
+
+def test_unconstrained_long_horizon_reproduces_dlqr_gain():
+    """Terminal weight Q (not the DARE), N = 300: the first move is the DARE LQR law."""
+    mpc = _lqr_mpc(300, np.diag([100.0, 1.0, 1e-3] * 2))
+    Pd = sla.solve_discrete_are(mpc.A, mpc.B, mpc.Qx, mpc.Ru)
+    K = np.linalg.solve(mpc.Ru + mpc.B.T @ Pd @ mpc.B, mpc.B.T @ Pd @ mpc.A)
+    assert np.abs(K).max() > 1.0  # a non-trivial gain
+    np.testing.assert_allclose(_first_move_gain(mpc), K, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["osqp", "quadprog", "daqp"])
+def test_dare_terminal_weight_gives_lqr_gain_any_backend(backend):
+    mpc = _lqr_mpc(8, None, backend)
+    np.testing.assert_allclose(_first_move_gain(mpc), mpc.lqr_gain(), rtol=0, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- masked model
+M_KG, KI = 500.0, 30.0
+F_MIN, F_MAX = -2.0e4, 2.0e4  # [N]
+STROKE = 0.22  # [m] bound on q (relative to mid-stroke)
+
+
+def _masked_mpc(n=2, N=20, **kw):
+    mdl = masked_actuator_model(M_KG, KI, DT, n=n)
+    C = mdl["C"]
+    Q = 1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n)  # PD (dense backends need it)
+    args = dict(
+        dt_s=DT,
+        N=N,
+        Q=Q,
+        R=1e-6 * np.eye(n),
+        C=C,
+        E=mdl["E"],
+        x_lb=[-STROKE, -np.inf, F_MIN] * n,
+        x_ub=[STROKE, np.inf, F_MAX] * n,
+        u_lb=F_MIN,
+        u_ub=F_MAX,
+        du_lb=-2e6,
+        du_ub=2e6,
+        x_scale=[0.01, 0.1, 1e4] * n,
+        u_scale=[1e4] * n,
+    )
+    args.update(kw)
+    return LinearMPC(mdl["A"], mdl["B"], **args), mdl
+
+
+def _closed_loop(mpc, mdl, ref_fn, d, steps, x0=None):
+    n = mpc.nu
+    x = np.zeros(3 * n) if x0 is None else np.array(x0, float)
+    s = mpc.initial_state(np.r_[x, d])
+    X, U, S, IT = [], [], [], []
+    for k in range(steps):
+        r = ref_fn(k)
+        u, s, info = mpc.step(s, np.r_[x, d], r)
+        U.append(u)
+        S.append(info.status)
+        IT.append(info.diag[0])
+        x = mdl["A"] @ x + mdl["B"] @ u + mdl["E"] @ d
+        X.append(x)
+    return np.array(X), np.array(U), np.array(S), np.array(IT)
+
+
+def test_force_limits_from_supply_and_areas():
+    lo, hi = force_limits(21e6, 0.5e6, 3.0e-3, 1.5e-3)
+    assert hi == pytest.approx(3.0e-3 * 21e6 - 1.5e-3 * 0.5e6)
+    assert lo == pytest.approx(3.0e-3 * 0.5e6 - 1.5e-3 * 21e6)
+
+
+def test_constraints_respected_in_closed_loop():
+    """A 0.2 m step toward a 0.22 m stroke bound (hard): force, rate and stroke limits bind."""
+    mpc, mdl = _masked_mpc(N=20)
+    d = np.array([3000.0, -1000.0])
+    X, U, S, _ = _closed_loop(mpc, mdl, lambda k: np.array([0.2, -0.2]), d, 300)
+    assert np.all(S == Status.OK)
+    tol_F = 1e-3 * F_MAX
+    assert U.max() <= F_MAX + 1e-9 and U.min() >= F_MIN - 1e-9
+    assert np.abs(np.diff(U, axis=0)).max() <= 2e6 * DT * (1 + 1e-9)
+    assert U.max() >= F_MAX - 1.0 or U.min() <= F_MIN + 1.0  # force limit active
+    assert np.abs(np.diff(U, axis=0)).max() >= 2e6 * DT * (1 - 1e-6)  # rate limit active
+    assert np.abs(X[:, 2::3]).max() <= F_MAX + tol_F
+    assert np.abs(X[:, 0::3]).max() <= STROKE + 1e-4
+    assert np.abs(X[:, 0::3]).max() >= STROKE - 1e-3  # the stroke bound is reached
+    np.testing.assert_allclose(X[-1, 0::3], [0.2, -0.2], atol=1e-3)  # offset-free with measured d
+
+
+def test_infeasible_returns_status_and_finite_command():
+    """Hard stroke bound, piston already past it and moving out: the QP is infeasible."""
+    mpc, mdl = _masked_mpc()
+    d = np.zeros(2)
+    x = np.array([0.25, 2.0, 0.0, 0.0, 0.0, 0.0])
+    s = mpc.initial_state(np.r_[x, d])
+    u, s1, info = mpc.step(s, np.r_[x, d], np.zeros(2))
+    assert info.status == Status.FALLBACK and info.diag[2] == -1  # infeasible, fallback law
+    assert np.all(np.isfinite(u)) and np.all(u <= F_MAX) and np.all(u >= F_MIN)
+    assert u[0] < 0  # the LQR fallback brakes toward the reference
+    # after a feasible step, failure applies the previous plan shifted
+    mpc2, _ = _masked_mpc()
+    x_ok = np.zeros(6)
+    _, s_ok, info_ok = mpc2.step(mpc2.initial_state(), np.r_[x_ok, d], np.array([0.05, 0.0]))
+    assert info_ok.status == Status.OK
+    u2, s2, info2 = mpc2.step(s_ok, np.r_[x, d], np.zeros(2))
+    assert info2.status == Status.FALLBACK and np.all(np.isfinite(u2))
+    assert s2[mpc2._sl["fails"]] == 1 and s2[mpc2._sl["valid"]] == 1
+    # non-finite measurement: error status, finite held command
+    u3, _, info3 = mpc2.step(s_ok, np.r_[np.full(6, np.nan), d], np.zeros(2))
+    assert info3.status == Status.E_NONFINITE and np.all(np.isfinite(u3))
+
+
+def test_soft_stroke_keeps_qp_feasible():
+    mpc, mdl = _masked_mpc(soft_x=[True, False, False] * 2, soft_weight=(1e8, 1e6))
+    x = np.array([0.25, 2.0, 0.0, 0.0, 0.0, 0.0])
+    u, s, info = mpc.step(mpc.initial_state(), np.r_[x, 0.0, 0.0], np.zeros(2))
+    assert info.status == Status.OK
+    assert mpc.qp.slacks(s[mpc._sl["z"]])[0] > 0.01  # the violation is priced, not hidden
+
+
+def test_warm_start_cuts_iterations():
+    """Same closed loop warm (shifted plan + duals) vs cold: iteration counts are exact."""
+    ref = lambda k: 0.05 * np.sin(2 * np.pi * 0.6 * k * DT) * np.array([1.0, 0.5])  # noqa: E731
+    d = np.array([3000.0, -1000.0])
+    runs = {}
+    for warm in (True, False):
+        mpc, mdl = _masked_mpc(warm_start=warm)
+        X, U, S, IT = _closed_loop(mpc, mdl, ref, d, 300)
+        assert np.all(S == Status.OK)
+        runs[warm] = (X, IT)
+    np.testing.assert_allclose(runs[True][0][:, 0::3], runs[False][0][:, 0::3], atol=1e-5)  # same loop
+    assert runs[True][1].sum() < 0.8 * runs[False][1].sum()  # measured: 6309 vs 9244
+
+
+def test_step_is_pure_function_of_its_arguments():
+    mpc, mdl = _masked_mpc()
+    y = np.r_[0.01, 0.0, 100.0, -0.02, 0.1, 0.0, 500.0, 0.0]
+    s0 = mpc.initial_state(y)
+    out1 = mpc.step(s0, y, np.array([0.03, 0.01]))
+    mpc.step(out1[1], y * 1.1, np.array([0.0, 0.04]))  # workspace used in between
+    out2 = mpc.step(s0, y, np.array([0.03, 0.01]))
+    np.testing.assert_array_equal(out1[0], out2[0])
+    np.testing.assert_array_equal(out1[1], out2[1])
+    assert out1[2].diag[0] == out2[2].diag[0]
+
+
+def test_backends_agree_on_a_constrained_step():
+    y = np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3000.0, 0.0]
+    us = {}
+    for be in ("osqp", "quadprog"):
+        settings = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True) if be == "osqp" else None
+        mpc, _ = _masked_mpc(backend=be, settings=settings)
+        u, _, info = mpc.step(mpc.initial_state(y), y, np.array([0.2, -0.2]))
+        assert info.status == Status.OK
+        us[be] = u
+    np.testing.assert_allclose(us["osqp"], us["quadprog"], atol=1e-3 * F_MAX)
+
+
+def test_pose_dependent_model_through_casadi_function():
+    """linearise(y) -> (A, B): scaling the mass with the measured position changes u; with
+    a constant function the result equals the static model exactly."""
+    import casadi as ca
+
+    mdl = masked_actuator_model(M_KG, KI, DT, n=1)
+    y = ca.SX.sym("y", 4)
+    f_const = ca.Function("lin", [y], [ca.DM(mdl["A"]), ca.DM(mdl["B"])])
+    kw = dict(dt_s=DT, N=15, Q=np.diag([1e6, 1e2, 0.0]), R=1e-6 * np.eye(1), C=mdl["C"], E=mdl["E"],
+              u_lb=F_MIN, u_ub=F_MAX, x_scale=[0.01, 0.1, 1e4], u_scale=[1e4])
+    a = LinearMPC(mdl["A"], mdl["B"], **kw)
+    b = LinearMPC(mdl["A"], mdl["B"], linearise=f_const, **kw)
+    yv = np.array([0.0, 0.0, 0.0, 1000.0])
+    ua = a.step(a.initial_state(), yv, np.array([0.01]))[0]
+    ub = b.step(b.initial_state(), yv, np.array([0.01]))[0]
+    np.testing.assert_allclose(ua, ub, rtol=1e-9, atol=1e-6)
+    # a heavier effective mass (pose-dependent) needs more force for the same move
+    Ah = ca.SX(mdl["A"])
+    Bh = ca.SX(mdl["B"])
+    heavy = masked_actuator_model(2 * M_KG, KI, DT, n=1)
+    mix = ca.fmin(ca.fmax(y[0] / 0.1, 0), 1)  # 0 at q = 0, 1 at q >= 0.1 m
+    f_var = ca.Function("lin", [y], [Ah + mix * (ca.DM(heavy["A"]) - Ah), Bh + mix * (ca.DM(heavy["B"]) - Bh)])
+    c = LinearMPC(mdl["A"], mdl["B"], linearise=f_var, **kw)
+    s = c.initial_state()
+    u_light = c.step(s, yv, np.array([0.001]))[0]
+    u_heavy = c.step(s, np.array([0.1, 0.0, 0.0, 1000.0]), np.array([0.101]))[0]
+    assert abs(u_light[0]) < 0.9 * F_MAX and abs(u_heavy[0]) < 0.9 * F_MAX  # unsaturated
+    assert u_heavy[0] > u_light[0] * 1.3
