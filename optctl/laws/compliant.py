@@ -39,7 +39,9 @@ and the outer loop at the slow rate (100 Hz):
     q_d = k_{PI} \textstyle\int (e_q - e_{qd})\,dt
           + S\bigl[k_{FP}(F_d - F) + k_{FI} \textstyle\int (F_d - F)\,dt\bigr].
 
-``e_q`` is the measured relative pose (target minus end-effector, from vision),
+(the integrand of the first term is clipped to ``v_max`` per axis — a speed limit of
+the generated trajectory, not in the paper; without it a 170 mm retraction step
+commands 1 m/s and saturates every valve) ``e_q`` is the measured relative pose (target minus end-effector, from vision),
 ``e_qd`` the desired one (from the task sequencer), ``F`` the force the end-effector
 exerts on the environment (6-axis force plate), ``S`` the diagonal selection matrix.
 The paper writes :math:`\int(e_{qd} - e_q)` with the relative pose taken the other
@@ -51,6 +53,10 @@ a sample counter ``k`` and the held outer output ``q_d``. When ``k = 0`` the out
 samples ``e_q`` and ``F``, advances its integrators by ``N dt_s`` and updates ``q_d``;
 otherwise ``q_d`` is held (ZOH). ``k ← (k+1) mod N`` with ``N = round(dt_outer/dt_s)``
 (5 for 500/100 Hz). The runner and the generated C therefore see a single rate.
+Between outer samples the inner loop follows a first-order hold (linear ramp from the
+previous to the new ``q_d`` over the ``N`` inner steps, one outer period of delay):
+a zero-order-held 100 Hz staircase makes the heavy end-effector ring at 100 Hz, and
+the force plate reads that ringing as an inertial force.
 
 **Flow-load compensation** :func:`flow_load_gain` (Eq. (14)). With chamber 1 the cap
 side and :math:`n_1 = A_2/A_1`, steady flow continuity through a matched critically
@@ -78,7 +84,7 @@ import casadi as ca
 import numpy as np
 
 from optctl.exceptions import ConfigError
-from optctl.filters import filter_init, filter_step, highpass_coeffs
+from optctl.filters import filter_init, filter_step, highpass_coeffs, lowpass_coeffs
 from optctl.protocol import CasadiLaw, Status
 
 __all__ = [
@@ -268,14 +274,17 @@ class HybridImpedanceGains:
     ``Tp_s`` [s], flow-load compensation on/off ``use_h`` (1/0), clamp ``delta``.
     Outer loop: ``k_PI_per_s`` (6,) [1/s] vision integral gain, ``k_FP_m_per_N`` (6,)
     [m/N, rad/(N m)], ``k_FI_m_per_Ns`` (6,) [m/(N s)], selection ``S`` (6,) in {0, 1},
-    integral limit ``F_int_max_Ns`` [N s].
+    integral limit ``F_int_max_Ns`` [N s], rate limit of the vision integrator
+    ``v_max`` (6,) [m/s, rad/s] (a large relative error commands at most this speed),
+    outer-loop force low-pass time constant ``T_F_s`` [s].
     """
 
     def __init__(self, kP_per_m=60.0, kI_per_m_s=20.0, k_fp_per_Pa=2e-8, Tp_s=0.05, use_h=1.0,
                  delta=0.1, k_PI_per_s=(6.0, 6.0, 6.0, 2.0, 2.0, 2.0),
                  k_FP_m_per_N=(0.0, 2e-5, 2e-5, 0.0, 0.0, 0.0),
                  k_FI_m_per_Ns=(0.0, 4e-4, 4e-4, 0.0, 0.0, 0.0),
-                 S=(0.0, 1.0, 1.0, 0.0, 0.0, 0.0), F_int_max_Ns=500.0) -> None:
+                 S=(0.0, 1.0, 1.0, 0.0, 0.0, 0.0), F_int_max_Ns=500.0,
+                 v_max=(0.15, 0.15, 0.15, 0.2, 0.2, 0.2), T_F_s=0.02) -> None:
         self.kP = np.broadcast_to(np.asarray(kP_per_m, float), (6,)).copy()
         self.kI = np.broadcast_to(np.asarray(kI_per_m_s, float), (6,)).copy()
         self.k_fp = np.broadcast_to(np.asarray(k_fp_per_Pa, float), (6,)).copy()
@@ -287,6 +296,10 @@ class HybridImpedanceGains:
         self.k_FI = np.broadcast_to(np.asarray(k_FI_m_per_Ns, float), (6,)).copy()
         self.S = np.broadcast_to(np.asarray(S, float), (6,)).copy()
         self.F_int_max = float(F_int_max_Ns)
+        self.v_max = np.broadcast_to(np.asarray(v_max, float), (6,)).copy()
+        self.T_F = float(T_F_s)
+        if np.any(self.v_max <= 0) or not self.T_F > 0:
+            raise ConfigError(f"hybrid-impedance: v_max and T_F_s must be > 0, got {self.v_max}, {T_F_s}")
         if not self.Tp > 0 or not 0 < self.delta < 1:
             raise ConfigError("hybrid-impedance: need Tp_s > 0 and 0 < delta < 1")
         if np.any(~np.isin(self.S, (0.0, 1.0))):
@@ -294,17 +307,17 @@ class HybridImpedanceGains:
 
     def vector(self) -> np.ndarray:
         return np.concatenate([self.kP, self.kI, self.k_fp, [self.Tp, self.use_h, self.delta],
-                               self.k_PI, self.k_FP, self.k_FI, self.S, [self.F_int_max]])
+                               self.k_PI, self.k_FP, self.k_FI, self.S, [self.F_int_max], self.v_max, [self.T_F]])
 
     def as_dict(self) -> dict[str, Any]:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in {
             "kP_per_m": self.kP, "kI_per_m_s": self.kI, "k_fp_per_Pa": self.k_fp, "Tp_s": self.Tp,
             "use_h": self.use_h, "delta": self.delta, "k_PI_per_s": self.k_PI,
             "k_FP_m_per_N": self.k_FP, "k_FI_m_per_Ns": self.k_FI, "S": self.S,
-            "F_int_max_Ns": self.F_int_max}.items()}
+            "F_int_max_Ns": self.F_int_max, "v_max": self.v_max, "T_F_s": self.T_F}.items()}
 
 
-HI_NP = 6 * 3 + 3 + 6 * 4 + 1  # 46 parameters
+HI_NP = 6 * 3 + 3 + 6 * 4 + 1 + 6 + 1  # 53 parameters
 
 
 def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01,
@@ -321,9 +334,10 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
     r (18) : ``[e_qd (6) desired relative pose, F_d (6), a (6) per-axis enable of the
         vision integrator (1 track, 0 hold, in between = slowed)]``
     u (6) : leg valve commands in ``[-u_max, u_max]``
-    x (31) : ``[k counter, q_d (6) held pose command, q_r (6) vision integrator,
-        ∫(F_d − F) (6), ∫e_l (6), high-pass states (6)]``
-    p (46) : :class:`HybridImpedanceGains` vector
+    x (37) : ``[k counter, q_d (6) held pose command, q_r (6) vision integrator,
+        ∫(F_d − F) (6), ∫e_l (6), high-pass states (6), force low-pass states (6),
+        previous outer command (6)]``
+    p (53) : :class:`HybridImpedanceGains` vector
     diag (19) : ``[e_l (6), u_2 (6), h (6), outer-update flag]``
 
     ``X_start`` (pose at start) initialises the vision integrator ``q_r``; without it
@@ -338,7 +352,7 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
     ps = cyl.p_supply_Pa
     Ts = N * dt_s
 
-    x = ca.SX.sym("x", 31)
+    x = ca.SX.sym("x", 43)
     y = ca.SX.sym("y", 30)
     r = ca.SX.sym("r", 18)
     p = ca.SX.sym("p", HI_NP)
@@ -346,18 +360,30 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
     eqd, Fd, a = r[0:6], r[6:12], r[12:18]
     kP, kI, kfp = p[0:6], p[6:12], p[12:18]
     Tp, use_h, delta = p[18], p[19], p[20]
-    kPI, kFP, kFI, S, Fimax = p[21:27], p[27:33], p[33:39], p[39:45], p[45]
-    k, qd_h, qr, Fi, il, hs = x[0], x[1:7], x[7:13], x[13:19], x[19:25], x[25:31]
+    kPI, kFP, kFI, S, Fimax, vmax = p[21:27], p[27:33], p[33:39], p[39:45], p[45], p[46:52]
+    T_F = p[52]
+    k, qd_h, qr, Fi, il, hs, sF, qd_p = (x[0], x[1:7], x[7:13], x[13:19], x[19:25], x[25:31],
+                                          x[31:37], x[37:43])
 
     # ---- outer loop (runs when k == 0): Eq. (20)
     upd = k < 0.5
-    qr_new = qr + Ts * a * kPI * (eq - eqd)
-    eF = Fd - Fm
+    # vision integrator, its rate limited to v_max (the trajectory generator's speed limit)
+    qr_new = qr + Ts * _sat(a * kPI * (eq - eqd), vmax)
+    # force low-pass at the outer rate (Tustin): the plate also reads the heavy
+    # end-effector's inertial force m_E * a, which the force loop must not amplify
+    cF = lowpass_coeffs(T_F, Ts, filter_method)
+    Ff, sF_new = filter_step(cF, sF, Fm)
+    eF = Fd - Ff
     Fi_new = ca.fmin(ca.fmax(Fi + Ts * eF, -Fimax), Fimax)
     qd_new = qr_new + S * (kFP * eF + kFI * Fi_new)
     qd = ca.if_else(upd, qd_new, qd_h)
+    qd_p_n = ca.if_else(upd, qd_h, qd_p)
+    # first-order hold between outer samples: the inner loop ramps from the previous
+    # outer command to the new one over the N inner steps (one outer period of delay)
+    q_cmd = qd_p_n + (k + 1) / N * (qd - qd_p_n)
     qr_n = ca.if_else(upd, qr_new, qr)
     Fi_n = ca.if_else(upd, Fi_new, Fi)
+    sF_n = ca.if_else(upd, sF_new, sF)
     k_n = ca.if_else(k + 1 >= N - 0.5, 0.0, k + 1)
 
     # ---- inner loop: Eqs. (12)-(15)
@@ -365,7 +391,7 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
     c = highpass_coeffs(Tp, dt_s, filter_method)
     hp, hs_n = filter_step(c, hs, PL)
     u2 = kfp * hp
-    e_l = platform.ik(qd) - l
+    e_l = platform.ik(q_cmd) - l
     u_pre = kP * e_l + kI * il - u2
     h = flow_load_gain(PL, u_pre, ps, n1, delta)
     h = use_h * h + (1 - use_h)
@@ -376,7 +402,7 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
         wind = ca.logic_and(ca.fabs(u_raw[i]) >= u_max, e_l[i] * u_raw[i] > 0)
         il_n[i] = ca.if_else(wind, il[i], il[i] + dt_s * e_l[i])
 
-    x_next = ca.vertcat(k_n, qd, qr_n, Fi_n, il_n, hs_n)
+    x_next = ca.vertcat(k_n, qd, qr_n, Fi_n, il_n, hs_n, sF_n, qd_p_n)
     ok = ca.logic_and(_finite(u), _finite(x_next))
     sat = ca.mmax(ca.fabs(u_raw)) > u_max
     status = ca.if_else(ok, ca.if_else(sat, float(Status.SATURATED), float(Status.OK)),
@@ -397,12 +423,14 @@ def hybrid_impedance_law(platform, dt_s: float = 0.002, dt_outer_s: float = 0.01
             X0 = Xs
         PL0 = load_pressure(y0[6:12], y0[12:18], n1)
         hs0 = filter_init(cf, PL0)
-        return np.concatenate([[0.0], X0, X0, np.zeros(6), np.zeros(6), hs0])
+        sF0 = filter_init(lowpass_coeffs(g.T_F, Ts, filter_method), y0[18:24])
+        return np.concatenate([[0.0], X0, X0, np.zeros(6), np.zeros(6), hs0, sF0, X0])
 
-    x0 = np.zeros(31)
+    x0 = np.zeros(43)
     if Xs is not None:
         x0[1:7] = Xs
         x0[7:13] = Xs
+        x0[37:43] = Xs
     return CasadiLaw(
         name, F, dt_s, x0, g.vector(), init=init,
         y_names=[f"l{i + 1}" for i in range(6)] + [f"P1_{i + 1}" for i in range(6)]

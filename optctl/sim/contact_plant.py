@@ -165,6 +165,7 @@ class ContactPlant(Plant):
         self._o_sig = 7 * n + 15
         self.sens = self.design.params.sensors
         self._u_last = np.zeros(self.nu)
+        self._cache: tuple | None = None
         self.q_min_m = self.true_platform.params.q_min_m
         self.q_max_m = self.q_min_m + self.true_platform.params.stroke_m
 
@@ -180,6 +181,9 @@ class ContactPlant(Plant):
     def outputs(self, x: np.ndarray, u: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Every true signal at state ``x`` (dict of arrays)."""
         uu = self._u_last if u is None else u
+        c = self._cache
+        if c is not None and np.array_equal(c[0], x) and np.array_equal(c[1], uu):
+            return c[2]
         o = np.asarray(self._out(x[: self.npx + self.env.nx], uu, np.zeros(6), self._d(x))).reshape(-1)
         n = self.n
         names, _ = self._onames
@@ -190,6 +194,8 @@ class ContactPlant(Plant):
         out["a_com"] = o[b + 12:b + 15].copy()
         for j, k in enumerate(self.env.sig_names):
             out[k] = np.array(o[self._o_sig + j])
+        # measure, truth and the discrete update evaluate the same state: evaluate once
+        self._cache = (np.array(x, copy=True), np.array(uu, copy=True), out)
         return out
 
     # -- Plant interface ------------------------------------------------------------------
@@ -210,7 +216,7 @@ class ContactPlant(Plant):
         return xn
 
     def truth(self, x):
-        o = self.outputs(x)
+        o = dict(self.outputs(x))
         xe = self.split(x)[1]
         for i, k in enumerate(self.env.x_names):
             o[k] = np.array(xe[i])
