@@ -88,6 +88,9 @@ without moving it.  This module provides
   actuator (:meth:`QPAllocator.set_failed` or the ``healthy`` mask) has its bounds
   set to zero; the remaining :math:`n-1` columns of :math:`J^T` must keep rank
   :math:`k` for the wrench to stay reachable (reported as ``controllable``).
+* :func:`null_space_qp` / :func:`null_space_qp_function`: the same QP solved
+  exactly by closed-form enumeration in the null space (numpy backend ``"enum"``;
+  a code-generable ``casadi.Function`` for laws).
 * :func:`force_bounds`: actuator force limits from supply/return pressure and
   piston areas (single-rod and symmetric cylinders).
 
@@ -109,11 +112,12 @@ internal-force loop, and the bounded allocator with a rate limit and a failure::
     alloc.set_failed(5)                                # actuator 6 lost: f_6 = 0
 
 Inside a ``casadi.Function`` law use :func:`null_basis_function` (keeps
-:math:`E_{k-1}` in the law state) and :func:`analytic_allocation_function`; the QP
-itself runs in Python between the casadi parts.  (CasADi's ``qrqp`` conic compiled
-through ``optctl.codegen`` solves the hard-constrained QP exactly in ~26 µs, but on
-an infeasible demand the generated code returns a non-zero code, which
-``compile_function`` raises as ``CodegenError`` -- so it is not offered here.)
+:math:`E_{k-1}` in the law state), :func:`analytic_allocation_function` and, for the
+bounded QP, :func:`null_space_qp_function`: because only :math:`m = n - k = 2`
+directions are free, the QP is solved exactly by enumerating its 137 candidate
+points in closed form (no iterations, fixed cost, compiles to C through
+``optctl.codegen``), with a direction-preserving fallback (:math:`J^T f = \alpha F`,
+largest reachable :math:`\alpha`) when the demand is infeasible.
 """
 
 from __future__ import annotations
@@ -150,8 +154,9 @@ __all__ = [
 #: Default QP backend, chosen by measurement (``optctl bench alloc --tight``: 8x6,
 #: 2000 changing, saturating wrenches along a trajectory, seed 0, 2 shared cores):
 #: backend call alone, median -- daqp 10 us, quadprog 27 us, osqp native 50 us,
-#: qpsolvers:daqp 20 us, qpsolvers:quadprog 37 us, qpsolvers:osqp 650 us; the
-#: closed-form pinv 8 us. :meth:`QPAllocator.solve` adds ~45 us of numpy bookkeeping.
+#: qpsolvers:daqp 20 us, qpsolvers:quadprog 37 us, qpsolvers:osqp 650 us, enum
+#: (numpy) 100 us; the closed-form pinv 8 us; :func:`null_space_qp_function` compiled
+#: to C 36 us. :meth:`QPAllocator.solve` adds ~45 us of numpy bookkeeping.
 DEFAULT_BACKEND = "daqp"
 
 

@@ -23,6 +23,8 @@ from optctl.allocation import (
     force_bounds,
     null_basis_function,
     null_space_projector,
+    null_space_qp,
+    null_space_qp_function,
     pinv_allocation,
     reference_null_basis,
     track_null_basis,
@@ -518,3 +520,86 @@ def test_singular_jacobian_with_all_actuators_healthy_is_data(backend, jacobians
     r = QPAllocator(8, F_MIN, F_MAX, backend=backend).solve(J, F)
     assert r.status == Status.FALLBACK and not r.controllable
     assert np.all(np.isfinite(r.f_N)) and np.all(np.abs(r.f_N) <= F_MAX + 1e-9)
+
+
+# ------------------------------------------- casadi closed-form allocation QP
+@pytest.fixture(scope="module")
+def nsqp():
+    return null_space_qp_function(8, 6)
+
+
+def test_casadi_nullspace_qp_matches_quadprog_along_trajectory(geometry, nsqp):
+    from optctl.bench.alloc import tight_wrenches
+
+    t = np.arange(60) * 1e-2
+    Js = [leg_jacobian(q, *geometry) for q in pose_trajectory(t, seed=9)]
+    Fs = tight_wrenches(t, Js, F_MAX, seed=9)
+    rng = np.random.default_rng(31)
+    w = rng.uniform(0.5, 2.0, 8)
+    f_ref = rng.uniform(-0.2, 0.2, 8) * SCALE
+    ref_alloc = QPAllocator(8, F_MIN, F_MAX, rho=0.4, weights=w, backend="quadprog")
+    trk = NullSpaceTracker.from_jacobian(Js[0])
+    E = trk.initial_state()
+    n_active = 0
+    for J, F in zip(Js, Fs):
+        E, _, _ = trk.step(E, J)
+        r = ref_alloc.solve(J, F, f_ref_N=f_ref)
+        f, st, alpha = (np.asarray(v).ravel() for v in nsqp(J, F, E, F_MIN, F_MAX, w, f_ref, 0.4))
+        assert r.status == Status.OK and st[0] == Status.OK and alpha[0] == 1.0
+        np.testing.assert_allclose(f, r.f_N, rtol=0, atol=1e-8)  # [N]
+        np.testing.assert_allclose(J.T @ f, F, rtol=0, atol=1e-9)
+        n_active += bool(np.any(r.active != 0))
+    assert n_active >= 10
+
+
+def test_casadi_nullspace_qp_infeasible_keeps_wrench_direction(jacobians, nsqp):
+    J = jacobians[4]
+    E = reference_null_basis(J)
+    F = np.array([3000.0, -2000.0, 8 * SCALE, 1000.0, 0.0, 500.0])
+    f, st, alpha = (np.asarray(v).ravel() for v in nsqp(J, F, E, F_MIN, F_MAX, np.ones(8), np.zeros(8), 0.1))
+    a = float(alpha[0])
+    assert st[0] == Status.FALLBACK and 0.0 < a < 1.0
+    np.testing.assert_allclose(J.T @ f, a * F, rtol=0, atol=1e-6)  # direction kept exactly
+    assert np.all(f >= F_MIN - 1e-6) and np.all(f <= F_MAX + 1e-6)
+    # alpha is the largest reachable scale: slightly more is infeasible, slightly less is not
+    for scale, feasible in ((a * (1 + 1e-6), False), (a * (1 - 1e-6), True)):
+        x = null_space_qp(np.eye(8), np.zeros(8), J, scale * F / SCALE, F_MIN / SCALE, F_MAX / SCALE)[0]
+        assert (x is not None) == feasible
+
+
+def test_casadi_nullspace_qp_failed_actuator_and_m1(jacobians, nsqp):
+    rng = np.random.default_rng(32)
+    J = jacobians[6]
+    E = reference_null_basis(J)
+    lo, hi = F_MIN.copy(), F_MAX.copy()
+    lo[6] = hi[6] = 0.0  # actuator 7 failed
+    F = _feasible_wrench(J, rng, 0.15)
+    f, st, _ = (np.asarray(v).ravel() for v in nsqp(J, F, E, lo, hi, np.ones(8), np.zeros(8), 0.1))
+    assert st[0] == Status.OK and abs(f[6]) < 1e-9
+    np.testing.assert_allclose(J.T @ f, F, rtol=0, atol=1e-9)
+    # m = 1 (a 3-actuator, 2-DOF planar mechanism)
+    fn = null_space_qp_function(3, 2)
+    for _ in range(20):
+        J3 = rng.standard_normal((3, 2))
+        E3 = reference_null_basis(J3)
+        F3 = J3.T @ rng.uniform(-1, 1, 3) * 30.0  # reachable within ±40
+        f3, st3, _ = (np.asarray(v).ravel() for v in fn(J3, F3, E3, -np.full(3, 40.0), np.full(3, 40.0), np.ones(3), np.zeros(3), 0.0))
+        C = np.hstack([J3, np.eye(3), -np.eye(3)])
+        x = quadprog.solve_qp(np.eye(3), np.zeros(3), C, np.concatenate([F3, -np.full(6, 40.0)]), 2)[0]
+        assert st3[0] == Status.OK
+        np.testing.assert_allclose(f3, x, rtol=0, atol=1e-9)
+    with pytest.raises(ConfigError):
+        null_space_qp_function(9, 6)
+
+
+def test_casadi_nullspace_qp_compiles_to_c_and_agrees(jacobians, nsqp):
+    from optctl.codegen.build import compile_function
+
+    cf = compile_function(nsqp)
+    rng = np.random.default_rng(33)
+    for J in jacobians[:4]:
+        E = reference_null_basis(J)
+        for F in (_feasible_wrench(J, rng, 0.9), np.array([0.0, 0.0, 6 * SCALE, 0.0, 0.0, 0.0])):
+            args = (J, F, E, F_MIN, F_MAX, np.ones(8), np.zeros(8), 0.2)
+            for a, b in zip(cf(*args), nsqp(*args)):
+                np.testing.assert_allclose(np.asarray(a).ravel(), np.asarray(b).ravel(), rtol=0, atol=1e-9)

@@ -10,6 +10,8 @@ times one allocation per backend:
 * ``pinv``: :func:`optctl.allocation.pinv_allocation` (no bounds);
 * ``<backend>``: the full :meth:`optctl.allocation.QPAllocator.solve` call
   (problem update + solve + checks), and ``raw`` the backend call alone;
+* ``casadi-enum (C)``: :func:`optctl.allocation.null_space_qp_function` compiled
+  to C (the exact closed-form QP a ``CasadiLaw`` can embed);
 * OSQP native warm-started vs cold (iterations).
 
 Usage: ``optctl bench alloc [--samples 2000] [--seed 0] [--rho 0.1] [--tight]``.
@@ -214,6 +216,25 @@ def _run(a, N, Js, Fs, f_min, f_max) -> int:
         med, p99 = _stats(ts)
         rmed, rp99 = _stats(raw)
         rows.append((name, med, p99, rmed, rp99, f"{n_act} samples with active bounds, {n_fb} fallbacks"))
+
+    # the code-generated closed-form QP (one casadi.Function, C through ctypes)
+    try:
+        from optctl.allocation import NullSpaceTracker, null_space_qp_function
+        from optctl.codegen.build import compile_function
+
+        cf = compile_function(null_space_qp_function(8, 6))
+        trk = NullSpaceTracker.from_jacobian(Js[0], mode="reference")
+        w1, z8 = np.ones(8), np.zeros(8)
+        ts, n_fb = [], 0
+        for J, F in zip(Js, Fs):
+            E, _, _ = trk.step(trk.E_ref, J)
+            t0 = time.perf_counter()
+            out = cf(J, F, E, f_min, f_max, w1, z8, a.rho)
+            ts.append(time.perf_counter() - t0)
+            n_fb += int(np.asarray(out[1]).ravel()[0] != 0)
+        rows.append(("casadi-enum (C)", *_stats(ts), float("nan"), float("nan"), f"null_space_qp_function compiled, {n_fb} fallbacks"))
+    except Exception as exc:  # noqa: BLE001 - a benchmark reports, it does not crash
+        rows.append(("casadi-enum (C)", float("nan"), float("nan"), float("nan"), float("nan"), f"unavailable: {exc}"))
 
     print(f"{'backend':<20} {'median_us':>10} {'p99_us':>10} {'raw_med_us':>11} {'raw_p99_us':>11}  note")
     for name, med, p99, rmed, rp99, note in rows:
