@@ -217,3 +217,38 @@ def test_mismatch_is_active(setup):
     x = np.r_[Q0, 0.2, 0.1, 1.0, 0.5, -0.5]
     assert np.max(np.abs(exact.advance(x, np.ones(3), np.zeros(3)) - real.advance(x, np.ones(3), np.zeros(3)))) > 1e-5
     assert dataclasses.asdict(real.model.params) != dataclasses.asdict(p)
+
+
+@pytest.mark.parametrize("velocity", ["diff-lpf", "kalman"])
+def test_velocity_front_ends_on_quantised_ramp(velocity):
+    import casadi as ca
+
+    from optctl.laws.ajs import frontend_init, velocity_expr
+
+    dt, count = 0.002, 2 * np.pi / 500000
+    x9 = ca.SX.sym("x", 9)
+    q = ca.SX.sym("q", 3)
+    v, a, xn = velocity_expr(x9, q, 2 * np.pi * 60, 2 * np.pi * 20, dt, velocity, 1e4, count)
+    f = ca.Function("fe", [x9, q], [v, a, xn])
+    rate = np.array([0.5, -0.3, 1.0])  # [rad/s]
+    x = frontend_init(np.zeros(3), velocity)
+    vs = []
+    for k in range(1, 400):
+        qk = np.round(rate * k * dt / count) * count
+        vk, ak, x = (np.asarray(z).ravel() for z in f(x, qk))
+        vs.append(vk)
+    vs = np.array(vs)
+    # unbiased after the transient, noise well below one count per sample
+    np.testing.assert_allclose(vs[-100:].mean(axis=0), rate, atol=2e-3)
+    assert np.max(np.std(vs[-100:], axis=0)) < count / dt
+
+
+def test_kalman_front_end_law_converges(setup):
+    p, m, _ = setup
+    law = build_apd_law(m, velocity="kalman").compiled()
+    plant = PlanarPlant(p, Q0, x0_sigma_m=0.0)
+    ref = np.tile(_ref(m, law, Q0), (250, 1))
+    x0 = np.r_[Q0 + np.array([2e-3, -1.5e-3]), 0, 0, 0, 0, 0]
+    tr = simulate(plant, law, ref, seed=3, x0=x0)
+    assert not tr.diverged
+    assert np.linalg.norm(tr.truth["q_e_m"][-20:] - Q0, axis=1).max() < 5e-5

@@ -68,6 +68,8 @@ __all__ = [
     "build_ajs_law",
     "build_joint_law",
     "joint_frontend",
+    "velocity_expr",
+    "frontend_init",
     "finish_torque",
 ]
 
@@ -76,16 +78,63 @@ JOINT_REF_NAMES = tuple(f"{s}{i + 1}" for s in ("qd", "qd_dot", "qd_ddot") for i
 L_RING = S_RING.T @ S_RING  # ring Laplacian, L e = eps_i - eps_{i-1}
 
 
-def joint_frontend(model: Planar3RRR, x_diff, q, wc_v, wc_a, dt_s: float):
+def velocity_expr(
+    x9, q, wc_v, wc_a, dt_s: float, velocity: str = "diff-lpf", q_jerk: float = 1e4, count_rad: float = 2 * math.pi / 500000
+):
+    r"""Joint velocity and acceleration estimates from the encoder angles (casadi).
+
+    ``velocity="diff-lpf"`` (the papers' method, 003 Sec. V): backward difference and
+    first-order low-pass at ``wc_v``, acceleration by differencing the filtered
+    velocity, low-passed at ``wc_a``; state ``[q_prev, v, a]``.
+    ``velocity="kalman"``: the steady-state constant-acceleration Kalman filter of
+    :mod:`optctl.estimators.kalman` per joint (jerk density ``q_jerk`` [rad^2/s^5],
+    measurement variance ``count_rad^2 (1/12 + 0.3^2)``: quantisation + 0.3 counts jitter), gain
+    from the DARE fixed at build time (``wc_v``, ``wc_a`` unused); state
+    ``[q_hat, v_hat, a_hat]`` per joint.
+
+    Returns ``(v, a, x9_next)``.
+    """
+    if velocity == "diff-lpf":
+        return diff_lpf_expr(x9, q, wc_v, wc_a, dt_s)
+    if velocity != "kalman":
+        from optctl.exceptions import ConfigError
+
+        raise ConfigError(f"velocity must be 'diff-lpf' or 'kalman', got {velocity!r}")
+    from optctl.estimators.kalman import const_accel_model, steady_state_gain
+
+    R = count_rad**2 * (1 / 12 + 0.3**2)
+    K = ca.DM(steady_state_gain(dt_s, q_jerk, R))
+    F = ca.DM(const_accel_model(dt_s, 1.0)[0])
+    vs, as_, xn = [], [], []
+    for i in range(3):
+        xp = F @ x9[3 * i : 3 * i + 3]
+        xpost = xp + K * (q[i] - xp[0])
+        xn.append(xpost)
+        vs.append(xpost[1])
+        as_.append(xpost[2])
+    return ca.vertcat(*vs), ca.vertcat(*as_), ca.vertcat(*xn)
+
+
+def joint_frontend(model: Planar3RRR, x_diff, q, wc_v, wc_a, dt_s: float, velocity: str = "diff-lpf",
+                   q_jerk: float = 1e4):
     """Velocity/acceleration estimate and the model terms at the measured pose.
 
     Returns ``dict(v, a, x_diff_next, q_e, M_a, C_a, A, Adot_v, f_a, J)`` (casadi).
     """
-    v, a, xn = diff_lpf_expr(x_diff, q, wc_v, wc_a, dt_s)
+    count = 2 * math.pi / model.params.counts_per_rev
+    v, a, xn = velocity_expr(x_diff, q, wc_v, wc_a, dt_s, velocity, q_jerk, count)
     q_e = model.f_fk(q)
     Ma, Ca, A, Adv = model.f_active(q_e, v)
     J, _ = model.f_jac(q_e)
     return dict(v=v, a=a, x_diff_next=xn, q_e=q_e, M_a=Ma, C_a=Ca, A=A, Adot_v=Adv, f_a=model.f_friction(v), J=J)
+
+
+def frontend_init(y0: np.ndarray, velocity: str = "diff-lpf") -> np.ndarray:
+    """Initial front-end state (9) from the first encoder reading (at rest)."""
+    y0 = np.asarray(y0, dtype=float).reshape(3)
+    if velocity == "kalman":
+        return np.concatenate([[y0[i], 0.0, 0.0] for i in range(3)])
+    return np.r_[y0, np.zeros(6)]
 
 
 def finish_torque(tau0, A, tau_max: float, y):
@@ -107,7 +156,15 @@ def finish_torque(tau0, A, tau_max: float, y):
     return tau_out, status, lam_c
 
 
-def build_joint_law(model: Planar3RRR, kind: str, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
+def build_joint_law(
+    model: Planar3RRR,
+    kind: str,
+    *,
+    dt_s: float | None = None,
+    gains: dict | None = None,
+    velocity: str = "diff-lpf",
+    q_jerk: float = 1e4,
+) -> CasadiLaw:
     """Shared builder of the joint-space laws: ``kind`` is ``"ajs"`` or ``"tracking"``.
 
     See :func:`build_ajs_law` and :func:`optctl.laws.slotine_li.build_tracking_law`.
@@ -130,7 +187,7 @@ def build_joint_law(model: Planar3RRR, kind: str, *, dt_s: float | None = None, 
     r = ca.SX.sym("r", 9)  # [q_d, q_d', q_d'']
     p = ca.SX.sym("p", len(names))
     P = {n: p[i] for i, n in enumerate(names)}
-    fe = joint_frontend(model, x[0:9], y, P["wc_v_rad_s"], P["wc_a_rad_s"], dt)
+    fe = joint_frontend(model, x[0:9], y, P["wc_v_rad_s"], P["wc_a_rad_s"], dt, velocity, q_jerk)
     v, Ma, Ca, A = fe["v"], fe["M_a"], fe["C_a"], fe["A"]
     qd, vd, ad = r[0:3], r[3:6], r[6:9]
     zeta, tau_prev = x[9:12], x[12:15]
@@ -165,7 +222,7 @@ def build_joint_law(model: Planar3RRR, kind: str, *, dt_s: float | None = None, 
     )
 
     def init(y0: np.ndarray) -> np.ndarray:
-        return np.r_[np.asarray(y0, dtype=float).reshape(3), np.zeros(12)]
+        return np.r_[frontend_init(y0, velocity), np.zeros(6)]
 
     diag_names = (
         [f"e{i + 1}_rad" for i in range(3)]
@@ -188,13 +245,21 @@ def build_joint_law(model: Planar3RRR, kind: str, *, dt_s: float | None = None, 
     )
 
 
-def build_ajs_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
+def build_ajs_law(
+    model: Planar3RRR,
+    *,
+    dt_s: float | None = None,
+    gains: dict | None = None,
+    velocity: str = "diff-lpf",
+    q_jerk: float = 1e4,
+) -> CasadiLaw:
     r"""The AJ-S law (003 eq. 32/33, reconstructed) as a :class:`CasadiLaw`.
 
     ``y = q_a`` (3 encoder angles [rad]); ``r = [q_d, q_d', q_d'']`` (9);
     ``p = [Lambda, K_r, beta, K_eps, wc_v, wc_a]`` (:data:`AJS_PARAM_NAMES`, scalar
     diagonal gains); ``u = tau_a`` (3) [N m]; state
-    ``[q_prev, v, a, zeta = int L e dt, tau_prev]`` (15).
+    ``[front-end (9), zeta = int L e dt, tau_prev]`` (15); ``velocity`` selects the
+    front-end (:func:`velocity_expr`: ``"diff-lpf"``, the paper's, or ``"kalman"``).
 
     Stability (Lyapunov argument, reconstruction of 003 Theorem 1)
     ---------------------------------------------------------------
@@ -242,4 +307,4 @@ def build_ajs_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict |
     errors. Convergence of the implemented (projected, minimum-norm) law on the
     mismatched plant is checked by simulation.
     """
-    return build_joint_law(model, "ajs", dt_s=dt_s, gains=gains)
+    return build_joint_law(model, "ajs", dt_s=dt_s, gains=gains, velocity=velocity, q_jerk=q_jerk)

@@ -47,7 +47,6 @@ import math
 import casadi as ca
 import numpy as np
 
-from optctl.estimators.differentiator import diff_lpf_expr
 from optctl.models.planar3rrr import S_RING, Planar3RRR
 from optctl.protocol import CasadiLaw
 
@@ -73,7 +72,9 @@ def contour_projector(theta):
     return Pi, dPi
 
 
-def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
+def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains, velocity="diff-lpf", q_jerk=1e4) -> CasadiLaw:
+    from optctl.laws.ajs import finish_torque, frontend_init, velocity_expr
+
     pm = model.params
     dt = pm.dt_s if dt_s is None else float(dt_s)
     if kind in ("cc-se1", "cc-se2"):
@@ -88,7 +89,8 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
     r = ca.SX.sym("r", 8)
     p = ca.SX.sym("p", len(names))
     P = {n: p[i] for i, n in enumerate(names)}
-    va, aa, xd_next = diff_lpf_expr(x[0:9], y, P["wc_v_rad_s"], P["wc_a_rad_s"], dt)
+    count = 2 * math.pi / pm.counts_per_rev
+    va, aa, xd_next = velocity_expr(x[0:9], y, P["wc_v_rad_s"], P["wc_a_rad_s"], dt, velocity, q_jerk, count)
     qe = model.f_fk(y)
     J, _ = model.f_jac(qe)
     Jpinv = ca.solve(J.T @ J, J.T)
@@ -127,7 +129,6 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
         F = Me @ ar + Ce @ vr + J.T @ fa - P["K_d_Ns_m"] * s
         zeta_next = zeta + dt * se
     tau0 = J @ ca.solve(J.T @ J, F)  # minimum-norm torque, J^T tau0 = F
-    from optctl.laws.ajs import finish_torque
 
     ncr = ca.vertcat(
         J[1, 0] * J[2, 1] - J[2, 0] * J[1, 1],
@@ -142,7 +143,7 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
     f = ca.Function(fname, [x, y, r, p], [tau, xn, status, diag], ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
 
     def init(y0: np.ndarray) -> np.ndarray:
-        return np.r_[np.asarray(y0, dtype=float).reshape(3), np.zeros(11)]
+        return np.r_[frontend_init(y0, velocity), np.zeros(5)]
 
     return CasadiLaw(
         kind,
@@ -162,7 +163,13 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains) -> CasadiLaw:
 
 
 def build_crosscoupled_law(
-    model: Planar3RRR, sync: str = "se2", *, dt_s: float | None = None, gains: dict | None = None
+    model: Planar3RRR,
+    sync: str = "se2",
+    *,
+    dt_s: float | None = None,
+    gains: dict | None = None,
+    velocity: str = "diff-lpf",
+    q_jerk: float = 1e4,
 ) -> CasadiLaw:
     r"""Task-space cross-coupled law (004 eq. 21) with ``sync`` = ``"se1"`` or ``"se2"``.
 
@@ -175,9 +182,19 @@ def build_crosscoupled_law(
         from optctl.exceptions import ConfigError
 
         raise ConfigError(f"sync must be 'se1' (joint-space) or 'se2' (contour), got {sync!r}")
-    return _build_task_law(model, f"cc-{sync}", dt_s, gains)
+    return _build_task_law(model, f"cc-{sync}", dt_s, gains, velocity, q_jerk)
 
 
-def build_apd_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
-    """Augmented PD in task space (004 baseline), ``p = [K_p, K_d, wc_v, wc_a]``, named ``"apd"``."""
-    return _build_task_law(model, "apd", dt_s, gains)
+def build_apd_law(
+    model: Planar3RRR,
+    *,
+    dt_s: float | None = None,
+    gains: dict | None = None,
+    velocity: str = "diff-lpf",
+    q_jerk: float = 1e4,
+) -> CasadiLaw:
+    """Augmented PD in task space (004 baseline), ``p = [K_p, K_d, wc_v, wc_a]``, named ``"apd"``.
+
+    ``velocity`` as in :func:`optctl.laws.ajs.velocity_expr`.
+    """
+    return _build_task_law(model, "apd", dt_s, gains, velocity, q_jerk)

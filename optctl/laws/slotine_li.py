@@ -26,11 +26,18 @@ __all__ = ["TRACKING_PARAM_NAMES", "build_tracking_law"]
 TRACKING_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "wc_v_rad_s", "wc_a_rad_s")
 
 
-def build_tracking_law(model: Planar3RRR, *, dt_s: float | None = None, gains: dict | None = None) -> CasadiLaw:
+def build_tracking_law(
+    model: Planar3RRR,
+    *,
+    dt_s: float | None = None,
+    gains: dict | None = None,
+    velocity: str = "diff-lpf",
+    q_jerk: float = 1e4,
+) -> CasadiLaw:
     """The Slotine–Li tracking law (003 eq. 47) as a :class:`CasadiLaw` named ``"tracking"``.
 
     Signature as :func:`optctl.laws.ajs.build_ajs_law`; ``p = [Lambda, K_D, wc_v, wc_a]``.
     """
     from optctl.laws.ajs import build_joint_law
 
-    return build_joint_law(model, "tracking", dt_s=dt_s, gains=gains)
+    return build_joint_law(model, "tracking", dt_s=dt_s, gains=gains, velocity=velocity, q_jerk=q_jerk)
