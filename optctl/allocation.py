@@ -690,8 +690,6 @@ def _select_rows(S: np.ndarray, rows: int) -> list[ca.DM]:
     """Constant gather matrices G_p (N x rows): G_p @ A stacks row S[v, p] of A."""
     out = []
     for p_ in range(S.shape[1]):
-        G = np.zeros((S.shape[0], rows))
-        G[np.arange(S.shape[0]), S[:, p_]] = 1.0
         out.append(ca.DM(ca.Sparsity.triplet(S.shape[0], rows, list(range(S.shape[0])), list(S[:, p_])), 1.0))
     return out
 
