@@ -1,0 +1,271 @@
+"""seed002c-docking — hybrid impedance control for auto-docking with a task sequencer (seed 002 §IV).
+
+Plant (:class:`optctl.sim.contact_plant.DockingPlant`): the realistic 6-DOF hydraulic
+platform (``zju6dof``, mismatched, mismatch seed 0) starting 90 mm above neutral,
+carrying a heavy end-effector with a guide pin behind a 6-axis force plate; a target
+on a stepper-driven sliding table moving ±100 mm in y at 50 mm/s and in z at 40 mm/s
+(rounded triangle waves) from (133, −26, −93) mm relative to the end-effector's start;
+a chamfered pin hole and a latch (``environment.toml [docking]``). Sensors: leg
+lengths, chamber pressures, force plate (reads contact + end-effector inertial force),
+vision relative pose at 50 Hz with 40 ms latency and noise, latch sensor. Contact is
+integrated inside the 5 kHz RK4 stages.
+
+Controllers — both are the docking FSM (:mod:`optctl.sequencer`: initialisation,
+retraction to 300 mm, approaching once |e_y|, |e_z| < 10 mm, contacting, locked and
+tracking, unlocked and return, finalisation; SAFETY suspends x when the target leaves
+range or the lateral force passes 1000 N) composed with
+:func:`optctl.laws.compliant.hybrid_impedance_law` (500 Hz inner loop with dynamic
+pressure feedback and flow-load compensation, 100 Hz outer loop):
+
+- ``hybrid-impedance``: selection ``S = diag(0, 1, 1, 0, 0, 0)`` (force control in y
+  and z, position in x and the attitude; paper §IV-C), ``F_d = 0``.
+- ``position-only``: ``S = 0`` — the same vision-servoed position control without the
+  force loop.
+
+Tuning (recorded in ``settings.json``):
+
+1. Shared inner loop and vision gains (``kP``, ``k_fp``, ``k_PI`` in y/z) by coordinate
+   search on the *position-only* controller over the contact-free part of the
+   sequence (9 s: initialisation, retraction, approaching), noise seed 1000; cost =
+   max relative y/z error while approaching [mm] + RMS force-plate reading [N] / 50
+   (the heavy end-effector's inertial force: penalises vibration), x (1 + 10 sat).
+   Result :data:`TUNED_SHARED`.
+2. The force-loop integral gain ``k_FI`` of ``hybrid-impedance`` by a 1-D grid
+   (:func:`tune_force_gain`) on the full sequence (noise seed 1000): the smallest peak
+   lateral contact force among the runs that complete all seven stages. Result
+   :data:`TUNED_K_FI` (ties within 5 % go to the smaller gain). ``k_FP`` is fixed at 2e-6 m/N (k_wall k_FP = 0.2).
+
+Metrics: ``peak_contact_N`` (max true lateral contact force |f_y|, |f_z| over the
+run), ``peak_contact_locked_N`` (same, locked-and-tracking stage),
+``max_rel_err_approach_mm`` (max true |e_y|, |e_z| while approaching),
+``stages_completed`` (7 when finalisation finished), ``time_to_lock_s`` (NaN if never
+latched), ``safety_entries``. Paper: relative error < 10 mm while approaching, contact
+forces < 300 N (limit 1000 N).
+
+Durations: the locked-and-tracking stage lasts ``max(3, duration − 24) s`` (paper:
+34 s, from 51 s to 85 s, in the 58 s default); CI runs 30 s (6 s locked).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optctl.laws.compliant import HybridImpedanceGains, hybrid_impedance_law
+from optctl.models.environment import load_environment_params
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sequencer import SequencedController, SequencerParams, Stage, transitions_from_stages
+from optctl.sim import simulate
+from optctl.sim.contact_plant import DockingPlant
+
+__all__ = ["EXPERIMENT", "Docking002c", "TUNED_SHARED", "TUNED_K_FI", "tune_shared_gains",
+           "tune_force_gain", "docking_gains"]
+
+DT = 0.002  # [s] inner rate 500 Hz
+DT_OUTER = 0.01  # [s] outer rate 100 Hz
+Z_START_M = 0.09  # [m] start height above the neutral pose (keeps the docking workspace inside the strokes)
+K_FP = 2e-6  # [m/N]
+# tune_shared_gains(): 17 evaluations, cost 5.34 (approach error 4.05 mm, plate RMS 64 N, no saturation)
+TUNED_SHARED: dict[str, float] = {"kP": 29.4, "k_fp": 5e-8, "k_PI": 14.0}
+SHARED_PROCEDURE = ("coordinate search over kP, k_fp, k_PI(y,z); multiples 0.5, 0.7, 1.4, 2; 2 sweeps; start 30, "
+                    "1e-7, 10; position-only; 9 s (init/retract/approach); noise seed 1000; cost = max approach "
+                    "|e_yz| [mm] + RMS plate force [N]/50, x (1 + 10 sat)")
+# tune_force_gain() peaks (seed 1000): 5e-5: 393 N, 1e-4: 430 N, 2e-4: 309 N, 4e-4: 193 N, 8e-4: 192 N
+# (all 7 stages); 4e-4 and 8e-4 tie within 5 %, the smaller gain is kept (stability margin).
+TUNED_K_FI = 4e-4  # [m/(N s)]
+FORCE_PROCEDURE = ("1-D grid k_FI in (5e-5, 1e-4, 2e-4, 4e-4, 8e-4) m/(N s) on hybrid-impedance, full "
+                   "sequence (30 s, 6 s locked), noise seed 1000; lowest peak lateral contact force among runs "
+                   "completing all 7 stages, ties within 5 % to the smaller gain")
+
+
+def docking_gains(shared: dict[str, float], force: bool, k_FI: float = TUNED_K_FI) -> HybridImpedanceGains:
+    """Gains of either controller: shared inner/vision part, force part only if ``force``."""
+    S = (0.0, 1.0, 1.0, 0.0, 0.0, 0.0) if force else (0.0,) * 6
+    return HybridImpedanceGains(
+        kP_per_m=shared["kP"], kI_per_m_s=5.0, k_fp_per_Pa=shared["k_fp"], Tp_s=0.05, use_h=1.0,
+        k_PI_per_s=(4.0, shared["k_PI"], shared["k_PI"], 2.0, 2.0, 2.0),
+        k_FP_m_per_N=(0.0, K_FP, K_FP, 0.0, 0.0, 0.0) if force else 0.0,
+        k_FI_m_per_Ns=(0.0, k_FI, k_FI, 0.0, 0.0, 0.0) if force else 0.0, S=S)
+
+
+def sequencer_params(duration_s: float) -> SequencerParams:
+    return SequencerParams(dt_s=DT, t_locked_s=float(max(3.0, duration_s - 24.0)), v_approach_m_s=0.03)
+
+
+def _setup(duration_s: float):
+    ep = load_environment_params()
+    X_s = np.array([0.0, 0.0, 1.540 + Z_START_M, 0.0, 0.0, 0.0])
+    plant = DockingPlant(env_params=ep, X_init=X_s, dt_s=DT, mismatch=True, mismatch_seed=0)
+    law = hybrid_impedance_law(plant.design, DT, DT_OUTER, X_start=X_s).compiled()
+    ctl = SequencedController(law, sequencer_params(duration_s))
+    return plant, ctl
+
+
+def _run(plant, ctl, duration_s: float, gains: HybridImpedanceGains, seed: int, progress=None):
+    N = int(round(duration_s / DT))
+    return simulate(plant, ctl, np.zeros((N, 0)), seed=seed, params=gains.vector(), progress=progress)
+
+
+def _summary(tr) -> dict[str, float]:
+    stage = tr.diag[:, -2].astype(int)
+    fyz = np.maximum(np.abs(tr.truth["fc_y_N"]), np.abs(tr.truth["fc_z_N"]))
+    eyz = np.maximum(np.abs(tr.truth["e_y_m"]), np.abs(tr.truth["e_z_m"]))
+    app = stage == Stage.APPROACH
+    lk = stage == Stage.LOCKED
+    done = int(stage[-1]) == Stage.DONE
+    reached = int(stage[(stage <= Stage.FINAL)].max()) if np.any(stage <= Stage.FINAL) else 0
+    locked_t = tr.t_s[lk][0] if lk.any() else float("nan")
+    trans = transitions_from_stages(tr.t_s, stage)
+    return {
+        "peak_contact_N": float(fyz.max()),
+        "peak_contact_locked_N": float(fyz[lk].max()) if lk.any() else float("nan"),
+        "max_rel_err_approach_mm": 1e3 * float(eyz[app].max()) if app.any() else float("nan"),
+        "stages_completed": float(7 if done else max(0, reached - 1)),
+        "time_to_lock_s": float(locked_t),
+        "safety_entries": float(sum(1 for _, _, b in trans if b == Stage.SAFETY)),
+        "peak_contact_x_N": float(np.abs(tr.truth["fc_x_N"]).max()),
+        "sat_fraction": float(np.mean(tr.status == 1)),
+    }
+
+
+def tune_shared_gains(seed: int = 1000):
+    """Rerun procedure 1 (see the module docstring); returns ``(best, cost, log)``."""
+    from optctl.experiments.pid_sine import coordinate_search
+
+    plant, ctl = _setup(30.0)
+
+    def cost(g):
+        tr = _run(plant, ctl, 9.0, docking_gains(g, force=False), seed)
+        if tr.diverged:
+            return float("inf")
+        st = tr.diag[:, -2]
+        m = (st == Stage.APPROACH) | (st == Stage.SAFETY)
+        if not m.any():
+            return float("inf")
+        e = np.abs(np.vstack([tr.truth["e_y_m"], tr.truth["e_z_m"]]).T[m]).max()
+        Fi = np.linalg.norm(tr.y[tr.t_s > 1.0, 18:21], axis=1)
+        sat = float(np.mean(tr.status == 1))
+        return (1e3 * e + np.sqrt(np.mean(Fi**2)) / 50.0) * (1.0 + 10.0 * sat)
+
+    x0 = {"kP": 30.0, "k_fp": 1e-7, "k_PI": 10.0}
+    mult = np.array([0.5, 0.7, 1.4, 2.0])
+    return coordinate_search(cost, x0, {k: mult for k in x0}, sweeps=2)
+
+
+def tune_force_gain(seed: int = 1000, grid=(5e-5, 1e-4, 2e-4, 4e-4, 8e-4), duration_s: float = 30.0):
+    """Rerun procedure 2; returns ``(best k_FI, table)``."""
+    plant, ctl = _setup(duration_s)
+    table = []
+    for k in grid:
+        tr = _run(plant, ctl, duration_s, docking_gains(TUNED_SHARED, True, k), seed)
+        s = _summary(tr)
+        table.append((k, s["peak_contact_N"], s["stages_completed"], tr.diverged))
+    ok = [row for row in table if row[2] == 7 and not row[3]]
+    if not ok:
+        return None, table
+    f_min = min(r[1] for r in ok)
+    best = min(r[0] for r in ok if r[1] <= 1.05 * f_min)  # ties within 5 %: the smaller gain
+    return best, table
+
+
+class Docking002c(Experiment):
+    name = "seed002c-docking"
+    description = ("seed 002c: vision/force hybrid impedance docking with a 7-stage task sequencer vs "
+                   "position-only (vision) control, target moving +-100 mm at 50/40 mm/s")
+    default_duration_s = 58.0  # locked and tracking for 34 s, as the paper (51 s -> 85 s)
+    ci_duration_s = 30.0
+
+    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+        plant, ctl = _setup(duration_s)
+        runs = []
+        extra: dict[str, Any] = {
+            "mismatch": plant.mismatch_report,
+            "tuning": {"shared": TUNED_SHARED, "shared_procedure": SHARED_PROCEDURE, "k_FI": TUNED_K_FI,
+                       "force_procedure": FORCE_PROCEDURE, "k_FP": K_FP},
+            "sequencer": {k: v for k, v in ctl.params.__dict__.items()},
+        }
+        for name, force in (("hybrid-impedance", True), ("position-only", False)):
+            progress.start(name)
+            g = docking_gains(TUNED_SHARED, force)
+            tr = _run(plant, ctl, duration_s, g, seed, progress.update)
+            progress.done()
+            extra[f"gains_{name}"] = g.as_dict()
+            stage = tr.diag[:, -2].astype(int)
+            extra[f"transitions_{name}"] = [
+                {"t_s": t, "from": Stage(a).name, "to": Stage(b).name} for t, a, b in transitions_from_stages(tr.t_s, stage)
+            ]
+            series = {
+                "t_s": tr.t_s, "stage": stage, "x_cmd_m": tr.diag[:, -1],
+                "e_true_m": np.vstack([tr.truth["e_x_m"], tr.truth["e_y_m"], tr.truth["e_z_m"]]).T,
+                "e_vision_m": tr.y[:, 24:27], "f_contact_N": np.vstack([tr.truth["fc_x_N"], tr.truth["fc_y_N"],
+                                                                        tr.truth["fc_z_N"]]).T,
+                "F_plate_N": tr.y[:, 18:21], "X_true": tr.truth["X"],
+                "target_m": np.vstack([tr.truth["pT_x_m"], tr.truth["pT_y_m"], tr.truth["pT_z_m"]]).T,
+                "latched": tr.truth["latched"], "u": tr.u,
+            }
+            units = {"t_s": "s", "stage": "1 (Stage enum)", "x_cmd_m": "m", "e_true_m": "m", "e_vision_m": "m",
+                     "f_contact_N": "N (on the end-effector)", "F_plate_N": "N", "X_true": "m, rad",
+                     "target_m": "m", "latched": "1", "u": "1"}
+            runs.append(ControllerRun(name, _summary(tr), tr.diverged, tr.message, series, units))
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        colours = {1: "#dddddd", 2: "#fde0c5", 3: "#c8e6c9", 4: "#ffe082", 5: "#b3e5fc", 6: "#e1bee7",
+                   7: "#eeeeee", 8: "#ff8a80", 9: "#ffffff"}
+        paths = []
+        for r in result.runs:
+            s = r.series
+            t = s["t_s"]
+            fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+            st = s["stage"]
+            edges = np.r_[0, np.nonzero(np.diff(st))[0] + 1, len(st)]
+            for a in ax:
+                for i0, i1 in zip(edges[:-1], edges[1:]):
+                    a.axvspan(t[i0], t[min(i1, len(t) - 1)], color=colours.get(int(st[i0]), "w"), alpha=0.6, lw=0)
+            for i0 in edges[:-1]:
+                ax[0].text(t[i0], 1.0, Stage(int(st[i0])).name[:4], transform=ax[0].get_xaxis_transform(),
+                           fontsize=6, va="bottom", rotation=45)
+            ax[0].plot(t, 1e3 * s["e_true_m"][:, 0], label="relative x (true)")
+            ax[0].plot(t, 1e3 * s["x_cmd_m"], "k--", label="commanded relative x")
+            ax[0].set_ylabel("x [mm]")
+            ax[1].plot(t, 1e3 * s["e_true_m"][:, 1], label="e_y true")
+            ax[1].plot(t, 1e3 * s["e_true_m"][:, 2], label="e_z true")
+            ax[1].plot(t, 1e3 * s["e_vision_m"][:, 1], ":", lw=0.8, label="e_y vision")
+            ax[1].axhline(10, color="k", lw=0.6)
+            ax[1].axhline(-10, color="k", lw=0.6)
+            ax[1].set_ylabel("relative error [mm]")
+            ax[1].set_ylim(-30, 30)
+            ax[2].plot(t, s["f_contact_N"][:, 1], label="contact y")
+            ax[2].plot(t, s["f_contact_N"][:, 2], label="contact z")
+            ax[2].axhline(300, color="g", lw=0.6, ls="--")
+            ax[2].axhline(-300, color="g", lw=0.6, ls="--")
+            ax[2].axhline(1000, color="r", lw=0.6)
+            ax[2].axhline(-1000, color="r", lw=0.6)
+            ax[2].set_ylabel("force [N]")
+            ax[3].plot(t, 1e3 * (s["target_m"][:, 1] - s["target_m"][0, 1]), label="target y")
+            ax[3].plot(t, 1e3 * (s["target_m"][:, 2] - s["target_m"][0, 2]), label="target z")
+            ax[3].plot(t, 1e3 * (s["X_true"][:, 1] - s["X_true"][0, 1]), "--", label="platform y")
+            ax[3].plot(t, 1e3 * (s["X_true"][:, 2] - s["X_true"][0, 2]), "--", label="platform z")
+            ax[3].set_ylabel("motion [mm]")
+            ax[3].set_xlabel("t [s]")
+            for a in ax:
+                a.grid(True, lw=0.3)
+                a.legend(fontsize=7, loc="upper right")
+            fig.suptitle(f"{r.name}: stages {int(r.metrics['stages_completed'])}/7, peak contact "
+                         f"{r.metrics['peak_contact_N']:.0f} N", fontsize=10)
+            fig.tight_layout()
+            p = out_dir / f"docking_{r.name}.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths.append(p)
+        return paths
+
+
+EXPERIMENT = Docking002c()
