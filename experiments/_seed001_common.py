@@ -25,7 +25,8 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
     (:mod:`optctl.laws.baselines`).
 
 - **Tuning** (the same recorded procedure for ``cascade-dob``, ``p-ff`` and ``pid``,
-  :func:`optctl.tuning.coordinate_search`): cost = RMS true joint error after the
+  :func:`optctl.tuning.grid_then_coordinate`): a coarse grid over the most
+  interacting gains (``GRIDS``), then a coordinate search over all gains; cost = RMS true joint error after the
   fade-in x (1 + 10 x fraction of saturated steps), +inf if diverged, on a tuning run
   of ``tune_s`` seconds of the *same* trajectory and plant with noise seed
   ``seed + 1000`` (never the reported seed); each gain in turn multiplied by
@@ -61,13 +62,20 @@ from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
-from optctl.tuning import coordinate_search
+from optctl.tuning import grid_then_coordinate
 
 __all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS"]
 
 DT = 0.002  # [s] 500 Hz control (paper: xPC Target at 500 Hz)
 RAMP_S = 1.0  # [s] fade-in of the sinusoid
 STAGES = (((1 / 16, 1 / 4, 4.0, 16.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))  # coarse -> fine
+# First a coarse grid over the gains of each law that interact most (log-spaced, a
+# decade or more each side of the initial guess), then the coordinate stages over all.
+GRIDS = {
+    "cascade-dob": {"lam_per_s": (1.0, 10.0, 100.0), "phi_m_s": (0.03, 0.3), "ki_per_s": (30.0, 300.0)},
+    "p-ff": {"Kp": (5.0, 20.0, 80.0), "Kv": (1.0, 2.0, 4.0)},
+    "pid": {"Kp": (5.0, 15.0, 40.0, 100.0), "Ki": (10.0, 100.0, 1000.0)},
+}
 VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds' method)
 PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
 CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "pid")
@@ -145,19 +153,19 @@ class Seed001Experiment(Experiment):
         run = self._cost(S, law, seed)
         x0 = {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
               "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
-        out["cascade-dob"] = coordinate_search(lambda g: run(self._cascade_params(law, g)), x0,
-                                               stages=STAGES, description=desc)
+        out["cascade-dob"] = grid_then_coordinate(lambda g: run(self._cascade_params(law, g)), GRIDS["cascade-dob"],
+                                                  x0, stages=STAGES, description=desc)
         progress.start("p-ff (tuning)")
         lp = p_ff_law(n, DT).compiled()
         run = self._cost(S, lp, seed)
-        out["p-ff"] = coordinate_search(lambda g: run(p_ff_params(n, g["Kp"], g["Kv"])),
-                                        {"Kp": 20.0, "Kv": 3.0}, stages=STAGES, description=desc)
+        out["p-ff"] = grid_then_coordinate(lambda g: run(p_ff_params(n, g["Kp"], g["Kv"])), GRIDS["p-ff"],
+                                           {"Kp": 20.0, "Kv": 3.0}, stages=STAGES, description=desc)
         progress.start("pid (tuning)")
         li = pid_law(n, DT).compiled()
         run = self._cost(S, li, seed)
-        out["pid"] = coordinate_search(lambda g: run(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])),
-                                       {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}, stages=STAGES,
-                                       description=desc)
+        out["pid"] = grid_then_coordinate(lambda g: run(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])),
+                                          GRIDS["pid"], {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}, stages=STAGES,
+                                          description=desc)
         return out
 
     # -- run ------------------------------------------------------------------------

@@ -14,6 +14,10 @@ Two searches:
   Cheap, derivative-free, robust to a non-smooth cost (saturation, divergence), and
   it starts from a documented initial guess.
 - :func:`grid_search` — exhaustive over a Cartesian grid.
+- :func:`grid_then_coordinate` — a coarse grid over the gains that interact most
+  (e.g. PID ``Kp x Ki``: the integral gain only pays off once it is large, a flat
+  region a local search from a small value never leaves), then the coordinate search
+  over all gains from the best grid point. One log, one result.
 
 Both memoise evaluations (a revisited point is not re-simulated) and treat a
 non-finite cost (diverged run) as :math:`+\infty`. Deterministic: no random draws.
@@ -29,7 +33,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from optctl.exceptions import ConfigError
 
-__all__ = ["TuningResult", "coordinate_search", "grid_search", "DEFAULT_FACTORS"]
+__all__ = ["TuningResult", "coordinate_search", "grid_search", "grid_then_coordinate", "DEFAULT_FACTORS"]
 
 DEFAULT_FACTORS: tuple[float, ...] = (0.5, 0.7, 1.4, 2.0)
 
@@ -216,3 +220,42 @@ def grid_search(
     if description:
         proc += f"; cost: {description}"
     return TuningResult(best or {}, best_c, J.log, proc, time.perf_counter() - t0)
+
+
+def grid_then_coordinate(
+    cost: Callable[[dict[str, float]], float],
+    grid: Mapping[str, Sequence[float]],
+    x0: Mapping[str, float],
+    *,
+    stages: Sequence[tuple[Sequence[float], int]],
+    description: str = "",
+) -> TuningResult:
+    """Grid over some gains (others at ``x0``), then :func:`coordinate_search` over all.
+
+    Parameters
+    ----------
+    grid : mapping
+        ``{name: values}`` for a subset of the gains in ``x0``.
+    x0 : mapping
+        Every gain with its initial value (grid gains' values are ignored).
+    stages : sequence of (factors, sweeps)
+        Coordinate-search schedule after the grid.
+    """
+    unknown = [k for k in grid if k not in x0]
+    if unknown:
+        raise ConfigError(f"grid_then_coordinate: grid gains {unknown} are not in x0 {list(x0)}")
+    t0 = time.perf_counter()
+    names = list(x0)
+    J = _Memo(cost, names)
+    fixed = {k: float(v) for k, v in x0.items() if k not in grid}
+    g = grid_search(lambda gg: J({k: {**fixed, **gg}[k] for k in names}), grid)
+    start = {k: {**fixed, **g.gains}[k] for k in names}
+    r = coordinate_search(J, start, stages=stages)
+    proc = (
+        f"grid over {dict((k, list(v)) for k, v in grid.items())} with the other gains at "
+        f"{fixed}; then {r.procedure}"
+    )
+    if description:
+        proc += f"; cost: {description}"
+    best = min(J.log, key=lambda e: e["cost"])
+    return TuningResult(dict(best["gains"]), best["cost"], J.log, proc, time.perf_counter() - t0)
