@@ -208,8 +208,12 @@ class AJSLineExperiment(Experiment):
     ci_duration_s = 0.5
     controllers = ("ajs", "tracking")
 
-    def __init__(self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM) -> None:
+    def __init__(
+        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf"
+    ) -> None:
+        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``."""
         self.params_file = params_file
+        self.velocity = velocity
         self.chatter_budget_Nm = float(chatter_budget_Nm)
         self._cache: dict = {}
 
@@ -222,8 +226,8 @@ class AJSLineExperiment(Experiment):
                 model=m,
                 plant=PlanarPlant(p, P0_M),
                 laws={
-                    "ajs": build_ajs_law(m).compiled(),
-                    "tracking": build_tracking_law(m).compiled(),
+                    "ajs": build_ajs_law(m, velocity=self.velocity).compiled(),
+                    "tracking": build_tracking_law(m, velocity=self.velocity).compiled(),
                 },
             )
         return self._cache
@@ -258,7 +262,8 @@ class AJSLineExperiment(Experiment):
         law = self.setup()["laws"][name]
         names = list(AJS_PARAM_NAMES if name == "ajs" else TRACKING_PARAM_NAMES)
         x0 = dict(zip(names, law.default_params()))
-        tuned = [n for n in names if n != "wc_a_rad_s"]  # gains + velocity filter
+        # gains + velocity filter cut-off (the Kalman front-end has no cut-off to tune)
+        tuned = [n for n in names if n != "wc_a_rad_s" and not (self.velocity == "kalman" and n == "wc_v_rad_s")]
 
         def cost(g: dict) -> float:
             tr, met, _, _ = self.simulate_one(name, g, duration_s, seed)
@@ -271,7 +276,7 @@ class AJSLineExperiment(Experiment):
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
-        runs, extra = [], {"tuning": {}, "params_file": self.params_file, "tuning_seed": seed + 1000,
+        runs, extra = [], {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity, "tuning_seed": seed + 1000,
                            "chatter_budget_Nm": self.chatter_budget_Nm, "tuning_cost": "t_rsme_mrad + s_rsme_mrad"}
         for name in self.controllers:
             progress.start(name)

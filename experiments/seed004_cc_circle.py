@@ -154,8 +154,12 @@ class CCCircleExperiment(Experiment):
     ci_duration_s = 0.4
     controllers = ("cc-se1", "cc-se2", "apd")
 
-    def __init__(self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM) -> None:
+    def __init__(
+        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf"
+    ) -> None:
+        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``."""
         self.params_file = params_file
+        self.velocity = velocity
         self.chatter_budget_Nm = float(chatter_budget_Nm)
         self._cache: dict = {}
 
@@ -168,9 +172,9 @@ class CCCircleExperiment(Experiment):
                 model=m,
                 plant=PlanarPlant(p, (CENTRE_M[0], CENTRE_M[1] + RADIUS_M)),
                 laws={
-                    "cc-se1": build_crosscoupled_law(m, "se1").compiled(),
-                    "cc-se2": build_crosscoupled_law(m, "se2").compiled(),
-                    "apd": build_apd_law(m).compiled(),
+                    "cc-se1": build_crosscoupled_law(m, "se1", velocity=self.velocity).compiled(),
+                    "cc-se2": build_crosscoupled_law(m, "se2", velocity=self.velocity).compiled(),
+                    "apd": build_apd_law(m, velocity=self.velocity).compiled(),
                 },
             )
         return self._cache
@@ -203,7 +207,8 @@ class CCCircleExperiment(Experiment):
         law = self.setup()["laws"][name]
         names = list(self.param_names(name))
         x0 = dict(zip(names, law.default_params()))
-        tuned = [n for n in names if n != "wc_a_rad_s"]  # gains + velocity filter
+        # gains + velocity filter cut-off (the Kalman front-end has no cut-off to tune)
+        tuned = [n for n in names if n != "wc_a_rad_s" and not (self.velocity == "kalman" and n == "wc_v_rad_s")]
 
         def cost(g: dict) -> float:
             tr, met, _ = self.simulate_one(name, g, duration_s, seed)
@@ -216,7 +221,7 @@ class CCCircleExperiment(Experiment):
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
-        extra = {"tuning": {}, "params_file": self.params_file, "tuning_seed": seed + 1000,
+        extra = {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity, "tuning_seed": seed + 1000,
                  "chatter_budget_Nm": self.chatter_budget_Nm, "tuning_cost": "rmse_task_mm + rmse_contour_mm",
                  "paper_gains": {"R_1_s": 30.0, "P_1_s": 100.0, "K_d_Ns_m": 210.0}}
         runs = []
