@@ -3,7 +3,7 @@
 Subcommands::
 
     optctl list                                  experiments, one per line: name, description
-    optctl run NAME [--out DIR] [--duration S] [--seed N] [--quiet]
+    optctl run NAME [--out DIR] [--duration S] [--seed N] [--backend casadi|c] [--quiet]
     optctl bench NAME [ARGS...] | --list         benchmark scripts (timing goals live there)
     optctl codegen NAME --out DIR | --list       embedded C packages
 
@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="random seed of noise and disturbances (default 0)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--backend", choices=("casadi", "c"), default="casadi",
+                   help="run the CasADi laws as CasADi functions (default; fused compiled loop) or as "
+                   "their generated embedded C packages (software in the loop)")
     b = sub.add_parser("bench", help="run a benchmark script", description="Run a benchmark "
                        "(timings are reported, never asserted).")
     b.add_argument("name", nargs="?", help="benchmark name (see --list)")
@@ -68,7 +71,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("runs") / args.name
     res = run_experiment(
         args.name, out, duration_s=args.duration, seed=args.seed, progress=not args.quiet,
-        plot=not args.no_plots,
+        plot=not args.no_plots, backend=args.backend,
     )
     print(res.table())
     print(f"\nwrote {out}/metrics.json, timeseries.npz, report.md" + ("" if args.no_plots else " and plots"))

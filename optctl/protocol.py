@@ -47,6 +47,7 @@ class Status(IntEnum):
     E_NONFINITE = -1
     E_NOT_INIT = -2
     E_SOLVER = -3
+    E_ARG = -4  # bad argument (generated C: NULL pointer, unknown parameter id)
 
 
 def worst_status(a: int, b: int) -> int:
@@ -92,6 +93,8 @@ class Controller(ABC):
     r_names: Sequence[str] = ()
     u_names: Sequence[str] = ()
     diag_names: Sequence[str] = ()
+    p_names: Sequence[str] = ()  # parameter names (generated C: parameter ids)
+    x_names: Sequence[str] = ()  # state names
 
     @abstractmethod
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
@@ -148,6 +151,8 @@ class CasadiLaw(Controller):
         r_names: Sequence[str] = (),
         u_names: Sequence[str] = (),
         diag_names: Sequence[str] = (),
+        p_names: Sequence[str] = (),
+        x_names: Sequence[str] = (),
     ) -> None:
         if function.n_in() != 4 or function.n_out() != 4:
             raise ConfigError(
@@ -171,6 +176,11 @@ class CasadiLaw(Controller):
         self.r_names = tuple(r_names)
         self.u_names = tuple(u_names)
         self.diag_names = tuple(diag_names)
+        self.p_names = tuple(p_names) or tuple(f"p{i}" for i in range(self.np_))
+        self.x_names = tuple(x_names) or tuple(f"x{i}" for i in range(self.nx))
+        for label, names, size in (("p_names", self.p_names, self.np_), ("x_names", self.x_names, self.nx)):
+            if len(names) != size:
+                raise ConfigError(f"law {name!r}: {label} has {len(names)} names for {size} entries")
         self._call = function  # replaced by a compiled callable in compiled()
 
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:

@@ -248,13 +248,28 @@ def run_experiment(
     progress: bool = True,
     plot: bool = True,
     on_result: Callable[[ExperimentResult], None] | None = None,
+    backend: str = "casadi",
 ) -> ExperimentResult:
-    """Run experiment ``name`` and write its files to ``out_dir`` (if given)."""
+    """Run experiment ``name`` and write its files to ``out_dir`` (if given).
+
+    ``backend`` selects how CasADi laws run in every closed loop of the experiment
+    (``"casadi"`` or ``"c"``, the generated embedded C; see
+    :data:`optctl.sim.loop.CONTROLLER_BACKEND`).
+    """
+    from optctl.sim.loop import BACKENDS, CONTROLLER_BACKEND
+
     exp = get_experiment(name)
     dur = exp.default_duration_s if duration_s is None else float(duration_s)
     if not dur > 0:
         raise ExperimentError(f"--duration must be > 0 s, got {duration_s}")
-    result = exp.run(dur, int(seed), Progress(progress))
+    if backend not in BACKENDS:
+        raise ExperimentError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+    token = CONTROLLER_BACKEND.set(backend)
+    try:
+        result = exp.run(dur, int(seed), Progress(progress))
+    finally:
+        CONTROLLER_BACKEND.reset(token)
+    result.extra.setdefault("backend", backend)
     if on_result is not None:
         on_result(result)
     if out_dir is not None:

@@ -60,3 +60,24 @@ def test_no_compiler_falls_back_to_casadi_vm(setup, monkeypatch):
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         tr = simulate(plant, law, ref[:100], seed=1, params=p, fused=True)
     assert tr.n == 100 and np.all(np.isfinite(tr.u))
+
+
+def test_generated_code_return_code_as_data():
+    import casadi as ca
+
+    from optctl.codegen.build import compile_function
+    from optctl.exceptions import CodegenError
+
+    # qrqp returns non-zero from generated code when the QP is infeasible
+    x = ca.SX.sym("x", 2)
+    qp = {"x": x, "f": ca.sumsqr(x), "g": ca.vertcat(x[0] + x[1], x[0] - x[1])}
+    S = ca.qpsol("S", "qrqp", qp, {"error_on_fail": False, "print_iter": False, "print_header": False})
+    b = ca.MX.sym("b")
+    F = ca.Function("qp_rc", [b], [S(lbg=ca.vertcat(1, b), ubg=ca.vertcat(1, b), lbx=-1, ubx=1)["x"]])
+    lax = compile_function(F, check_rc=False)
+    assert np.allclose(lax(0.0).ravel(), [0.5, 0.5]) and lax.last_rc == 0
+    lax(5.0)  # x0 - x1 = 5 with |x| <= 1: infeasible
+    assert lax.last_rc != 0
+    strict = compile_function(F)
+    with pytest.raises(CodegenError, match="returned"):
+        strict(5.0)

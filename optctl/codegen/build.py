@@ -91,9 +91,11 @@ class CompiledFunction:
     :meth:`call_into`.
     """
 
-    def __init__(self, f: ca.Function, so_path: Path, info: BuildInfo) -> None:
+    def __init__(self, f: ca.Function, so_path: Path, info: BuildInfo, *, check_rc: bool = True) -> None:
         self.function = f
         self.info = info
+        self.check_rc = check_rc
+        self.last_rc = 0  # return code of the last call (non-zero: e.g. qrqp infeasible)
         self._lib = ctypes.CDLL(str(so_path))
         name = f.name()
         self._fn = getattr(self._lib, name)
@@ -136,8 +138,12 @@ class CompiledFunction:
                 )
             buf[:] = arr.reshape(-1, order="F")
         rc = self._fn(self._arg, self._res, self._iw_p, self._w_p, self._mem)
-        if rc != 0:
-            raise CodegenError(f"{self.function.name()}: generated code returned {rc}")
+        self.last_rc = int(rc)
+        if rc != 0 and self.check_rc:
+            raise CodegenError(
+                f"{self.function.name()}: generated code returned {rc} "
+                "(compile with check_rc=False to receive it as data in .last_rc)"
+            )
 
     def __call__(self, *args):
         self._run(args)
@@ -156,7 +162,7 @@ class CompiledFunction:
 
 
 def compile_function(
-    f: ca.Function, *, extra_flags: Sequence[str] = (), verbose: bool = False
+    f: ca.Function, *, extra_flags: Sequence[str] = (), verbose: bool = False, check_rc: bool = True
 ) -> CompiledFunction | ca.Function:
     """Generate, compile (cached) and load ``f``.
 
@@ -166,6 +172,9 @@ def compile_function(
         Function to compile. Sparse inputs/outputs are densified.
     extra_flags : sequence of str
         Extra compiler flags (part of the cache key).
+    check_rc : bool
+        Raise :class:`CodegenError` when the generated code returns non-zero; with
+        ``False`` the code is kept in ``.last_rc`` (a QP solver's failure is data).
 
     Returns
     -------
@@ -212,4 +221,4 @@ def compile_function(
     info = BuildInfo(so, cached, time.perf_counter() - t0, "c")
     if verbose:
         print(info)
-    return CompiledFunction(fd, so, info)
+    return CompiledFunction(fd, so, info, check_rc=check_rc)

@@ -17,6 +17,7 @@ by ``plant.check`` stops that run, marks it diverged and says when and what.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -24,7 +25,15 @@ import numpy as np
 
 from optctl.protocol import Controller
 
-__all__ = ["Plant", "Trace", "simulate"]
+__all__ = ["Plant", "Trace", "simulate", "CONTROLLER_BACKEND", "BACKENDS"]
+
+BACKENDS = ("casadi", "c")
+#: How :func:`simulate` runs a :class:`~optctl.protocol.CasadiLaw` controller:
+#: ``"casadi"`` — its CasADi function (fused with the plant into compiled C when the
+#: plant allows); ``"c"`` — the generated embedded C package (software in the loop,
+#: :mod:`optctl.codegen.sil`). Set by ``optctl run --backend``; other controllers
+#: (QP, MPC, composites) are unaffected.
+CONTROLLER_BACKEND: ContextVar[str] = ContextVar("optctl_controller_backend", default="casadi")
 
 
 class Plant(ABC):
@@ -140,6 +149,13 @@ def simulate(
         raise ValueError(
             f"controller {controller.name} runs at {controller.dt_s} s but the plant at {plant.dt_s} s"
         )
+    from optctl.protocol import CasadiLaw
+
+    if CONTROLLER_BACKEND.get() == "c" and isinstance(controller, CasadiLaw):
+        from optctl.codegen.sil import sil_controller
+
+        controller = sil_controller(controller)
+        fused = False
     can_fuse = supports_fusion(plant, controller) and not time_controller
     if fused is None:
         fused = can_fuse
