@@ -215,3 +215,91 @@ def test_pose_dependent_model_through_casadi_function():
     u_heavy = c.step(s, np.array([0.1, 0.0, 0.0, 1000.0]), np.array([0.101]))[0]
     assert abs(u_light[0]) < 0.9 * F_MAX and abs(u_heavy[0]) < 0.9 * F_MAX  # unsaturated
     assert u_heavy[0] > u_light[0] * 1.3
+
+
+# --------------------------------------------------------------------------- cross-coupled
+def _cc_run(W, T_update="reference", steps=400):
+    from optctl.mpc.crosscoupled import CrossCoupledMPC
+
+    n, N = 3, 20
+    mdl = masked_actuator_model(M_KG, KI, DT, n=n)
+    plant = masked_actuator_model([400.0, 500.0, 650.0], KI, DT, n=n)  # unmodelled mass spread
+    C = mdl["C"]
+    mpc = CrossCoupledMPC(
+        mdl["A"], mdl["B"], W_sync=W, q0_m=1.54, T_update=T_update, dt_s=DT, N=N,
+        Q=1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n), R=1e-6 * np.eye(n), C=C, E=mdl["E"],
+        u_lb=F_MIN, u_ub=F_MAX, du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n,
+        u_scale=[1e4] * n, preview=True,
+    )
+    x, d = np.zeros(3 * n), np.zeros(n)
+    s = mpc.initial_state(np.r_[x, d])
+    E, EPS = [], []
+    for k in range(steps):
+        tt = (k + np.arange(N + 1)) * DT
+        r = np.repeat(0.05 * np.sin(2 * np.pi * 1.2 * tt)[:, None], n, 1).ravel()  # common heave
+        u, s, info = mpc.step(s, np.r_[x, d], r)
+        assert info.status == Status.OK
+        x = plant["A"] @ x + plant["B"] @ u
+        E.append(x[0::3] - r[n : 2 * n])
+        EPS.append(mpc.sync_error(x[0::3], r[n : 2 * n]))
+    return mpc, np.sqrt(np.mean(np.square(E))), np.sqrt(np.mean(np.square(EPS)))
+
+
+def test_crosscoupled_weight_matches_seed000_T_and_reduces_sync_error():
+    mpc, e0, eps0 = _cc_run(0.0)
+    a = 1.0 / (1.54 + np.array([0.01, 0.02, 0.03]))
+    T = mpc.T_matrix(np.array([0.01, 0.02, 0.03]))
+    np.testing.assert_allclose(T[0], [2 * a[0], -a[1], -a[2]])  # cyclic row of seed 000
+    _, e1, eps1 = _cc_run(1e8)
+    _, e2, eps2 = _cc_run(1e8, "nominal")
+    assert eps1 < 0.25 * eps0  # measured (seed-free, deterministic): 0.21 mm vs 1.40 mm
+    assert e1 < 1.05 * e0  # tracking not traded away
+    assert abs(eps2 - eps1) < 0.05 * eps1  # nominal T is a close approximation here
+
+
+# --------------------------------------------------------------------------- offset-free
+def _offset_run(kind, steps=600):
+    from optctl.mpc.offset_free import OffsetFreeMPC
+
+    n = 2
+    mdl = masked_actuator_model(M_KG, KI, DT, n=n)
+    plant = masked_actuator_model([550.0, 450.0], KI, DT, n=n)
+    d_true = np.array([3000.0, -1500.0])  # [N] unknown constant load
+    C = mdl["C"]
+    kw = dict(dt_s=DT, N=20, Q=1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n), R=1e-6 * np.eye(n), C=C,
+              E=mdl["E"], u_lb=F_MIN, u_ub=F_MAX, x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n)
+    if kind == "plain":
+        mpc = LinearMPC(mdl["A"], mdl["B"], **kw)
+    else:
+        mpc = OffsetFreeMPC(mdl["A"], mdl["B"], estimator=kind, **kw)
+    dob = None
+    if kind == "measured":
+        from optctl.estimators.dob import build_dob_law
+
+        dob = build_dob_law(n, DT, ko=60.0, m_kg=M_KG)
+    x = np.zeros(3 * n)
+    yd = np.r_[x[1::3], x[2::3]]
+    sd = dob.initial_state(yd) if dob else None
+    s = mpc.initial_state(x if kind == "internal" else np.r_[x, 0.0, 0.0])
+    r = np.array([0.05, -0.03])
+    for _ in range(steps):
+        if kind == "internal":
+            y = x
+        elif kind == "measured":
+            d_hat, sd, _ = dob.step(sd, np.r_[x[1::3], x[2::3]], np.zeros(0))
+            y = np.r_[x, d_hat]
+        else:
+            y = np.r_[x, 0.0, 0.0]  # no estimate
+        u, s, info = mpc.step(s, y, r)
+        assert info.status == Status.OK
+        x = plant["A"] @ x + plant["B"] @ u + plant["E"] @ d_true
+    return x[0::3] - r
+
+
+def test_offset_free_removes_constant_load_offset():
+    off_plain = _offset_run("plain")
+    off_int = _offset_run("internal")
+    off_dob = _offset_run("measured")
+    assert np.abs(off_plain).max() > 1e-3  # the plain MPC settles off the reference
+    assert np.abs(off_int).max() < 1e-6
+    assert np.abs(off_dob).max() < 1e-5  # seed-001 DOB estimate as measured disturbance

@@ -372,8 +372,8 @@ class LinearMPC(Controller):
         """Structural pattern of the stage weights (subclasses add coupling)."""
         return self.Qx != 0
 
-    def _stage_Q(self, refs: np.ndarray) -> np.ndarray | None:
-        """Time-varying stage weights (N, nx, nx) in physical units, or ``None``."""
+    def _stage_Q(self, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Time-varying ``(Q_k (N, nx, nx), P (nx, nx))`` in physical units, or ``None``."""
         return None
 
     # ------------------------------------------------------------------ scaling
@@ -394,7 +394,7 @@ class LinearMPC(Controller):
 
     # ------------------------------------------------------------------ protocol
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
-        s = np.zeros(self.nx)
+        s = np.zeros(self._sl["k"] + 1)
         u0 = np.clip(np.zeros(self.nu), self.u_lb, self.u_ub)
         if y0 is not None and self.nd and self.E.size:
             # hold the measured disturbance as the first "previous" input if it is admissible
@@ -475,9 +475,9 @@ class LinearMPC(Controller):
             self._set_model(A, B)
         refs = self._ref_stages(r)
         xs, us = self.targets(refs, d, A, B)
-        Qk = self._stage_Q(refs)
-        if Qk is not None:
-            self.qp.set_weights(self._scaled_Q(Qk), self._sR(), self._sQ(self.Pn))
+        QP = self._stage_Q(refs)
+        if QP is not None:
+            self.qp.set_weights(self._scaled_Q(QP[0]), self._sR(), self._sQ(QP[1]))
         c = (self.E @ d + self.c) / self.sx
         self.qp.set_vectors(
             x_hat / self.sx,
@@ -494,6 +494,12 @@ class LinearMPC(Controller):
         )
         if self.warm:
             res = self.qp.solve(z_sh, lam_sh, state[sl["rho"]])
+            if res.status != "solved" and self.qp.backend == "osqp":
+                # the carried step size can drift to a value poor for this QP: retry once
+                # from the same warm start with the default rho (iterations are summed)
+                it0 = res.iters
+                res = self.qp.solve(z_sh, lam_sh, None)
+                res = QPResult(res.z, res.y, res.status, res.iters + it0, res.obj, res.rho)
         else:
             res = self.qp.solve(None, None, None)
         ok = res.status in ("solved", "inaccurate", "max_iter") and np.all(np.isfinite(res.z))
