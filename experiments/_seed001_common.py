@@ -44,7 +44,9 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
   ``max_task_mm`` (forward kinematics of the *measured* lengths vs the reference
   pose), ``rmse_force_N`` (true net fluid force vs the inner loop's demand, cascade
   laws), ``rmse_dob_N`` (``cascade-dob``: estimate vs the true lumped disturbance),
-  ``sat_fraction``.
+  ``sat_fraction``; for ``cascade-dob`` also ``rmse_vel_kalman_mm_s`` and
+  ``rmse_vel_diff_mm_s``: the two velocity estimators run on that run's measured
+  lengths, RMS error against the plant's true leg velocity.
 """
 
 from __future__ import annotations
@@ -199,7 +201,9 @@ class Seed001Experiment(Experiment):
         mean_load = float(np.mean(Fd_true[mask]))
         extra["mean_true_load_N"] = mean_load
         extra["cascade_params"] = dict(zip(law.param_names, map(float, p)))
-        extra["velocity_rms_error_m_s"] = self._velocity_comparison(tr, n)
+        extra["velocity_rms_error_m_s"] = vel = self._velocity_comparison(tr, n)
+        run_dob.metrics["rmse_vel_kalman_mm_s"] = 1e3 * vel["kalman"]
+        run_dob.metrics["rmse_vel_diff_mm_s"] = 1e3 * vel["diff_lpf"]
 
         # prior-estimate variants: same gains, no observer
         for name, fac in PRIOR_FACTORS.items():

@@ -58,6 +58,19 @@ Discrete implementation choices (documented deviations from the continuous paper
   stays consistent when the valve saturates. Either clamp sets status ``SATURATED``.
 - :math:`g` is floored at a small positive value (pressures measured beyond supply
   would otherwise make :math:`g \le 0`).
+- **Sampling**: the law is the continuous-time design evaluated once per period with
+  the command held. :math:`f` is dominated by :math:`-\beta_e (A_1^2/V_1 + A_2^2/V_2)\dot x_L`,
+  which drifts within a period as the load accelerates, so at 500 Hz on a 120 kg leg
+  load (hydraulic natural frequency 272 rad/s, :math:`\omega_h T = 0.54`) the force
+  error decays with an effective time constant of about :math:`1.46/k_i`, not
+  :math:`1/k_i`; at 50 kHz the :math:`1/k_i` law holds within 5 %
+  (``tests/test_cascade.py``).
+- **Design mass**: the paper's :math:`m` is the piston mass (payload lumped in
+  :math:`F_d`). The outer loop's authority scales with :math:`m` (it commands
+  :math:`m\,(\ldots)` on top of :math:`\hat F_d`); with the 12 kg rod/piston mass of
+  ``zju6dof`` it cannot overcome the inner loop's velocity-dependent force errors and
+  the platform drifts to an end stop, so the experiments tune :math:`m` (from the
+  leg's share of the moving mass). ``m_kg`` is a run-time parameter.
 - **Bad inputs**: any non-finite measurement, reference, parameter or state gives
   :math:`u = 0` (valve centred: the legs hold), the state unchanged and status
   ``E_NONFINITE``; the test is :math:`|x| < \infty` (false for NaN and inf).
