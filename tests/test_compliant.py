@@ -275,3 +275,27 @@ def test_bad_rates_and_gains_raise(platform):
         HybridImpedanceGains(S=(0, 0.5, 1, 0, 0, 0))
     with pytest.raises(ConfigError, match="Tp_s"):
         ParallelForceGains(Tp_s=0.0)
+
+
+def test_compiled_laws_match_casadi(platform):
+    """The same casadi.Function, generated to C: identical steps (what SIL and embedded users run)."""
+    rng = np.random.default_rng(7)
+    law = hybrid_impedance_law(platform, 0.002, 0.01, X_start=platform.X0)
+    fast = law.compiled()
+    y = _y_dock(platform, platform.X0 + np.array([0, 0.002, 0.001, 0, 0, 0]),
+                F=np.array([0, 40.0, -30.0, 0, 0, 0]), eq=np.array([0.1, 0.004, -0.003, 0, 0, 0]))
+    xa = law.initial_state(y)
+    xb = xa.copy()
+    r = np.r_[np.zeros(12), np.ones(6)]
+    for _ in range(12):
+        yk = y + rng.normal(scale=1e-6, size=y.size)
+        ua, xa, ia = law.step(xa, yk, r)
+        ub, xb, ib = fast.step(xb, yk, r)
+        assert np.allclose(ua, ub, atol=1e-12) and np.allclose(xa, xb, atol=1e-9) and ia.status == ib.status
+    pa = parallel_force_law(platform, 0.002)
+    pb = pa.compiled()
+    ya = _y_rig(platform, platform.X0, f7=50.0)
+    x1 = pa.initial_state(ya)
+    u1, _, _ = pa.step(x1, ya + 1e-4, np.concatenate([platform.X0, np.zeros(6), [0.26]]))
+    u2, _, _ = pb.step(x1, ya + 1e-4, np.concatenate([platform.X0, np.zeros(6), [0.26]]))
+    assert np.allclose(u1, u2, atol=1e-12)

@@ -39,9 +39,14 @@ and the outer loop at the slow rate (100 Hz):
     q_d = k_{PI} \textstyle\int (e_q - e_{qd})\,dt
           + S\bigl[k_{FP}(F_d - F) + k_{FI} \textstyle\int (F_d - F)\,dt\bigr].
 
-(the integrand of the first term is clipped to ``v_max`` per axis — a speed limit of
-the generated trajectory, not in the paper; without it a 170 mm retraction step
-commands 1 m/s and saturates every valve) ``e_q`` is the measured relative pose (target minus end-effector, from vision),
+Two additions not in the paper, both needed on the simulated rig: the integrand of
+the first term is clipped to ``v_max`` per axis (a speed limit of the generated
+trajectory; without it a 170 mm retraction step commands 1 m/s and saturates every
+valve), and the measured force passes a first-order low-pass (``T_F_s``, Tustin at
+the outer rate) before the force PI — the force plate also reads the heavy
+end-effector's inertial force :math:`m_E \ddot p`, and without the filter the force
+integral feeds back :math:`k_{FI} m_E \dot p`, a velocity loop that destabilises
+the platform. ``e_q`` is the measured relative pose (target minus end-effector, from vision),
 ``e_qd`` the desired one (from the task sequencer), ``F`` the force the end-effector
 exerts on the environment (6-axis force plate), ``S`` the diagonal selection matrix.
 The paper writes :math:`\int(e_{qd} - e_q)` with the relative pose taken the other
