@@ -139,12 +139,14 @@ def coordinate_search(
 
     If the start is infeasible (``evaluate`` returns ``inf``, e.g. a paper gain set
     that violates the chatter budget here), all gains in ``names`` except
-    ``restore_exclude`` (filter cut-offs) are first halved together until a feasible point is found (at most ``restore_steps`` times). Then,
+    ``restore_exclude`` (filter cut-offs) are first halved together until a
+    feasible point is found (at most ``restore_steps`` times). Then,
     for each step factor (coarse to fine), passes over the coordinates (each gain in
     ``names``, plus all of them scaled together) try ``gain * f`` and ``gain / f``,
     keep any improvement and keep stepping in that direction while it improves;
-    passes repeat until one brings no improvement, then the factor is refined. Returns ``(best_gains, best_cost, history)``;
-    ``history`` lists every ``(gains, cost)`` evaluated, so the procedure is recorded.
+    passes repeat until one brings no improvement, then the factor is refined.
+    Returns ``(best_gains, best_cost, history)``; ``history`` lists every
+    ``(gains, cost)`` evaluated, so the procedure is recorded.
     """
     bounds = bounds or {}
     best = dict(x0)
@@ -272,7 +274,7 @@ class AJSLineExperiment(Experiment):
             return met["t_rsme_mrad"] + met["s_rsme_mrad"]
 
         best, best_cost, hist = coordinate_search(cost, x0, tuned, max_evals=80)
-        return best, [(g, c) for g, c in hist]
+        return best, hist
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
@@ -283,14 +285,16 @@ class AJSLineExperiment(Experiment):
             gains, hist = self.tune(name, duration_s, seed + 1000)
             tr, met, p_ref, ref9 = self.simulate_one(name, gains, duration_s, seed)
             progress.done()
-            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "history": hist}
+            feasible = bool(np.isfinite(min(c for _, c in hist)))
+            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "feasible": feasible, "history": hist}
+            note = "" if feasible else "tuning found no gain set within the chatter budget; gains are the last restoration step"
             e = tr.truth["q_a_rad"] - ref9[: tr.n, 0:3]
             runs.append(
                 ControllerRun(
                     name,
                     met,
                     diverged=tr.diverged,
-                    message=tr.message,
+                    message=" ".join(m for m in (tr.message, note) if m),
                     series={
                         "t_s": tr.t_s,
                         "e_rad": e,

@@ -230,7 +230,9 @@ class CCCircleExperiment(Experiment):
             gains, hist = self.tune(name, duration_s, seed + 1000)
             tr, met, ref = self.simulate_one(name, gains, duration_s, seed)
             progress.done()
-            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "history": hist}
+            feasible = bool(np.isfinite(min(c for _, c in hist)))
+            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "feasible": feasible, "history": hist}
+            note = "" if feasible else "tuning found no gain set within the chatter budget; gains are the last restoration step"
             q = tr.truth["q_e_m"]
             et = q - ref[: tr.n, 0:2]
             th = ref[: tr.n, 6]
@@ -241,7 +243,7 @@ class CCCircleExperiment(Experiment):
                     name,
                     met,
                     diverged=tr.diverged,
-                    message=tr.message,
+                    message=" ".join(m for m in (tr.message, note) if m),
                     series={"t_s": tr.t_s, "e_task_m": et, "se2_m": se2, "q_e_m": q,
                             "q_e_ref_m": ref[: tr.n, 0:2], "tau_Nm": tr.u, "F_N": tr.diag[:, 8:10],
                             "status": tr.status},

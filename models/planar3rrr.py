@@ -224,8 +224,10 @@ class Planar3RRR:
     params : Planar3RRRParams
         From :func:`load_planar3rrr`; use ``params.true_plant()`` for the plant.
 
-    Attributes (``casadi.Function``, built once)
+    Attributes
     ----------
+    All ``casadi.Function``, built once in the constructor:
+
     f_ik : (q_e[2]) -> (q_a[3], q_b[3])
     f_fk : (q_a[3]) -> (q_e[2])
     f_jac : (q_e) -> (J[3x2], J_p[3x2])

@@ -92,6 +92,7 @@ def test_tuning_is_recorded_and_equal(res003, res004):
         for n in names:
             tun = ex["tuning"][n]
             assert tun["evaluations"] == len(tun["history"]) > 5
+            assert tun["feasible"], (n, "no gain set met the chatter budget")
             assert all(np.isfinite(float(v)) and float(v) > 0 for v in tun["gains"].values())
         json.dumps(ex, default=float)  # serialisable into settings.json
     # the reported runs stay near the common chatter budget they were tuned under

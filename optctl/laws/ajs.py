@@ -79,7 +79,7 @@ L_RING = S_RING.T @ S_RING  # ring Laplacian, L e = eps_i - eps_{i-1}
 
 
 def velocity_expr(
-    x9, q, wc_v, wc_a, dt_s: float, velocity: str = "diff-lpf", q_jerk: float = 1e4, count_rad: float = 2 * math.pi / 500000
+    x9, q, wc_v, wc_a, dt_s: float, velocity: str = "diff-lpf", q_jerk: float = 1e3, count_rad: float = 2 * math.pi / 500000
 ):
     r"""Joint velocity and acceleration estimates from the encoder angles (casadi).
 
@@ -89,7 +89,10 @@ def velocity_expr(
     ``velocity="kalman"``: the steady-state constant-acceleration Kalman filter of
     :mod:`optctl.estimators.kalman` per joint (jerk density ``q_jerk`` [rad^2/s^5],
     measurement variance ``count_rad^2 (1/12 + 0.3^2)``: quantisation + 0.3 counts jitter), gain
-    from the DARE fixed at build time (``wc_v``, ``wc_a`` unused); state
+    from the DARE fixed at build time (``wc_v``, ``wc_a`` unused). The default
+    ``q_jerk = 1e3`` (bandwidth ~ (q_jerk/R)^(1/6) ~ 190 rad/s) beat the tuned
+    diff+LPF in both seed experiments; 1e5 and above pass so much encoder noise that
+    no gain set meets the chatter budget. State
     ``[q_hat, v_hat, a_hat]`` per joint.
 
     Returns ``(v, a, x9_next)``.
@@ -116,7 +119,7 @@ def velocity_expr(
 
 
 def joint_frontend(model: Planar3RRR, x_diff, q, wc_v, wc_a, dt_s: float, velocity: str = "diff-lpf",
-                   q_jerk: float = 1e4):
+                   q_jerk: float = 1e3):
     """Velocity/acceleration estimate and the model terms at the measured pose.
 
     Returns ``dict(v, a, x_diff_next, q_e, M_a, C_a, A, Adot_v, f_a, J)`` (casadi).
@@ -163,7 +166,7 @@ def build_joint_law(
     dt_s: float | None = None,
     gains: dict | None = None,
     velocity: str = "diff-lpf",
-    q_jerk: float = 1e4,
+    q_jerk: float = 1e3,
 ) -> CasadiLaw:
     """Shared builder of the joint-space laws: ``kind`` is ``"ajs"`` or ``"tracking"``.
 
@@ -251,7 +254,7 @@ def build_ajs_law(
     dt_s: float | None = None,
     gains: dict | None = None,
     velocity: str = "diff-lpf",
-    q_jerk: float = 1e4,
+    q_jerk: float = 1e3,
 ) -> CasadiLaw:
     r"""The AJ-S law (003 eq. 32/33, reconstructed) as a :class:`CasadiLaw`.
 

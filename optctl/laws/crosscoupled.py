@@ -72,7 +72,7 @@ def contour_projector(theta):
     return Pi, dPi
 
 
-def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains, velocity="diff-lpf", q_jerk=1e4) -> CasadiLaw:
+def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains, velocity="diff-lpf", q_jerk=1e3) -> CasadiLaw:
     from optctl.laws.ajs import finish_torque, frontend_init, velocity_expr
 
     pm = model.params
@@ -169,7 +169,7 @@ def build_crosscoupled_law(
     dt_s: float | None = None,
     gains: dict | None = None,
     velocity: str = "diff-lpf",
-    q_jerk: float = 1e4,
+    q_jerk: float = 1e3,
 ) -> CasadiLaw:
     r"""Task-space cross-coupled law (004 eq. 21) with ``sync`` = ``"se1"`` or ``"se2"``.
 
@@ -191,7 +191,7 @@ def build_apd_law(
     dt_s: float | None = None,
     gains: dict | None = None,
     velocity: str = "diff-lpf",
-    q_jerk: float = 1e4,
+    q_jerk: float = 1e3,
 ) -> CasadiLaw:
     """Augmented PD in task space (004 baseline), ``p = [K_p, K_d, wc_v, wc_a]``, named ``"apd"``.
 

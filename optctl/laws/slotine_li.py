@@ -32,7 +32,7 @@ def build_tracking_law(
     dt_s: float | None = None,
     gains: dict | None = None,
     velocity: str = "diff-lpf",
-    q_jerk: float = 1e4,
+    q_jerk: float = 1e3,
 ) -> CasadiLaw:
     """The Slotine–Li tracking law (003 eq. 47) as a :class:`CasadiLaw` named ``"tracking"``.
 
