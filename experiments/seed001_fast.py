@@ -21,7 +21,7 @@ EXPERIMENT = Seed001Experiment(
     name="seed001-fast",
     description=(
         "seed 001 at the faster heave 50 mm sin(1.2 pi t): cascade + DOB vs priors, P-FF and PID; "
-        "error growth from valve dynamics"
+        "error growth, and how much of it the valve dynamics explain (10x faster valve run)"
     ),
     omega_rad_s=1.2 * np.pi,  # [rad/s] paper: z = 1540 + 50 sin(1.2 pi t) mm
     amplitude_m=0.050,
