@@ -43,7 +43,7 @@ Guards (all thresholds in :class:`SequencerParams`):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np

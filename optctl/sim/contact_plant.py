@@ -4,10 +4,12 @@ Coupling choice: **inside the integration.** The environment's wrench is a CasAD
 expression of the platform state (:mod:`optctl.models.environment`), evaluated in
 every RK4 stage at the plant rate (5 kHz by default), together with the environment's
 own dynamics (the 7th actuator and second carriage end of the test rig; the docking
-target's clock). A link of 5e7 N/m on a 300 kg carriage end has a 65 Hz mode; holding
-its force over a 2 ms control period (explicit ZOH coupling through the platform's
-``w`` input) would inject energy at that mode and, for the stiffer contacts,
-destabilise the simulation. The external wrench input ``w`` of
+target's clock). The test-rig link (1e7 N/m axial, 5e7 N/m along the joint axes) on
+the 300 kg carriage end has modes at 30–65 Hz; holding its force over a 2 ms control
+period (explicit ZOH coupling through the platform's ``w`` input) adds a half-period
+delay to a stiff spring, which injects energy at those modes and, for the stiffer
+contacts, destabilises the simulation (``tests/test_seed002ac.py`` presses the
+end-effector on a 5e7 N/m face with closed valves and checks it stays bounded). The external wrench input ``w`` of
 :class:`~optctl.sim.hydraulic_platform.HydraulicPlatformPlant` is kept as an
 additional disturbance.
 
@@ -45,7 +47,7 @@ import numpy as np
 from optctl.codegen.build import compile_function
 from optctl.models import hydraulics as hy
 from optctl.models.environment import ArticulatedLink, DockingTarget, Environment, load_environment_params
-from optctl.models.stewart import Platform, load_platform, quat_to_rot
+from optctl.models.stewart import Platform, quat_to_rot
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.loop import Plant
 
