@@ -11,11 +11,12 @@ Controllers:
 - ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.pid.joint_pid_law`).
 - ``pid-ff``: the same plus velocity feed-forward ``Kv qd_d``.
 
-Tuning procedure (recorded in ``settings.json``): coordinate search on a 4 s tuning run
-with noise seed ``seed + 1000`` (never the reported seed): for each gain in turn
-(Kp, Ki, Kd, then Kv for ``pid-ff``), try the multiples 0.5, 0.7, 1.4, 2 of the current
-value and keep the best cost; three sweeps. Cost = RMS joint error x (1 + 10 x fraction
-of samples with the valve command saturated); a diverged run costs infinity.
+Tuning procedure (recorded in ``settings.json``), the one the seed-001 baselines use
+(:func:`optctl.tuning.grid_then_coordinate`): a coarse grid over Kp x Ki, then a
+coarse-to-fine coordinate search over all gains (Kp, Ki, Kd, and Kv for ``pid-ff``), on
+a 4 s tuning run with noise seed ``seed + 1000`` (never the reported seed). Cost = RMS
+joint error x (1 + 10 x fraction of samples with the valve command saturated); a
+diverged run costs infinity.
 """
 
 from __future__ import annotations
@@ -30,34 +31,17 @@ from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+from optctl.tuning import grid_then_coordinate
 
-__all__ = ["EXPERIMENT", "PidSine", "coordinate_search"]
+__all__ = ["EXPERIMENT", "PidSine"]
 
 DT = 0.002  # [s] control period (500 Hz)
 HEAVE = SineAxis(axis=2, amplitude=0.050, freq_hz=0.5)
 RAMP_S = 1.0
 TUNE_S = 4.0
-
-
-def coordinate_search(cost, x0: dict[str, float], grids: dict[str, np.ndarray], sweeps: int = 2):
-    """Minimise ``cost(params)`` one coordinate at a time over multiplicative grids.
-
-    Returns ``(best_params, best_cost, log)`` with every evaluation in ``log``.
-    """
-    best = dict(x0)
-    best_c = cost(best)
-    log = [{"params": dict(best), "cost": best_c}]
-    for _ in range(sweeps):
-        for k, grid in grids.items():
-            base = best[k]
-            for g in grid:
-                trial = dict(best)
-                trial[k] = base * g if base != 0 else g
-                c = cost(trial)
-                log.append({"params": dict(trial), "cost": c})
-                if c < best_c:
-                    best, best_c = trial, c
-    return best, best_c, log
+STAGES = (((1 / 16, 1 / 4, 4.0, 16.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))  # coarse -> fine
+GRID = {"Kp": (5.0, 15.0, 40.0, 100.0), "Ki": (10.0, 100.0, 1000.0)}
+COST_TEXT = "rms(q_d - q_true) * (1 + 10 * saturated fraction), inf if diverged; 4 s run, noise seed+1000"
 
 
 class PidSine(Experiment):
@@ -86,13 +70,10 @@ class PidSine(Experiment):
             return rms(tr.ref[:, :n] - tr.truth["q"]) * (1.0 + 10.0 * sat)
 
         x0 = {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}
-        mult = np.array([0.5, 0.7, 1.4, 2.0])
-        grids = {"Kp": mult, "Ki": mult, "Kd": mult}
         if with_ff:
             # Kv: the cylinder's velocity gain inverse, A1 / (kq sqrt(dp)) ~ 1 / 0.3 [s/m]
             x0["Kv"] = 3.0
-            grids["Kv"] = mult
-        return coordinate_search(cost, x0, grids, sweeps=3)
+        return grid_then_coordinate(cost, GRID, x0, stages=STAGES, description=COST_TEXT)
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         plant = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0)
@@ -101,9 +82,10 @@ class PidSine(Experiment):
         runs, extra = [], {"mismatch": plant.mismatch_report, "tuning": {}}
         for name, ff in (("pid", False), ("pid-ff", True)):
             progress.start(f"{name} (tuning)")
-            gains, c, log = self._tune(plant, law, seed, ff)
-            extra["tuning"][name] = {"gains": gains, "tuning_rmse_m": c, "evaluations": len(log),
-                                     "procedure": "coordinate search, 3 sweeps, 4 s run, seed+1000, cost rms_e*(1+10*sat)"}
+            tuned = self._tune(plant, law, seed, ff)
+            gains = tuned.gains
+            extra["tuning"][name] = {"gains": gains, "cost": tuned.cost, "evaluations": len(tuned.log),
+                                     "procedure": tuned.procedure}
             progress.start(name)
             p = pid_params(plant.n, gains["Kp"], gains["Ki"], gains["Kd"], gains.get("Kv", 0.0))
             tr = simulate(plant, law, ref, seed=seed, params=p, progress=progress.update)
