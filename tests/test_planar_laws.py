@@ -252,3 +252,23 @@ def test_kalman_front_end_law_converges(setup):
     tr = simulate(plant, law, ref, seed=3, x0=x0)
     assert not tr.diverged
     assert np.linalg.norm(tr.truth["q_e_m"][-20:] - Q0, axis=1).max() < 5e-5
+
+
+def test_internal_force_multiplier_estimate(setup):
+    """lambda_hat (003 eq. 16 from the filtered acceleration) tracks the true multiplier."""
+    from optctl.experiments.seed003_ajs_line import joint_reference, trapezoid_line
+
+    p, m, laws = setup
+    law = laws["ajs"].compiled()
+    fine = dataclasses.replace(p, counts_per_rev=2**30)
+    plant = PlanarPlant(fine, (0.22, 0.19), mismatch=False, noise_counts=0.0, x0_sigma_m=0.0)
+    _, pp, v, a, _ = trapezoid_line((0.22, 0.19), (0.35, 0.29), 0.2, 5.0, p.dt_s, 400)
+    tr = simulate(plant, law, joint_reference(m, pp, v, a), seed=0)
+    lam_hat = tr.diag[:, list(law.diag_names).index("lambda_hat_Nm")]
+    lam = np.empty(tr.n)
+    for k in range(tr.n):
+        qe, ve = tr.truth["q_e_m"][k], tr.truth["v_e_m_s"][k]
+        J = np.asarray(m.f_jac(qe)[0])
+        lam[k] = float(m.f_fd_active(qe, J @ ve, tr.truth["tau_act_Nm"][k])[1])
+    assert np.sqrt(np.mean(lam**2)) > 0.1  # the closure does carry internal load
+    assert np.sqrt(np.mean((lam - lam_hat) ** 2)) < 0.2 * np.sqrt(np.mean(lam**2))
