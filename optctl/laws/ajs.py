@@ -45,6 +45,15 @@ filtered velocity (the paper's acceleration estimate),
 
 is reported in the diagnostics.
 
+Note (what the synchronisation terms do on this mechanism): by the symmetry of the
+bases the constraint normal is :math:`n \approx [1, 1, 1]/\sqrt 3` (0.93-1.00 over the
+003 line), i.e. feasible joint errors are nearly orthogonal to the common mode that
+:math:`L` annihilates, and :math:`L \approx 3 I` on them (singular values of
+:math:`LJ` over those of :math:`J`: 2.82-3.00). So :math:`\beta\int L e` acts as
+integral action on the whole tracking error and :math:`K_\varepsilon L E` as extra
+stiffness: AJ-S behaves like Slotine–Li plus an integral, which is why it removes the
+friction/inertia-mismatch plateaus the tracking controller keeps (seed003 experiment).
+
 Measurement front-end (003 Sec. V): encoder angles only; velocity by backward
 difference and first-order low-pass, acceleration by differencing the filtered
 velocity and low-passing again (:func:`optctl.estimators.differentiator.diff_lpf_expr`);
