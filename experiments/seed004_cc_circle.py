@@ -22,7 +22,15 @@ better than ``cc-se1``. All three start from the paper's gains (R = 30, P = 100,
 K_d = 210; APD K_p = K_d P, K_d) and are tuned by the same coordinate search
 (:func:`optctl.experiments.seed003_ajs_line.coordinate_search`) on
 ``rmse_task + rmse_contour`` under the same torque-chatter budget, with tuning seed
-``seed + 1000``. The logged task forces are also re-allocated offline with
+``seed + 1000``. Finding (stated, not enforced): in this simulation APD tracks best under the common
+chatter budget, with either velocity estimator and with a doubled budget, i.e. the
+paper's ranking is NOT reproduced. The error is dominated by loop delay (velocity
+estimation, drive lag, ZOH) rather than model mismatch, and the cross-coupled law's
+Slotine-Li-type reference velocity adds velocity-noise gain ``M_e (P + R ds_e/de')``
+and fixed-frame integration of an error whose direction rotates along the circle.
+Between the two cross-coupled versions the contour-error one (``cc-se2``) tracks and
+(with the paper's differentiation) coordinates better; the coordination order is not
+robust to the estimator or the budget. The logged task forces are also re-allocated offline with
 :class:`optctl.allocation.QPAllocator` (torque limits) and compared with the
 pseudo-inverse used on line.
 """
