@@ -303,3 +303,131 @@ def test_offset_free_removes_constant_load_offset():
     assert np.abs(off_plain).max() > 1e-3  # the plain MPC settles off the reference
     assert np.abs(off_int).max() < 1e-6
     assert np.abs(off_dob).max() < 1e-5  # seed-001 DOB estimate as measured disturbance
+
+
+# --------------------------------------------------------------------------- nonlinear MPC
+M_CYL, FD_CYL = 120.0, 1250.0  # [kg] moving mass per leg, [N] load (zju6dof: ~1.25 kN per leg)
+
+
+@pytest.fixture(scope="module")
+def cyl():
+    from optctl.models.hydraulics import load_cylinder
+
+    return load_cylinder("zju6dof")
+
+
+def _nmpc_loop(ctrl, plant, x0, ref_fn, steps, nx_meas=4):
+    X = np.array(x0, float)
+    s = ctrl.initial_state()
+    J, u_prev, E, U, S = 0.0, 0.0, [], [], []
+    N, dt = ctrl.N, ctrl.dt_s
+    for k in range(steps):
+        r = ref_fn((k + np.arange(N + 1)) * dt)
+        u, s, info = ctrl.step(s, np.r_[X[:nx_meas], FD_CYL], r)
+        S.append(info.status)
+        U.append(u[0])
+        J += ctrl.stage_cost(X, u[0], u_prev, r[0], (r[1] - r[0]) / dt)
+        u_prev = u[0]
+        X = np.asarray(plant(X, u[0], FD_CYL)).ravel()
+        E.append(X[0] - r[1])
+    return J, np.array(E), np.array(U), np.array(S)
+
+
+def test_nmpc_qp_data_match_finite_differences(cyl):
+    """Constraint Jacobian and cost gradient of the RTI QP vs central differences."""
+    from optctl.mpc.nonlinear import HydraulicNMPC
+
+    from optctl.models.hydraulics import equilibrium_pressures
+
+    c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=5, solver="rti", preview=True)
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    rng = np.random.default_rng(0)
+    y = np.array([0.2, 0.05, P1, P2, FD_CYL])
+    w = c._init_plan(y) + 0.05 * rng.standard_normal(c.nw)
+    w[c._iu] = 0.3 * rng.standard_normal(c.N)  # both valve branches
+    par = c._par(y, 0.2 + 0.01 * np.arange(c.N + 1), 0.1)
+    H, g, A, lo, hi, cost = (np.array(ca_dm.full()) for ca_dm in c.qp_fn(w, par))
+    h = 1e-6
+    Jfd = np.zeros((c.n_g, c.nw))
+    gfd = np.zeros(c.nw)
+    for i in range(c.nw):
+        e = np.zeros(c.nw)
+        e[i] = h
+        Jfd[:, i] = (np.asarray(c.defect_fn(w + e, par)) - np.asarray(c.defect_fn(w - e, par))).ravel() / (2 * h)
+        gfd[i] = (float(c.cost_fn(w + e, par)) - float(c.cost_fn(w - e, par))) / (2 * h)
+    np.testing.assert_allclose(A[: c.n_g], Jfd, rtol=1e-5, atol=1e-6 * np.abs(Jfd).max())
+    np.testing.assert_allclose(g.ravel(), gfd, rtol=1e-5, atol=1e-6 * np.abs(gfd).max())
+    assert np.allclose(H, np.triu(H))  # OSQP upper-triangular Hessian
+
+
+@pytest.mark.parametrize("amp_m,f_Hz,ratio", [(0.05, 0.6, 1.01), (0.1, 3.0, 1.05)])
+def test_nmpc_rti_tracks_and_cost_near_ipopt(cyl, amp_m, f_Hz, ratio):
+    """Seed-001 style heave (0.6 Hz) and a valve-saturating fast sine (3 Hz): closed-loop
+    cost of the RTI within ``ratio`` of the fully converged IPOPT NMPC.
+
+    Measured (150 steps, 500 Hz, N = 20): 0.6 Hz J_rti/J_ipopt = 1.0003, 3 Hz = 1.012."""
+    from optctl.models.hydraulics import equilibrium_pressures
+    from optctl.mpc.nonlinear import HydraulicNMPC, cylinder_ode, rk4_map
+
+    plant = rk4_map(cylinder_ode(cyl, M_CYL, friction="viscous", air_release=True), DT, 10)
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    x0 = [0.25, 0.0, P1, P2]
+    ref = lambda t: 0.25 + amp_m * np.sin(2 * np.pi * f_Hz * t)  # noqa: E731
+    out = {}
+    for solver in ("rti", "ipopt"):
+        c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=20, solver=solver, preview=True)
+        out[solver] = _nmpc_loop(c, plant, x0, ref, 150)
+        J, E, U, S = out[solver]
+        assert np.all(S >= 0) and np.all(np.isfinite(U)) and np.abs(U).max() <= c.u_max
+    J_rti, E_rti = out["rti"][0], out["rti"][1]
+    assert J_rti <= ratio * out["ipopt"][0]
+    if f_Hz < 1:
+        assert np.sqrt(np.mean(E_rti[20:] ** 2)) < 5e-5  # [m] tracks the heave
+    else:
+        assert np.abs(out["rti"][2]).max() == pytest.approx(1.0)  # the valve saturates
+
+
+def test_nmpc_rti_on_richer_plant_valve_dynamics_and_coulomb_friction(cyl):
+    """Plant with the 100 Hz spool dynamics, Coulomb friction and air release the design
+    model does not have: RTI stays valid and tracks within a few mm (measured 2.4 mm rms)."""
+    import casadi as ca
+
+    from optctl.models.hydraulics import (
+        equilibrium_pressures, fluid_force, friction_force, pressure_rates, spool_opening, valve_rates,
+    )
+    from optctl.mpc.nonlinear import HydraulicNMPC, rk4_map
+
+    x = ca.SX.sym("x", 6)
+    u = ca.SX.sym("u")
+    d = ca.SX.sym("d")
+    dP1, dP2 = pressure_rates(x[0], x[1], x[2], x[3], spool_opening(x[4]), cyl, air_release=True)
+    dxv, dvv = valve_rates(x[4], x[5], u, cyl)
+    acc = (fluid_force(x[2], x[3], cyl) - d - friction_force(x[1], cyl)) / M_CYL
+    f = ca.Function("rich", [x, u, d], [ca.vertcat(x[1], acc, dP1, dP2, dxv, dvv)])
+    plant = rk4_map(f, DT, 20)
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=20, solver="rti", preview=True)
+    J, E, U, S = _nmpc_loop(c, plant, [0.25, 0.0, P1, P2, 0.0, 0.0],
+                            lambda t: 0.25 + 0.05 * np.sin(1.2 * np.pi * t), 250)
+    assert np.all(S == Status.OK)
+    assert np.sqrt(np.mean(E[50:] ** 2)) < 4e-3
+
+
+def test_nmpc_failures_return_status_and_safe_command(cyl):
+    from optctl.models.hydraulics import equilibrium_pressures
+    from optctl.mpc.nonlinear import HydraulicNMPC
+
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=10, solver="rti")
+    u, s, info = c.step(c.initial_state(), np.array([np.nan, 0, P1, P2, FD_CYL]), np.array([0.25]))
+    assert info.status == Status.E_NONFINITE and u[0] == 0.0
+    # piston at the stroke end moving out at 2 m/s: the hard stroke bound cannot hold
+    y_bad = np.array([cyl.stroke_m - 0.001, 2.0, P1, P2, FD_CYL])
+    u, s, info = c.step(c.initial_state(), y_bad, np.array([0.25]))
+    assert info.status == Status.FALLBACK and np.isfinite(u[0]) and abs(u[0]) <= c.u_max
+    # with a previous plan the shifted plan is applied
+    _, s_ok, info_ok = c.step(c.initial_state(), np.array([0.25, 0, P1, P2, FD_CYL]), np.array([0.26]))
+    assert info_ok.status == Status.OK
+    u2, s2, info2 = c.step(s_ok, y_bad, np.array([0.25]))
+    assert info2.status == Status.FALLBACK and s2[c._sl["fails"]] == 1
+    assert u2[0] == pytest.approx(np.clip(c.shift(s_ok[c._sl["w"]], s_ok[c._sl["lam"]], FD_CYL)[0][c._iu[0]], -1, 1))
