@@ -28,7 +28,7 @@ Controllers (one law, :func:`optctl.laws.compliant.parallel_force_law`):
   start pose).
 
 Tuning (position loop and 7th actuator, shared by both; recorded in
-``settings.json``): coordinate search (:func:`optctl.experiments.pid_sine.coordinate_search`)
+``settings.json``): coordinate search (:func:`optctl.tuning.coordinate_search`)
 over ``k_l, kP7, kI7, k_fp`` (multiples 0.5, 0.7, 1.4, 2; two sweeps; start 40, 40,
 10, 2e-5) on the *position-only* controller, 8 s runs with noise seed 1000; cost =
 peak link force [kN] + max task error [mm], times (1 + 10 x saturated fraction). The
@@ -105,7 +105,7 @@ def _plant() -> tuple[TestRigPlant, float]:
 
 def tune_position_gains(duration_s: float = 8.0, seed: int = 1000):
     """Rerun the recorded tuning procedure; returns ``(best, cost, log)``."""
-    from optctl.experiments.pid_sine import coordinate_search
+    from optctl.tuning import coordinate_search
 
     plant, s = _plant()
     law = parallel_force_law(plant.design, DT).compiled()
@@ -123,7 +123,8 @@ def tune_position_gains(duration_s: float = 8.0, seed: int = 1000):
 
     x0 = {"k_l": 40.0, "kP7": 40.0, "kI7": 10.0, "k_fp": 2e-5}
     mult = np.array([0.5, 0.7, 1.4, 2.0])
-    return coordinate_search(cost, x0, {k: mult for k in x0}, sweeps=2)
+    r = coordinate_search(cost, x0, factors=tuple(mult), sweeps=2)
+    return r.gains, r.cost, r.log
 
 
 class TestRig002a(Experiment):

@@ -132,7 +132,7 @@ def _summary(tr) -> dict[str, float]:
 
 def tune_shared_gains(seed: int = 1000):
     """Rerun procedure 1 (see the module docstring); returns ``(best, cost, log)``."""
-    from optctl.experiments.pid_sine import coordinate_search
+    from optctl.tuning import coordinate_search
 
     plant, ctl = _setup(30.0)
 
@@ -151,7 +151,8 @@ def tune_shared_gains(seed: int = 1000):
 
     x0 = {"kP": 30.0, "k_fp": 1e-7, "k_PI": 10.0}
     mult = np.array([0.5, 0.7, 1.4, 2.0])
-    return coordinate_search(cost, x0, {k: mult for k in x0}, sweeps=2)
+    r = coordinate_search(cost, x0, factors=tuple(mult), sweeps=2)
+    return r.gains, r.cost, r.log
 
 
 def tune_force_gain(seed: int = 1000, grid=(5e-5, 1e-4, 2e-4, 4e-4, 8e-4), duration_s: float = 30.0):
