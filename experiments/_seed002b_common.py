@@ -1,0 +1,307 @@
+r"""Shared body of the seed-002 (b) experiments (HPM-2AR shaking table, internal forces).
+
+Seed 002, Section III (restated in ``shared/docs/seed-equations.md`` 002 (b)),
+reproduced in simulation:
+
+- **Plant**: :class:`optctl.sim.hydraulic_platform.HydraulicPlatformPlant` on
+  ``shaking_table`` (8 symmetric cylinders, A = 0.0013 m², 28 MPa supply, one fused
+  accelerometer signal), with the three imperfections the paper names as the causes
+  of internal force, all on (:data:`MISMATCH`, mismatch seed 0): valve null bias
+  (``null_bias_sd = 0.002`` of full command), valve flow-gain spread (5 %) and
+  bandwidth spread (10 %) between actuators, and geometric model error (true joint
+  positions off the design file by N(0, 2 mm²) per coordinate). The null-bias level
+  is a choice: it is the one that gives the position-only controller a redundant-DOF
+  force of the paper's order (3.5 MPa); the plant's other defaults (bulk modulus
+  x0.85, friction x1.3 +-20 %, leakage x2, payload x1.1) stay on as in every
+  experiment.
+- **Reference**: heave ``z = h0 + 0.060 sin(2 pi 2 t)`` m with a 1 s sin² fade-in
+  (other pose coordinates held), desired internal force ``F_rd = 0``.
+- **Tuning** (:func:`tune`; the same recorded procedure for every controller):
+  :func:`optctl.tuning.coordinate_search` with stages :data:`STAGES` on a
+  :data:`TUNE_S` s run of the same plant and trajectory with noise seed
+  ``seed + 1000`` (never the reported seed); cost = (RMS true position error [mm] +
+  RMS internal force [MPa]) x (1 + 10 x fraction of saturated steps), after the
+  fade-in, +inf if diverged. ``internal-force-pi`` keeps the position gains chosen
+  for ``position-only`` (the paper: "with the same position loop settings") and
+  searches only ``k_fP, k_fI`` from the paper's ``2, 0.5``.
+- **Metrics** (:func:`table_metrics`): internal force :math:`F_r = E^T f` with
+  :math:`f = A (P_1 - P_2)` the true differential pressure x area and :math:`E` the
+  design model's home-anchored null-space basis at the true pose, expressed as a
+  pressure over A (as the paper's Fig. 6); peak thrust / tension of the four
+  vertical actuators (force / A); true-pose position error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import casadi as ca
+import numpy as np
+
+from optctl.allocation import null_basis_function
+from optctl.codegen.build import compile_function
+from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law, hybrid_params, reference_layout
+from optctl.models.stewart import Platform
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant, MismatchSpec, build_plant_functions
+from optctl.sim.metrics import peak, rms
+from optctl.sim.reference import SineAxis, sine_pose_trajectory
+from optctl.tuning import coordinate_search
+
+__all__ = [
+    "DT", "RAMP_S", "HEAVE", "MISMATCH", "JOINT_ERROR_M", "TUNE_S", "STAGES", "A_EFF_M2",
+    "FAIL_LEG", "FAIL_T_S", "DETECT_DELAY_S", "BYPASS_CT",
+    "FailingPlant", "make_plant", "reference", "internal_force_MPa", "table_metrics",
+    "tune", "hybrid_gains_params", "cascade_params", "tracking_cost", "plot_forces",
+]
+
+DT = 0.002  # [s] 500 Hz control
+RAMP_S = 1.0  # [s] sin^2 fade-in
+HEAVE = SineAxis(axis=2, amplitude=0.060, freq_hz=2.0)  # seed 002 (b): 60 mm at 2 Hz in z
+MISMATCH = MismatchSpec(null_bias_sd=0.002, kq_sd=0.05, omega_v_sd=0.10)
+JOINT_ERROR_M = 0.002  # [m] geometric model error (sd per joint coordinate)
+MISMATCH_SEED = 0
+TUNE_S = 3.0  # [s] tuning run (fade-in + 2 s = 4 periods)
+TUNE_SEED_OFFSET = 1000
+STAGES = (((0.25, 4.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))
+A_EFF_M2 = 0.0013  # [m^2] seed 002 (b): force = differential pressure x 0.0013 m^2
+FAIL_LEG = 4  # 0-based: actuator 5, the first of the x pair (horizontal)
+FAIL_T_S = 2.0  # [s] failure time
+DETECT_DELAY_S = 0.010  # [s] valve-monitor latency before the health mask shows the failure
+BYPASS_CT = 1.0e-9  # [m^3/(s Pa)] cross-port bypass of a failed actuator (zero force)
+
+POSITION_START = {"kP": 20.0, "kI": 40.0, "k_af": 0.003}
+FORCE_START = {"k_fP": 2.0, "k_fI": 0.5}  # the paper's internal-force gains
+CASCADE_START = {"kp_per_s2": 400.0, "kd_per_s": 40.0, "ki_per_s3": 1000.0, "ki_force_per_s": 30.0}
+
+
+class FailingPlant(HydraulicPlatformPlant):
+    r"""The shaking-table plant with one actuator that can fail mid-run.
+
+    The disturbance input gets a 7th channel: ``w[6] > 0.5`` means actuator
+    ``fail_leg`` has failed (an exogenous, logged schedule — no hidden clock). A
+    failed actuator's valve is stuck closed (flow gain 0) and its chambers are
+    cross-connected by a bypass (leakage ``BYPASS_CT``), so it carries almost no
+    force (|F| = A^2 v / C_bypass, ~170 N at 0.1 m/s). The failed period map is a
+    second compiled function with the same state layout.
+    """
+
+    def __init__(self, *args, fail_leg: int = FAIL_LEG, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.fail_leg = int(fail_leg)
+        cyls = list(self.cylinders)
+        cyls[self.fail_leg] = cyls[self.fail_leg].with_(kq=0.0, Ct_m3_per_s_Pa=BYPASS_CT)
+        step_f, _ = build_plant_functions(self.true_platform, cyls, self.u_bias, self.dt_s, self.n_sub, name="hpp_fail")
+        self._step_fail = compile_function(step_f)
+        self.nw = 7
+
+    def advance(self, x, u, w):
+        w = np.asarray(w, dtype=float).reshape(-1)
+        self._u_last = np.asarray(u, dtype=float)
+        self._w_last = w[:6].copy()
+        step = self._step_fail if (w.size > 6 and w[6] > 0.5) else self._step
+        return np.asarray(step(x, self._u_last, self._w_last)).reshape(-1)
+
+    def fused_period(self, law, delay: int = 0):  # pragma: no cover - guarded
+        raise NotImplementedError("FailingPlant runs in the Python loop (the failure switches the period map)")
+
+
+_PLANTS: dict[str, HydraulicPlatformPlant] = {}
+
+
+def make_plant(failing: bool = False) -> HydraulicPlatformPlant:
+    """The experiment plant (cached per process: the compiled maps are reused)."""
+    key = "fail" if failing else "ok"
+    if key not in _PLANTS:
+        cls = FailingPlant if failing else HydraulicPlatformPlant
+        _PLANTS[key] = cls("shaking_table", dt_s=DT, accelerometers=True, joint_error_m=JOINT_ERROR_M,
+                           mismatch=MISMATCH, mismatch_seed=MISMATCH_SEED)
+    return _PLANTS[key]
+
+
+def reference(plant: HydraulicPlatformPlant, duration_s: float,
+              fail_at_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, X_true_ref, r)``: time, pose reference in the true frame, the laws' reference rows.
+
+    The sinusoid is centred where the table sits at rest, as a rig operator starts a
+    test: in the laws' reference on the pose the controller's (design-model) forward
+    kinematics gives for the initial measured lengths, in the metrics' reference on
+    the true initial pose — so the geometric model error does not become a start-up
+    step (it still makes the legs' kinematics inconsistent, which is what creates the
+    internal forces). ``r = [X_d, Xd_d, Xdd_d, F_rd = 0, healthy]``; with
+    ``fail_at_s`` the health flag of :data:`FAIL_LEG` drops :data:`DETECT_DELAY_S`
+    after the failure.
+    """
+    design = plant.design
+    n = design.n
+    t = np.arange(int(round(duration_s / DT))) * DT
+    q_home = plant.true_platform.lengths(plant.X_init)
+    X_home, status, _ = design.fk(q_home, design.X0, tol_m=1e-12, max_iter=30)
+    if status < 0:
+        X_home = design.X0.copy()
+    X, Xd, Xdd = sine_pose_trajectory(X_home, [HEAVE], t, ramp_s=RAMP_S)
+    healthy = np.ones((len(t), n))
+    if fail_at_s is not None:
+        healthy[t >= fail_at_s + DETECT_DELAY_S, FAIL_LEG] = 0.0
+    r = np.hstack([X, Xd, Xdd, np.zeros((len(t), n - 6)), healthy])
+    X_true_ref = X - X_home + plant.X_init
+    return t, X_true_ref, r
+
+
+_BASIS_CACHE: dict[tuple[int, int], ca.Function] = {}
+
+
+def internal_force_MPa(design: Platform, E_ref: np.ndarray, X: np.ndarray, Fp_N: np.ndarray) -> np.ndarray:
+    r"""Internal force :math:`E(X)^T f / A` [MPa] along a trajectory (N, m).
+
+    :math:`E(X)` is the design null-space basis anchored on the fixed home basis
+    ``E_ref`` (a pure function of the pose, so every controller is measured with
+    the same basis).
+    """
+    N, n = Fp_N.shape
+    key = (id(design), N)
+    if key not in _BASIS_CACHE:
+        Xs = ca.MX.sym("X", 6)
+        J = design.jacobian(Xs)[0]
+        E, _ = null_basis_function(n, 6)(ca.DM(E_ref), J)
+        f = ca.MX.sym("f", n)
+        g = ca.Function("fr", [Xs, f], [E.T @ f])
+        _BASIS_CACHE.clear()
+        _BASIS_CACHE[key] = g.map(N)
+    Fr = np.asarray(_BASIS_CACHE[key](X.T, Fp_N.T)).T
+    return Fr / A_EFF_M2 / 1e6
+
+
+def table_metrics(design: Platform, E_ref: np.ndarray, tr, X_ref: np.ndarray, t_from_s: float = RAMP_S,
+                  t_to_s: float | None = None) -> dict[str, float]:
+    """The experiment's metrics over ``t_from_s <= t < t_to_s`` (see module docstring)."""
+    t = tr.t_s
+    msk = t >= t_from_s
+    if t_to_s is not None:
+        msk &= t < t_to_s
+    if not msk.any():
+        return {}
+    Xt = tr.truth["X"]
+    Fp = tr.truth["Fp"]
+    Fr = internal_force_MPa(design, E_ref, Xt, Fp)[msk]
+    e_pos = np.linalg.norm(Xt[msk, :3] - X_ref[: tr.n][msk, :3], axis=1)
+    e_rot = np.linalg.norm(Xt[msk, 3:] - X_ref[: tr.n][msk, 3:], axis=1)
+    Pv = Fp[msk, :4] / A_EFF_M2 / 1e6
+    return {
+        "peak_internal_MPa": peak(Fr),
+        "rms_internal_MPa": rms(Fr),
+        "peak_thrust_MPa": float(max(Pv.max(), 0.0)),
+        "peak_tension_MPa": float(max((-Pv).max(), 0.0)),
+        "max_task_mm": 1e3 * float(e_pos.max()),
+        "rmse_task_mm": 1e3 * rms(e_pos),
+        "max_rot_mrad": 1e3 * float(e_rot.max()),
+        "sat_fraction": float(np.mean(tr.status[msk] == 1)),
+    }
+
+
+def tracking_cost(design, E_ref, tr, X_ref) -> float:
+    """Tuning cost: (RMS position error [mm] + RMS internal force [MPa]) x (1 + 10 sat)."""
+    if tr.diverged:
+        return float("inf")
+    m = table_metrics(design, E_ref, tr, X_ref)
+    c = (m["rmse_task_mm"] + m["rms_internal_MPa"]) * (1.0 + 10.0 * m["sat_fraction"])
+    return c if np.isfinite(c) else float("inf")
+
+
+def hybrid_gains_params(n: int, g: dict[str, float]) -> np.ndarray:
+    """Parameter vector of the hybrid law from a gain dict (missing force gains = 0)."""
+    return hybrid_params(n, kP=g["kP"], kI=g["kI"], k_af=g["k_af"], k_vff=1.0,
+                         k_fP=g.get("k_fP", 0.0), k_fI=g.get("k_fI", 0.0))
+
+
+def cascade_params(ctrl: CascadeQPController, g: dict[str, float]) -> np.ndarray:
+    """Parameter vector of :class:`CascadeQPController` with the gains of ``g`` replaced."""
+    from optctl.laws.shaking_table import CASCADE_QP_PARAMS
+
+    p = ctrl.default_params()
+    for k, v in g.items():
+        p[CASCADE_QP_PARAMS.index(k)] = v
+    return p
+
+
+_TUNED: dict[tuple, dict[str, Any]] = {}
+
+
+def tune(seed: int, say: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    """Run the recorded tuning procedure for the three controllers (memoised per process).
+
+    Returns ``{controller: TuningResult.to_dict()}``; the gains are under ``"gains"``.
+    """
+    key = (seed,)
+    if key in _TUNED:
+        return _TUNED[key]
+    plant = make_plant()
+    design = plant.design
+    law = build_hybrid_law(design, DT).compiled()
+    E_ref = law.E_ref
+    _, X_ref, r = reference(plant, TUNE_S)
+    tseed = seed + TUNE_SEED_OFFSET
+    out: dict[str, Any] = {}
+
+    def hyb_cost(g):
+        tr = simulate(plant, law, r, seed=tseed, params=hybrid_gains_params(design.n, g))
+        return tracking_cost(design, E_ref, tr, X_ref)
+
+    say("tuning position-only")
+    res = coordinate_search(hyb_cost, POSITION_START, stages=STAGES,
+                            description=f"(rms pos mm + rms internal MPa) x (1 + 10 sat), {TUNE_S} s, seed+1000")
+    out["position-only"] = res.to_dict()
+    pos = dict(res.gains)
+    say("tuning internal-force-pi")
+    res = coordinate_search(lambda g: hyb_cost({**pos, **g}), FORCE_START, stages=STAGES,
+                            description=f"same cost; position gains fixed at {pos}")
+    out["internal-force-pi"] = res.to_dict()
+    out["internal-force-pi"]["gains"] = {**pos, **res.gains}
+    say("tuning cascade-qp")
+    ctrl = CascadeQPController(design, DT)
+
+    def cqp_cost(g):
+        tr = simulate(plant, ctrl, r, seed=tseed, params=cascade_params(ctrl, g), fused=False)
+        return tracking_cost(design, E_ref, tr, X_ref)
+
+    res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES,
+                            description=f"(rms pos mm + rms internal MPa) x (1 + 10 sat), {TUNE_S} s, seed+1000")
+    out["cascade-qp"] = res.to_dict()
+    out["procedure"] = (
+        "optctl.tuning.coordinate_search, stages " + str(STAGES) + f", tuning run {TUNE_S} s, noise seed "
+        f"seed+{TUNE_SEED_OFFSET}; starts: position-only {POSITION_START}, internal-force-pi {FORCE_START} "
+        f"(paper) with the position-only gains, cascade-qp {CASCADE_START} (ki_force = seed-001 paper's 30)"
+    )
+    _TUNED[key] = out
+    return out
+
+
+def plot_forces(result, out_dir: Path, fname: str, title: str, names=None) -> Path:
+    """Fig. 6 style: vertical actuator forces and redundant-DOF forces per controller [MPa]."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in result.runs if names is None or r.name in names]
+    fig, ax = plt.subplots(len(runs), 2, figsize=(11, 2.8 * len(runs)), squeeze=False, sharex=True)
+    for i, r in enumerate(runs):
+        s = r.series
+        for j in range(4):
+            ax[i, 0].plot(s["t_s"], s["Fp_MPa"][:, j], lw=0.8, label=f"actuator {j + 1}")
+        ax[i, 0].set_ylabel(f"{r.name}\nvertical [MPa]")
+        for j in range(s["Fr_MPa"].shape[1]):
+            ax[i, 1].plot(s["t_s"], s["Fr_MPa"][:, j], lw=0.8, label=f"redundant DOF {j + 1}")
+        ax[i, 1].set_ylabel("internal force [MPa]")
+        for a in ax[i]:
+            a.grid(True)
+            a.legend(loc="upper right", fontsize=7)
+    ax[-1, 0].set_xlabel("t [s]")
+    ax[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = out_dir / fname
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,118 @@
+"""seed002b-shaking-table — internal-force suppression on the redundant HPM-2AR table.
+
+Seed 002, Section III.C (Fig. 6), in simulation (plant, imperfections, reference,
+tuning procedure and metrics: :mod:`experiments._seed002b_common`): a 60 mm, 2 Hz
+heave sinusoid at 28 MPa supply with ``F_rd = 0``, three controllers:
+
+- ``position-only``: the paper's task-space PI position loop with acceleration
+  feedback (eqs. 9-10) and no internal-force loop
+  (:func:`optctl.laws.shaking_table.build_hybrid_law` with ``k_fP = k_fI = 0``).
+- ``internal-force-pi``: the paper's hybrid scheme, the same position loop plus the
+  internal-force PI loop on :math:`E^T f` (eq. 11).
+- ``cascade-qp``: the toolkit's force-based scheme: task-space computed-wrench PID ->
+  QP allocation (DAQP, internal-force penalty, force bounds) -> seed-001 force
+  inner loop per actuator (:class:`optctl.laws.shaking_table.CascadeQPController`).
+
+Paper (hardware): redundant-DOF force 3.5 MPa -> below 0.4 MPa; vertical actuators'
+peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from optctl.experiments._seed002b_common import (
+    A_EFF_M2, DT, HEAVE, MISMATCH, JOINT_ERROR_M, cascade_params, hybrid_gains_params, internal_force_MPa,
+    make_plant, plot_forces, reference, table_metrics, tune,
+)
+from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sim import simulate
+
+__all__ = ["EXPERIMENT", "ShakingTable", "CONTROLLERS"]
+
+CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp")
+
+
+class ShakingTable(Experiment):
+    name = "seed002b-shaking-table"
+    description = ("HPM-2AR 8-actuator shaking table, 60 mm 2 Hz heave: position-only vs the paper's "
+                   "internal-force PI loop vs cascade + QP allocation (seed 002 b, Fig. 6)")
+    default_duration_s = 6.0
+    ci_duration_s = 3.0
+
+    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+        plant = make_plant()
+        design = plant.design
+        progress.start("tuning (recorded coordinate search)")
+        tuned = tune(seed, say=progress.start)
+        progress.done()
+        law = build_hybrid_law(design, DT).compiled()
+        E_ref = law.E_ref
+        _, X_ref, r = reference(plant, duration_s)
+        runs = []
+        for name in CONTROLLERS:
+            g = tuned[name]["gains"]
+            progress.start(name)
+            if name == "cascade-qp":
+                ctrl = CascadeQPController(design, DT)
+                tr = simulate(plant, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
+                              progress=progress.update)
+            else:
+                tr = simulate(plant, law, r, seed=seed, params=hybrid_gains_params(design.n, g),
+                              progress=progress.update)
+            progress.done()
+            runs.append(self._run(name, design, E_ref, tr, X_ref))
+        extra = {
+            "tuning": tuned,
+            "gains": {k: tuned[k]["gains"] for k in CONTROLLERS},
+            "mismatch": plant.mismatch_report,
+            "imperfections": {"MismatchSpec": MISMATCH.__dict__, "joint_error_m": JOINT_ERROR_M,
+                              "mismatch_seed": 0},
+            "reference": {"axis": "z", "amplitude_m": HEAVE.A, "freq_hz": HEAVE.f, "F_rd_N": [0.0, 0.0]},
+            "paper": {"peak_internal_MPa": [3.5, 0.4], "peak_thrust_MPa": [5.5, 4.4], "peak_tension_MPa": [0.8, 0.4]},
+        }
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    @staticmethod
+    def _run(name, design, E_ref, tr, X_ref) -> ControllerRun:
+        metrics = table_metrics(design, E_ref, tr, X_ref)
+        if name == "cascade-qp":
+            metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -2]))
+            metrics["qp_fallback_fraction"] = float(np.mean(tr.diag[:, -3] != 0))
+        Fr = internal_force_MPa(design, E_ref, tr.truth["X"], tr.truth["Fp"])
+        series = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n], "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6,
+                  "Fr_MPa": Fr, "u": tr.u}
+        units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad", "Fp_MPa": "MPa (net fluid force / 0.0013 m^2)",
+                 "Fr_MPa": "MPa (E^T f / 0.0013 m^2)", "u": "1 (normalised valve)"}
+        return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
+
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        paths = [plot_forces(result, out_dir, "fig6_forces.png",
+                             "Vertical actuator forces and redundant-DOF (internal) forces (cf. paper Fig. 6)")]
+        fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+        for r in result.runs:
+            s = r.series
+            ax[0].plot(s["t_s"], 1e3 * (s["X_true"][:, 2] - s["X_ref"][:, 2]), lw=0.8, label=r.name)
+            ax[1].plot(s["t_s"], 1e3 * np.linalg.norm(s["X_true"][:, :2] - s["X_ref"][:, :2], axis=1), lw=0.8, label=r.name)
+        ax[0].set_ylabel("z error [mm]")
+        ax[1].set_ylabel("|xy error| [mm]")
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            a.grid(True)
+            a.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        p = out_dir / "tracking.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        return paths + [p]
+
+
+EXPERIMENT = ShakingTable()
