@@ -1,0 +1,191 @@
+"""Benchmark of the MPC formulations: Python step time, QP iterations, warm vs cold.
+
+Every variant runs in closed loop on its own design model (the masked outer-loop model
+of six legs, or the seed-001 cylinder) along a seed-001-style heave reference; the
+wall time of each ``controller.step`` call is recorded with ``time.perf_counter``.
+Reported per variant: median and p99 step time [us], median / mean QP iterations,
+status counts; and the RTI closed-loop cost relative to the converged IPOPT NMPC.
+
+Usage: ``optctl bench mpc [--steps N] [--quick] [--json PATH]``.
+Numbers depend on the machine load (2 shared cores here): compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["DESCRIPTION", "main", "run"]
+
+DESCRIPTION = "MPC variants: us per step (median, p99) in Python, QP iterations, warm vs cold, RTI vs IPOPT"
+
+DT = 0.002  # [s] 500 Hz
+N_LEGS = 6
+
+
+def _masked_setup(N: int):
+    from optctl.mpc.linear import masked_actuator_model
+
+    n = N_LEGS
+    mdl = masked_actuator_model(120.0, 30.0, DT, n=n)  # zju6dof: ~120 kg per leg
+    C = mdl["C"]
+    common = dict(
+        dt_s=DT, N=N, Q=1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n), R=1e-6 * np.eye(n), C=C,
+        E=mdl["E"], x_lb=[-0.24, -np.inf, -4.3e4] * n, x_ub=[0.24, np.inf, 4.3e4] * n,
+        u_lb=-4.3e4, u_ub=4.3e4, du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n,
+        u_scale=[1e4] * n, soft_x=[True, False, False] * n, soft_weight=(1e9, 1e7), preview=True,
+    )
+    return mdl, common
+
+
+def _masked_loop(ctrl, mdl, steps: int, y_fn: Callable | None = None):
+    n = N_LEGS
+    N = ctrl.N
+    x = np.zeros(3 * n)
+    d_true = np.full(n, 1250.0)  # [N] per-leg load
+    phase = np.arange(n) * 0.3
+    y0 = np.r_[x, d_true] if y_fn is None else y_fn(x, d_true)
+    s = ctrl.initial_state(y0)
+    t_us, its, sts = [], [], []
+    for k in range(steps):
+        tt = (k + np.arange(N + 1))[:, None] * DT
+        r = (0.05 * np.sin(2 * np.pi * 0.6 * tt + phase[None, :])).ravel()
+        y = np.r_[x, d_true] if y_fn is None else y_fn(x, d_true)
+        t0 = time.perf_counter()
+        u, s, info = ctrl.step(s, y, r)
+        t_us.append((time.perf_counter() - t0) * 1e6)
+        its.append(info.diag[0])
+        sts.append(info.status)
+        x = mdl["A"] @ x + mdl["B"] @ u + mdl["E"] @ d_true
+    return np.array(t_us), np.array(its), np.array(sts)
+
+
+def _cyl_loop(ctrl, steps: int, amp_m: float = 0.05, f_Hz: float = 0.6):
+    from optctl.models.hydraulics import equilibrium_pressures
+    from optctl.mpc.nonlinear import cylinder_ode, rk4_map
+
+    Fd = 1250.0
+    plant = rk4_map(cylinder_ode(ctrl.cyl, ctrl.m_kg, friction="viscous", air_release=True), DT, 10)
+    P1, P2 = equilibrium_pressures(Fd, ctrl.cyl)
+    X = np.array([0.25, 0.0, P1, P2])
+    s = ctrl.initial_state()
+    t_us, its, sts = [], [], []
+    J, u_prev = 0.0, 0.0
+    N = ctrl.N
+    for k in range(steps):
+        r = 0.25 + amp_m * np.sin(2 * np.pi * f_Hz * (k + np.arange(N + 1)) * DT)
+        t0 = time.perf_counter()
+        u, s, info = ctrl.step(s, np.r_[X, Fd], r)
+        t_us.append((time.perf_counter() - t0) * 1e6)
+        its.append(info.diag[0])
+        sts.append(info.status)
+        J += ctrl.stage_cost(X, u[0], u_prev, r[0], (r[1] - r[0]) / DT)
+        u_prev = u[0]
+        X = np.asarray(plant(X, u[0], Fd)).ravel()
+    return np.array(t_us), np.array(its), np.array(sts), J
+
+
+def _row(name, t_us, its, sts, **extra):
+    vals, counts = np.unique(sts, return_counts=True)
+    row = {
+        "variant": name,
+        "steps": int(len(t_us)),
+        "step_us_median": float(np.median(t_us)),
+        "step_us_p99": float(np.percentile(t_us, 99)),
+        "qp_iters_median": float(np.median(its)),
+        "qp_iters_mean": float(np.mean(its)),
+        "status_counts": {int(v): int(c) for v, c in zip(vals, counts)},
+    }
+    row.update(extra)
+    return row
+
+
+def run(steps: int = 300, quick: bool = False) -> list[dict]:
+    """Run every variant; returns one result row per variant."""
+    from optctl.models.hydraulics import load_cylinder
+    from optctl.mpc.crosscoupled import CrossCoupledMPC
+    from optctl.mpc.linear import LinearMPC, masked_actuator_model
+    from optctl.mpc.nonlinear import HydraulicNMPC
+    from optctl.mpc.offset_free import OffsetFreeMPC
+
+    rows: list[dict] = []
+    N = 20
+    mdl, common = _masked_setup(N)
+    # double integrator, N = 20, T = 0.05 s (the issue's reference point: acados RTI 50 us, ...)
+    Td = 0.05
+    Ad = np.array([[1.0, Td], [0.0, 1.0]])
+    Bd = np.array([[0.5 * Td**2], [Td]])
+    for warm in (True, False):
+        di = LinearMPC(Ad, Bd, dt_s=Td, N=20, Q=np.diag([10.0, 1.0]), R=np.eye(1) * 0.1, u_lb=-1.0, u_ub=1.0,
+                       x_lb=[-1.0, -0.5], x_ub=[1.0, 0.5], warm_start=warm, name="double-integrator")
+        x = np.array([0.8, 0.0])
+        s = di.initial_state()
+        t_us, its, sts = [], [], []
+        for k in range(steps):
+            t0 = time.perf_counter()
+            u, s, info = di.step(s, x, np.zeros(2))
+            t_us.append((time.perf_counter() - t0) * 1e6)
+            its.append(info.diag[0])
+            sts.append(info.status)
+            x = Ad @ x + Bd @ u
+            if k % 40 == 39:  # re-excite: jump to the other side
+                x = np.array([-0.8 * np.sign(x[0] + 1e-9), 0.0])
+        rows.append(_row(f"double-integrator N=20 osqp {'warm' if warm else 'cold'}", *map(np.array, (t_us, its, sts))))
+    # masked six-leg linear MPC, OSQP warm / cold
+    for warm in (True, False):
+        c = LinearMPC(mdl["A"], mdl["B"], warm_start=warm, **common)
+        rows.append(_row(f"linear 6-leg N={N} osqp {'warm' if warm else 'cold'}", *_masked_loop(c, mdl, steps)))
+    # other backends through qpsolvers (dense active set), fewer steps
+    for be in ("daqp", "quadprog") if not quick else ("daqp",):
+        c = LinearMPC(mdl["A"], mdl["B"], backend=be, **common)
+        rows.append(_row(f"linear 6-leg N={N} {be} (qpsolvers)", *_masked_loop(c, mdl, max(50, steps // 4))))
+    # cross-coupled, time-varying T (Px update each step) and nominal T
+    for Tu in ("reference", "nominal"):
+        c = CrossCoupledMPC(mdl["A"], mdl["B"], W_sync=1e8, q0_m=1.6971, T_update=Tu, **common)
+        rows.append(_row(f"crosscoupled 6-leg N={N} T={Tu}", *_masked_loop(c, mdl, steps)))
+    # offset-free: DOB-style measured estimate (here the true load) and internal estimator
+    c = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="measured", **common)
+    rows.append(_row(f"offset-free 6-leg N={N} measured d", *_masked_loop(c, mdl, steps)))
+    c = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", **common)
+    rows.append(_row(f"offset-free 6-leg N={N} internal d", *_masked_loop(c, mdl, steps, y_fn=lambda x, d: x)))
+    # nonlinear MPC on one cylinder: RTI (warm duals) vs IPOPT, two references
+    cyl = load_cylinder("zju6dof")
+    for amp, f in ((0.05, 0.6), (0.1, 3.0)):
+        costs = {}
+        for solver in ("rti", "ipopt"):
+            n_steps = steps if solver == "rti" else max(50, steps // (4 if quick else 2))
+            c = HydraulicNMPC(cyl, m_kg=120.0, dt_s=DT, N=20, solver=solver, preview=True)
+            t_us, its, sts, J = _cyl_loop(c, n_steps, amp, f)
+            if solver == "ipopt":
+                c_rti = HydraulicNMPC(cyl, m_kg=120.0, dt_s=DT, N=20, solver="rti", preview=True)
+                J_rti = _cyl_loop(c_rti, n_steps, amp, f)[3]
+                costs = {"closed_loop_cost": J, "rti_cost_same_steps": J_rti, "rti_over_ipopt": J_rti / J}
+            rows.append(_row(f"nmpc cylinder N=20 {solver} ({amp * 1e3:.0f} mm, {f} Hz)", t_us, its, sts,
+                             **(costs if solver == "ipopt" else {"closed_loop_cost": J})))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="optctl bench mpc", description=DESCRIPTION)
+    ap.add_argument("--steps", type=int, default=300, help="closed-loop steps per variant")
+    ap.add_argument("--quick", action="store_true", help="fewer steps for slow backends")
+    ap.add_argument("--json", type=str, default=None, help="also write the rows to this JSON file")
+    a = ap.parse_args(argv)
+    rows = run(a.steps, a.quick)
+    print(f"{'variant':52s} {'med us':>9s} {'p99 us':>9s} {'it med':>7s} {'it mean':>8s}  status")
+    for r in rows:
+        print(f"{r['variant']:52s} {r['step_us_median']:9.0f} {r['step_us_p99']:9.0f} "
+              f"{r['qp_iters_median']:7.0f} {r['qp_iters_mean']:8.1f}  {r['status_counts']}"
+              + (f"  J_rti/J_ipopt = {r['rti_over_ipopt']:.4f}" if "rti_over_ipopt" in r else ""))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
