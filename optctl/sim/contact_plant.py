@@ -45,10 +45,9 @@ import casadi as ca
 import numpy as np
 
 from optctl.codegen.build import compile_function
-from optctl.models import hydraulics as hy
 from optctl.models.environment import ArticulatedLink, DockingTarget, Environment, load_environment_params
 from optctl.models.stewart import Platform, quat_to_rot
-from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant, platform_rates, rk4_period_function
 from optctl.sim.loop import Plant
 
 __all__ = ["ContactPlant", "TestRigPlant", "DockingPlant", "build_contact_functions"]
@@ -72,47 +71,15 @@ def build_contact_functions(platform: Platform, cylinders, u_bias: np.ndarray, e
     w = ca.SX.sym("w", 6)
     d = ca.SX.sym("d", max(env.nd, 1))
     s = x[:13]
-    P1, P2, xv, vv = (x[13 + k * n: 13 + (k + 1) * n] for k in range(4))
     xe = x[npx:]
-    q, qd, _ = platform.ne_legs(s)
-    qmin = platform.params.q_min_m
-    Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
-    for i, c in enumerate(cylinders):
-        op = hy.spool_opening(xv[i])
-        a, b = hy.pressure_rates(q[i] - qmin, qd[i], P1[i], P2[i], op, c, air_release=True)
-        dP1.append(a)
-        dP2.append(b)
-        Fp.append(hy.fluid_force(P1[i], P2[i], c))
-        Ff.append(hy.friction_force(qd[i], c))
-        e, f = hy.valve_rates(xv[i], vv[i], u[i] + float(u_bias[i]), c)
-        dxv.append(e)
-        dvv.append(f)
-    Fp_v, Ff_v = ca.vertcat(*Fp), ca.vertcat(*Ff)
-    Fleg = Fp_v - Ff_v
     X, tw = platform.ne_pose(s)
     R = quat_to_rot(s[3:7])
     xe_dot, w_env, sig = env.rates(X[:3], R, tw[:3], tw[3:], xe, u[n:], d)
-    sdot = platform.ne_rates(s, Fleg, w + w_env)
-    xdot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv, xe_dot)
-    ode = ca.Function(f"{name}_ode", [x, u, w, d], [xdot])
-    h = dt_s / n_sub
-    k1 = ode(x, u, w, d)
-    k2 = ode(x + h / 2 * k1, u, w, d)
-    k3 = ode(x + h / 2 * k2, u, w, d)
-    k4 = ode(x + h * k3, u, w, d)
-    rk4 = ca.Function(f"{name}_rk4", [x, u, w, d], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    xm = ca.MX.sym("x", nx)
-    um = ca.MX.sym("u", nu)
-    wm = ca.MX.sym("w", 6)
-    dm = ca.MX.sym("d", max(env.nd, 1))
-    acc = ca.Function(f"{name}_acc", [xm, ca.vertcat(um, wm, dm)],
-                      [rk4(xm, um, wm, dm)])
-    multi = acc.mapaccum(f"{name}_multi", n_sub)
-    xe_ = multi(xm, ca.repmat(ca.vertcat(um, wm, dm), 1, n_sub))[:, -1]
-    qn = xe_[3:7] / ca.norm_2(xe_[3:7])
-    x_next = ca.vertcat(xe_[:3], qn, xe_[7:])
-    step = ca.Function(f"{name}_step", [xm, um, wm, dm], [x_next], ["x", "u", "w", "d"], ["x_next"])
-    o = ca.vertcat(q, qd, P1, P2, Fp_v, Fleg, xv, X, tw, sdot[7:10], sig)
+    xp_dot, ps = platform_rates(platform, cylinders, u_bias, x[:npx], u[:n], w + w_env)
+    xdot = ca.vertcat(xp_dot, xe_dot)
+    ode = ca.Function(f"{name}_ode", [x, u, w, d], [xdot], ["x", "u", "w", "d"], ["xdot"], {"cse": True})
+    step = rk4_period_function(ode, dt_s, n_sub, name)
+    o = ca.vertcat(ps["q"], ps["qd"], ps["P1"], ps["P2"], ps["Fp"], ps["Fleg"], ps["xv"], X, tw, ps["sdot"][7:10], sig)
     out = ca.Function(f"{name}_out", [x, u, w, d], [o], ["x", "u", "w", "d"], ["o"])
     return step, out
 

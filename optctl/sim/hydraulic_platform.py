@@ -43,7 +43,7 @@ from optctl.models import hydraulics as hy
 from optctl.models.stewart import Platform, load_platform, quat_to_rot
 from optctl.sim.loop import Plant
 
-__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions"]
+__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions", "platform_rates", "rk4_period_function"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,78 @@ class MismatchSpec:
     null_bias_sd: float = 0.0  # valve null bias [normalised command]
 
 
+def platform_rates(
+    platform: Platform,
+    cylinders: Sequence[hy.CylinderParams],
+    u_bias: np.ndarray,
+    xp,
+    u_legs,
+    w_total,
+) -> tuple[ca.SX, dict[str, ca.SX]]:
+    r"""State derivative of the platform + legs and the signals it is built from.
+
+    The one place the leg equations are assembled (the contact plants reuse it):
+    per leg the pressure rates, fluid force, friction and spool dynamics of
+    :mod:`optctl.models.hydraulics`; the legs push the Newton–Euler body with
+    :math:`F_i = F_{p,i} - F_{f,i}`, plus the external wrench ``w_total``.
+
+    Returns
+    -------
+    xp_dot : SX (13 + 4n)
+    signals : dict with ``q, qd, Fp, Fleg, P1, P2, xv, sdot``
+    """
+    n = platform.n
+    s = xp[:13]
+    P1, P2, xv, vv = (xp[13 + k * n : 13 + (k + 1) * n] for k in range(4))
+    q, qd, _ = platform.ne_legs(s)
+    qmin = platform.params.q_min_m
+    Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
+    for i, c in enumerate(cylinders):
+        op = hy.spool_opening(xv[i])
+        a, b = hy.pressure_rates(q[i] - qmin, qd[i], P1[i], P2[i], op, c, air_release=True)
+        dP1.append(a)
+        dP2.append(b)
+        Fp.append(hy.fluid_force(P1[i], P2[i], c))
+        Ff.append(hy.friction_force(qd[i], c))
+        e, f = hy.valve_rates(xv[i], vv[i], u_legs[i] + float(u_bias[i]), c)
+        dxv.append(e)
+        dvv.append(f)
+    Fp_v, Ff_v = ca.vertcat(*Fp), ca.vertcat(*Ff)
+    Fleg = Fp_v - Ff_v
+    sdot = platform.ne_rates(s, Fleg, w_total)
+    xp_dot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv)
+    return xp_dot, {"q": q, "qd": qd, "Fp": Fp_v, "Fleg": Fleg, "P1": P1, "P2": P2, "xv": xv, "sdot": sdot}
+
+
+def rk4_period_function(ode: ca.Function, dt_s: float, n_sub: int, name: str) -> ca.Function:
+    """``n_sub`` RK4 steps of ``ode(x, *held)`` over ``dt_s`` as one function (mapaccum).
+
+    The first input of ``ode`` is the state (platform first: its quaternion at
+    ``x[3:7]`` is renormalised at the end of the period); the others are held
+    (zero-order hold) over the period.
+    """
+    h = dt_s / n_sub
+    xs = ode.sx_in()
+    x, held = xs[0], xs[1:]
+    k1 = ode(x, *held)
+    k2 = ode(x + h / 2 * k1, *held)
+    k3 = ode(x + h / 2 * k2, *held)
+    k4 = ode(x + h * k3, *held)
+    rk4 = ca.Function(f"{name}_rk4", xs, [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], {"cse": True})
+    xm = ca.MX.sym("x", x.shape[0])
+    hm = [ca.MX.sym(ode.name_in(i + 1), ode.size1_in(i + 1)) for i in range(len(held))]
+    cat = ca.vertcat(*hm)
+    sizes = np.cumsum([0] + [ode.size1_in(i + 1) for i in range(len(held))])
+    hs = ca.MX.sym("held", cat.shape[0])
+    acc = ca.Function(f"{name}_acc", [xm, hs], [rk4(xm, *[hs[sizes[i]:sizes[i + 1]] for i in range(len(held))])])
+    multi = acc.mapaccum(f"{name}_multi", n_sub)
+    xe = multi(xm, ca.repmat(cat, 1, n_sub))[:, -1]
+    qn = xe[3:7] / ca.norm_2(xe[3:7])
+    x_next = ca.vertcat(xe[:3], qn, xe[7:])
+    names = ["x"] + [ode.name_in(i + 1) for i in range(len(held))]
+    return ca.Function(f"{name}_step", [xm, *hm], [x_next], names, ["x_next"])
+
+
 def build_plant_functions(
     platform: Platform,
     cylinders: Sequence[hy.CylinderParams],
@@ -83,43 +155,10 @@ def build_plant_functions(
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", n)
     w = ca.SX.sym("w", 6)
-    s = x[:13]
-    P1, P2, xv, vv = (x[13 + k * n : 13 + (k + 1) * n] for k in range(4))
-    q, qd, _ = platform.ne_legs(s)
-    qmin = platform.params.q_min_m
-    Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
-    for i, c in enumerate(cylinders):
-        xL = q[i] - qmin
-        op = hy.spool_opening(xv[i])
-        a, b = hy.pressure_rates(xL, qd[i], P1[i], P2[i], op, c, air_release=True)
-        dP1.append(a)
-        dP2.append(b)
-        Fp.append(hy.fluid_force(P1[i], P2[i], c))
-        Ff.append(hy.friction_force(qd[i], c))
-        e, f = hy.valve_rates(xv[i], vv[i], u[i] + float(u_bias[i]), c)
-        dxv.append(e)
-        dvv.append(f)
-    Fp_v, Ff_v = ca.vertcat(*Fp), ca.vertcat(*Ff)
-    Fleg = Fp_v - Ff_v
-    sdot = platform.ne_rates(s, Fleg, w)
-    xdot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv)
-    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot], {"cse": True})
-    h = dt_s / n_sub
-    k1 = ode(x, u, w)
-    k2 = ode(x + h / 2 * k1, u, w)
-    k3 = ode(x + h / 2 * k2, u, w)
-    k4 = ode(x + h * k3, u, w)
-    rk4 = ca.Function(f"{name}_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], {"cse": True})
-    xm = ca.MX.sym("x", nx)
-    um = ca.MX.sym("u", n)
-    wm = ca.MX.sym("w", 6)
-    acc = ca.Function(f"{name}_acc", [xm, ca.vertcat(um, wm)], [rk4(xm, um, wm)])
-    multi = acc.mapaccum(f"{name}_multi", n_sub)
-    xe = multi(xm, ca.repmat(ca.vertcat(um, wm), 1, n_sub))[:, -1]
-    qn = xe[3:7] / ca.norm_2(xe[3:7])
-    x_next = ca.vertcat(xe[:3], qn, xe[7:])
-    step = ca.Function(f"{name}_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
-    # outputs, with the true leg acceleration from the rates at u, w = current
+    xdot, sig = platform_rates(platform, cylinders, u_bias, x, u, w)
+    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"], {"cse": True})
+    step = rk4_period_function(ode, dt_s, n_sub, name)
+    s, sdot, qd = x[:13], sig["sdot"], sig["qd"]
     qdd = ca.jtimes(qd, s, sdot)
     X, tw = platform.ne_pose(s)
     # platform acceleration (what the accelerometers see): origin and angular, base frame
@@ -128,7 +167,7 @@ def build_plant_functions(
     om = Rq @ s[10:13]
     alpha = Rq @ sdot[10:13]
     a_o = sdot[7:10] - ca.cross(alpha, rc_o) - ca.cross(om, ca.cross(om, rc_o))
-    y = ca.vertcat(q, qd, qdd, P1, P2, Fp_v, Fleg, xv, X, tw, a_o, alpha)
+    y = ca.vertcat(sig["q"], qd, qdd, sig["P1"], sig["P2"], sig["Fp"], sig["Fleg"], sig["xv"], X, tw, a_o, alpha)
     out = ca.Function(f"{name}_out", [x, u, w], [y], ["x", "u", "w"], ["y"])
     return step, out
 
