@@ -1,0 +1,121 @@
+"""Seed 002 (b) experiments: the paper's direction on the simulated HPM-2AR table.
+
+Closed loops on the experiment plant (all imperfections on, mismatch seed 0) with
+fixed gains of the order the recorded tuning procedure picks (the procedure itself
+runs in the experiment; here the claims are tested, not the search).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import optctl.experiments._seed002b_common as common
+from optctl.experiments import seed002b_actuator_loss as loss_exp
+from optctl.experiments import seed002b_shaking_table as table_exp
+from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
+from optctl.runner import Progress
+from optctl.sim import simulate
+
+POS = {"kP": 20.0, "kI": 20.0, "k_af": 0.0}
+CQP = {"kp_per_s2": 8960.0, "kd_per_s": 56.0, "ki_per_s3": 5600.0, "ki_force_per_s": 480.0}
+
+
+@pytest.fixture(scope="module")
+def setup():
+    plant = common.make_plant()
+    law = build_hybrid_law(plant.design, common.DT).compiled()
+    return plant, law
+
+
+def _hyb(setup, g, duration_s, seed=3, r_rest=False):
+    plant, law = setup
+    t, X_ref, r = common.reference(plant, duration_s)
+    if r_rest:  # table held at its home pose
+        r[:, :18] = np.concatenate([r[0, :6], np.zeros(12)])
+        X_ref = np.tile(X_ref[0], (len(t), 1))
+    tr = simulate(plant, law, r, seed=seed, params=common.hybrid_gains_params(plant.design.n, g))
+    assert not tr.diverged, tr.message
+    return tr, X_ref, law.E_ref
+
+
+def test_internal_force_loop_cuts_internal_force_vs_position_only(setup):
+    plant = setup[0]
+    res = {}
+    for name, g in (("position-only", POS), ("internal-force-pi", {**POS, "k_fP": 2.0, "k_fI": 0.5})):
+        tr, X_ref, E_ref = _hyb(setup, g, 3.0)
+        res[name] = common.table_metrics(plant.design, E_ref, tr, X_ref)
+    po, pi = res["position-only"], res["internal-force-pi"]
+    assert po["peak_internal_MPa"] > 1.0  # the imperfections create MPa-level internal force
+    assert pi["peak_internal_MPa"] < 0.25 * po["peak_internal_MPa"]
+    assert pi["rms_internal_MPa"] < 0.25 * po["rms_internal_MPa"]
+    assert pi["peak_tension_MPa"] < po["peak_tension_MPa"]
+    assert pi["peak_thrust_MPa"] < po["peak_thrust_MPa"]
+    assert pi["max_task_mm"] < 1.1 * po["max_task_mm"]  # the force loop does not cost tracking
+
+
+def test_force_loop_integral_removes_null_bias_offset(setup):
+    # table held at home: the valve null bias leaves a constant internal force under
+    # position-only control; the internal-force loop removes it, and at a low
+    # proportional gain it is the integral term that does (paper: offsets
+    # "eliminated through the integral element")
+    plant = setup[0]
+    off = {}
+    for name, kfP, kfI in (("position-only", 0.0, 0.0), ("P", 0.05, 0.0), ("PI", 0.05, 0.5), ("paper", 2.0, 0.5)):
+        tr, X_ref, E_ref = _hyb(setup, {**POS, "k_fP": kfP, "k_fI": kfI}, 3.0, r_rest=True)
+        Fr = common.internal_force_MPa(plant.design, E_ref, tr.truth["X"], tr.truth["Fp"])
+        off[name] = np.abs(Fr[tr.t_s > 2.5].mean(axis=0)).max()
+    assert off["position-only"] > 0.1  # [MPa]
+    assert off["paper"] < 0.1 * off["position-only"]
+    assert off["PI"] < 0.5 * off["P"]
+
+
+def test_reallocation_keeps_tracking_after_actuator_loss():
+    plant = common.make_plant(failing=True)
+    design = plant.design
+    t, X_ref, r = common.reference(plant, 3.2, fail_at_s=common.FAIL_T_S)
+    w = np.zeros((len(t), 7))
+    w[t >= common.FAIL_T_S, 6] = 1.0
+    after, before, failed_force = {}, {}, {}
+    E_ref = build_hybrid_law(design).E_ref
+    for realloc in (True, False):
+        c = CascadeQPController(design, common.DT, reallocate=realloc)
+        tr = simulate(plant, c, r, w=w, seed=5, params=common.cascade_params(c, CQP), fused=False)
+        assert not tr.diverged, tr.message
+        before[realloc] = common.table_metrics(design, E_ref, tr, X_ref, 1.0, common.FAIL_T_S)
+        after[realloc] = common.table_metrics(design, E_ref, tr, X_ref, common.FAIL_T_S)
+        failed_force[realloc] = np.abs(tr.truth["Fp"][t[: tr.n] > common.FAIL_T_S + 0.1, common.FAIL_LEG]).max()
+        if realloc:
+            fd = tr.diag[t[: tr.n] > common.FAIL_T_S + 0.05, 6 + common.FAIL_LEG]
+            assert np.all(fd == 0.0)  # the allocator dropped the failed actuator
+    assert max(failed_force.values()) < 300.0  # the failed actuator really carries ~no force [N]
+    assert before[True]["rmse_task_mm"] == pytest.approx(before[False]["rmse_task_mm"], rel=1e-9)
+    assert after[True]["rmse_task_mm"] < 0.85 * after[False]["rmse_task_mm"]
+    assert after[True]["max_rot_mrad"] < 0.85 * after[False]["max_rot_mrad"]
+
+
+def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
+    gains = {"position-only": {"gains": POS}, "internal-force-pi": {"gains": {**POS, "k_fP": 2.0, "k_fI": 0.5}},
+             "cascade-qp": {"gains": CQP}, "procedure": "fixed for the test"}
+    monkeypatch.setattr(table_exp, "tune", lambda seed, say=None: gains)
+    monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None: gains)
+    res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False))
+    assert [r.name for r in res.runs] == ["position-only", "internal-force-pi", "cascade-qp"]
+    for r in res.runs:
+        assert not r.diverged
+        for k in ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm"):
+            assert np.isfinite(r.metrics[k])
+    assert 1.0 < res.run("cascade-qp").metrics["qp_solve_us_median"] < 1e5
+    assert all(p.exists() for p in table_exp.EXPERIMENT.plot(res, tmp_path))
+    res2 = loss_exp.EXPERIMENT.run(2.4, 0, Progress(False))
+    assert {r.name for r in res2.runs} == {"cascade-qp-realloc", "cascade-qp-norealloc"}
+    assert all(np.isfinite(r.metrics["rmse_task_after_mm"]) for r in res2.runs)
+    assert all(p.exists() for p in loss_exp.EXPERIMENT.plot(res2, tmp_path))
+
+
+def test_ci_durations_and_registry():
+    from optctl.runner import registry
+
+    reg = registry()
+    assert reg["seed002b-shaking-table"].ci_duration_s <= 3.0
+    assert reg["seed002b-actuator-loss"].ci_duration_s > common.FAIL_T_S + 1.0
