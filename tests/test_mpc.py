@@ -431,3 +431,20 @@ def test_nmpc_failures_return_status_and_safe_command(cyl):
     u2, s2, info2 = c.step(s_ok, y_bad, np.array([0.25]))
     assert info2.status == Status.FALLBACK and s2[c._sl["fails"]] == 1
     assert u2[0] == pytest.approx(np.clip(c.shift(s_ok[c._sl["w"]], s_ok[c._sl["lam"]], FD_CYL)[0][c._iu[0]], -1, 1))
+
+
+def test_nmpc_compiled_qp_data_equals_casadi_vm(cyl):
+    from optctl.codegen.build import find_compiler
+    from optctl.models.hydraulics import equilibrium_pressures
+    from optctl.mpc.nonlinear import HydraulicNMPC, cylinder_ode, rk4_map
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler")
+    plant = rk4_map(cylinder_ode(cyl, M_CYL), DT, 4)
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    ref = lambda t: 0.25 + 0.05 * np.sin(2 * np.pi * 0.6 * t)  # noqa: E731
+    outs = []
+    for compiled in (False, True):
+        c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=10, solver="rti", preview=True, compiled=compiled)
+        outs.append(_nmpc_loop(c, plant, [0.25, 0.0, P1, P2], ref, 30))
+    np.testing.assert_allclose(outs[0][2], outs[1][2], rtol=1e-9, atol=1e-12)

@@ -176,6 +176,17 @@ class HydraulicNMPC(Controller):
     preview : bool
     settings : dict, optional
         OSQP settings (RTI) or IPOPT options (``solver="ipopt"``).
+    compiled : bool
+        RTI only: run the QP-data function and the shift integrator as generated C
+        (:func:`optctl.codegen.build.compile_function`, cached build) instead of the
+        CasADi virtual machine.
+
+    Notes
+    -----
+    ``diag`` = ``[qp_iter, nlp_cost, qp_status, fallback_count, defect]`` where, for the
+    RTI, ``nlp_cost`` and ``defect`` (max shooting-gap) are those of the linearisation
+    point (the shifted plan, before the QP step) — available without extra
+    evaluations; for IPOPT they are evaluated at the solution.
     """
 
     def __init__(
@@ -193,6 +204,7 @@ class HydraulicNMPC(Controller):
         u_max: float | None = None,
         preview: bool = False,
         settings: dict | None = None,
+        compiled: bool = False,
         name: str | None = None,
     ) -> None:
         if solver not in ("rti", "ipopt"):
@@ -278,6 +290,18 @@ class HydraulicNMPC(Controller):
                                      ["w", "p"], ["H", "g", "A", "l", "u", "cost"])
             self._Hsp = self.qp_fn.sparsity_out(0)
             self._Asp = self.qp_fn.sparsity_out(2)
+            # the same data as flat vectors (nonzeros), the form OSQP's update takes
+            Hn = ca.vertcat(*H.nonzeros()) if H.nnz() else ca.SX(0, 1)
+            An = ca.vertcat(*A.nonzeros())
+            self.qp_nz_fn = ca.Function("nmpc_rti_qp_nz", [w, par], [Hn, grad, An, lo, hi, 0.5 * ca.dot(rho, rho)],
+                                        ["w", "p"], ["Hx", "g", "Ax", "l", "u", "cost"])
+            self._qp_call = self.qp_nz_fn
+            self._phi_call = self.Phi
+            if compiled:
+                from optctl.codegen.build import compile_function
+
+                self._qp_call = compile_function(self.qp_nz_fn)
+                self._phi_call = compile_function(self.Phi)
             self.m_qp = self._Asp.shape[0]
             self._osqp = None
             self._settings = dict(DEFAULT_OSQP_SETTINGS)
@@ -331,7 +355,8 @@ class HydraulicNMPC(Controller):
         ws[: N * st - st] = w[st : N * st]  # (s_1,u_1..s_{N-1},u_{N-1}) -> slots 0..N-2
         ws[(N - 1) * st : (N - 1) * st + 4] = w[N * st : N * st + 4]  # s_N -> s_{N-1}
         ws[self._iu[N - 1]] = w[self._iu[N - 1]]  # repeat the last input
-        xN = np.asarray(self.Phi(w[N * st : N * st + 4] * self.sx, w[self._iu[N - 1]], Fd)).reshape(-1)
+        phi = getattr(self, "_phi_call", self.Phi)
+        xN = np.asarray(phi(w[N * st : N * st + 4] * self.sx, w[self._iu[N - 1]], Fd), float).reshape(-1)
         ws[N * st : N * st + 4] = xN / self.sx
         ls = lam.copy()
         ng = self.n_g
@@ -359,9 +384,10 @@ class HydraulicNMPC(Controller):
             wbar, lam = self._init_plan(y), np.zeros(self.m_qp)
         par = self._par(y, r, u_prev)
         if self.solver == "rti":
-            w_new, lam_new, code, iters, rho = self._rti(wbar, lam, par, state[sl["rho"]])
+            w_new, lam_new, code, iters, rho, cost, defect = self._rti(wbar, lam, par, state[sl["rho"]])
         else:
             w_new, lam_new, code, iters, rho = self._ipopt(wbar, lam, par)
+            cost = defect = np.nan
         if code < 0 or not np.all(np.isfinite(w_new)):
             return self._fallback(new, state, valid, fails, y, Status.FALLBACK, wbar, lam, code, iters)
         u = float(np.clip(w_new[self._iu[0]], -self.u_max, self.u_max))
@@ -372,8 +398,9 @@ class HydraulicNMPC(Controller):
         new[sl["fails"]] = 0.0
         if np.isfinite(rho):
             new[sl["rho"]] = rho
-        cost = float(self.cost_fn(w_new, par))
-        defect = float(np.linalg.norm(np.asarray(self.defect_fn(w_new, par)).ravel(), np.inf))
+        if self.solver == "ipopt":
+            cost = float(self.cost_fn(w_new, par))
+            defect = float(np.linalg.norm(np.asarray(self.defect_fn(w_new, par)).ravel(), np.inf))
         st = Status.OK if code == 0 else Status.MAX_ITER
         return np.array([u]), new, StepInfo(int(st), np.array([iters, cost, code, 0.0, defect]))
 
@@ -395,14 +422,12 @@ class HydraulicNMPC(Controller):
     def _rti(self, wbar, lam, par, rho):
         import osqp
 
-        H, g, A, lo, hi, _ = self.qp_fn(wbar, par)
-        Hx = np.asarray(H.nonzeros(), float)
-        Ax = np.asarray(A.nonzeros(), float)
-        q = np.asarray(g, float).ravel()
-        lo = np.asarray(lo, float).ravel()
-        hi = np.asarray(hi, float).ravel()
+        out = self._qp_call(wbar, par)
+        Hx, q, Ax, lo, hi, cost = (np.asarray(o, float).ravel() for o in out)
+        cost = float(cost[0])
+        defect = float(np.max(np.abs(lo[: self.n_g]))) if self.n_g else 0.0
         if not (np.all(np.isfinite(Hx)) and np.all(np.isfinite(Ax)) and np.all(np.isfinite(q))):
-            return wbar, lam, -2, 0, np.nan
+            return wbar, lam, -2, 0, np.nan, cost, defect
         try:
             if self._osqp is None:
                 Pm = _csc(self._Hsp)
@@ -422,12 +447,13 @@ class HydraulicNMPC(Controller):
             s.warm_start(x=np.zeros(self.nw), y=lam)
             r = s.solve(raise_error=False)
         except Exception:  # noqa: BLE001 - a solver failure is data
-            return wbar, lam, -2, 0, np.nan
+            return wbar, lam, -2, 0, np.nan, cost, defect
         S = osqp.SolverStatus
         st = r.info.status_val
         code = {S.OSQP_SOLVED: 0, S.OSQP_SOLVED_INACCURATE: 1, S.OSQP_MAX_ITER_REACHED: 2}.get(st, -1)
         dw = np.array(r.x, float)
-        return wbar + dw, np.array(r.y, float), code, int(r.info.iter), float(s._solver.get_settings().rho)
+        rho_now = float(s._solver.get_settings().rho)
+        return wbar + dw, np.array(r.y, float), code, int(r.info.iter), rho_now, cost, defect
 
     def _ipopt(self, wbar, lam, par):
         ng = self.n_g
