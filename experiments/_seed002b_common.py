@@ -103,8 +103,11 @@ class FailingPlant(HydraulicPlatformPlant):
         step = self._step_fail if (w.size > 6 and w[6] > 0.5) else self._step
         return np.asarray(step(x, self._u_last, self._w_last)).reshape(-1)
 
-    def fused_period(self, law, delay: int = 0):  # pragma: no cover - guarded
-        raise NotImplementedError("FailingPlant runs in the Python loop (the failure switches the period map)")
+    @property
+    def fused_period(self):
+        """Not available: the failure switches the period map, so this plant runs in the
+        Python loop (``hasattr(plant, "fused_period")`` is false, so ``simulate`` never fuses)."""
+        raise AttributeError("FailingPlant runs in the Python loop (the failure switches the period map)")
 
 
 _PLANTS: dict[str, HydraulicPlatformPlant] = {}

@@ -15,7 +15,11 @@ the reference (a supervisor's valve-monitor signal) marks it failed.
   assigning part of the x force and yaw moment to the dead actuator.
 
 Metrics: true position / orientation tracking error before (1 s <= t < 2 s) and after
-(2 s <= t) the failure, internal force after, and the failed actuator's force.
+(2 s <= t) the failure, the failed actuator's force, QP time. ``peak_internal_after_MPa``
+is measured in the *eight*-actuator null-space basis like the other experiment; with
+an actuator out, a wrench-exact seven-actuator allocation necessarily has a component
+there (the seven-actuator system has one redundant DOF left), so a larger value with
+reallocation is expected and not a defect.
 """
 
 from __future__ import annotations
