@@ -83,6 +83,30 @@ def test_hybrid_basis_continuous_orthonormal_null_along_trajectory(table, law):
     assert worst_step < 5e-3  # no flips / rotations between samples (an SVD basis jumps O(1))
 
 
+def test_hybrid_basis_equals_allocation_tracker(table, law):
+    # the basis in the law state is the allocator's NullSpaceTracker("track") stepped on
+    # the same Jacobians; basis="reference" equals the tracker's reference mode
+    from optctl.allocation import NullSpaceTracker
+
+    law_ref = build_hybrid_law(table, 0.002, basis="reference")
+    rng = np.random.default_rng(4)
+    trk = NullSpaceTracker(law.E_ref, mode="track")
+    trk_ref = NullSpaceTracker(law.E_ref, mode="reference")
+    X = table.X0.copy()
+    s, s_ref = law.initial_state(_y(table, X)), law_ref.initial_state(_y(table, X))
+    E_t = s[-16:].reshape(8, 2, order="F")
+    E_r = s_ref[-16:].reshape(8, 2, order="F")
+    for _ in range(200):
+        X = X + 0.002 * rng.standard_normal(6) * np.array([1, 1, 1, 0.3, 0.3, 0.3])
+        _, s, _ = law.step(s, _y(table, X), _ref(table, X))
+        _, s_ref, _ = law_ref.step(s_ref, _y(table, X), _ref(table, X))
+        J = table.jacobian_num(s[:6])
+        E_t, _, _ = trk.step(E_t, J)
+        E_r, _, _ = trk_ref.step(E_r, J)
+        assert np.allclose(s[-16:].reshape(8, 2, order="F"), E_t, atol=1e-9)
+        assert np.allclose(s_ref[-16:].reshape(8, 2, order="F"), E_r, atol=1e-9)
+
+
 def test_position_loop_cannot_excite_null_space(table, law):
     # with the force gains at zero, E^T u = 0 (u_p = J(...) lies in range(J))
     rng = np.random.default_rng(1)
