@@ -273,11 +273,14 @@ def test_composed_law_is_outer_force_plus_seed001_inner_loop(rodless, composed):
     u, xn, info = law.step(x0, y, r, p)
     assert np.array_equal(x0, x0_copy)  # no hidden mutation
     assert info.status in (0, 1)
-    # the velocity the law used: difference + LPF of q
+    # the velocity the law used: q_d' + difference + LPF of the tracking error
     wcv = p[sy.SYNC_CASCADE_PARAMS.index("wc_v_rad_s")]
     a = np.exp(-wcv * 0.002)
-    v = a * x0[6:12] + (1 - a) * (q - x0[0:6]) / 0.002
-    assert np.allclose(xn[6:12], v)
+    qd, qd_dot, _ = (np.asarray(v).ravel() for v in sy.joint_reference_function(rodless)(X, Xd, Xdd))
+    e_dot = a * x0[6:12] + (1 - a) * ((q - qd) - x0[0:6]) / 0.002
+    assert np.allclose(xn[6:12], e_dot)
+    assert np.allclose(xn[0:6], q - qd)
+    v = qd_dot + e_dot
     f = sy.outer_force_function(rodless, 12.0)
     o = f(q, v, x0[18:24], X, Xd, Xdd, p[:4])
     Fd = np.asarray(o[0]).ravel() + np.array([friction_force(float(w), design.cylinder) for w in np.asarray(o[7]).ravel()])
@@ -319,19 +322,17 @@ def test_composed_law_bad_input_and_compiled_equivalence(composed):
     ld = sy.build_sync_cascade_law(rodless, design.cylinder, 0.002, m_piston_kg=12.0, fip="desired")
     y0 = np.concatenate([design.lengths(X), P1, P2])
     xs = lm.initial_state(y0)
-    qdot = design.jacobian_num(X) @ Xd
-    xs[0:6] = y0[:6] - 0.002 * qdot  # previous sample: the filtered rate comes out exactly J Xd
-    xs[6:12] = qdot
+    xs[0:12] = 0.0  # error filter at rest on the reference: the rate estimate is exactly J Xd
     _, xm, im = lm.step(xs, y0, r)
     _, _, idd = ld.step(xs, y0, r)
-    assert np.allclose(xm[6:12], qdot, rtol=1e-9)
+    assert np.allclose(xm[6:12], 0.0, atol=1e-9)
     # symbolic FK (2 Newton steps from X_d) recovers X_d, so both modes give the same F_d
     assert np.allclose(im.diag[6:12], idd.diag[6:12], rtol=1e-8, atol=1e-6)
     # ... and differ once the legs are off the reference (FK sees a different pose)
     y1 = y0.copy()
     y1[:6] += np.array([2e-3, -1e-3, 0.0, 1e-3, 0.0, -2e-3])
     xs1 = xs.copy()
-    xs1[0:6] = y1[:6] - 0.002 * qdot
+    xs1[0:6] = y1[:6] - y0[:6]  # previous error equal to the current one: zero error rate
     _, _, im1 = lm.step(xs1, y1, r)
     _, _, id1 = ld.step(xs1, y1, r)
     assert 1e-3 < np.max(np.abs(im1.diag[6:12] - id1.diag[6:12])) < 0.05 * np.max(np.abs(id1.diag[6:12]))

@@ -402,14 +402,16 @@ def build_sync_cascade_law(
     kff: float = 1.0,
     k_fric: float = 1.0,
     ny: int | None = None,
+    velocity: str = "error",
     name: str = "sync-cascade",
 ):
     r"""Synchronous outer loop (this module) composed with the seed-001 force inner loop.
 
     One step at the control rate:
 
-    1. :math:`\hat{\dot q}` by difference + low-pass of the measured lengths
-       (:func:`optctl.estimators.differentiator.diff_lpf_expr`, the seeds' method);
+    1. :math:`\hat{\dot q}` by difference + low-pass
+       (:func:`optctl.estimators.differentiator.diff_lpf_expr`, the seeds' method) of the
+       tracking error (default) or of the measured lengths (``velocity``);
     2. :math:`F_d` from :func:`outer_force_expr` (+ ``k_fric`` × the design friction
        :math:`F_f(\dot q_d)`: the inner loop controls the fluid force
        :math:`A_1P_1 - A_2P_2`, the platform receives it minus seal friction),
@@ -444,13 +446,19 @@ def build_sync_cascade_law(
         Default weights of the force-rate and friction feed-forwards.
     ny : int, optional
         Measurement length (default 18; extra entries such as load cells are ignored).
+    velocity : {"error", "leg"}
+        ``"error"`` (default): :math:`\hat{\dot q} = \dot q_d + \mathrm{LPF}\{\Delta e/T\}`,
+        difference + low-pass of the tracking error, so the filter lag acts on the error
+        only; ``"leg"``: difference + low-pass of the leg length (the seeds' method; its
+        lag on the full leg rate costs force accuracy through :math:`f` of the inner loop).
 
     Returns
     -------
     CasadiLaw
         ``y = [q (6) m, P1 (6) Pa, P2 (6) Pa, ...]`` (extra entries ignored),
         ``r = [X_d (6), Xd_d (6), Xdd_d (6)]`` (pose, m and rad), ``u`` valve commands
-        (6, normalised). State ``[q_prev, v, a (18), z (6), F_d,k-1 (6), dF_d (6)]``.
+        (6, normalised). State ``[e_prev (or q_prev), e_dot (or v), a (18), z (6),
+        F_d,k-1 (6), dF_d (6)]``.
         ``p`` named by ``law.param_names`` (:data:`SYNC_CASCADE_PARAMS`). Diagnostics
         ``[Fp, Fd, e, eps, s, E]`` (6 each; N, N, m, -, m/s, m).
     """
@@ -461,6 +469,8 @@ def build_sync_cascade_law(
 
     if not dt_s > 0:
         raise ConfigError(f"build_sync_cascade_law: dt_s must be > 0, got {dt_s}")
+    if velocity not in ("error", "leg"):
+        raise ConfigError(f"build_sync_cascade_law: velocity must be 'error' or 'leg', got {velocity!r}")
     n = platform.n
     if n != 6:
         raise ConfigError(f"build_sync_cascade_law: the cyclic synchronisation is for 6 legs, platform has {n}")
@@ -485,7 +495,15 @@ def build_sync_cascade_law(
     Xd, Xd_dot, Xd_ddot = r[0:6], r[6:12], r[12:18]
     xs_vel, z, Fd_prev, dF_prev = x[: 3 * n], x[3 * n : 4 * n], x[4 * n : 5 * n], x[5 * n :]
 
-    v_hat, _, xn_vel = diff_lpf_expr(xs_vel, q, wcv, wc_a_rad_s, dt_s)
+    if velocity == "error":
+        # filter the tracking error, not the leg length: the lag of the low-pass then acts
+        # on the (small) error only, and the reference rate passes undelayed
+        jref = joint_reference_function(platform)
+        qd_, qd_dot_, _ = jref(Xd, Xd_dot, Xd_ddot)
+        e_dot_hat, _, xn_vel = diff_lpf_expr(xs_vel, q - qd_, wcv, wc_a_rad_s, dt_s)
+        v_hat = qd_dot_ + e_dot_hat
+    else:
+        v_hat, _, xn_vel = diff_lpf_expr(xs_vel, q, wcv, wc_a_rad_s, dt_s)
     o = outer_force_expr(
         platform, m_piston_kg, q, v_hat, z, Xd, Xd_dot, Xd_ddot, [beta, lam, K1, K2],
         fip=fip, fk_iters=fk_iters, g_m_s2=platform.params.g_m_s2,
@@ -518,8 +536,10 @@ def build_sync_cascade_law(
         q_0 = np.where(np.isfinite(y0[:n]), y0[:n], q0)
         Fp0 = A1 * y0[n : 2 * n] - A2 * y0[2 * n : 3 * n]
         Fp0 = np.where(np.isfinite(Fp0), Fp0, 0.0)
-        # at rest: F_d(-1) = measured force, so the first difference is not a jump from 0
-        return np.concatenate([q_0, np.zeros(2 * n), np.zeros(n), Fp0, np.zeros(n)])
+        # at rest: F_d(-1) = measured force, so the first difference is not a jump from 0;
+        # the error filter starts from e = 0 (the reference starts at the measured pose)
+        first = q_0 if velocity == "leg" else np.zeros(n)
+        return np.concatenate([first, np.zeros(2 * n), np.zeros(n), Fp0, np.zeros(n)])
 
     law = CasadiLaw(
         name, fn, dt_s, init(np.concatenate([platform.lengths(platform.X0), np.zeros(ny - n)])), p0,

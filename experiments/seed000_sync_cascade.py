@@ -1,0 +1,480 @@
+"""seed000-sync-cascade — synchronous cross-coupled cascade control vs PID (seed 000).
+
+Pi, Wang & Gu, J. Cent. South Univ. Technol. 18 (2011): the proposed synchronous
+cascade controller cut the maximum task-space error from 6.6 mm (well-tuned PID) to
+2.2 mm on their rig (a 3x reduction). This experiment reproduces the comparison in
+simulation.
+
+Plant: the realistic 6-DOF hydraulic platform ``zju6dof``
+(:class:`optctl.sim.hydraulic_platform.HydraulicPlatformPlant`: valve spool dynamics,
+friction, air-release bulk modulus, sensor noise/quantisation/low-pass, 500 Hz
+sample-and-hold, plant parameters mismatched against the design file with mismatch
+seed 0), with the **payload offset** to ``PAYLOAD_COM_M`` in the platform frame (the
+design file, which the model-based controllers use, has it centred): the legs are
+unevenly loaded and the controllers do not know by how much — the situation where
+synchronisation matters.
+
+Reference (the paper's Eq. 39 was lost): simultaneous sinusoids on all six pose
+coordinates, distinct frequencies, amplitudes and phases (``AXES``), faded in over
+``RAMP_S`` with a smooth sin^2 ramp; the legs stay inside their stroke (checked).
+
+Controllers:
+
+- ``sync-cascade``: :func:`optctl.laws.synchronous.build_sync_cascade_law` — the
+  synchronous outer loop (coupled error ``E = e + beta T^T int(eps)``, sliding variable,
+  model-based desired leg forces with ``F_ip`` along the desired motion) composed with
+  the seed-001 force inner loop (:func:`optctl.laws.cascade.inner_loop_expr`).
+- ``cascade-nosync``: the same law and every gain the same, ``beta = 0``.
+- ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.pid.joint_pid_law`),
+  no feed-forward (the paper's baseline).
+
+Tuning (the recorded procedure; results in ``seed000_sync_cascade_gains.json`` next to
+this file, loaded by :meth:`run`, rerun with
+``python -m optctl.experiments.seed000_sync_cascade --tune``): on a ``TUNE_S`` run of
+the same trajectory and plant with noise seed ``TUNE_SEED`` (never a reported seed),
+
+- ``pid``: coordinate search over Kp, Ki, Kd with the multiples 0.5, 0.7, 1.4, 2,
+  sweeps repeated until one brings no improvement (at most ``MAX_SWEEPS``), from two
+  starts (the pid-sine start; a design start: 30 rad/s crossover on the valve's
+  velocity gain, integral corner at a quarter of it); the better result is kept;
+- ``sync-cascade``: (a) from the paper's gains (beta 0.2, Lam 0.5, K1 6, K2 10, k 20 —
+  hardware units, so a coarse stage first: two sweeps over the multiples 0.1 … 10^5 of
+  each of k, K2, K1, Lam), then fine sweeps (0.5, 0.7, 1.4, 2, also over the
+  velocity-filter cut-off) to convergence; (b) fine sweeps from a design start (inner
+  loop at a quarter of the valve bandwidth, outer loop five times slower, critically
+  damped on the mean effective leg mass); both with beta held at the paper's 0.2; the
+  better one is kept. Then beta alone over ``BETA_GRID``, choosing the value with the
+  smallest ``rmse_sync_mm`` whose cost is within 5 % of the best; then fine sweeps
+  again at that beta.
+
+Cost for both = ``max_task_mm`` x (1 + 10 x fraction of samples with a saturated
+valve command or force demand) x (1 + 10 x max(0, rms(du) / ``DU_BUDGET`` - 1)), the
+last factor a valve-command roughness budget (sensor noise must not dither the valve);
+a diverged run costs infinity. The same cost and the
+same budget of evaluations per gain keep the comparison fair.
+
+Metrics (after the ``RAMP_S`` fade-in): ``max_task_mm`` / ``rmse_task_mm`` (norm of the
+position part of the task-space error, pose from forward kinematics of the *measured*
+leg lengths, as on the rig; ``max_task_true_mm`` the same from the plant's true pose —
+they differ by the sensor chain, ~0.1 mm), ``max_task_mrad`` (norm of the Euler-angle
+error), ``max_joint_mm``,
+``rmse_sync_mm`` (RMS over legs and time of ``eps_i q_id``, from the true leg lengths,
+for every controller), ``rmse_force_N`` (true net fluid force minus demanded force,
+cascade controllers only).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from optctl.exceptions import ExperimentError
+from optctl.laws.pid import joint_pid_law, pid_params
+from optctl.laws.synchronous import SYNC_CASCADE_PARAMS, PAPER_GAINS, build_sync_cascade_law, sync_matrices
+from optctl.models.stewart import load_platform
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.metrics import peak, rms, settle_mask, task_errors
+from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+__all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune", "GAINS_FILE"]
+
+DT = 0.002  # [s] control period (500 Hz, as the paper)
+RAMP_S = 1.0  # [s] sin^2 fade-in of the reference; metrics start after it
+#: Multi-axis reference: axis (x y z phi theta psi), amplitude [m or rad], frequency [Hz], phase [rad].
+AXES = (
+    SineAxis(0, 0.040, 0.40, 0.0),  # surge 40 mm
+    SineAxis(1, 0.030, 0.30, 1.0),  # sway 30 mm
+    SineAxis(2, 0.050, 0.50, 0.5),  # heave 50 mm
+    SineAxis(3, 0.030, 0.35, 2.0),  # roll 30 mrad (1.7 deg)
+    SineAxis(4, 0.030, 0.45, 0.3),  # pitch 30 mrad
+    SineAxis(5, 0.040, 0.25, 1.5),  # yaw 40 mrad
+)
+#: True payload COM in the platform frame [m]; the design file has (0, 0, 0.25).
+PAYLOAD_COM_M = (0.25, 0.15, 0.25)
+MISMATCH_SEED = 0
+TUNE_S = 8.0  # [s] tuning run length
+TUNE_SEED = 1000  # noise seed of the tuning runs
+GAINS_FILE = Path(__file__).with_name("seed000_sync_cascade_gains.json")
+#: Valve-command roughness budget: RMS of u_k - u_{k-1} (normalised) the tuning allows
+#: before penalising. Without it the search drives the velocity filter open and the
+#: gains up until sensor noise dithers the valve (rms du ~ 0.013, 9x the PID's); 0.005
+#: is 0.5 % of full opening per 2 ms sample.
+DU_BUDGET = 0.005
+MAX_SWEEPS = 8  # coordinate-search sweeps (stops earlier when a sweep brings no improvement)
+BETA_GRID = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)  # [m^2/s]
+LEGS = 6
+
+
+def _sat_fraction(status: np.ndarray) -> float:
+    return float(np.mean(status == 1)) if status.size else 0.0
+
+
+class SyncCascadeExperiment(Experiment):
+    name = "seed000-sync-cascade"
+    description = (
+        "seed 000: synchronous cross-coupled cascade control vs cascade without sync vs tuned PID, "
+        "multi-axis 6-DOF sinusoids with an off-centre payload"
+    )
+    default_duration_s = 20.0
+    ci_duration_s = 8.0
+
+    # -- set-up ------------------------------------------------------------------------
+    def __init__(self) -> None:
+        self._built = None
+
+    def setup(self):
+        """Plant, design models and the three laws (built and compiled once per process)."""
+        if self._built is None:
+            design = load_platform("zju6dof")
+            # paper structure: platform dynamics without the rods + piston mass per leg
+            rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+            plant = HydraulicPlatformPlant(
+                design, dt_s=DT, mismatch=True, mismatch_seed=MISMATCH_SEED, payload_com_m=PAYLOAD_COM_M
+            )
+            sync = build_sync_cascade_law(
+                rodless, design.cylinder, DT, m_piston_kg=design.params.m_rod_kg, gains=PAPER_GAINS, fip="desired"
+            ).compiled()
+            pid = joint_pid_law(LEGS, DT).compiled()
+            self._built = {"design": design, "plant": plant, "sync": sync, "pid": pid}
+        return self._built
+
+    def reference(self, duration_s: float):
+        """``t, X (N,6), Xd, Xdd, joint reference (N, 18), q_d (N, 6)`` of the multi-axis trajectory."""
+        b = self.setup()
+        design = b["design"]
+        t = np.arange(int(round(duration_s / DT))) * DT
+        X, Xd, Xdd = sine_pose_trajectory(design.X0, AXES, t, ramp_s=RAMP_S)
+        Q = np.array([design.lengths(x) for x in X[:: max(1, len(X) // 400)]])
+        lo, hi = design.params.q_min_m, design.params.q_min_m + design.params.stroke_m
+        if Q.min() < lo + 0.02 or Q.max() > hi - 0.02:
+            raise ExperimentError(
+                f"{self.name}: the reference needs leg lengths {Q.min():.3f}..{Q.max():.3f} m, "
+                f"outside the stroke [{lo:.3f}, {hi:.3f}] m less 20 mm margins: reduce AXES amplitudes"
+            )
+        jref = joint_reference(design, X, Xd, Xdd)
+        return t, X, Xd, Xdd, jref
+
+    # -- parameters ------------------------------------------------------------------------
+    def sync_params(self, g: dict[str, float], beta: float | None = None) -> np.ndarray:
+        p = self.setup()["sync"].default_params()
+        for k, v in g.items():
+            p[SYNC_CASCADE_PARAMS.index(k)] = v
+        if beta is not None:
+            p[SYNC_CASCADE_PARAMS.index("beta_m2_s")] = beta
+        return p
+
+    @staticmethod
+    def pid_params(g: dict[str, float]) -> np.ndarray:
+        return pid_params(LEGS, g["Kp"], g["Ki"], g["Kd"], g.get("Kv", 0.0))
+
+    # -- one run and its metrics -----------------------------------------------------------
+    def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None):
+        b = self.setup()
+        t, X, Xd, Xdd, jref = self.reference(duration_s)
+        if name == "pid":
+            law, ref = b["pid"], jref
+        else:
+            law, ref = b["sync"], np.hstack([X, Xd, Xdd])
+        tr = simulate(b["plant"], law, ref, seed=seed, params=params, progress=progress)
+        return tr, X, jref
+
+    def metrics(self, name: str, tr, X_ref: np.ndarray, jref: np.ndarray, stride: int = 1) -> ControllerRun:
+        design = self.setup()["design"]
+        n = LEGS
+        N = tr.n
+        m = settle_mask(tr.t_s, RAMP_S)
+        q_d = jref[:N, :n]
+        q_true = tr.truth["q"]
+        e = q_true - q_d
+        eps = np.empty_like(e)
+        for k in range(N):
+            T, _, _ = sync_matrices(q_d[k], np.zeros(n), np.zeros(n))
+            eps[k] = T @ e[k]
+        eps_len = eps * q_d
+        pos, rot = task_errors(design, tr.y[:, :n], X_ref[:N], stride=stride)
+        ms = m[::stride]
+        pos_n = np.linalg.norm(pos, axis=1)
+        rot_n = np.linalg.norm(rot, axis=1)
+        sat = _sat_fraction(tr.status[m])
+        pos_true = np.linalg.norm(tr.truth["X"][:, :3] - X_ref[:N, :3], axis=1)
+        metrics = {
+            "max_task_mm": 1e3 * peak(pos_n[ms]),
+            "max_task_true_mm": 1e3 * peak(pos_true[m]),
+            "rmse_task_mm": 1e3 * rms(pos_n[ms]),
+            "max_task_mrad": 1e3 * peak(rot_n[ms]),
+            "max_joint_mm": 1e3 * peak(e[m]),
+            "rmse_joint_mm": 1e3 * rms(e[m]),
+            "rmse_sync_mm": 1e3 * rms(eps_len[m]),
+            "sat_fraction": sat,
+            "rms_du": rms(np.diff(tr.u[m], axis=0)),
+        }
+        series = {
+            "t_s": tr.t_s, "e_joint_m": e, "eps_len_m": eps_len, "X_ref": X_ref[:N], "X_true": tr.truth["X"],
+            "task_pos_err_m": pos, "task_rot_err_rad": rot, "u": tr.u,
+        }
+        units = {"t_s": "s", "e_joint_m": "m", "eps_len_m": "m", "X_ref": "m, rad", "X_true": "m, rad",
+                 "task_pos_err_m": "m", "task_rot_err_rad": "rad", "u": "1 (normalised valve)"}
+        if name != "pid":
+            Fd = tr.diag[:, n : 2 * n]
+            eF = tr.truth["Fp"] - Fd
+            metrics["rmse_force_N"] = rms(eF[m])
+            series["force_err_N"] = eF
+            series["Fd_N"] = Fd
+            units["force_err_N"] = "N"
+            units["Fd_N"] = "N"
+        if tr.diverged:
+            metrics["max_task_mm"] = float("inf")
+        return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
+
+    def cost(self, name: str, params: np.ndarray, duration_s: float = TUNE_S, seed: int = TUNE_SEED) -> dict:
+        """Tuning cost of one parameter vector (and the metrics behind it)."""
+        tr, X, jref = self.simulate_one(name, params, duration_s, seed)
+        if tr.diverged:
+            return {"cost": float("inf"), "diverged": True}
+        r = self.metrics(name, tr, X, jref, stride=5)
+        rough = r.metrics["rms_du"]
+        c = r.metrics["max_task_mm"] * (1.0 + 10.0 * r.metrics["sat_fraction"])
+        c *= 1.0 + 10.0 * max(0.0, rough / DU_BUDGET - 1.0)
+        return {"cost": float(c), **{k: float(v) for k, v in r.metrics.items()}}
+
+    # -- the experiment --------------------------------------------------------------------
+    def load_gains(self) -> dict:
+        if not GAINS_FILE.is_file():
+            raise ExperimentError(
+                f"{self.name}: tuned gains {GAINS_FILE} missing: run "
+                "`python -m optctl.experiments.seed000_sync_cascade --tune` to produce them"
+            )
+        return json.loads(GAINS_FILE.read_text())
+
+    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+        gains = self.load_gains()
+        b = self.setup()
+        t, X, Xd, Xdd, jref = self.reference(duration_s)
+        plans = (
+            ("sync-cascade", self.sync_params(gains["sync-cascade"]["gains"])),
+            ("cascade-nosync", self.sync_params(gains["sync-cascade"]["gains"], beta=0.0)),
+            ("pid", self.pid_params(gains["pid"]["gains"])),
+        )
+        runs = []
+        for name, p in plans:
+            progress.start(name)
+            tr, Xr, jr = self.simulate_one(name, p, duration_s, seed, progress=progress.update)
+            progress.done()
+            runs.append(self.metrics(name, tr, Xr, jr))
+        extra = {
+            "mismatch": b["plant"].mismatch_report,
+            "payload_com_m": list(PAYLOAD_COM_M),
+            "axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase} for a in AXES],
+            "gains": {k: v["gains"] for k, v in gains.items() if isinstance(v, dict) and "gains" in v},
+            "tuning_procedure": gains.get("procedure", ""),
+            "sync_param_names": list(SYNC_CASCADE_PARAMS),
+        }
+        pid_max = runs[2].metrics["max_task_mm"]
+        sync_max = runs[0].metrics["max_task_mm"]
+        extra["ratio_pid_over_sync_max_task"] = pid_max / sync_max if sync_max > 0 else float("nan")
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    # -- plots (paper Figs. 5-10) -----------------------------------------------------------
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        out_dir = Path(out_dir)
+        paths: list[Path] = []
+
+        def legs_figure(key: str, scale: float, ylabel: str, fname: str, title: str, names=None):
+            fig, ax = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+            for r in result.runs:
+                if names is not None and r.name not in names:
+                    continue
+                if key not in r.series:
+                    continue
+                s = r.series
+                for i in range(LEGS):
+                    ax.flat[i].plot(s["t_s"], scale * s[key][:, i], lw=0.8, label=r.name)
+            for i in range(LEGS):
+                ax.flat[i].set_title(f"leg {i + 1}", fontsize=9)
+                ax.flat[i].grid(True)
+                ax.flat[i].set_ylabel(ylabel, fontsize=8)
+            ax.flat[0].legend(fontsize=7, loc="upper right")
+            ax.flat[-1].set_xlabel("t [s]")
+            ax.flat[-2].set_xlabel("t [s]")
+            fig.suptitle(title, fontsize=10)
+            fig.tight_layout()
+            p = out_dir / fname
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths.append(p)
+
+        legs_figure("e_joint_m", 1e3, "e [mm]", "fig5_6_joint_errors.png",
+                    "Joint tracking errors e = q - q_d (paper Figs. 5-6)")
+        legs_figure("eps_len_m", 1e3, "eps q_d [mm]", "fig9_sync_errors.png",
+                    "Synchronisation errors scaled to length (paper Fig. 9)")
+        legs_figure("force_err_N", 1.0, "F_p - F_d [N]", "fig10_force_errors.png",
+                    "Inner-loop force errors (paper Fig. 10)", names=("sync-cascade", "cascade-nosync"))
+
+        fig, ax = plt.subplots(len(result.runs), 2, figsize=(10, 2.6 * len(result.runs)), sharex=True, squeeze=False)
+        for j, r in enumerate(result.runs):
+            s = r.series
+            for c, lab in enumerate("xyz"):
+                ax[j, 0].plot(s["t_s"][: len(s["task_pos_err_m"])], 1e3 * s["task_pos_err_m"][:, c], lw=0.8, label=lab)
+            for c, lab in enumerate(("phi", "theta", "psi")):
+                ax[j, 1].plot(s["t_s"][: len(s["task_rot_err_rad"])], 1e3 * s["task_rot_err_rad"][:, c], lw=0.8, label=lab)
+            ax[j, 0].set_ylabel(f"{r.name}\nposition [mm]", fontsize=8)
+            ax[j, 1].set_ylabel("orientation [mrad]", fontsize=8)
+            for a in ax[j]:
+                a.grid(True)
+                a.legend(fontsize=7, loc="upper right", ncol=3)
+        ax[-1, 0].set_xlabel("t [s]")
+        ax[-1, 1].set_xlabel("t [s]")
+        fig.suptitle("Task-space errors from forward kinematics of measured legs (paper Figs. 7-8)", fontsize=10)
+        fig.tight_layout()
+        p = out_dir / "fig7_8_task_errors.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+        return paths
+
+
+EXPERIMENT = SyncCascadeExperiment()
+
+
+# -- the recorded tuning procedure ----------------------------------------------------------
+
+def _coordinate_search(cost, x0: dict[str, float], grids: dict[str, tuple[float, ...]], max_sweeps: int, log: list,
+                       stage: str) -> tuple[dict[str, float], float]:
+    """Coordinate search over multiplicative grids; sweeps until one brings no improvement.
+
+    Every evaluation is appended to ``log``. Returns ``(best_params, best_cost)``.
+    """
+    best = dict(x0)
+    best_c = cost(best)["cost"]
+    log.append({"stage": stage, "params": dict(best), "cost": best_c})
+    for _ in range(max_sweeps):
+        improved = False
+        for k, grid in grids.items():
+            base = best[k]
+            for g in grid:
+                trial = dict(best)
+                trial[k] = base * g
+                c = cost(trial)
+                log.append({"stage": stage, "params": dict(trial), **c})
+                if c["cost"] < best_c:
+                    best, best_c, improved = trial, c["cost"], True
+        if not improved:
+            break
+    return best, best_c
+
+
+def tune(write: bool = True, verbose: bool = True) -> dict:
+    """Run the tuning procedure described in the module docstring; write :data:`GAINS_FILE`."""
+    ex = EXPERIMENT
+    t0 = time.perf_counter()
+    out: dict = {
+        "procedure": (
+            f"coordinate search, cost max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {TUNE_S} s run of the experiment trajectory, "
+            f"noise seed {TUNE_SEED}, mismatch seed {MISMATCH_SEED}; see experiments/seed000_sync_cascade.py"
+        )
+    }
+    fine = (0.5, 0.7, 1.4, 2.0)
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    design = ex.setup()["design"]
+    cyl = design.cylinder
+    # velocity gain of a leg [m/s per unit command] at half the supply drop per land
+    k_v = cyl.kq * np.sqrt(0.5 * (cyl.p_supply_Pa - cyl.p_return_Pa)) / cyl.A1_m2
+    rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+    Ji = np.linalg.inv(rodless.jacobian_num(rodless.X0))
+    M_q = Ji.T @ np.asarray(rodless.dynamics(rodless.X0, np.zeros(6))[0]) @ Ji
+    m_eff = float(np.mean(np.diag(M_q)))  # per-leg effective platform mass [kg]
+
+    # PID: two starts (the pid-sine start; a design start: crossover 30 rad/s on the valve's
+    # velocity gain, integral corner at a quarter of it), fine sweeps to convergence from each
+    log_pid: list = []
+    w_c = 30.0
+    starts = {"pid-sine": {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05},
+              "design": {"Kp": w_c / k_v, "Ki": w_c**2 / (4 * k_v), "Kd": 1e-3 * w_c / k_v}}
+    best, c = None, float("inf")
+    for sname, x0 in starts.items():
+        b_, c_ = _coordinate_search(lambda g: ex.cost("pid", ex.pid_params(g)), x0,
+                                    {"Kp": fine, "Ki": fine, "Kd": fine}, MAX_SWEEPS, log_pid, f"pid-{sname}")
+        say(f"pid from {sname}: {b_} cost {c_:.3f}")
+        if c_ < c:
+            best, c = b_, c_
+    out["pid"] = {"gains": best, "cost": c, "starts": starts, "evaluations": log_pid}
+    say(f"pid: {best} cost {c:.3f}")
+
+    # sync-cascade: (a) from the paper's gains, coarse then fine; (b) from a design start
+    # (inner loop at a quarter of the valve bandwidth, outer loop 5x slower, critically
+    # damped on the mean effective leg mass m_eff); the better one continues
+    log_s: list = []
+    paper = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
+             "Lam_per_s": PAPER_GAINS.Lam}
+
+    def cs(g):
+        return ex.cost("sync-cascade", ex.sync_params(g, beta=PAPER_GAINS.beta))
+
+    wc_v0 = float(ex.setup()["sync"].default_params()[SYNC_CASCADE_PARAMS.index("wc_v_rad_s")])
+    coarse = (0.1, 0.3, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5)
+    b_a, c_a = _coordinate_search(cs, paper, {k: coarse for k in paper}, 2, log_s, "paper-coarse")
+    say(f"sync coarse from paper gains: {b_a} cost {c_a:.3f}")
+    b_a["wc_v_rad_s"] = wc_v0
+    grids = {k: fine for k in b_a}
+    b_a, c_a = _coordinate_search(cs, b_a, grids, MAX_SWEEPS, log_s, "paper-fine")
+    say(f"sync fine from paper gains: {b_a} cost {c_a:.3f}")
+    k0 = cyl.omega_v_rad_s / 4
+    w_o = k0 / 5
+    design_start = {"k_inner_per_s": k0, "K2_N_per_m": 0.25 * m_eff * w_o**2, "K1_Ns_per_m": 1.5 * m_eff * w_o,
+                    "Lam_per_s": w_o / 2, "wc_v_rad_s": 4 * w_o}
+    b_b, c_b = _coordinate_search(cs, design_start, grids, MAX_SWEEPS, log_s, "design-fine")
+    say(f"sync fine from design start: {b_b} cost {c_b:.3f}")
+    best, c = (b_a, c_a) if c_a <= c_b else (b_b, c_b)
+    say(f"sync fine: {best} cost {c:.3f}")
+
+    # beta: smallest synchronisation error within 5 % of the best max_task_mm
+    log_b = []
+    for beta in BETA_GRID:
+        r = ex.cost("sync-cascade", ex.sync_params(best, beta=beta))
+        log_b.append({"beta_m2_s": beta, **r})
+        say(f"beta {beta}: cost {r['cost']:.3f} sync {r.get('rmse_sync_mm', float('nan')):.3f}")
+    c_best = min(r["cost"] for r in log_b if r["beta_m2_s"] > 0)
+    ok = [r for r in log_b if r["beta_m2_s"] > 0 and r["cost"] <= 1.05 * c_best]
+    beta_star = min(ok, key=lambda r: r["rmse_sync_mm"])["beta_m2_s"]
+    # final fine sweeps of the other gains at the chosen beta
+    def cs_b(g):
+        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta_star))
+
+    best, c = _coordinate_search(cs_b, best, grids, MAX_SWEEPS, log_s, "fine-at-beta")
+    say(f"sync fine at beta {beta_star}: {best} cost {c:.3f}")
+    out["sync-cascade"] = {
+        "gains": {**best, "beta_m2_s": beta_star},
+        "cost": c,
+        "starts": {"paper": {**paper, "beta_m2_s": PAPER_GAINS.beta}, "design": design_start},
+        "m_eff_kg": m_eff,
+        "evaluations": log_s,
+        "beta_search": log_b,
+    }
+    out["elapsed_s"] = time.perf_counter() - t0
+    say(f"sync-cascade: {out['sync-cascade']['gains']}")
+    if write:
+        GAINS_FILE.write_text(json.dumps(out, indent=1, default=float) + "\n")
+        say(f"wrote {GAINS_FILE}")
+    return out
+
+
+if __name__ == "__main__":
+    if "--tune" in sys.argv:
+        tune()
+    else:
+        print(__doc__)
