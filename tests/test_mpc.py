@@ -448,3 +448,56 @@ def test_nmpc_compiled_qp_data_equals_casadi_vm(cyl):
         c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=10, solver="rti", preview=True, compiled=compiled)
         outs.append(_nmpc_loop(c, plant, [0.25, 0.0, P1, P2], ref, 30))
     np.testing.assert_allclose(outs[0][2], outs[1][2], rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- allocation-aware
+def _table8():
+    """8-actuator table: 4 vertical legs at the corners, 2 in x, 2 in y (J rows [u, r x u])."""
+    a = 0.8  # [m]
+    R = np.array([[a, a, 0], [-a, a, 0], [-a, -a, 0], [a, -a, 0], [0, a, 0], [0, -a, 0], [a, 0, 0], [-a, 0, 0]])
+    U = np.array([[0, 0, 1]] * 4 + [[1, 0, 0]] * 2 + [[0, 1, 0]] * 2, float)
+    return np.hstack([U, np.cross(R, U)])
+
+
+def _alloc_run(W_int, cap):
+    from optctl.mpc.linear import AllocationAwareMPC
+
+    J = _table8()
+    n, k = J.shape
+    M = np.array([700.0, 700.0, 700.0, 100.0, 100.0, 100.0])  # [kg, kg m^2]
+    w = np.array([0, 0, 700 * 9.81, 0, 0, 0])  # gravity wrench [N]
+    f_ub = np.full(n, 2e4)
+    f_ub[0] = cap
+    c = AllocationAwareMPC(M, J, KI, dt_s=DT, N=20, q_X=[1e6] * 3 + [1e5] * 3, q_Xdot=1e2, W_internal=W_int,
+                           r_force=1e-8, f_lb=-f_ub, f_ub=f_ub, df_max=2e6,
+                           x_scale=[0.01] * 6 + [0.1] * 6 + [1e3] * 8, u_scale=[1e3] * 8)
+    x = np.zeros(2 * k + n)
+    x[2 * k :] = np.linalg.pinv(J.T) @ w  # at rest, minimum-norm allocation of gravity
+    s = c.initial_state(np.r_[x, w])
+    Xr = np.array([0.01, -0.005, 0.01, 0.005, 0.0, -0.01])  # [m, rad] step
+    F, FI = [], []
+    for _ in range(300):
+        u, s, info = c.step(s, np.r_[x, w], Xr)
+        assert info.status == Status.OK
+        x = c.model["A"] @ x + c.model["B"] @ u + c.model["E"] @ w
+        F.append(x[2 * k :].copy())
+        FI.append(c.internal_force_norm(x[2 * k :]))
+    F = np.array(F)
+    pinv_F = F @ J @ np.linalg.pinv(J.T).T  # the same wrenches, allocated by the pseudo-inverse
+    return np.abs(x[:k] - Xr).max(), F, pinv_F, np.array(FI)
+
+
+def test_allocation_aware_mpc_redistributes_around_a_saturated_actuator():
+    cap = 2016.75  # [N] actuator 0: 300 N above its static share
+    err_free, F_free, _, _ = _alloc_run(0.0, 2e4)
+    err, F, pinv_F, _ = _alloc_run(0.0, cap)
+    assert np.abs(F_free[:, 0]).max() > 2 * cap  # the free plan would need far more
+    assert F[:, 0].max() <= cap + 1e-6  # bound held (measured 1862 N)
+    assert np.abs(pinv_F[:, 0]).max() > 2 * cap  # pinv of the same wrench: 4798 N
+    assert err < 1e-6 and err_free < 1e-6  # the task is still reached
+
+
+def test_allocation_aware_mpc_internal_force_penalty():
+    _, _, _, FI0 = _alloc_run(0.0, 2e4)
+    _, _, _, FI1 = _alloc_run(1e-4, 2e4)
+    assert np.median(FI1) < 1e-2 * np.median(FI0)  # measured 5e-5 N vs 0.086 N

@@ -65,6 +65,8 @@ __all__ = [
     "force_limits",
     "LinearMPC",
     "QP_STATUS_CODE",
+    "allocation_aware_model",
+    "AllocationAwareMPC",
 ]
 
 #: Numeric QP outcome written to ``diag[qp_status]``.
@@ -567,3 +569,112 @@ class LinearMPC(Controller):
         """Discrete LQR gain ``K`` of ``(A, B, Q, R)`` from the DARE (for checks)."""
         Pd = sla.solve_discrete_are(self.A, self.B, self.Qx, self.Ru)
         return np.linalg.solve(self.Ru + self.B.T @ Pd @ self.B, self.B.T @ Pd @ self.A)
+
+
+def allocation_aware_model(
+    M_kg: np.ndarray, J: np.ndarray, ki_per_s: float, dt_s: float, D: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    r"""Discrete task-space model with actuator forces as states: allocation inside the MPC.
+
+    For a redundantly actuated platform (n actuators, k < n task DOF; seed 002(b)
+    HPM-2AR shaking table, n = 8, k = 6) linearised at a pose,
+
+    .. math::
+
+        M \ddot X + D \dot X = J^\top f - w, \qquad \dot f = k_i (f^\star - f),
+
+    with the inner force loops closed (first-order lag per actuator, as in
+    :func:`masked_actuator_model`). State ``[X (k), Xdot (k), f (n)]``, input the
+    desired actuator forces ``f_star (n)``, disturbance the wrench ``w (k)`` (gravity,
+    payload). Returns ``A, B, E`` (ZOH), ``C`` (selects ``X``) and ``P_N``, the
+    projector onto :math:`\mathrm{null}(J^\top)` (:func:`optctl.allocation.null_space_projector`):
+    :math:`f^\top P_N f = \|E^\top f\|^2` is the squared internal force.
+    """
+    from optctl.allocation import null_space_projector
+
+    J = np.asarray(J, float)
+    n, k = J.shape
+    M = np.asarray(M_kg, float)
+    M = np.diag(np.broadcast_to(M, (k,))) if M.ndim <= 1 else M.reshape(k, k)
+    Dm = np.zeros((k, k)) if D is None else np.asarray(D, float).reshape(k, k)
+    Mi = np.linalg.inv(M)
+    Ac = np.zeros((2 * k + n, 2 * k + n))
+    Ac[:k, k : 2 * k] = np.eye(k)
+    Ac[k : 2 * k, k : 2 * k] = -Mi @ Dm
+    Ac[k : 2 * k, 2 * k :] = Mi @ J.T
+    Ac[2 * k :, 2 * k :] = -ki_per_s * np.eye(n)
+    Bc = np.zeros((2 * k + n, n))
+    Bc[2 * k :, :] = ki_per_s * np.eye(n)
+    Ec = np.zeros((2 * k + n, k))
+    Ec[k : 2 * k, :] = -Mi
+    Ad, BE = discretise(Ac, np.hstack([Bc, Ec]), dt_s)
+    C = np.zeros((k, 2 * k + n))
+    C[:, :k] = np.eye(k)
+    return {"A": Ad, "B": BE[:, :n], "E": BE[:, n:], "C": C, "P_N": null_space_projector(J)}
+
+
+class AllocationAwareMPC(LinearMPC):
+    r"""Motion control and force allocation in one QP (issue 8, formulation 5).
+
+    The actuator forces are states and their set-points the decision inputs of
+    :func:`allocation_aware_model`; the stage weight on the state is
+
+    .. math::
+
+        Q = C^\top Q_X C + \mathrm{blkdiag}(0, Q_{\dot X}\,I, W_{int} P_N),
+
+    so the internal force :math:`\|E^\top f\|^2 = f^\top P_N f` is priced in the cost
+    while per-actuator force, rate and (through ``x_lb/x_ub``) task bounds are hard
+    constraints: when one actuator saturates, the others take over the wrench — what
+    a separate allocator does after the fact, here planned over the horizon.
+
+    Parameters
+    ----------
+    M_kg, J, ki_per_s, D
+        See :func:`allocation_aware_model` (mass matrix or diagonal, leg Jacobian
+        ``n x k``, inner-loop gain, task damping).
+    q_X, q_Xdot : float or array_like
+        Task position [per unit^2] and velocity weights.
+    W_internal : float
+        Internal-force weight [1/N^2].
+    r_force : float
+        Weight on ``f_star - f_bar`` [1/N^2] (``f_bar``: minimum-norm target force).
+    f_lb, f_ub : array_like
+        Actuator force bounds [N] on ``f_star`` (hence on the lagged force states).
+    df_max : float, optional
+        Actuator force-rate bound [N/s].
+    **kwargs
+        Passed to :class:`LinearMPC` (``dt_s``, ``N``, ``preview``, scales, ...).
+    """
+
+    def __init__(self, M_kg, J, ki_per_s: float, *, dt_s: float, q_X, q_Xdot=0.0, W_internal: float,
+                 r_force: float, f_lb, f_ub, df_max: float | None = None, D=None,
+                 name: str = "mpc-allocation-aware", **kwargs) -> None:
+        mdl = allocation_aware_model(M_kg, J, ki_per_s, dt_s, D)
+        n, k = np.asarray(J).shape
+        self.model = mdl
+        Q = np.zeros((2 * k + n, 2 * k + n))
+        Q[:k, :k] = np.diag(np.broadcast_to(np.asarray(q_X, float), (k,)))
+        Q[k : 2 * k, k : 2 * k] = np.diag(np.broadcast_to(np.asarray(q_Xdot, float), (k,)))
+        Q[2 * k :, 2 * k :] = W_internal * mdl["P_N"] + 1e-12 * np.eye(n)
+        f_lb = np.broadcast_to(np.asarray(f_lb, float), (n,))
+        f_ub = np.broadcast_to(np.asarray(f_ub, float), (n,))
+        # force states follow f_star through the lag, so bounding f_star bounds them too
+        # (f_{k+1} is a convex combination of f_k and f_star_k): no state rows needed
+        x_lb = np.full(2 * k + n, -np.inf)
+        x_ub = np.full(2 * k + n, np.inf)
+        if "x_lb" in kwargs or "x_ub" in kwargs:  # task bounds from the caller, force bounds kept
+            x_lb[: 2 * k] = np.broadcast_to(np.asarray(kwargs.pop("x_lb", -np.inf), float), (2 * k + n,))[: 2 * k]
+            x_ub[: 2 * k] = np.broadcast_to(np.asarray(kwargs.pop("x_ub", np.inf), float), (2 * k + n,))[: 2 * k]
+        du = None if df_max is None else float(df_max)
+        super().__init__(
+            mdl["A"], mdl["B"], dt_s=dt_s, Q=Q, R=r_force * np.eye(n), C=mdl["C"], E=mdl["E"],
+            x_lb=x_lb, x_ub=x_ub, u_lb=f_lb, u_ub=f_ub,
+            du_lb=None if du is None else -du, du_ub=du, name=name, **kwargs,
+        )
+        self.n_act, self.k_task = n, k
+
+    def internal_force_norm(self, f: np.ndarray) -> float:
+        r""":math:`\|E^\top f\| = \sqrt{f^\top P_N f}` [N]."""
+        f = np.asarray(f, float)
+        return float(np.sqrt(max(f @ self.model["P_N"] @ f, 0.0)))
