@@ -501,3 +501,28 @@ def test_allocation_aware_mpc_internal_force_penalty():
     _, _, _, FI0 = _alloc_run(0.0, 2e4)
     _, _, _, FI1 = _alloc_run(1e-4, 2e4)
     assert np.median(FI1) < 1e-2 * np.median(FI0)  # measured 5e-5 N vs 0.086 N
+
+
+def test_nmpc_warm_start_cuts_ipopt_iterations(cyl):
+    """IPOPT from the shifted plan vs from the centred-valve simulation, same closed loop."""
+    from optctl.models.hydraulics import equilibrium_pressures
+    from optctl.mpc.nonlinear import HydraulicNMPC, cylinder_ode, rk4_map
+
+    plant = rk4_map(cylinder_ode(cyl, M_CYL), DT, 4)
+    P1, P2 = equilibrium_pressures(FD_CYL, cyl)
+    ref = lambda t: 0.25 + 0.05 * np.sin(2 * np.pi * 0.6 * t)  # noqa: E731
+    its, U = {}, {}
+    for warm in (True, False):
+        c = HydraulicNMPC(cyl, m_kg=M_CYL, dt_s=DT, N=20, solver="ipopt", preview=True, warm_start=warm)
+        s = c.initial_state()
+        X = np.array([0.25, 0.0, P1, P2])
+        total, us = 0, []
+        for k in range(40):
+            u, s, info = c.step(s, np.r_[X, FD_CYL], ref((k + np.arange(21)) * DT))
+            assert info.status == Status.OK
+            total += info.diag[0]
+            us.append(u[0])
+            X = np.asarray(plant(X, u[0], FD_CYL)).ravel()
+        its[warm], U[warm] = total, np.array(us)
+    np.testing.assert_allclose(U[True], U[False], atol=1e-6)  # same optimum
+    assert its[True] < 0.8 * its[False]

@@ -176,6 +176,16 @@ class HydraulicNMPC(Controller):
     preview : bool
     settings : dict, optional
         OSQP settings (RTI) or IPOPT options (``solver="ipopt"``).
+    warm_start : bool
+        IPOPT: start from the shifted previous plan (``False``: from the centred-valve
+        simulation of the measured state). RTI: carry OSQP's step size ``rho`` between
+        steps (``False``: default ``rho``); the RTI's primal guess is always the
+        shifted plan (:math:`\Delta w = 0`).
+    dual_warm_start : bool
+        RTI: start OSQP from the shifted QP multipliers instead of zero. Measured on
+        the 0.6 Hz heave (N = 20, 100 steps): 2357 OSQP iterations shifted vs 2201 from
+        zero, so it is off by default: the linearisation point already carries the
+        warm start.
     compiled : bool
         RTI only: run the QP-data function and the shift integrator as generated C
         (:func:`optctl.codegen.build.compile_function`, cached build) instead of the
@@ -205,6 +215,8 @@ class HydraulicNMPC(Controller):
         preview: bool = False,
         settings: dict | None = None,
         compiled: bool = False,
+        warm_start: bool = True,
+        dual_warm_start: bool = False,
         name: str | None = None,
     ) -> None:
         if solver not in ("rti", "ipopt"):
@@ -219,6 +231,8 @@ class HydraulicNMPC(Controller):
         self.W = weights
         self.solver = solver
         self.preview = bool(preview)
+        self.warm = bool(warm_start)
+        self.dual_warm = bool(dual_warm_start)
         self.u_max = float(cyl.u_max if u_max is None else u_max)
         self.sx = np.array([0.01, 0.1, 1e6, 1e6])  # [m, m/s, Pa, Pa] node scaling
         self.ode = cylinder_ode(cyl, m_kg, friction=friction)
@@ -384,9 +398,12 @@ class HydraulicNMPC(Controller):
             wbar, lam = self._init_plan(y), np.zeros(self.m_qp)
         par = self._par(y, r, u_prev)
         if self.solver == "rti":
-            w_new, lam_new, code, iters, rho, cost, defect = self._rti(wbar, lam, par, state[sl["rho"]])
+            if not self.dual_warm:
+                lam = np.zeros(self.m_qp)
+            rho0 = state[sl["rho"]] if self.warm else np.nan
+            w_new, lam_new, code, iters, rho, cost, defect = self._rti(wbar, lam, par, rho0)
         else:
-            w_new, lam_new, code, iters, rho = self._ipopt(wbar, lam, par)
+            w_new, lam_new, code, iters, rho = self._ipopt(wbar if self.warm else self._init_plan(y), lam, par)
             cost = defect = np.nan
         if code < 0 or not np.all(np.isfinite(w_new)):
             return self._fallback(new, state, valid, fails, y, Status.FALLBACK, wbar, lam, code, iters)
