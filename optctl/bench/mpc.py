@@ -152,6 +152,31 @@ def run(steps: int = 300, quick: bool = False) -> list[dict]:
     rows.append(_row(f"offset-free 6-leg N={N} measured d", *_masked_loop(c, mdl, steps)))
     c = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", **common)
     rows.append(_row(f"offset-free 6-leg N={N} internal d", *_masked_loop(c, mdl, steps, y_fn=lambda x, d: x)))
+    # allocation-aware MPC, 8-actuator table (4 vertical, 2 x, 2 y), gravity wrench measured
+    from optctl.mpc.linear import AllocationAwareMPC
+
+    a = 0.8
+    Rj = np.array([[a, a, 0], [-a, a, 0], [-a, -a, 0], [a, -a, 0], [0, a, 0], [0, -a, 0], [a, 0, 0], [-a, 0, 0]])
+    Uj = np.array([[0, 0, 1]] * 4 + [[1, 0, 0]] * 2 + [[0, 1, 0]] * 2, float)
+    J8 = np.hstack([Uj, np.cross(Rj, Uj)])
+    wg = np.array([0, 0, 700 * 9.81, 0, 0, 0])
+    c = AllocationAwareMPC([700.0] * 3 + [100.0] * 3, J8, 30.0, dt_s=DT, N=N, q_X=[1e6] * 3 + [1e5] * 3,
+                           q_Xdot=1e2, W_internal=1e-4, r_force=1e-8, f_lb=-2e4, f_ub=2e4, df_max=2e6,
+                           x_scale=[0.01] * 6 + [0.1] * 6 + [1e3] * 8, u_scale=[1e3] * 8, preview=True)
+    x = np.zeros(20)
+    x[12:] = np.linalg.pinv(J8.T) @ wg
+    s = c.initial_state(np.r_[x, wg])
+    t_us, its, sts = [], [], []
+    for k in range(steps):
+        tt = (k + np.arange(N + 1))[:, None] * DT
+        r = (0.01 * np.sin(2 * np.pi * 0.6 * tt + np.arange(6)[None, :])).ravel()
+        t0 = time.perf_counter()
+        u, s, info = c.step(s, np.r_[x, wg], r)
+        t_us.append((time.perf_counter() - t0) * 1e6)
+        its.append(info.diag[0])
+        sts.append(info.status)
+        x = c.model["A"] @ x + c.model["B"] @ u + c.model["E"] @ wg
+    rows.append(_row(f"allocation-aware 8-actuator N={N}", *map(np.array, (t_us, its, sts))))
     # nonlinear MPC on one cylinder: RTI (warm duals) vs IPOPT, two references
     cyl = load_cylinder("zju6dof")
     for amp, f in ((0.05, 0.6), (0.1, 3.0)):

@@ -396,13 +396,21 @@ class LinearMPC(Controller):
 
     # ------------------------------------------------------------------ protocol
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
+        r"""Empty plan; with a first measurement, the "previous input" (start of the rate
+        limit) is the steady-state input :math:`\bar u` that holds the measured output
+        against the measured disturbance (e.g. the force carrying the load)."""
         s = np.zeros(self._sl["k"] + 1)
         u0 = np.clip(np.zeros(self.nu), self.u_lb, self.u_ub)
-        if y0 is not None and self.nd and self.E.size:
-            # hold the measured disturbance as the first "previous" input if it is admissible
-            d = np.asarray(y0, float)[self._nx_model : self._nx_model + self.nd]
-            if self.nd == self.nu and np.all(np.isfinite(d)):
-                u0 = np.clip(d, self.u_lb, self.u_ub)
+        if y0 is not None:
+            y0 = np.asarray(y0, float).reshape(-1)
+            nx = self._nx_model
+            if y0.size >= nx + self.nd and np.all(np.isfinite(y0[: nx + self.nd])):
+                x0, d0 = y0[:nx], y0[nx : nx + self.nd]
+                A, B = self._model(y0[: nx + self.nd])
+                r0 = x0 if self._C_is_state else self.Cr @ x0
+                us = self.targets(np.tile(r0, (self.N + 1, 1)), d0, A, B)[1][0]
+                if np.all(np.isfinite(us)):
+                    u0 = np.clip(us, self.u_lb, self.u_ub)
         s[self._sl["u_prev"]] = u0
         s[self._sl["rho"]] = self.qp._settings.get("rho", 0.1) if self.qp.backend == "osqp" else np.nan
         return s
