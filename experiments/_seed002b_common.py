@@ -51,7 +51,7 @@ from optctl.tuning import coordinate_search
 
 __all__ = [
     "DT", "RAMP_S", "HEAVE", "MISMATCH", "JOINT_ERROR_M", "TUNE_S", "STAGES", "A_EFF_M2",
-    "FAIL_LEG", "FAIL_T_S", "DETECT_DELAY_S", "BYPASS_CT",
+    "ROBUST_PLANTS", "FAIL_LEG", "FAIL_T_S", "DETECT_DELAY_S", "BYPASS_CT",
     "FailingPlant", "make_plant", "reference", "internal_force_MPa", "table_metrics",
     "tune", "hybrid_gains_params", "cascade_params", "tracking_cost", "plot_forces",
 ]
@@ -66,6 +66,7 @@ TUNE_S = 3.0  # [s] tuning run (fade-in + 2 s = 4 periods)
 TUNE_SEED_OFFSET = 1000
 STAGES = (((0.25, 4.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))
 A_EFF_M2 = 0.0013  # [m^2] seed 002 (b): force = differential pressure x 0.0013 m^2
+ROBUST_PLANTS = (1, 2)  # other imperfection draws the tuned controllers are also run on
 FAIL_LEG = 4  # 0-based: actuator 5, the first of the x pair (horizontal)
 FAIL_T_S = 2.0  # [s] failure time
 DETECT_DELAY_S = 0.010  # [s] valve-monitor latency before the health mask shows the failure
@@ -110,16 +111,20 @@ class FailingPlant(HydraulicPlatformPlant):
         raise AttributeError("FailingPlant runs in the Python loop (the failure switches the period map)")
 
 
-_PLANTS: dict[str, HydraulicPlatformPlant] = {}
+_PLANTS: dict[tuple[bool, int], HydraulicPlatformPlant] = {}
 
 
-def make_plant(failing: bool = False) -> HydraulicPlatformPlant:
-    """The experiment plant (cached per process: the compiled maps are reused)."""
-    key = "fail" if failing else "ok"
+def make_plant(failing: bool = False, mismatch_seed: int = MISMATCH_SEED) -> HydraulicPlatformPlant:
+    """The experiment plant (cached per process: the compiled maps are reused).
+
+    ``mismatch_seed`` draws the imperfections (0 = the experiment's plant; others are
+    the robustness check's other plant draws, same :data:`MISMATCH` spread).
+    """
+    key = (bool(failing), int(mismatch_seed))
     if key not in _PLANTS:
         cls = FailingPlant if failing else HydraulicPlatformPlant
         _PLANTS[key] = cls("shaking_table", dt_s=DT, accelerometers=True, joint_error_m=JOINT_ERROR_M,
-                           mismatch=MISMATCH, mismatch_seed=MISMATCH_SEED)
+                           mismatch=MISMATCH, mismatch_seed=int(mismatch_seed))
     return _PLANTS[key]
 
 

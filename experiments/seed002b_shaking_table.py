@@ -13,6 +13,10 @@ heave sinusoid at 28 MPa supply with ``F_rd = 0``, three controllers:
   QP allocation (DAQP, internal-force penalty, force bounds) -> seed-001 force
   inner loop per actuator (:class:`optctl.laws.shaking_table.CascadeQPController`).
 
+Robustness rows ``<controller> (plant k)``: the same tuned controllers (gains not
+retuned) on other draws of the imperfections (mismatch seeds in ``ROBUST_PLANTS``),
+metrics only.
+
 Paper (hardware): redundant-DOF force 3.5 MPa -> below 0.4 MPa; vertical actuators'
 peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
 """
@@ -24,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from optctl.experiments._seed002b_common import (
-    A_EFF_M2, DT, HEAVE, MISMATCH, JOINT_ERROR_M, cascade_params, hybrid_gains_params, internal_force_MPa,
+    A_EFF_M2, DT, HEAVE, MISMATCH, JOINT_ERROR_M, ROBUST_PLANTS, cascade_params, hybrid_gains_params, internal_force_MPa,
     make_plant, plot_forces, reference, table_metrics, tune,
 )
 from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
@@ -51,20 +55,25 @@ class ShakingTable(Experiment):
         progress.done()
         law = build_hybrid_law(design, DT).compiled()
         E_ref = law.E_ref
-        _, X_ref, r = reference(plant, duration_s)
         runs = []
-        for name in CONTROLLERS:
-            g = tuned[name]["gains"]
-            progress.start(name)
-            if name == "cascade-qp":
-                ctrl = CascadeQPController(design, DT)
-                tr = simulate(plant, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
-                              progress=progress.update)
-            else:
-                tr = simulate(plant, law, r, seed=seed, params=hybrid_gains_params(design.n, g),
-                              progress=progress.update)
-            progress.done()
-            runs.append(self._run(name, design, E_ref, tr, X_ref))
+        # the experiment's plant (mismatch seed 0), then the same tuned controllers on other
+        # imperfection draws (robustness check; the gains are not retuned for them)
+        for ms in (0,) + tuple(ROBUST_PLANTS):
+            pl = plant if ms == 0 else make_plant(mismatch_seed=ms)
+            _, X_ref, r = reference(pl, duration_s)
+            for name in CONTROLLERS:
+                g = tuned[name]["gains"]
+                label = name if ms == 0 else f"{name} (plant {ms})"
+                progress.start(label)
+                if name == "cascade-qp":
+                    ctrl = CascadeQPController(design, DT)
+                    tr = simulate(pl, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
+                                  progress=progress.update)
+                else:
+                    tr = simulate(pl, law, r, seed=seed, params=hybrid_gains_params(design.n, g),
+                                  progress=progress.update)
+                progress.done()
+                runs.append(self._run(label, design, E_ref, tr, X_ref, series=ms == 0))
         extra = {
             "tuning": tuned,
             "gains": {k: tuned[k]["gains"] for k in CONTROLLERS},
@@ -77,17 +86,19 @@ class ShakingTable(Experiment):
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     @staticmethod
-    def _run(name, design, E_ref, tr, X_ref) -> ControllerRun:
+    def _run(name, design, E_ref, tr, X_ref, series: bool = True) -> ControllerRun:
         metrics = table_metrics(design, E_ref, tr, X_ref)
-        if name == "cascade-qp":
+        if name.startswith("cascade-qp"):
             metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -2]))
             metrics["qp_fallback_fraction"] = float(np.mean(tr.diag[:, -3] != 0))
         Fr = internal_force_MPa(design, E_ref, tr.truth["X"], tr.truth["Fp"])
-        series = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n], "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6,
+        data = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n], "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6,
                   "Fr_MPa": Fr, "u": tr.u}
         units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad", "Fp_MPa": "MPa (net fluid force / 0.0013 m^2)",
                  "Fr_MPa": "MPa (E^T f / 0.0013 m^2)", "u": "1 (normalised valve)"}
-        return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
+        if not series:  # robustness rows: metrics only
+            return ControllerRun(name, metrics, tr.diverged, tr.message)
+        return ControllerRun(name, metrics, tr.diverged, tr.message, data, units)
 
     def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
         import matplotlib
@@ -96,9 +107,12 @@ class ShakingTable(Experiment):
         import matplotlib.pyplot as plt
 
         paths = [plot_forces(result, out_dir, "fig6_forces.png",
-                             "Vertical actuator forces and redundant-DOF (internal) forces (cf. paper Fig. 6)")]
+                             "Vertical actuator forces and redundant-DOF (internal) forces (cf. paper Fig. 6)",
+                             names=CONTROLLERS)]
         fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
         for r in result.runs:
+            if r.name not in CONTROLLERS:
+                continue
             s = r.series
             ax[0].plot(s["t_s"], 1e3 * (s["X_true"][:, 2] - s["X_ref"][:, 2]), lw=0.8, label=r.name)
             ax[1].plot(s["t_s"], 1e3 * np.linalg.norm(s["X_true"][:, :2] - s["X_ref"][:, :2], axis=1), lw=0.8, label=r.name)

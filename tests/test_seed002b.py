@@ -101,7 +101,8 @@ def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
     monkeypatch.setattr(table_exp, "tune", lambda seed, say=None: gains)
     monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None: gains)
     res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False))
-    assert [r.name for r in res.runs] == ["position-only", "internal-force-pi", "cascade-qp"]
+    names = ["position-only", "internal-force-pi", "cascade-qp"]
+    assert [r.name for r in res.runs] == names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
     for r in res.runs:
         assert not r.diverged
         for k in ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm"):

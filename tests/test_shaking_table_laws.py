@@ -48,14 +48,14 @@ def _ref(table, X, Xd=None, healthy=None):
 
 def test_fk_iterations_converge_from_warm_start(table):
     Xs, qs = ca.SX.sym("X", 6), ca.SX.sym("q", 8)
-    X1, res = fk_iterations_expr(table, Xs, qs, iters=2)
-    f = ca.Function("fk2", [Xs, qs], [X1, res])
+    X1, res, step = fk_iterations_expr(table, Xs, qs, iters=2)
+    f = ca.Function("fk2", [Xs, qs], [X1, res, step])
     rng = np.random.default_rng(0)
     for _ in range(20):
         X = table.X0 + rng.uniform(-1, 1, 6) * np.array([0.25, 0.25, 0.15, 0.08, 0.08, 0.08])
         guess = X + rng.uniform(-1, 1, 6) * np.array([2e-3, 2e-3, 2e-3, 2e-3, 2e-3, 2e-3])
-        Xe, r = f(guess, table.lengths(X))
-        assert float(r) < 1e-9
+        Xe, r, st = f(guess, table.lengths(X))
+        assert float(r) < 1e-9 and float(st) < 1e-7
         assert np.allclose(np.asarray(Xe).ravel(), X, atol=1e-9)
 
 

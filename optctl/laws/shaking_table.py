@@ -144,14 +144,28 @@ def fk_iterations_expr(platform: Platform, X_guess, q, iters: int = 2, mu: float
 
     Warm-started from the previous pose, the step from sample to sample is at most
     :math:`v_{max} T` (1.5 mm at 0.75 m/s, 2 ms); Newton's quadratic convergence
-    takes that below 1e-9 m in two steps. Returns ``(X, residual_inf_m)``.
+    takes that below 1e-9 m in two steps. With more legs than DOF the fit is a least
+    squares one: measured lengths that are inconsistent with the model geometry
+    (geometric model error, noise) leave a non-zero residual at the solution, so
+    convergence is judged by the size of the next Gauss-Newton step, not by the residual.
+
+    Returns
+    -------
+    X : pose after the last step
+    residual_m : :math:`\lVert \mathrm{IK}(X) - q\rVert_\infty` [m]
+    next_step : :math:`\lVert \Delta X\rVert_\infty` of the step a further iteration
+        would take [m, rad] (the convergence measure: the distance to the least-squares fit)
     """
-    X = X_guess
-    for _ in range(iters):
+    def gn_step(X):
         J = platform.jacobian(X)[0]
         r = platform.ik(X) - q
-        X = X - ca.solve(J.T @ J + mu * ca.DM.eye(6), J.T @ r)
-    return X, ca.norm_inf(platform.ik(X) - q)
+        return -ca.solve(J.T @ J + mu * ca.DM.eye(6), J.T @ r), r
+
+    X = X_guess
+    for _ in range(iters):
+        X = X + gn_step(X)[0]
+    dX_next, r = gn_step(X)
+    return X, ca.norm_inf(r), ca.norm_inf(dX_next)
 
 
 def _finite(*vecs) -> ca.SX:
@@ -226,7 +240,7 @@ def build_hybrid_law(
         State ``[X_hat (6), int e_q (6), int F_r (m), E (n m, column-major)]``;
         ``p = hybrid_params(...)``; diag ``[X_hat (6), F_r (m) N, e_q (6), fk_res_m,
         alignment2]``; status ``SATURATED`` when the valve command clips, ``MAX_ITER``
-        when the FK residual exceeds 1e-6 m, ``E_NONFINITE`` (u = 0, state held) on
+        when the next FK step would exceed 1e-7 (not converged), ``E_NONFINITE`` (u = 0, state held) on
         non-finite input.
     """
     if basis not in ("track", "reference"):
@@ -257,7 +271,7 @@ def build_hybrid_law(
     q, P1, P2, acc = y[:n], y[n : 2 * n], y[2 * n : 3 * n], y[3 * n : 3 * n + 6]
     X_d, Xd_d, F_rd = r[lay["X_d"]], r[lay["Xd_d"]], r[lay["F_rd"]]
 
-    X, fk_res = fk_iterations_expr(platform, X_prev, q, fk_iters)
+    X, fk_res, fk_step = fk_iterations_expr(platform, X_prev, q, fk_iters)
     J = platform.jacobian(X)[0]
     E, align2 = nbf(E_prev if basis == "track" else ca.DM(E_ref), J)
     e_q = X_d - X
@@ -282,7 +296,7 @@ def build_hybrid_law(
     ok = _finite(x, y, r, p) * (ca.fabs(ca.sum1(xn)) < ca.inf)
     st = ca.if_else(
         ok,
-        ca.if_else(sat, float(Status.SATURATED), ca.if_else(fk_res > 1e-6, float(Status.MAX_ITER), float(Status.OK))),
+        ca.if_else(sat, float(Status.SATURATED), ca.if_else(fk_step > 1e-7, float(Status.MAX_ITER), float(Status.OK))),
         float(Status.E_NONFINITE),
     )
     diag = ca.vertcat(X, Fr, e_q, fk_res, align2)
@@ -420,7 +434,7 @@ class CascadeQPController(Controller):
         X_prev, Xd_prev, I_e = xo[0:6], xo[6:12], xo[12:18]
         E_prev = ca.reshape(xo[18:], n, m)
         q = y[:n]
-        X, fk_res = fk_iterations_expr(P, X_prev, q, fk_iters)
+        X, fk_res, _ = fk_iterations_expr(P, X_prev, q, fk_iters)
         J = P.jacobian(X)[0]
         E, _ = nbf(E_prev, J)
         a = ca.exp(-wcv * dt)
