@@ -365,6 +365,9 @@ class CascadeQPController(Controller):
     dFpd (n)]``. ``info.diag = [F (6), f_d (n), F_r (m) N, qp_status, qp_time_us,
     fk_res_m]``. The step never raises on numerical trouble: a QP fallback gives
     ``Status.FALLBACK``, a non-finite measurement ``E_NONFINITE`` with u = 0.
+    Everything the law remembers is in the state vector; the only memory outside it
+    is the QP backend's warm-start hint inside :class:`~optctl.allocation.QPAllocator`
+    (it changes solve time, not the solution).
     """
 
     def __init__(
