@@ -25,11 +25,11 @@ Controllers:
   model-based desired leg forces with ``F_ip`` along the desired motion) composed with
   the seed-001 force inner loop (:func:`optctl.laws.cascade.inner_loop_expr`).
 - ``cascade-nosync``: the same law and every gain the same, ``beta = 0``.
-- ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.pid.joint_pid_law`),
+- ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.baselines.pid_law`),
   no feed-forward (the paper's baseline).
 
 Tuning (the recorded procedure; results in ``seed000_sync_cascade_gains.json`` next to
-this file, loaded by :meth:`run`, rerun with
+this file, loaded by :meth:`run`; searches by :func:`optctl.tuning.coordinate_search`; rerun with
 ``python -m optctl.experiments.seed000_sync_cascade --tune``): on a ``TUNE_S`` run of
 the same trajectory and plant with noise seed ``TUNE_SEED`` (never a reported seed),
 
@@ -73,7 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from optctl.exceptions import ExperimentError
-from optctl.laws.pid import joint_pid_law, pid_params
+from optctl.laws.baselines import pid_baseline_params, pid_law
 from optctl.laws.synchronous import SYNC_CASCADE_PARAMS, PAPER_GAINS, build_sync_cascade_law, sync_matrices
 from optctl.models.stewart import load_platform
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
@@ -81,6 +81,7 @@ from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+from optctl.tuning import coordinate_search
 
 __all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune", "GAINS_FILE"]
 
@@ -107,6 +108,8 @@ GAINS_FILE = Path(__file__).with_name("seed000_sync_cascade_gains.json")
 #: is 0.5 % of full opening per 2 ms sample.
 DU_BUDGET = 0.005
 MAX_SWEEPS = 8  # coordinate-search sweeps (stops earlier when a sweep brings no improvement)
+FINE = (0.5, 0.7, 1.4, 2.0)  # fine multiplicative steps
+COARSE = (0.1, 0.3, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5)  # from the paper's (hardware-unit) gains
 BETA_GRID = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)  # [m^2/s]
 LEGS = 6
 
@@ -140,7 +143,7 @@ class SyncCascadeExperiment(Experiment):
             sync = build_sync_cascade_law(
                 rodless, design.cylinder, DT, m_piston_kg=design.params.m_rod_kg, gains=PAPER_GAINS, fip="desired"
             ).compiled()
-            pid = joint_pid_law(LEGS, DT).compiled()
+            pid = pid_law(LEGS, DT).compiled()
             self._built = {"design": design, "plant": plant, "sync": sync, "pid": pid}
         return self._built
 
@@ -171,7 +174,7 @@ class SyncCascadeExperiment(Experiment):
 
     @staticmethod
     def pid_params(g: dict[str, float]) -> np.ndarray:
-        return pid_params(LEGS, g["Kp"], g["Ki"], g["Kd"], g.get("Kv", 0.0))
+        return pid_baseline_params(LEGS, g["Kp"], g["Ki"], g["Kd"])
 
     # -- one run and its metrics -----------------------------------------------------------
     def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None):
@@ -349,46 +352,28 @@ EXPERIMENT = SyncCascadeExperiment()
 
 # -- the recorded tuning procedure ----------------------------------------------------------
 
-def _coordinate_search(cost, x0: dict[str, float], grids: dict[str, tuple[float, ...]], max_sweeps: int, log: list,
-                       stage: str) -> tuple[dict[str, float], float]:
-    """Coordinate search over multiplicative grids; sweeps until one brings no improvement.
-
-    Every evaluation is appended to ``log``. Returns ``(best_params, best_cost)``.
-    """
-    best = dict(x0)
-    best_c = cost(best)["cost"]
-    log.append({"stage": stage, "params": dict(best), "cost": best_c})
-    for _ in range(max_sweeps):
-        improved = False
-        for k, grid in grids.items():
-            base = best[k]
-            for g in grid:
-                trial = dict(best)
-                trial[k] = base * g
-                c = cost(trial)
-                log.append({"stage": stage, "params": dict(trial), **c})
-                if c["cost"] < best_c:
-                    best, best_c, improved = trial, c["cost"], True
-        if not improved:
-            break
-    return best, best_c
-
-
 def tune(write: bool = True, verbose: bool = True) -> dict:
-    """Run the tuning procedure described in the module docstring; write :data:`GAINS_FILE`."""
+    """Run the tuning procedure described in the module docstring; write :data:`GAINS_FILE`.
+
+    Searches are :func:`optctl.tuning.coordinate_search` (memoised, every evaluation
+    logged); each search's :meth:`~optctl.tuning.TuningResult.to_dict` is saved.
+    """
     ex = EXPERIMENT
     t0 = time.perf_counter()
+    cost_text = f"max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {TUNE_S} s run, noise seed {TUNE_SEED}"
     out: dict = {
         "procedure": (
-            f"coordinate search, cost max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {TUNE_S} s run of the experiment trajectory, "
-            f"noise seed {TUNE_SEED}, mismatch seed {MISMATCH_SEED}; see experiments/seed000_sync_cascade.py"
+            f"optctl.tuning.coordinate_search, cost {cost_text}, mismatch seed {MISMATCH_SEED}; "
+            "see experiments/seed000_sync_cascade.py"
         )
     }
-    fine = (0.5, 0.7, 1.4, 2.0)
 
     def say(msg):
         if verbose:
             print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    def fine_search(cost, x0, name):
+        return coordinate_search(cost, x0, factors=FINE, sweeps=MAX_SWEEPS, description=f"{name}: {cost_text}")
 
     design = ex.setup()["design"]
     cyl = design.cylinder
@@ -401,72 +386,62 @@ def tune(write: bool = True, verbose: bool = True) -> dict:
 
     # PID: two starts (the pid-sine start; a design start: crossover 30 rad/s on the valve's
     # velocity gain, integral corner at a quarter of it), fine sweeps to convergence from each
-    log_pid: list = []
     w_c = 30.0
     starts = {"pid-sine": {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05},
               "design": {"Kp": w_c / k_v, "Ki": w_c**2 / (4 * k_v), "Kd": 1e-3 * w_c / k_v}}
-    best, c = None, float("inf")
+    searches = {}
     for sname, x0 in starts.items():
-        b_, c_ = _coordinate_search(lambda g: ex.cost("pid", ex.pid_params(g)), x0,
-                                    {"Kp": fine, "Ki": fine, "Kd": fine}, MAX_SWEEPS, log_pid, f"pid-{sname}")
-        say(f"pid from {sname}: {b_} cost {c_:.3f}")
-        if c_ < c:
-            best, c = b_, c_
-    out["pid"] = {"gains": best, "cost": c, "starts": starts, "evaluations": log_pid}
-    say(f"pid: {best} cost {c:.3f}")
+        searches[sname] = fine_search(lambda g: ex.cost("pid", ex.pid_params(g))["cost"], x0, f"pid from {sname}")
+        say(f"pid from {sname}: {searches[sname].gains} cost {searches[sname].cost:.3f}")
+    best = min(searches.values(), key=lambda r: r.cost)
+    out["pid"] = {"gains": best.gains, "cost": best.cost, "starts": starts,
+                  "searches": {k: v.to_dict() for k, v in searches.items()}}
 
     # sync-cascade: (a) from the paper's gains, coarse then fine; (b) from a design start
     # (inner loop at a quarter of the valve bandwidth, outer loop 5x slower, critically
     # damped on the mean effective leg mass m_eff); the better one continues
-    log_s: list = []
     paper = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
              "Lam_per_s": PAPER_GAINS.Lam}
 
-    def cs(g):
-        return ex.cost("sync-cascade", ex.sync_params(g, beta=PAPER_GAINS.beta))
+    def cs(g, beta=PAPER_GAINS.beta):
+        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta))["cost"]
 
     wc_v0 = float(ex.setup()["sync"].default_params()[SYNC_CASCADE_PARAMS.index("wc_v_rad_s")])
-    coarse = (0.1, 0.3, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5)
-    b_a, c_a = _coordinate_search(cs, paper, {k: coarse for k in paper}, 2, log_s, "paper-coarse")
-    say(f"sync coarse from paper gains: {b_a} cost {c_a:.3f}")
-    b_a["wc_v_rad_s"] = wc_v0
-    grids = {k: fine for k in b_a}
-    b_a, c_a = _coordinate_search(cs, b_a, grids, MAX_SWEEPS, log_s, "paper-fine")
-    say(f"sync fine from paper gains: {b_a} cost {c_a:.3f}")
+    ss = {}
+    ss["paper-coarse"] = coordinate_search(cs, paper, stages=[(COARSE, 2)], description=f"sync coarse: {cost_text}")
+    say(f"sync coarse from paper gains: {ss['paper-coarse'].gains} cost {ss['paper-coarse'].cost:.3f}")
+    ss["paper-fine"] = fine_search(cs, {**ss["paper-coarse"].gains, "wc_v_rad_s": wc_v0}, "sync fine from paper")
+    say(f"sync fine from paper gains: {ss['paper-fine'].gains} cost {ss['paper-fine'].cost:.3f}")
     k0 = cyl.omega_v_rad_s / 4
     w_o = k0 / 5
     design_start = {"k_inner_per_s": k0, "K2_N_per_m": 0.25 * m_eff * w_o**2, "K1_Ns_per_m": 1.5 * m_eff * w_o,
                     "Lam_per_s": w_o / 2, "wc_v_rad_s": 4 * w_o}
-    b_b, c_b = _coordinate_search(cs, design_start, grids, MAX_SWEEPS, log_s, "design-fine")
-    say(f"sync fine from design start: {b_b} cost {c_b:.3f}")
-    best, c = (b_a, c_a) if c_a <= c_b else (b_b, c_b)
-    say(f"sync fine: {best} cost {c:.3f}")
+    ss["design-fine"] = fine_search(cs, design_start, "sync fine from design start")
+    say(f"sync fine from design start: {ss['design-fine'].gains} cost {ss['design-fine'].cost:.3f}")
+    best = min((ss["paper-fine"], ss["design-fine"]), key=lambda r: r.cost)
 
-    # beta: smallest synchronisation error within 5 % of the best max_task_mm
+    # beta: smallest synchronisation error within 5 % of the best cost (beta > 0)
     log_b = []
     for beta in BETA_GRID:
-        r = ex.cost("sync-cascade", ex.sync_params(best, beta=beta))
+        r = ex.cost("sync-cascade", ex.sync_params(best.gains, beta=beta))
         log_b.append({"beta_m2_s": beta, **r})
         say(f"beta {beta}: cost {r['cost']:.3f} sync {r.get('rmse_sync_mm', float('nan')):.3f}")
     c_best = min(r["cost"] for r in log_b if r["beta_m2_s"] > 0)
     ok = [r for r in log_b if r["beta_m2_s"] > 0 and r["cost"] <= 1.05 * c_best]
     beta_star = min(ok, key=lambda r: r["rmse_sync_mm"])["beta_m2_s"]
     # final fine sweeps of the other gains at the chosen beta
-    def cs_b(g):
-        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta_star))
-
-    best, c = _coordinate_search(cs_b, best, grids, MAX_SWEEPS, log_s, "fine-at-beta")
-    say(f"sync fine at beta {beta_star}: {best} cost {c:.3f}")
+    ss["fine-at-beta"] = fine_search(lambda g: cs(g, beta_star), best.gains, f"sync fine at beta {beta_star}")
+    fin = ss["fine-at-beta"]
+    say(f"sync fine at beta {beta_star}: {fin.gains} cost {fin.cost:.3f}")
     out["sync-cascade"] = {
-        "gains": {**best, "beta_m2_s": beta_star},
-        "cost": c,
+        "gains": {**fin.gains, "beta_m2_s": beta_star},
+        "cost": fin.cost,
         "starts": {"paper": {**paper, "beta_m2_s": PAPER_GAINS.beta}, "design": design_start},
         "m_eff_kg": m_eff,
-        "evaluations": log_s,
+        "searches": {k: v.to_dict() for k, v in ss.items()},
         "beta_search": log_b,
     }
     out["elapsed_s"] = time.perf_counter() - t0
-    say(f"sync-cascade: {out['sync-cascade']['gains']}")
     if write:
         GAINS_FILE.write_text(json.dumps(out, indent=1, default=float) + "\n")
         say(f"wrote {GAINS_FILE}")

@@ -22,16 +22,19 @@ def test_gains_file_records_the_search():
     from optctl.experiments.seed000_sync_cascade import GAINS_FILE
 
     g = json.loads(GAINS_FILE.read_text())
-    for name, stage in (("pid", None), ("sync-cascade", "fine-at-beta")):
-        ev = g[name]["evaluations"]
-        assert len(ev) > 20  # a real search, every evaluation logged
-        # the saved gains are the best evaluated (for sync: at the chosen beta)
-        best = min((e for e in ev if stage is None or e["stage"] == stage), key=lambda e: e["cost"])
+    for name, final in (("pid", None), ("sync-cascade", "fine-at-beta")):
+        searches = g[name]["searches"]
+        logs = [e for k, s in searches.items() if final is None or k == final for e in s["log"]]
+        assert sum(len(s["log"]) for s in searches.values()) > 30  # a real search, every evaluation logged
+        best = min((e for e in logs if e["cost"] is not None), key=lambda e: e["cost"])
+        # the saved gains are the best evaluated (for sync: in the final search, at the chosen beta)
         assert g[name]["cost"] == pytest.approx(best["cost"])
         gains = {k: v for k, v in g[name]["gains"].items() if k != "beta_m2_s"}
-        assert gains == pytest.approx(best["params"])
+        assert gains == pytest.approx(best["gains"])
     assert g["sync-cascade"]["gains"]["beta_m2_s"] > 0
-    assert {"Kp", "Ki", "Kd"} <= set(g["pid"]["gains"])
+    assert {"Kp", "Ki", "Kd"} == set(g["pid"]["gains"])
+    # the search started from the paper's gains (hardware units) among others
+    assert g["sync-cascade"]["starts"]["paper"]["K1_Ns_per_m"] == 6.0
 
 
 def test_all_controllers_run_and_metrics_are_finite(result):
