@@ -317,7 +317,7 @@ class LinearMPC(Controller):
                 P = self.Qx
         self.Pn = np.asarray(P, float).reshape(nx, nx)
         Qpat = self._Q_pattern()
-        has_xb = bool(np.any(np.isfinite(self.x_lb)) or np.any(np.isfinite(self.x_ub)))
+        has_xb = np.isfinite(self.x_lb) | np.isfinite(self.x_ub)  # rows only where bounded
         soft = None
         if soft_x is not None:
             soft = np.broadcast_to(np.asarray(soft_x, bool), (nx,)) & (
@@ -335,7 +335,8 @@ class LinearMPC(Controller):
             self.N,
             A_pattern=Apat,
             B_pattern=Bpat,
-            Q_pattern=Qpat | (self.Pn != 0),
+            Q_pattern=Qpat,
+            P_pattern=Qpat | (self.Pn != 0),
             R_pattern=self.Ru != 0,
             x_bounded=has_xb,
             rate_bounded=self.du_lb is not None,

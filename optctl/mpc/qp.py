@@ -52,7 +52,8 @@ __all__ = ["QPResult", "MPCQP", "DEFAULT_OSQP_SETTINGS"]
 
 #: OSQP settings used unless overridden. ``adaptive_rho_interval`` is fixed (the
 #: default 0 adapts rho on a wall-clock criterion, which makes iteration counts
-#: non-deterministic); ``check_termination`` every iteration so counts are exact.
+#: non-deterministic); termination checked every 5 iterations (a residual check costs
+#: about one iteration; counts stay deterministic, in multiples of 5).
 DEFAULT_OSQP_SETTINGS: dict = {
     "verbose": False,
     "eps_abs": 1e-5,
@@ -61,7 +62,7 @@ DEFAULT_OSQP_SETTINGS: dict = {
     "polishing": False,
     "adaptive_rho": True,
     "adaptive_rho_interval": 25,
-    "check_termination": 1,
+    "check_termination": 5,
     "warm_starting": True,
     "scaling": 10,
 }
@@ -113,10 +114,13 @@ class MPCQP:
         Structural non-zeros of every ``A_k`` (nx x nx) and ``B_k`` (nx x nu); entries
         outside the pattern are ignored by :meth:`set_model`. Dense by default.
     Q_pattern, R_pattern : array_like of bool, optional
-        Structural non-zeros of the (symmetric) stage weights ``Q_k`` and ``R``
-        (terminal ``P`` shares ``Q_pattern``). Dense by default.
-    x_bounded : bool
-        Whether state-bound rows ``x_1..x_N`` exist.
+        Structural non-zeros of the (symmetric) stage weights ``Q_k`` and ``R``.
+        Dense by default.
+    P_pattern : array_like of bool, optional
+        Structural non-zeros of the terminal weight (default ``Q_pattern``).
+    x_bounded : bool or array_like of bool
+        Which state components get bound rows on ``x_1..x_N`` (all, none, or a mask:
+        only components with a finite bound need rows).
     rate_bounded : bool
         Whether input-rate rows ``u_k - u_{k-1}`` exist.
     backend : str
@@ -137,6 +141,7 @@ class MPCQP:
         B_pattern=None,
         Q_pattern=None,
         R_pattern=None,
+        P_pattern=None,
         x_bounded: bool = True,
         rate_bounded: bool = True,
         soft: np.ndarray | None = None,
@@ -147,7 +152,8 @@ class MPCQP:
             raise ConfigError(f"MPC QP needs N, nx, nu >= 1, got N={N}, nx={nx}, nu={nu}")
         self.nx, self.nu, self.N = int(nx), int(nu), int(N)
         self.backend = backend
-        self.x_bounded = bool(x_bounded)
+        xb = np.broadcast_to(np.asarray(x_bounded, bool), (nx,))
+        self.x_bounded = bool(np.any(xb))
         self.rate_bounded = bool(rate_bounded) and N > 1
         Ap = _pattern(A_pattern, (nx, nx), "A")
         Bp = _pattern(B_pattern, (nx, nu), "B")
@@ -159,11 +165,17 @@ class MPCQP:
         self._Bi, self._Bj = np.nonzero(Bp)
         Qu = np.triu(Qp)
         self._Qi, self._Qj = np.nonzero(Qu)
+        Pp = Qp if P_pattern is None else _pattern(P_pattern, (nx, nx), "P")
+        Pp = Pp | Pp.T | np.eye(nx, dtype=bool)
+        self._Pi, self._Pj = np.nonzero(np.triu(Pp))
         self._Ri, self._Rj = np.nonzero(np.triu(Rp))
         nxN = (N + 1) * nx
         self.soft = None if soft is None or not np.any(soft) else np.asarray(soft, bool).reshape(nx)
         if self.soft is not None:
+            xb = xb | self.soft
             self.x_bounded = True
+        self._bi = np.nonzero(xb)[0]  # state components with bound rows
+        self.nb = len(self._bi)
         self.ns = 0 if self.soft is None else int(self.soft.sum())
         self.i_s = nxN + N * nu  # start of the slacks in z
         self.n = nxN + N * nu + self.ns
@@ -174,9 +186,11 @@ class MPCQP:
 
         # ---- P (upper triangle), entry order: Q_0..Q_{N-1}, P_N, R_0..R_{N-1}
         rows, cols = [], []
-        for k in range(N + 1):
+        for k in range(N):
             rows.append(self._Qi + k * nx)
             cols.append(self._Qj + k * nx)
+        rows.append(self._Pi + N * nx)
+        cols.append(self._Pj + N * nx)
         for k in range(N):
             rows.append(self._Ri + nxN + k * nu)
             cols.append(self._Rj + nxN + k * nu)
@@ -203,30 +217,31 @@ class MPCQP:
         eye_x = np.arange(nx)
         add(eye_x, eye_x, -1.0)  # -x_0 = -xhat
         nA, nB = len(self._Ai), len(self._Bi)
-        self._s_linotA = np.zeros((N, nA), dtype=int)
-        self._s_linotB = np.zeros((N, nB), dtype=int)
+        self._slotA = np.zeros((N, nA), dtype=int)
+        self._slotB = np.zeros((N, nB), dtype=int)
         for k in range(N):
             r0 = (k + 1) * nx
-            self._s_linotA[k] = np.arange(cursor, cursor + nA)
+            self._slotA[k] = np.arange(cursor, cursor + nA)
             add(self._Ai + r0, self._Ai * 0 + self._Aj + k * nx, 0.0)
-            self._s_linotB[k] = np.arange(cursor, cursor + nB)
+            self._slotB[k] = np.arange(cursor, cursor + nB)
             add(self._Bi + r0, self._Bj + nxN + k * nu, 0.0)
             add(eye_x + r0, eye_x + (k + 1) * nx, -1.0)
         self.m_dyn = (N + 1) * nx
         row = self.m_dyn
+        bi, nb = self._bi, self.nb
         if self.x_bounded and self.soft is None:
             for k in range(1, N + 1):
-                add(eye_x + row, eye_x + k * nx, 1.0)
-                row += nx
+                add(np.arange(nb) + row, bi + k * nx, 1.0)
+                row += nb
         elif self.x_bounded:
-            # x_k + S s >= x_lb  (rows 0..nx-1 of the stage),  x_k - S s <= x_ub
-            js = np.nonzero(self.soft)[0]
+            # x_k + S s >= x_lb  (first nb rows of the stage),  x_k - S s <= x_ub
+            jpos = np.nonzero(self.soft[bi])[0]  # rows (within the stage block) with a slack
             for k in range(1, N + 1):
-                add(eye_x + row, eye_x + k * nx, 1.0)
-                add(js + row, self.i_s + np.arange(self.ns), 1.0)
-                add(eye_x + row + nx, eye_x + k * nx, 1.0)
-                add(js + row + nx, self.i_s + np.arange(self.ns), -1.0)
-                row += 2 * nx
+                add(np.arange(nb) + row, bi + k * nx, 1.0)
+                add(jpos + row, self.i_s + np.arange(self.ns), 1.0)
+                add(np.arange(nb) + row + nb, bi + k * nx, 1.0)
+                add(jpos + row + nb, self.i_s + np.arange(self.ns), -1.0)
+                row += 2 * nb
         self.r_xb = self.m_dyn
         self.r_ub = row
         eye_u = np.arange(nu)
@@ -288,10 +303,10 @@ class MPCQP:
         B = np.broadcast_to(B, (self.N, self.nx, self.nu))
         va = A[:, self._Ai, self._Aj]
         vb = B[:, self._Bi, self._Bj]
-        if np.array_equal(va, self._A_vals[self._s_linotA]) and np.array_equal(vb, self._A_vals[self._s_linotB]):
+        if np.array_equal(va, self._A_vals[self._slotA]) and np.array_equal(vb, self._A_vals[self._slotB]):
             return  # unchanged: keep OSQP's factorisation
-        self._A_vals[self._s_linotA] = va
-        self._A_vals[self._s_linotB] = vb
+        self._A_vals[self._slotA] = va
+        self._A_vals[self._slotB] = vb
         self._A_dirty = True
 
     def set_weights(self, Q, R, P, soft_quad=None, soft_lin=None) -> None:
@@ -305,7 +320,7 @@ class MPCQP:
         R = np.asarray(R, float)
         P = np.asarray(P, float)
         parts = [Q[k][self._Qi, self._Qj] for k in range(self.N)]
-        parts.append(P[self._Qi, self._Qj])
+        parts.append(P[self._Pi, self._Pj])
         parts += [R[self._Ri, self._Rj]] * self.N
         if self.ns:
             if soft_quad is not None:
@@ -374,13 +389,14 @@ class MPCQP:
         l[nx : self.m_dyn] = -c.ravel()
         u = np.empty(self.m)
         u[: self.m_dyn] = l[: self.m_dyn]
+        bi = self._bi
         if self.x_bounded and self.soft is None:
-            l[self.r_xb : self.r_ub] = np.tile(x_lb, N)
-            u[self.r_xb : self.r_ub] = np.tile(x_ub, N)
+            l[self.r_xb : self.r_ub] = np.tile(np.asarray(x_lb, float)[bi], N)
+            u[self.r_xb : self.r_ub] = np.tile(np.asarray(x_ub, float)[bi], N)
         elif self.x_bounded:
-            inf = np.full(nx, np.inf)
-            l[self.r_xb : self.r_ub] = np.tile(np.concatenate([x_lb, -inf]), N)
-            u[self.r_xb : self.r_ub] = np.tile(np.concatenate([inf, x_ub]), N)
+            inf = np.full(self.nb, np.inf)
+            l[self.r_xb : self.r_ub] = np.tile(np.concatenate([np.asarray(x_lb, float)[bi], -inf]), N)
+            u[self.r_xb : self.r_ub] = np.tile(np.concatenate([inf, np.asarray(x_ub, float)[bi]]), N)
         if self.ns:
             l[self.r_soft :] = 0.0
             u[self.r_soft :] = np.inf
@@ -418,7 +434,7 @@ class MPCQP:
         shift_block(nx, self.m_dyn, nx)  # dynamics multipliers of k = 0..N-1
         ys[:nx] = y[nx : 2 * nx] if N > 1 else y[:nx]
         if self.x_bounded:
-            shift_block(self.r_xb, self.r_ub, nx if self.soft is None else 2 * nx)
+            shift_block(self.r_xb, self.r_ub, self.nb if self.soft is None else 2 * self.nb)
         shift_block(self.r_ub, self.r_rate, nu)
         if self.rate_bounded:
             shift_block(self.r_rate, self.r_soft, nu)
