@@ -160,7 +160,7 @@ def test_warm_start_cuts_iterations():
         assert np.all(S == Status.OK)
         runs[warm] = (X, IT)
     np.testing.assert_allclose(runs[True][0][:, 0::3], runs[False][0][:, 0::3], atol=1e-5)  # same loop
-    assert runs[True][1].sum() < 0.8 * runs[False][1].sum()  # measured: 6309 vs 9244
+    assert runs[True][1].sum() < 0.8 * runs[False][1].sum()  # measured: 6950 vs 10445 (300 steps)
 
 
 def test_step_is_pure_function_of_its_arguments():
@@ -252,7 +252,7 @@ def test_crosscoupled_weight_matches_seed000_T_and_reduces_sync_error():
     np.testing.assert_allclose(T[0], [2 * a[0], -a[1], -a[2]])  # cyclic row of seed 000
     _, e1, eps1 = _cc_run(1e8)
     _, e2, eps2 = _cc_run(1e8, "nominal")
-    assert eps1 < 0.25 * eps0  # measured (seed-free, deterministic): 0.21 mm vs 1.40 mm
+    assert eps1 < 0.25 * eps0  # measured (deterministic): 0.23 mm vs 1.52 mm rms
     assert e1 < 1.05 * e0  # tracking not traded away
     assert abs(eps2 - eps1) < 0.05 * eps1  # nominal T is a close approximation here
 
@@ -492,8 +492,8 @@ def test_allocation_aware_mpc_redistributes_around_a_saturated_actuator():
     err_free, F_free, _, _ = _alloc_run(0.0, 2e4)
     err, F, pinv_F, _ = _alloc_run(0.0, cap)
     assert np.abs(F_free[:, 0]).max() > 2 * cap  # the free plan would need far more
-    assert F[:, 0].max() <= cap + 1e-6  # bound held (measured 1862 N)
-    assert np.abs(pinv_F[:, 0]).max() > 2 * cap  # pinv of the same wrench: 4798 N
+    assert F[:, 0].max() <= cap + 1e-6  # bound held (measured 1852 N)
+    assert np.abs(pinv_F[:, 0]).max() > 2 * cap  # pinv of the same wrench: 4784 N
     assert err < 1e-6 and err_free < 1e-6  # the task is still reached
 
 
@@ -525,4 +525,4 @@ def test_nmpc_warm_start_cuts_ipopt_iterations(cyl):
             X = np.asarray(plant(X, u[0], FD_CYL)).ravel()
         its[warm], U[warm] = total, np.array(us)
     np.testing.assert_allclose(U[True], U[False], atol=1e-6)  # same optimum
-    assert its[True] < 0.8 * its[False]
+    assert its[True] < 0.8 * its[False]  # measured: 241 vs 387 IPOPT iterations (40 steps)
