@@ -19,9 +19,14 @@ reproduced in simulation:
 - **Tuning** (:func:`tune`; the same recorded procedure for every controller):
   :func:`optctl.tuning.coordinate_search` with stages :data:`STAGES` on a
   :data:`TUNE_S` s run of the same plant and trajectory with noise seed
-  ``seed + 1000`` (never the reported seed); cost = (RMS true position error [mm] +
-  RMS internal force [MPa]) x (1 + 10 x fraction of saturated steps), after the
-  fade-in, +inf if diverged. ``internal-force-pi`` keeps the position gains chosen
+  ``seed + 1000`` (never the reported seed); run cost = (RMS true position error [mm]
+  + RMS internal force [MPa]) x (1 + 10 x fraction of saturated steps), after the
+  fade-in, +inf if diverged; tuning cost = max(run cost, 0.5 x run cost with the
+  controller's valve command scaled by :data:`GAIN_MARGIN` = 1.5; a diverged margin
+  run costs 1000 (2 - fraction survived), see :func:`margin_cost`) — a soft
+  gain-margin requirement (valve flow gain +50 %): without it the search parks the
+  position loop at the hydraulic-resonance stability limit (acceleration feedback
+  -> 0), and the internal-force loop then destabilises other imperfection draws. ``internal-force-pi`` keeps the position gains chosen
   for ``position-only`` (the paper: "with the same position loop settings") and
   searches only ``k_fP, k_fI`` from the paper's ``2, 0.5``.
 - **Metrics** (:func:`table_metrics`): internal force :math:`F_r = E^T f` with
@@ -43,6 +48,7 @@ from optctl.allocation import null_basis_function
 from optctl.codegen.build import compile_function
 from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law, hybrid_params, reference_layout
 from optctl.models.stewart import Platform
+from optctl.protocol import Controller
 from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant, MismatchSpec, build_plant_functions
 from optctl.sim.metrics import peak, rms
@@ -53,7 +59,7 @@ __all__ = [
     "DT", "RAMP_S", "HEAVE", "MISMATCH", "JOINT_ERROR_M", "TUNE_S", "STAGES", "A_EFF_M2",
     "ROBUST_PLANTS", "FAIL_LEG", "FAIL_T_S", "DETECT_DELAY_S", "BYPASS_CT",
     "FailingPlant", "make_plant", "reference", "internal_force_MPa", "table_metrics",
-    "tune", "hybrid_gains_params", "cascade_params", "tracking_cost", "plot_forces",
+    "GAIN_MARGIN", "ScaledCommand", "margin_cost", "tune", "hybrid_gains_params", "cascade_params", "tracking_cost", "plot_forces",
 ]
 
 DT = 0.002  # [s] 500 Hz control
@@ -65,6 +71,7 @@ MISMATCH_SEED = 0
 TUNE_S = 3.0  # [s] tuning run (fade-in + 2 s = 4 periods)
 TUNE_SEED_OFFSET = 1000
 STAGES = (((0.25, 4.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))
+GAIN_MARGIN = 1.5  # valve-command scale of the tuning's robustness run [-]
 A_EFF_M2 = 0.0013  # [m^2] seed 002 (b): force = differential pressure x 0.0013 m^2
 ROBUST_PLANTS = (1, 2)  # other imperfection draws the tuned controllers are also run on
 FAIL_LEG = 4  # 0-based: actuator 5, the first of the x pair (horizontal)
@@ -233,15 +240,55 @@ def cascade_params(ctrl: CascadeQPController, g: dict[str, float]) -> np.ndarray
     return p
 
 
+class ScaledCommand(Controller):
+    """``controller`` with its command multiplied by ``scale`` (the gain-margin run)."""
+
+    def __init__(self, controller: Controller, scale: float) -> None:
+        self.inner = controller
+        self.scale = float(scale)
+        for k in ("name", "dt_s", "nx", "ny", "nr", "nu", "np_", "y_names", "r_names", "u_names", "diag_names"):
+            setattr(self, k, getattr(controller, k))
+
+    def initial_state(self, y0=None):
+        return self.inner.initial_state(y0)
+
+    def default_params(self):
+        return self.inner.default_params()
+
+    def step(self, state, y, ref, params=None):
+        u, s, info = self.inner.step(state, y, ref, params)
+        return self.scale * u, s, info
+
+
 _TUNED: dict[tuple, dict[str, Any]] = {}
 
 
-def tune(seed: int, say: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run the recorded tuning procedure for the three controllers (memoised per process).
+def margin_cost(design, E_ref, tr, X_ref) -> float:
+    """Cost of the gain-margin run: :func:`tracking_cost`, or, when it diverged, a large
+    finite penalty ``1000 (2 - t_div / T)`` that shrinks the longer the run survives (so
+    the search can climb out of a region where the margin run fails)."""
+    if tr.diverged:
+        return 1e3 * (2.0 - tr.n / max(len(X_ref), 1))
+    return tracking_cost(design, E_ref, tr, X_ref)
 
-    Returns ``{controller: TuningResult.to_dict()}``; the gains are under ``"gains"``.
+
+def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[str, ...] = ("position-only",
+         "internal-force-pi", "cascade-qp")) -> dict[str, Any]:
+    """Run the recorded tuning procedure (memoised per process).
+
+    Parameters
+    ----------
+    seed : int
+        The experiment seed; tuning runs use noise seed ``seed + 1000``.
+    which : tuple of str
+        Controllers to tune (``internal-force-pi`` needs ``position-only``).
+
+    Returns
+    -------
+    dict
+        ``{controller: TuningResult.to_dict()}`` (gains under ``"gains"``) and ``"procedure"``.
     """
-    key = (seed,)
+    key = (seed, tuple(which))
     if key in _TUNED:
         return _TUNED[key]
     plant = make_plant()
@@ -251,35 +298,48 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None) -> dict[str, An
     _, X_ref, r = reference(plant, TUNE_S)
     tseed = seed + TUNE_SEED_OFFSET
     out: dict[str, Any] = {}
+    desc = (f"max(J, 0.5 J at {GAIN_MARGIN} x valve command), J = (rms pos mm + rms internal MPa) x "
+            f"(1 + 10 sat), {TUNE_S} s run, noise seed seed+{TUNE_SEED_OFFSET}")
 
     def hyb_cost(g):
-        tr = simulate(plant, law, r, seed=tseed, params=hybrid_gains_params(design.n, g))
-        return tracking_cost(design, E_ref, tr, X_ref)
+        # the hybrid command is linear in all its gains: gains x 1.5 = command x 1.5
+        p = hybrid_gains_params(design.n, g)
+        c0 = tracking_cost(design, E_ref, simulate(plant, law, r, seed=tseed, params=p), X_ref)
+        if not np.isfinite(c0):
+            return c0
+        c1 = margin_cost(design, E_ref, simulate(plant, law, r, seed=tseed, params=p * GAIN_MARGIN), X_ref)
+        return max(c0, 0.5 * c1)
 
-    say("tuning position-only")
-    res = coordinate_search(hyb_cost, POSITION_START, stages=STAGES,
-                            description=f"(rms pos mm + rms internal MPa) x (1 + 10 sat), {TUNE_S} s, seed+1000")
-    out["position-only"] = res.to_dict()
-    pos = dict(res.gains)
-    say("tuning internal-force-pi")
-    res = coordinate_search(lambda g: hyb_cost({**pos, **g}), FORCE_START, stages=STAGES,
-                            description=f"same cost; position gains fixed at {pos}")
-    out["internal-force-pi"] = res.to_dict()
-    out["internal-force-pi"]["gains"] = {**pos, **res.gains}
-    say("tuning cascade-qp")
-    ctrl = CascadeQPController(design, DT)
+    if "position-only" in which or "internal-force-pi" in which:
+        say("tuning position-only")
+        res = coordinate_search(hyb_cost, POSITION_START, stages=STAGES, description=desc)
+        out["position-only"] = res.to_dict()
+        pos = dict(res.gains)
+    if "internal-force-pi" in which:
+        say("tuning internal-force-pi")
+        res = coordinate_search(lambda g: hyb_cost({**pos, **g}), FORCE_START, stages=STAGES,
+                                description=desc + f"; position gains fixed at {pos}")
+        out["internal-force-pi"] = res.to_dict()
+        out["internal-force-pi"]["gains"] = {**pos, **res.gains}
+    if "cascade-qp" in which:
+        say("tuning cascade-qp")
+        ctrl = CascadeQPController(design, DT)
+        scaled = ScaledCommand(ctrl, GAIN_MARGIN)
 
-    def cqp_cost(g):
-        tr = simulate(plant, ctrl, r, seed=tseed, params=cascade_params(ctrl, g), fused=False)
-        return tracking_cost(design, E_ref, tr, X_ref)
+        def cqp_cost(g):
+            p = cascade_params(ctrl, g)
+            c0 = tracking_cost(design, E_ref, simulate(plant, ctrl, r, seed=tseed, params=p, fused=False), X_ref)
+            if not np.isfinite(c0):
+                return c0
+            c1 = margin_cost(design, E_ref, simulate(plant, scaled, r, seed=tseed, params=p, fused=False), X_ref)
+            return max(c0, 0.5 * c1)
 
-    res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES,
-                            description=f"(rms pos mm + rms internal MPa) x (1 + 10 sat), {TUNE_S} s, seed+1000")
-    out["cascade-qp"] = res.to_dict()
+        res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES, description=desc)
+        out["cascade-qp"] = res.to_dict()
     out["procedure"] = (
-        "optctl.tuning.coordinate_search, stages " + str(STAGES) + f", tuning run {TUNE_S} s, noise seed "
-        f"seed+{TUNE_SEED_OFFSET}; starts: position-only {POSITION_START}, internal-force-pi {FORCE_START} "
-        f"(paper) with the position-only gains, cascade-qp {CASCADE_START} (ki_force = seed-001 paper's 30)"
+        "optctl.tuning.coordinate_search, stages " + str(STAGES) + f"; cost {desc}; starts: position-only "
+        f"{POSITION_START}, internal-force-pi {FORCE_START} (paper) with the position-only gains fixed, "
+        f"cascade-qp {CASCADE_START} (ki_force = the seed-001 paper's 30)"
     )
     _TUNED[key] = out
     return out

@@ -52,7 +52,7 @@ class ActuatorLoss(Experiment):
         plant = make_plant(failing=True)
         design = plant.design
         progress.start("tuning (recorded coordinate search, healthy plant)")
-        tuned = tune(seed, say=progress.start)
+        tuned = tune(seed, say=progress.start, which=("cascade-qp",))
         progress.done()
         g = tuned["cascade-qp"]["gains"]
         E_ref = _E_ref(design)

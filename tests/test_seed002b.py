@@ -17,8 +17,8 @@ from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
 from optctl.runner import Progress
 from optctl.sim import simulate
 
-POS = {"kP": 20.0, "kI": 20.0, "k_af": 0.0}
-CQP = {"kp_per_s2": 8960.0, "kd_per_s": 56.0, "ki_per_s3": 5600.0, "ki_force_per_s": 480.0}
+POS = {"kP": 20.0, "kI": 7.0, "k_af": 0.0015}
+CQP = {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 43.75, "ki_force_per_s": 336.0}
 
 
 @pytest.fixture(scope="module")
@@ -98,8 +98,8 @@ def test_reallocation_keeps_tracking_after_actuator_loss():
 def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
     gains = {"position-only": {"gains": POS}, "internal-force-pi": {"gains": {**POS, "k_fP": 2.0, "k_fI": 0.5}},
              "cascade-qp": {"gains": CQP}, "procedure": "fixed for the test"}
-    monkeypatch.setattr(table_exp, "tune", lambda seed, say=None: gains)
-    monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None: gains)
+    monkeypatch.setattr(table_exp, "tune", lambda seed, say=None, which=None: gains)
+    monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None, which=None: gains)
     res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False))
     names = ["position-only", "internal-force-pi", "cascade-qp"]
     assert [r.name for r in res.runs] == names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
