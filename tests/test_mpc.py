@@ -526,3 +526,31 @@ def test_nmpc_warm_start_cuts_ipopt_iterations(cyl):
         its[warm], U[warm] = total, np.array(us)
     np.testing.assert_allclose(U[True], U[False], atol=1e-6)  # same optimum
     assert its[True] < 0.8 * its[False]  # measured: 241 vs 387 IPOPT iterations (40 steps)
+
+
+def test_linear_mpc_as_casadi_law_matches_osqp_and_compiles():
+    """The same QP as one casadi.Function (qrqp): same closed loop as the OSQP law, same
+    fallback on infeasibility, E_NONFINITE on NaN, and identical as generated C."""
+    from optctl.codegen.build import find_compiler
+    from optctl.protocol import CasadiLaw
+
+    ref = lambda k: 0.05 * np.sin(2 * np.pi * 0.6 * k * DT) * np.array([1.0, 0.5])  # noqa: E731
+    d = np.array([3000.0, -1000.0])
+    mpc, mdl = _masked_mpc(settings=dict(eps_abs=1e-8, eps_rel=1e-8))
+    law = mpc.casadi_law()
+    assert isinstance(law, CasadiLaw)
+    X0, U0, S0, _ = _closed_loop(mpc, mdl, ref, d, 60)
+    X1, U1, S1, _ = _closed_loop(law, mdl, ref, d, 60)
+    assert np.all(S0 == Status.OK) and np.all(S1 == Status.OK)
+    np.testing.assert_allclose(U1, U0, atol=1e-4 * F_MAX)
+    x_bad = np.array([0.25, 2.0, 0.0, 0.0, 0.0, 0.0])  # infeasible with the hard stroke bound
+    u_py, _, i_py = mpc.step(mpc.initial_state(np.r_[x_bad, 0, 0]), np.r_[x_bad, 0.0, 0.0], np.zeros(2))
+    u_ca, _, i_ca = law.step(law.initial_state(np.r_[x_bad, 0, 0]), np.r_[x_bad, 0.0, 0.0], np.zeros(2))
+    assert i_py.status == i_ca.status == Status.FALLBACK
+    np.testing.assert_allclose(u_ca, u_py, atol=1e-6 * F_MAX)
+    u_nan, _, i_nan = law.step(law.initial_state(), np.r_[np.full(6, np.nan), d], np.zeros(2))
+    assert i_nan.status == Status.E_NONFINITE and np.all(np.isfinite(u_nan))
+    if find_compiler() is not None:
+        fast = law.compiled()
+        X2, U2, S2, _ = _closed_loop(fast, mdl, ref, d, 60)
+        np.testing.assert_allclose(U2, U1, rtol=1e-9, atol=1e-6)

@@ -139,6 +139,15 @@ def run(steps: int = 300, quick: bool = False) -> list[dict]:
     for warm in (True, False):
         c = LinearMPC(mdl["A"], mdl["B"], warm_start=warm, **common)
         rows.append(_row(f"linear 6-leg N={N} osqp {'warm' if warm else 'cold'}", *_masked_loop(c, mdl, steps)))
+    # the same QP as one casadi.Function (qrqp): CasADi VM and generated C
+    c = LinearMPC(mdl["A"], mdl["B"], **common)
+    law = c.casadi_law()
+    rows.append(_row(f"linear 6-leg N={N} casadi qrqp (VM)", *_masked_loop(law, mdl, max(50, steps // 2))))
+    try:
+        fast = law.compiled()
+        rows.append(_row(f"linear 6-leg N={N} casadi qrqp (generated C)", *_masked_loop(fast, mdl, steps)))
+    except Exception as exc:  # noqa: BLE001 - no compiler: report, keep benchmarking
+        print(f"generated-C qrqp row skipped: {exc}")
     # other backends through qpsolvers (dense active set), fewer steps
     for be in ("daqp", "quadprog") if not quick else ("daqp",):
         c = LinearMPC(mdl["A"], mdl["B"], backend=be, **common)

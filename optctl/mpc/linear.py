@@ -45,6 +45,12 @@ counter and a step counter. On infeasibility or solver failure the step applies 
 previous feasible plan shifted by one sample with LQR ancillary feedback around it,
 or, without a plan, the clipped LQR law on the steady-state target (both status
 ``FALLBACK``); it never raises (see :meth:`LinearMPC._fallback`).
+
+One law, two executions: :class:`LinearMPC` solves with native OSQP (or a qpsolvers
+backend) from Python; ``LinearMPC.casadi_law()`` returns the *same* QP, targets,
+warm start and fallback as one ``casadi.Function`` solved by a CasADi ``conic`` plugin
+(``qrqp``), i.e. an :class:`optctl.protocol.CasadiLaw` that ``.compiled()`` runs as
+generated C and the code-generation backend can emit.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 import scipy.linalg as sla
+from scipy.sparse import diags as sp_diags
 
 from optctl.exceptions import ConfigError
 from optctl.mpc.qp import MPCQP, QPResult
@@ -687,3 +694,159 @@ class AllocationAwareMPC(LinearMPC):
         r""":math:`\|E^\top f\| = \sqrt{f^\top P_N f}` [N]."""
         f = np.asarray(f, float)
         return float(np.sqrt(max(f @ self.model["P_N"] @ f, 0.0)))
+
+
+def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | None = None,
+                viol_tol: float = 1e-5, name: str | None = None):
+    r"""The step of a (time-invariant) :class:`LinearMPC` as one ``casadi.Function`` law.
+
+    The same sparse QP (same scaling, targets, bounds, soft rows, shift warm start and
+    LQR fallback) is assembled symbolically and solved by a CasADi ``conic`` plugin
+    (default ``qrqp``, which CasADi code-generates), so the law is a
+    :class:`optctl.protocol.CasadiLaw`: it runs in the CasADi VM, ``.compiled()`` runs
+    it as generated C, and the code-generation backend can emit it. Acceptance of the
+    QP solution is decided *inside* the graph: finite and
+    :math:`\max(l - Az, Az - u) \le` ``viol_tol`` (scaled units), else the fallback of
+    :meth:`LinearMPC._fallback` with status ``FALLBACK``. Non-finite inputs hold the
+    previous input (``E_NONFINITE``). ``diag`` = ``[-1 (iterations unknown in the
+    graph), cost, qp_ok (0 / -1), fallback_count, violation]``.
+    """
+    import casadi as ca
+
+    from optctl.protocol import CasadiLaw
+
+    if mpc.linearise is not None or type(mpc)._stage_Q is not LinearMPC._stage_Q and mpc._stage_Q(
+        mpc._ref_stages(np.zeros(mpc.nr))
+    ) is not None:
+        raise ConfigError(f"{mpc.name}: the CasADi law form needs a time-invariant model and weights")
+    qp = mpc.qp
+    qp._sync_mats()
+    nx, nu, N, nd = mpc._nx_model, mpc.nu, mpc.N, mpc.nd
+    n, m = qp.n, qp.m
+    Pu = qp._P_csc
+    Hs = (Pu + Pu.T - sp_diags(Pu.diagonal())).tocsc()
+    H = ca.DM(Hs)
+    A = ca.DM(qp._A_csc.tocsc())
+    sl = mpc._sl
+    ns = sl["k"] + 1
+    X = ca.SX.sym("x", ns)
+    Y = ca.SX.sym("y", mpc.ny)
+    R = ca.SX.sym("r", mpc.nr)
+    Pp = ca.SX.sym("p", 0)
+    sx, su = ca.DM(mpc.sx), ca.DM(mpc.su)
+    z_prev, lam_prev = X[sl["z"]], X[sl["lam"]]
+    u_prev = X[sl["u_prev"]]
+    valid, fails, kk = X[sl["valid"]], X[sl["fails"]], X[sl["k"]]
+
+    def _finite(v):  # 1 if every element is finite (NaN fails the comparison)
+        out = 1
+        for e in ca.vertsplit(v):
+            out = out * (ca.fabs(e) < ca.inf)
+        return out
+
+    def _sanitise(v):  # non-finite elements -> 0 so the QP stays well posed
+        return ca.vertcat(*[ca.if_else(ca.fabs(e) < ca.inf, e, 0) for e in ca.vertsplit(v)])
+
+    finite_in = _finite(ca.vertcat(Y, R))
+    Ys, Rs_ = _sanitise(Y), _sanitise(R)
+    x_hat, d = Ys[:nx], Ys[nx : nx + nd]
+    refs = ca.reshape(Rs_, mpc.nr_stage, -1).T if mpc.preview else ca.repmat(Rs_.T, N + 1, 1)
+    # targets (module docstring), linear in (E d + c, r_k)
+    w = ca.mtimes(ca.DM(mpc.E), d) + ca.DM(mpc.c) if nd else ca.DM(mpc.c)
+    if mpc._C_is_state:
+        xs = [refs[k, :].T for k in range(N + 1)]
+        Bp = ca.DM(np.linalg.pinv(mpc.B))
+        IA = ca.DM(np.eye(nx) - mpc.A)
+        us = [ca.mtimes(Bp, ca.mtimes(IA, xs[k]) - w) for k in range(N)]
+    else:
+        Mp = mpc._Mpinv
+        M1, M2 = ca.DM(Mp[:, :nx]), ca.DM(Mp[:, nx:])
+        sols = [ca.mtimes(M1, w) + ca.mtimes(M2, refs[k, :].T) for k in range(N + 1)]
+        xs = [s_[:nx] for s_ in sols]
+        us = [sols[k][nx:] for k in range(N)]
+    Qs, Rs, PNs = ca.DM(qp._Qk[0]), ca.DM(qp._R), ca.DM(qp._PN)
+    xss = [xs[k] / sx for k in range(N + 1)]
+    uss = [us[k] / su for k in range(N)]
+    q = ca.vertcat(*[-ca.mtimes(Qs, xss[k]) for k in range(N)], -ca.mtimes(PNs, xss[N]),
+                   *[-ca.mtimes(Rs, uss[k]) for k in range(N)], ca.DM(qp._s_lin) if qp.ns else ca.DM(0, 1))
+    const = 0.5 * (sum(ca.bilin(Qs, xss[k], xss[k]) + ca.bilin(Rs, uss[k], uss[k]) for k in range(N))
+                   + ca.bilin(PNs, xss[N], xss[N]))
+    # bounds: numeric template with the symbolic parts patched in
+    BIG = 1e20
+    c_s = w / sx
+    lo0, hi0 = ca.DM(np.nan_to_num(mpc.u_lb, neginf=-BIG)), ca.DM(np.nan_to_num(mpc.u_ub, posinf=BIG))
+    if mpc.du_lb is not None:
+        lo_u = ca.fmax(lo0, u_prev + ca.DM(np.nan_to_num(mpc.du_lb, neginf=-BIG)))
+        hi_u = ca.fmin(hi0, u_prev + ca.DM(np.nan_to_num(mpc.du_ub, posinf=BIG)))
+        bad = lo_u > hi_u
+        hold = ca.fmin(ca.fmax(u_prev, lo0), hi0)
+        lo_u, hi_u = ca.if_else(bad, hold, lo_u), ca.if_else(bad, hold, hi_u)
+    else:
+        lo_u, hi_u = lo0, hi0
+    qp.set_vectors(np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)), np.zeros(nx),
+                   mpc.x_lb / mpc.sx, mpc.x_ub / mpc.sx, mpc.u_lb / mpc.su, mpc.u_ub / mpc.su,
+                   None if mpc.du_lb is None else mpc.du_lb / mpc.su,
+                   None if mpc.du_ub is None else mpc.du_ub / mpc.su, None)
+    l_tpl = np.clip(qp.l, -BIG, BIG)
+    u_tpl = np.clip(qp.u, -BIG, BIG)
+    dyn = ca.vertcat(-x_hat / sx, ca.repmat(-c_s, N, 1))
+    r0 = qp.r_ub
+    lvec = ca.vertcat(dyn, ca.DM(l_tpl[qp.m_dyn : r0]), lo_u / su, ca.DM(l_tpl[r0 + nu :]))
+    uvec = ca.vertcat(dyn, ca.DM(u_tpl[qp.m_dyn : r0]), hi_u / su, ca.DM(u_tpl[r0 + nu :]))
+    # warm start: the stored plan shifted (a fixed permutation)
+    pz, py = qp.shift(np.arange(n, dtype=float), np.arange(m, dtype=float))
+    z_sh = z_prev[[int(i) for i in pz]]
+    lam_sh = lam_prev[[int(i) for i in py]]
+    z0 = ca.if_else(valid > 0.5, z_sh, ca.DM.zeros(n))
+    y0 = ca.if_else(valid > 0.5, lam_sh, ca.DM.zeros(m))
+    opts = {"error_on_fail": False}
+    if solver == "qrqp":
+        opts.update({"print_iter": False, "print_header": False, "print_info": False})
+    opts.update(solver_options or {})
+    qps = ca.conic(f"{mpc.name.replace('-', '_')}_qp", solver, {"h": H.sparsity(), "a": A.sparsity()}, opts)
+    sol = qps(h=H, g=q, a=A, lba=lvec, uba=uvec, x0=z0, lam_a0=y0)
+    z, lam = sol["x"], sol["lam_a"]
+    Az = ca.mtimes(A, z)
+    viol = ca.fmax(0, ca.fmax(ca.mmax(lvec - Az), ca.mmax(Az - uvec)))
+    ok = _finite(z) * (viol <= viol_tol)
+    iu0 = qp.iu(0)
+    u_opt = ca.fmin(ca.fmax(z[iu0 : iu0 + nu] * su, lo_u), hi_u)
+    # fallback: LQR around the shifted plan, or around the target
+    K = ca.DM(mpc.K)
+    xn = z_sh[:nx] * sx
+    un = z_sh[iu0 : iu0 + nu] * su
+    use_plan = (valid > 0.5) * (fails + 1 < N)
+    u_fb = ca.if_else(use_plan, un - ca.mtimes(K, x_hat - xn), us[0] - ca.mtimes(K, x_hat - xs[0]))
+    u_fb = ca.fmin(ca.fmax(u_fb, lo_u), hi_u)
+    u_hold = ca.fmin(ca.fmax(u_prev, lo0), hi0)
+    u = ca.if_else(finite_in, ca.if_else(ok, u_opt, u_fb), u_hold)
+    rho = X[sl["rho"]]  # carried unchanged (OSQP's step size; unused by the conic plugin)
+    x_ok = ca.vertcat(z, lam, u_opt, rho, 1, 0, kk + 1)
+    x_fb = ca.vertcat(ca.if_else(use_plan, z_sh, z_prev), ca.if_else(use_plan, lam_sh, lam_prev), u_fb,
+                      rho, use_plan, fails + 1, kk + 1)
+    x_hold = ca.vertcat(z_prev, lam_prev, u_hold, rho, valid, fails + 1, kk + 1)
+    x_next = ca.if_else(finite_in, ca.if_else(ok, x_ok, x_fb), x_hold)
+    status = ca.if_else(finite_in, ca.if_else(ok, float(Status.OK), float(Status.FALLBACK)),
+                        float(Status.E_NONFINITE))
+    cost = 0.5 * ca.bilin(H, z, z) + ca.dot(q, z) + const
+    diag = ca.vertcat(-1, cost, ca.if_else(ok, 0, -1), ca.if_else(ok, 0, fails + 1), viol)
+    fname = (name or f"{mpc.name}-casadi").replace("-", "_")
+    f = ca.Function(fname, [X, Y, R, Pp], [u, x_next, status, diag], ["x", "y", "r", "p"],
+                    ["u", "x_next", "status", "diag"])
+    x0 = mpc.initial_state()
+
+    def init(y0_: np.ndarray) -> np.ndarray:
+        return mpc.initial_state(y0_)
+
+    return CasadiLaw(name or f"{mpc.name}-casadi", f, mpc.dt_s, x0, np.zeros(0), init=init,
+                     u_names=mpc.u_names, diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count",
+                                                      "qp_violation"))
+
+
+def _casadi_law_method(self, solver: str = "qrqp", solver_options: dict | None = None,
+                       viol_tol: float = 1e-5, name: str | None = None):
+    return _casadi_law(self, solver, solver_options, viol_tol, name)
+
+
+_casadi_law_method.__doc__ = _casadi_law.__doc__
+LinearMPC.casadi_law = _casadi_law_method  # type: ignore[attr-defined]
