@@ -258,6 +258,12 @@ def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
         if f.size2_in(i) != 1:
             raise CodegenError(f"law {law.name!r}: input {i} must be a column vector")
     names = (["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+    if not getattr(law, "codegen_expand", True):
+        # the law keeps its MX graph (e.g. a short-circuit branch that must not run
+        # every step); its SX sub-functions become static C functions of the core
+        xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
+        ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
+        return ca.Function(f"{prefix}_core", xs, ys, *names)
     try:
         # SX: one flat routine, no nested call; common subexpressions merged (the
         # same operations on the same operands, so results are bit-identical)
@@ -270,6 +276,11 @@ def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
         return ca.Function(f"{prefix}_core", xs, ys, *names)
 
 
+def _expand_tag(law: CasadiLaw) -> str:
+    """Part of the hashes: empty for the default SX expansion (keeps existing hashes)."""
+    return "" if getattr(law, "codegen_expand", True) else "codegen_expand=False"
+
+
 def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> str:
     """SHA-256 identifying everything the generated package depends on."""
     h = hashlib.sha256()
@@ -280,7 +291,7 @@ def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> st
         law.name,
         repr(law.dt_s),
         law.function.serialize(),
-        json.dumps(_names(law), sort_keys=True),
+        json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
         repr([int(s) for s in Status]) + repr([s.name for s in Status]),
         T.HEADER,
         T.WRAPPER,
@@ -480,7 +491,7 @@ def _quick_key(law: CasadiLaw, prefix: str, trajectory_id: str) -> str:
     """
     h = hashlib.sha256()
     for part in (GENERATOR_VERSION, ca.__version__, prefix, law.name, repr(law.dt_s), trajectory_id,
-                 law.function.serialize(), json.dumps(_names(law), sort_keys=True),
+                 law.function.serialize(), json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
                  T.HEADER + T.WRAPPER + T.TEST + T.FUZZ + T.BENCH + T.MAKEFILE + T.CMAKE + T.EXAMPLE + T.TESTDATA_H):
         h.update(part.encode() + b"\0")
     for a in (law._x0, law._p0):
@@ -512,7 +523,10 @@ def generate_package(
     ----------
     law : CasadiLaw
         Any step-protocol law. Optional attributes ``p_names`` (or ``param_names``)
-        and ``x_names`` name the parameter ids and state indices in the header.
+        and ``x_names`` name the parameter ids and state indices in the header;
+        ``codegen_expand = False`` keeps the law's MX graph in the core instead of
+        expanding it to one SX routine (for short-circuit branches, e.g. a QP
+        fallback that must run only when needed).
     out_dir : path
         Folder to write (created; existing generated files are overwritten, other
         files are left alone).

@@ -195,6 +195,20 @@ def _team() -> None:
          planar("optctl.laws.crosscoupled.build_apd_law"), lambda law: tj.planar_closed_loop(law, joint=False)),
     ]
 
+    def alloc8():
+        from optctl.codegen.alloc_law import allocation_law
+
+        return allocation_law()
+
+    def alloc8_traj(law):
+        from optctl.codegen.alloc_law import alloc_trajectory
+
+        return alloc_trajectory(law)
+
+    entries.append(("alloc8", "bounded 8x6 force-allocation QP (seed 002(b) shaking table), exact closed-form "
+                    "2-D null-space solve, direction-preserving fallback, tracked null-space basis, 1 kHz",
+                    alloc8, alloc8_traj))
+
     for name, desc, factory, traj in entries:
         register(name, desc, factory, traj)
 
