@@ -581,6 +581,11 @@ class LinearMPC(Controller):
         z = np.asarray(state, float)[self._sl["z"]]
         return self.qp.states(z) * self.sx, self.qp.inputs(z) * self.su
 
+    def casadi_law(self, solver: str = "qrqp", solver_options: dict | None = None,
+                   viol_tol: float = 1e-5, name: str | None = None):
+        """This MPC as a :class:`optctl.protocol.CasadiLaw` (see :func:`_casadi_law`)."""
+        return _casadi_law(self, solver, solver_options, viol_tol, name)
+
     def lqr_gain(self) -> np.ndarray:
         """Discrete LQR gain ``K`` of ``(A, B, Q, R)`` from the DARE (for checks)."""
         Pd = sla.solve_discrete_are(self.A, self.B, self.Qx, self.Ru)
@@ -719,6 +724,8 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
         mpc._ref_stages(np.zeros(mpc.nr))
     ) is not None:
         raise ConfigError(f"{mpc.name}: the CasADi law form needs a time-invariant model and weights")
+    if getattr(mpc, "estimator", "measured") != "measured":
+        raise ConfigError(f"{mpc.name}: the CasADi law form takes the disturbance estimate as a measurement")
     qp = mpc.qp
     qp._sync_mats()
     nx, nu, N, nd = mpc._nx_model, mpc.nu, mpc.N, mpc.nd
@@ -842,11 +849,3 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
                      u_names=mpc.u_names, diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count",
                                                       "qp_violation"))
 
-
-def _casadi_law_method(self, solver: str = "qrqp", solver_options: dict | None = None,
-                       viol_tol: float = 1e-5, name: str | None = None):
-    return _casadi_law(self, solver, solver_options, viol_tol, name)
-
-
-_casadi_law_method.__doc__ = _casadi_law.__doc__
-LinearMPC.casadi_law = _casadi_law_method  # type: ignore[attr-defined]
