@@ -46,7 +46,7 @@ import numpy as np
 
 from optctl.allocation import null_basis_function
 from optctl.codegen.build import compile_function
-from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law, hybrid_params, reference_layout
+from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law, hybrid_params
 from optctl.models.stewart import Platform
 from optctl.protocol import Controller
 from optctl.sim import simulate

@@ -93,7 +93,6 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Sequence
 
 import casadi as ca
 import numpy as np
