@@ -32,7 +32,7 @@ from optctl.experiments._seed002b_common import (
     A_EFF_M2, DETECT_DELAY_S, DT, FAIL_LEG, FAIL_T_S, RAMP_S, cascade_params, make_plant, reference,
     table_metrics, tune,
 )
-from optctl.laws.shaking_table import CascadeQPController, _E_ref
+from optctl.laws.shaking_table import CascadeQPController, home_null_basis
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim import simulate
 
@@ -55,7 +55,7 @@ class ActuatorLoss(Experiment):
         tuned = tune(seed, say=progress.start, which=("cascade-qp",))
         progress.done()
         g = tuned["cascade-qp"]["gains"]
-        E_ref = _E_ref(design)
+        E_ref = home_null_basis(design)
         t, X_ref, r = reference(plant, duration_s, fail_at_s=FAIL_T_S)
         w = np.zeros((len(t), 7))
         w[t >= FAIL_T_S, 6] = 1.0  # failure schedule (exogenous)

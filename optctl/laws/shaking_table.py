@@ -109,6 +109,7 @@ __all__ = [
     "CASCADE_QP_PARAMS",
     "fk_iterations_expr",
     "nominal_leg_speed",
+    "home_null_basis",
     "reference_layout",
     "build_hybrid_law",
     "hybrid_params",
@@ -181,7 +182,7 @@ def _euler_acc(X, acc):
     return ca.vertcat(acc[:3], ca.solve(T, acc[3:6]))
 
 
-def _E_ref(platform: Platform) -> np.ndarray:
+def home_null_basis(platform: Platform) -> np.ndarray:
     """Home-pose null-space basis: the vertical twist and the horizontal squeeze."""
     n = platform.n
     J0 = platform.jacobian_num(platform.X0)
@@ -254,7 +255,7 @@ def build_hybrid_law(
         raise ConfigError("build_hybrid_law: the HPM-2AR law assumes symmetric cylinders (A1 = A2)")
     vn = nominal_leg_speed(platform)
     Fs = c.p_supply_Pa * A  # [N] normalising force
-    E_ref = _E_ref(platform)
+    E_ref = home_null_basis(platform)
     nbf = null_basis_function(n, 6)
 
     nx = 6 + 6 + m + n * m
@@ -406,7 +407,7 @@ class CascadeQPController(Controller):
             raise ConfigError(f"CascadeQPController: unknown gains {sorted(unknown)}")
         defaults.update(gains)
         self._p0 = np.array([defaults[k] for k in CASCADE_QP_PARAMS], float)
-        self.E_ref = _E_ref(platform)
+        self.E_ref = home_null_basis(platform)
         f_min, f_max = force_bounds(c.p_supply_Pa, c.p_return_Pa, np.full(n, c.A1_m2))
         self.allocator = QPAllocator(n, f_min, f_max, rho=rho, df_max_N=df_max_N, backend=backend)
         self._ones = np.ones(n, bool)
