@@ -532,3 +532,19 @@ class CascadeQPController(Controller):
         diag = np.concatenate([F, res.f_N, E.T @ (self.cyl.A1_m2 * (y[n : 2 * n] - y[2 * n : 3 * n])),
                                [res.status, qp_us, float(np.asarray(fk_res).reshape(-1)[0])]])
         return u, new, StepInfo(st, diag)
+
+
+def _hybrid_target() -> CasadiLaw:
+    from optctl.models.stewart import load_platform
+
+    return build_hybrid_law(load_platform("shaking_table"), 0.002)  # as in seed002b-shaking-table
+
+
+#: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
+CODEGEN_TARGETS = {
+    "shaking_table_hybrid": (
+        "seed-002b hybrid law on the 8-actuator shaking table: FK, task-space PI with acceleration "
+        "feedback, internal-force PI in the tracked null-space basis, 500 Hz",
+        _hybrid_target,
+    ),
+}
