@@ -30,6 +30,15 @@ lost alignment — ``det(M^T M) < 1e-6`` — the home-pose basis is used as anch
 instead) and the previous force (rate limit, smoothing). Parameters ``p = [w (n), rho,
 f_pref (n), smooth, df_max_N]`` (``df_max_N = 1e12`` disables the rate limit).
 Diagnostics ``[alpha, alignment2, Fr_1..Fr_m, |J^T f - F|_inf]``.
+
+Structure of the generated C (``codegen_expand = False`` keeps this MX graph): the
+basis step, the feasible-branch QP (:func:`_qp_feasible`, :math:`1 + 2n` exact
+candidates) and the post-processing are flat SX routines; two explicit conditionals
+(``casadi.Function.if_else``) run the home re-anchoring and the fallback
+(:func:`_fallback_function`, a C loop over leg pairs) only when needed. Measured with
+``optctl bench codegen alloc8`` (2 shared cores, load ~4): C step median 2.3 µs on the
+recorded trajectory (7 % unreachable demands), 2.25 µs median / 2.35 µs p99 on
+reachable demands only; a fallback step ~15 µs.
 """
 
 from __future__ import annotations
@@ -58,6 +67,18 @@ def home_jacobian(seed: int = 0) -> np.ndarray:
 
     p_m, b_m = shaking_table_geometry(perturb_m=0.005, seed=seed)
     return leg_jacobian(np.zeros(6), p_m, b_m)
+
+
+def _gram(J: ca.SX) -> ca.SX:
+    """``J^T J`` computing each of the symmetric entries once."""
+    k = J.shape[1]
+    G = ca.SX(k, k)
+    for i in range(k):
+        for j in range(i, k):
+            G[i, j] = ca.dot(J[:, i], J[:, j])
+            if j != i:
+                G[j, i] = G[i, j]
+    return G
 
 
 def _chol(S: ca.SX) -> list[list]:
@@ -174,16 +195,22 @@ def _qp_feasible(E, xp, H, g, lo_s, hi_s):
             pvec = a[i] * (t * inv_na2)
             tau = -(ca.dot(Hd, pvec) + gd) * inv_dHd
             lows, ups = [], []
+            pviol = []
             for l, kap, par, inv_c in coef:
-                base = t * kap
+                base = t * kap  # = e_l^T p: slab value at tau = 0
                 r_lo = (lo_s[l] - base) * inv_c
                 r_hi = (hi_s[l] - base) * inv_c
                 lows.append(ca.if_else(par, -_BIG, ca.fmin(r_lo, r_hi)))
                 ups.append(ca.if_else(par, _BIG, ca.fmax(r_lo, r_hi)))
-            tau_c = ca.fmin(ca.fmax(tau, ca.mmax(ca.vertcat(*lows))), ca.mmin(ca.vertcat(*ups)))
+                pviol.append(ca.if_else(par, ca.fmax(base - hi_s[l], lo_s[l] - base), -_BIG))
+            t_lo, t_hi = ca.mmax(ca.vertcat(*lows)), ca.mmin(ca.vertcat(*ups))
+            tau_c = ca.fmin(ca.fmax(tau, t_lo), t_hi)
             xe = pvec + tau_c * d
+            # inside every non-parallel slab iff the segment is not empty (|e_l^T d| <= 1,
+            # so a tau gap <= tol is a slab violation <= tol); parallel slabs checked directly
+            feas = ca.logic_and(ok, ca.logic_and(t_lo <= t_hi + _TOL, ca.mmax(ca.vertcat(*pviol)) <= _TOL))
             X.append(xe)
-            C.append(ca.if_else(ca.logic_and(ok, feasible(xe, i)), obj(xe), _BIG))
+            C.append(ca.if_else(feas, obj(xe), _BIG))
     Xm, Cv = ca.horzcat(*X), ca.vertcat(*C)
     mn = ca.mmin(Cv)
     onehot = Cv <= mn
@@ -244,7 +271,7 @@ def _reduce(J, F, E, lo, hi, w, fref, rho, L=None):
     s = ca.fmax(ca.fmax(ca.mmax(ca.fabs(lo)), ca.mmax(ca.fabs(hi))), 1.0)
     lb, ub, b, xref = lo / s, hi / s, F / s, fref / s
     w2 = w * w
-    L = _chol(J.T @ J) if L is None else L
+    L = _chol(_gram(J)) if L is None else L
     xp = J @ _chol_solve(L, b)
     EtE = E.T @ E
     H = E.T @ (w2 * E) + 2 * rho * (EtE @ EtE)
@@ -384,24 +411,49 @@ def allocation_law(
     f_min = y[n * k + k : n * k + k + n]
     f_max = y[n * k + k + n :]
     wv, rho_, f_pref, sig, dfm = p[:n], p[n], p[n + 1 : 2 * n + 1], p[2 * n + 1], p[2 * n + 2]
-    L = _chol(J.T @ J)  # shared by the basis step and the particular solution
+    L = _chol(_gram(J))  # shared by the basis step and the particular solution
+    Lv = ca.vertcat(*[L[i][j] for i in range(k) for j in range(i + 1)])
     E_t, al_t = _track_basis(L, J, E_prev)
-    E_h, al_h = _track_basis(L, J, SX(ca.DM(E_home)))
-    use_t = al_t >= 1e-6
-    E = ca.if_else(use_t, E_t, E_h)
-    al = ca.if_else(use_t, al_t, al_h)
+    basis = ca.Function(f"{name}_basis", [x, y], [ca.vertcat(ca.reshape(E_t, n * m, 1), al_t), Lv], {"cse": True})
+    Lsym = SX.sym("L", Lv.numel())
+    Lu = [[Lsym[i * (i + 1) // 2 + j] if j <= i else SX(0) for j in range(k)] for i in range(k)]
+    E_h, al_h = _track_basis(Lu, J, SX(ca.DM(E_home)))
+    rebase = ca.Function(f"{name}_rebase", [y, Lsym], [ca.vertcat(ca.reshape(E_h, n * m, 1), al_h)], {"cse": True})
+    Eal = SX.sym("E_al", n * m + 1)
+    E = ca.reshape(Eal[: n * m], n, m)
+    al = Eal[n * m]
     lo = ca.fmin(ca.fmax(f_min, f_prev - dfm), f_max)
     hi = ca.fmax(ca.fmin(f_max, f_prev + dfm), f_min)
     f_ref = (1 - sig) * f_pref + sig * f_prev
-    sc, lb, ub, xp, H, g, lo_s, hi_s = _reduce(J, F, E, lo, hi, wv, f_ref, rho_, L)
+    sc, lb, ub, xp, H, g, lo_s, hi_s = _reduce(J, F, E, lo, hi, wv, f_ref, rho_, Lu)
     xi, found = _qp_feasible(E, xp, H, g, lo_s, hi_s)
-    stage = ca.Function(f"{name}_qp", [x, y, p], [sc * (xp + E @ xi), found, E, al, xp, sc, lb, ub, lo, hi],
-                        {"cse": True})
+    stage = ca.Function(f"{name}_qp", [x, y, p, Eal, Lsym],
+                        [sc * (xp + E @ xi), found, E, al, xp, sc, lb, ub, lo, hi], {"cse": True})
     fallback = _fallback_function(n, name)
-    # the law: the fallback runs only when the demand is unreachable (short-circuit)
     X, Y, R, P = ca.MX.sym("x", n * m + n), ca.MX.sym("y", y.numel()), ca.MX.sym("r", 0), ca.MX.sym("p", p.numel())
-    f_ok, fnd, Em, alm, xpm, sm, lbm, ubm, lom, him = stage(X, Y, P)
-    out = ca.if_else(fnd, ca.vertcat(f_ok, 1.0), fallback(Em, xpm, lbm, ubm, sm, lom, him), True)
+    # explicit conditionals whose branches see only their arguments (an MX if_else
+    # short-circuit would re-evaluate the whole graph above it inside each branch)
+    ea_, y_, l_ = ca.MX.sym("E_al", n * m + 1), ca.MX.sym("y", y.numel()), ca.MX.sym("L", Lv.numel())
+    anchor = ca.Function.if_else(
+        f"{name}_anchor",
+        ca.Function(f"{name}_keep", [ea_, y_, l_], [ea_]),
+        ca.Function(f"{name}_home", [ea_, y_, l_], [rebase(y_, l_)]),
+    )
+    fo_, xp_, lb_, ub_ = (ca.MX.sym(nm, n) for nm in ("f_ok", "xp", "lb", "ub"))
+    e_ = ca.MX.sym("E", n, m)
+    s_, lo_, hi_ = ca.MX.sym("s"), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
+    fb_args = [fo_, e_, xp_, lb_, ub_, s_, lo_, hi_]  # noqa: F841 - order of the branch inputs
+    choose = ca.Function.if_else(
+        f"{name}_choose",
+        ca.Function(f"{name}_solved", fb_args, [ca.vertcat(fo_, 1.0)]),
+        ca.Function(f"{name}_scaled", fb_args, [fallback(e_, xp_, lb_, ub_, s_, lo_, hi_)]),
+    )
+    # the tracked basis; re-anchored on the home basis only when it lost alignment
+    Et, Lm = basis(X, Y)
+    Eal_m = anchor(Et[n * m] >= 1e-6, Et, Y, Lm)
+    f_ok, fnd, Em, alm, xpm, sm, lbm, ubm, lom, him = stage(X, Y, P, Eal_m, Lm)
+    # the fallback runs only when the demand is unreachable
+    out = choose(fnd, f_ok, Em, xpm, lbm, ubm, sm, lom, him)
     fv, alpha = SX.sym("f", n), SX.sym("alpha")
     Ep, alp, fdp = SX.sym("E", n, m), SX.sym("al"), SX.sym("found")
     post = ca.Function(f"{name}_post", [y, fv, Ep, alp, alpha, fdp], [
