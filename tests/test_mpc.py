@@ -554,3 +554,21 @@ def test_linear_mpc_as_casadi_law_matches_osqp_and_compiles():
         fast = law.compiled()
         X2, U2, S2, _ = _closed_loop(fast, mdl, ref, d, 60)
         np.testing.assert_allclose(U2, U1, rtol=1e-9, atol=1e-6)
+
+
+def test_casadi_law_generated_c_falls_back_when_qrqp_fails():
+    """Generated qrqp returns non-zero on an infeasible QP; the compiled law then runs the
+    fallback graph: same command and status as the VM and as the OSQP law."""
+    from optctl.codegen.build import find_compiler
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler")
+    mpc, _ = _masked_mpc()
+    law = mpc.casadi_law()
+    fast = law.compiled()
+    x_bad = np.r_[0.25, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    u_vm, s_vm, i_vm = law.step(law.initial_state(x_bad), x_bad, np.zeros(2))
+    u_c, s_c, i_c = fast.step(fast.initial_state(x_bad), x_bad, np.zeros(2))
+    assert i_vm.status == i_c.status == Status.FALLBACK
+    np.testing.assert_allclose(u_c, u_vm, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(s_c, s_vm, rtol=1e-9, atol=1e-9)

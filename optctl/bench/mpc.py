@@ -42,9 +42,9 @@ def _masked_setup(N: int):
     return mdl, common
 
 
-def _masked_loop(ctrl, mdl, steps: int, y_fn: Callable | None = None):
+def _masked_loop(ctrl, mdl, steps: int, y_fn: Callable | None = None, N: int | None = None):
     n = N_LEGS
-    N = ctrl.N
+    N = ctrl.N if N is None else N
     x = np.zeros(3 * n)
     d_true = np.full(n, 1250.0)  # [N] per-leg load
     phase = np.arange(n) * 0.3
@@ -142,10 +142,10 @@ def run(steps: int = 300, quick: bool = False) -> list[dict]:
     # the same QP as one casadi.Function (qrqp): CasADi VM and generated C
     c = LinearMPC(mdl["A"], mdl["B"], **common)
     law = c.casadi_law()
-    rows.append(_row(f"linear 6-leg N={N} casadi qrqp (VM)", *_masked_loop(law, mdl, max(50, steps // 2))))
+    rows.append(_row(f"linear 6-leg N={N} casadi qrqp (VM)", *_masked_loop(law, mdl, max(50, steps // 2), N=N)))
     try:
         fast = law.compiled()
-        rows.append(_row(f"linear 6-leg N={N} casadi qrqp (generated C)", *_masked_loop(fast, mdl, steps)))
+        rows.append(_row(f"linear 6-leg N={N} casadi qrqp (generated C)", *_masked_loop(fast, mdl, steps, N=N)))
     except Exception as exc:  # noqa: BLE001 - no compiler: report, keep benchmarking
         print(f"generated-C qrqp row skipped: {exc}")
     # other backends through qpsolvers (dense active set), fewer steps

@@ -64,7 +64,7 @@ from scipy.sparse import diags as sp_diags
 
 from optctl.exceptions import ConfigError
 from optctl.mpc.qp import MPCQP, QPResult
-from optctl.protocol import Controller, Status, StepInfo
+from optctl.protocol import CasadiLaw, Controller, Status, StepInfo
 
 __all__ = [
     "discretise",
@@ -74,6 +74,7 @@ __all__ = [
     "QP_STATUS_CODE",
     "allocation_aware_model",
     "AllocationAwareMPC",
+    "QPCasadiLaw",
 ]
 
 #: Numeric QP outcome written to ``diag[qp_status]``.
@@ -716,10 +717,6 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     previous input (``E_NONFINITE``). ``diag`` = ``[-1 (iterations unknown in the
     graph), cost, qp_ok (0 / -1), fallback_count, violation]``.
     """
-    import casadi as ca
-
-    from optctl.protocol import CasadiLaw
-
     if mpc.linearise is not None or type(mpc)._stage_Q is not LinearMPC._stage_Q and mpc._stage_Q(
         mpc._ref_stages(np.zeros(mpc.nr))
     ) is not None:
@@ -812,7 +809,8 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     opts.update(solver_options or {})
     qps = ca.conic(f"{mpc.name.replace('-', '_')}_qp", solver, {"h": H.sparsity(), "a": A.sparsity()}, opts)
     sol = qps(h=H, g=q, a=A, lba=lvec, uba=uvec, x0=z0, lam_a0=y0)
-    z, lam = sol["x"], sol["lam_a"]
+    z = ca.SX.sym("z_qp", n)  # the QP solution enters the rest of the graph through these
+    lam = ca.SX.sym("lam_qp", m)
     Az = ca.mtimes(A, z)
     viol = ca.fmax(0, ca.fmax(ca.mmax(lvec - Az), ca.mmax(Az - uvec)))
     ok = _finite(z) * (viol <= viol_tol)
@@ -838,14 +836,54 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     cost = 0.5 * ca.bilin(H, z, z) + ca.dot(q, z) + const
     diag = ca.vertcat(-1, cost, ca.if_else(ok, 0, -1), ca.if_else(ok, 0, fails + 1), viol)
     fname = (name or f"{mpc.name}-casadi").replace("-", "_")
-    f = ca.Function(fname, [X, Y, R, Pp], [u, x_next, status, diag], ["x", "y", "r", "p"],
-                    ["u", "x_next", "status", "diag"])
+    post = ca.Function(f"{fname}_post", [X, Y, R, Pp, z, lam], [u, x_next, status, diag])
+    io = dict(name_in=["x", "y", "r", "p"], name_out=["u", "x_next", "status", "diag"])
+    f = ca.Function(fname, [X, Y, R, Pp], post(X, Y, R, Pp, sol["x"], sol["lam_a"]), io["name_in"],
+                    io["name_out"])
+    nan_z, nan_l = ca.DM.nan(n, 1), ca.DM.nan(m, 1)  # "no QP solution": the fallback branch
+    f_fb = ca.Function(f"{fname}_fallback", [X, Y, R, Pp], post(X, Y, R, Pp, nan_z, nan_l), io["name_in"],
+                       io["name_out"])
     x0 = mpc.initial_state()
 
     def init(y0_: np.ndarray) -> np.ndarray:
         return mpc.initial_state(y0_)
 
-    return CasadiLaw(name or f"{mpc.name}-casadi", f, mpc.dt_s, x0, np.zeros(0), init=init,
-                     u_names=mpc.u_names, diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count",
-                                                      "qp_violation"))
+    return QPCasadiLaw(name or f"{mpc.name}-casadi", f, mpc.dt_s, x0, np.zeros(0), init=init,
+                       fallback_function=f_fb, u_names=mpc.u_names,
+                       diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count", "qp_violation"))
+
+
+class QPCasadiLaw(CasadiLaw):
+    r"""A :class:`~optctl.protocol.CasadiLaw` whose graph contains a QP solve.
+
+    In the CasADi VM the QP plugin reports failure as data (``error_on_fail=False``)
+    and the graph's own fallback branch runs. In *generated C* a failing ``qrqp``
+    makes the whole function return a non-zero code before the rest of the graph
+    is evaluated; :meth:`compiled` therefore builds both ``function`` and
+    ``fallback_function`` (the same graph with "no QP solution", i.e. the fallback
+    branch) and calls the latter whenever the former returns non-zero — the
+    generated-C analogue of the VM behaviour. A C package of this law must do the
+    same (``<name>_fallback`` on a non-zero return).
+    """
+
+    def __init__(self, *args, fallback_function: ca.Function, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.fallback_function = fallback_function
+
+    def compiled(self) -> "QPCasadiLaw":
+        from optctl.codegen.build import compile_function
+
+        law = QPCasadiLaw.__new__(QPCasadiLaw)
+        law.__dict__.update(self.__dict__)
+        main = compile_function(self.function, check_rc=False)
+        fb = compile_function(self.fallback_function, check_rc=False)
+
+        def call(*args):
+            out = main(*args)
+            if getattr(main, "last_rc", 0) != 0:
+                out = fb(*args)
+            return out
+
+        law._call = call
+        return law
 
