@@ -572,3 +572,49 @@ def test_casadi_law_generated_c_falls_back_when_qrqp_fails():
     assert i_vm.status == i_c.status == Status.FALLBACK
     np.testing.assert_allclose(u_c, u_vm, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(s_c, s_vm, rtol=1e-9, atol=1e-9)
+
+
+def test_joint_space_coupled_model_and_mpc_on_the_platform():
+    """Pose-dependent joint-space model from models/stewart.py: equals scipy's exact ZOH,
+    and the coupled MPC (linearise) tracks better than the decoupled one on the
+    coupled plant (legs moving out of phase excite the inertia coupling)."""
+    from optctl.models.stewart import load_platform
+    from optctl.mpc.linear import discretise, joint_space_masked_model
+
+    pf = load_platform("zju6dof")
+    f = joint_space_masked_model(pf, KI, DT)
+    X = pf.X0 + np.array([0.02, -0.01, 0.03, 0.02, -0.01, 0.05])
+    A, B, E = (np.array(o) for o in f(np.r_[np.zeros(24), X]))
+    J = np.array(pf.jacobian(X)[0])
+    Ji = np.linalg.inv(J)
+    Mqi = np.linalg.inv(Ji.T @ np.array(pf.dynamics(X, np.zeros(6))[0]) @ Ji)
+    Ac, Bc, Ec = np.zeros((18, 18)), np.zeros((18, 6)), np.zeros((18, 6))
+    for i in range(6):
+        Ac[3 * i, 3 * i + 1], Ac[3 * i + 2, 3 * i + 2], Bc[3 * i + 2, i] = 1.0, -KI, KI
+        Ac[3 * i + 1, 2::3], Ec[3 * i + 1, :] = Mqi[i], -Mqi[i]
+    Ad, BEd = discretise(Ac, np.hstack([Bc, Ec]), DT)
+    np.testing.assert_allclose(A, Ad, atol=1e-12)
+    np.testing.assert_allclose(np.hstack([B, E]), BEd, atol=1e-15)
+    # closed loop on the coupled plant at the neutral pose
+    y0 = np.r_[np.zeros(24), pf.X0]
+    Ap, Bp, _ = (np.array(o) for o in f(y0))
+    dec = masked_actuator_model(np.diag(np.linalg.inv(Mqi)), KI, DT, n=6)  # same diagonal mass
+    C = dec["C"]
+    kw = dict(dt_s=DT, N=20, Q=1e6 * C.T @ C + np.diag([0.0, 1e-2, 1e-10] * 6), R=1e-10 * np.eye(6), C=C,
+              u_lb=-4e4, u_ub=4e4, x_scale=[0.01, 0.1, 1e4] * 6, u_scale=[1e4] * 6, preview=True)
+    coupled = LinearMPC(Ap, Bp, E=dec["E"], linearise=f, ny_extra=6, **kw)
+    decoupled = LinearMPC(dec["A"], dec["B"], E=dec["E"], ny_extra=6, **kw)
+    rms = {}
+    for name, c in (("coupled", coupled), ("decoupled", decoupled)):
+        x = np.zeros(18)
+        s = c.initial_state(np.r_[x, np.zeros(6), pf.X0])
+        err = []
+        for k in range(250):
+            tt = (k + np.arange(21))[:, None] * DT
+            r = (0.02 * np.sin(2 * np.pi * 1.5 * tt + np.pi * np.arange(6)[None, :])).ravel()
+            u, s, info = c.step(s, np.r_[x, np.zeros(6), pf.X0], r)
+            assert info.status == Status.OK
+            x = Ap @ x + Bp @ u
+            err.append(x[0::3] - r[6:12])
+        rms[name] = np.sqrt(np.mean(np.square(err[50:])))
+    assert rms["coupled"] < 0.1 * rms["decoupled"]  # measured: 0.020 mm vs 7.8 mm rms

@@ -75,6 +75,7 @@ __all__ = [
     "allocation_aware_model",
     "AllocationAwareMPC",
     "QPCasadiLaw",
+    "joint_space_masked_model",
 ]
 
 #: Numeric QP outcome written to ``diag[qp_status]``.
@@ -220,8 +221,12 @@ class LinearMPC(Controller):
     preview : bool
         ``ref`` holds ``N + 1`` future reference samples instead of one.
     linearise : casadi.Function, optional
-        ``y -> (A, B)`` evaluated every step (pose-dependent coupled model); its output
-        sparsity fixes the QP pattern.
+        ``y -> (A, B)`` or ``y -> (A, B, E)`` evaluated every step (pose-dependent
+        coupled model, e.g. :func:`joint_space_masked_model`); its output sparsity
+        fixes the QP pattern.
+    ny_extra : int
+        Extra measured entries appended to ``y`` after ``[x_hat, d]`` and seen only by
+        ``linearise`` (e.g. the platform pose from forward kinematics).
     x_scale, u_scale : array_like, optional
         Typical magnitudes of the states and inputs (QP scaling).
     backend : str
@@ -257,6 +262,7 @@ class LinearMPC(Controller):
         soft_weight=(1e4, 1e2),
         preview: bool = False,
         linearise: ca.Function | None = None,
+        ny_extra: int = 0,
         x_scale=None,
         u_scale=None,
         backend: str = "osqp",
@@ -308,8 +314,8 @@ class LinearMPC(Controller):
         if np.any(self.sx <= 0) or np.any(self.su <= 0):
             raise ConfigError(f"{name}: scales must be > 0")
         if linearise is not None:
-            if linearise.n_in() != 1 or linearise.n_out() != 2:
-                raise ConfigError(f"{name}: linearise must map y -> (A, B)")
+            if linearise.n_in() != 1 or linearise.n_out() not in (2, 3):
+                raise ConfigError(f"{name}: linearise must map y -> (A, B) or (A, B, E)")
             Apat = np.array(ca.DM(linearise.sparsity_out(0), 1)) != 0
             Bpat = np.array(ca.DM(linearise.sparsity_out(1), 1)) != 0
         else:
@@ -361,7 +367,9 @@ class LinearMPC(Controller):
             )
         else:
             self.qp.set_weights(self._scaled_Q(self.Qx), self._sR(), self._sQ(self.Pn))
-        self.ny = nx + self.nd
+        self.ny = nx + self.nd + int(ny_extra)
+        if linearise is not None and linearise.nnz_in(0) != self.ny:
+            raise ConfigError(f"{name}: linearise takes {linearise.nnz_in(0)} inputs, y has {self.ny}")
         self.nr = self.nr_stage * (self.N + 1 if self.preview else 1)
         nz, m = self.qp.n, self.qp.m
         self._sl = {
@@ -413,11 +421,11 @@ class LinearMPC(Controller):
         if y0 is not None:
             y0 = np.asarray(y0, float).reshape(-1)
             nx = self._nx_model
-            if y0.size >= nx + self.nd and np.all(np.isfinite(y0[: nx + self.nd])):
+            if y0.size == self.ny and np.all(np.isfinite(y0)):
                 x0, d0 = y0[:nx], y0[nx : nx + self.nd]
-                A, B = self._model(y0[: nx + self.nd])
+                A, B, E = self._model(y0)
                 r0 = x0 if self._C_is_state else self.Cr @ x0
-                us = self.targets(np.tile(r0, (self.N + 1, 1)), d0, A, B)[1][0]
+                us = self.targets(np.tile(r0, (self.N + 1, 1)), d0, A, B, E)[1][0]
                 if np.all(np.isfinite(us)):
                     u0 = np.clip(us, self.u_lb, self.u_ub)
         s[self._sl["u_prev"]] = u0
@@ -434,11 +442,11 @@ class LinearMPC(Controller):
         return np.broadcast_to(r.reshape(1, self.nr_stage), (self.N + 1, self.nr_stage))
 
     def targets(
-        self, refs: np.ndarray, d: np.ndarray, A: np.ndarray, B: np.ndarray
+        self, refs: np.ndarray, d: np.ndarray, A: np.ndarray, B: np.ndarray, E: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Steady-state targets ``(x_bar (N+1, nx), u_bar (N, nu))`` (module docstring)."""
         nx, nu = self._nx_model, self.nu
-        w = self.E @ d + self.c
+        w = (self.E if E is None else E) @ d + self.c
         if self._C_is_state:
             xs = np.array(refs, float)
             rhs = ((np.eye(nx) - A) @ xs.T).T - w
@@ -452,11 +460,13 @@ class LinearMPC(Controller):
         sol = (Mp[:, :nx] @ w)[None, :] + refs @ Mp[:, nx:].T
         return sol[:, :nx], sol[: self.N, nx:]
 
-    def _model(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _model(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, E)`` at measurement ``y`` (constant unless ``linearise`` is given)."""
         if self.linearise is None:
-            return self.A, self.B
-        A, B = self.linearise(y)
-        return np.array(A, float), np.array(B, float)
+            return self.A, self.B, self.E
+        out = self.linearise(y)
+        E = np.array(out[2], float).reshape(self._nx_model, -1) if len(out) == 3 else self.E
+        return np.array(out[0], float), np.array(out[1], float), E
 
     def _u_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.u_lb.copy(), self.u_ub.copy()
@@ -489,15 +499,15 @@ class LinearMPC(Controller):
         r = np.asarray(ref, float).reshape(-1)
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r))):
             return self._fallback(new, z_sh, lam_sh, valid, fails, lo, hi, u_prev, Status.E_NONFINITE, None, None)
-        A, B = self._model(y)
+        A, B, E = self._model(y)
         if self.linearise is not None:
             self._set_model(A, B)
         refs = self._ref_stages(r)
-        xs, us = self.targets(refs, d, A, B)
+        xs, us = self.targets(refs, d, A, B, E)
         QP = self._stage_Q(refs)
         if QP is not None:
             self.qp.set_weights(self._scaled_Q(QP[0]), self._sR(), self._sQ(QP[1]))
-        c = (self.E @ d + self.c) / self.sx
+        c = (E @ d + self.c) / self.sx
         self.qp.set_vectors(
             x_hat / self.sx,
             xs / self.sx,
@@ -887,3 +897,76 @@ class QPCasadiLaw(CasadiLaw):
         law._call = call
         return law
 
+
+
+def _expm_taylor(M, order: int = 8, squarings: int = 2):
+    """Matrix exponential by scaling and squaring of a Taylor polynomial (CasADi or numpy)."""
+    n = M.shape[0]
+    Ms = M / (2.0**squarings)
+    term = ca.SX.eye(n) if isinstance(M, ca.SX) else np.eye(n)
+    out = term
+    for k in range(1, order + 1):
+        term = term @ Ms / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
+def joint_space_masked_model(platform, ki_per_s: float, dt_s: float, *, order: int = 8) -> ca.Function:
+    r"""Pose-dependent coupled masked model of an n-leg platform, for ``linearise``.
+
+    With the force inner loops closed, the legs see the platform's rigid-body inertia
+    mapped to joint space at the current pose :math:`X` (seed 000,
+    :math:`M(X)\ddot X + V\dot X + G = J^\top F`; velocity and gravity terms go to the
+    measured/estimated leg-space disturbance :math:`F_d`):
+
+    .. math::
+
+        M_q(X)\,\ddot q = F - F_d, \qquad M_q = J^{-\top} M(X) J^{-1}, \qquad
+        \dot F = k_i (F^\star - F),
+
+    states interleaved per leg ``[q_i, qd_i, F_i]`` as in :func:`masked_actuator_model`
+    (to which it reduces for a diagonal :math:`M_q`). Discretised exactly (ZOH) by a
+    scaling-and-squaring Taylor exponential of the augmented matrix (error below 1e-12
+    for :math:`\|A_c T_s\| < 1`).
+
+    Parameters
+    ----------
+    platform : optctl.models.stewart.Platform
+        Provides ``jacobian(X) -> (J, Jt)`` and ``dynamics(X, Xd) -> (M, Cxd, G)``.
+    ki_per_s, dt_s : float
+        Inner force-loop gain [1/s] and sample period [s].
+
+    Returns
+    -------
+    casadi.Function
+        ``y -> (A, B, E)`` with ``y = [x (3n), F_d (n), X (6)]`` (the MPC measurement
+        with the pose appended; use ``ny_extra=6``).
+    """
+    n = platform.n
+    y = ca.SX.sym("y", 3 * n + n + 6)
+    X = y[4 * n :]
+    J = platform.jacobian(X)[0]
+    M = platform.dynamics(X, ca.SX.zeros(6))[0]
+    Jinv = ca.inv(J) if n == 6 else ca.pinv(J)
+    Mq = Jinv.T @ M @ Jinv
+    Mqi = ca.inv(Mq)
+    nx = 3 * n
+    Ac = ca.SX.zeros(nx, nx)
+    Bc = ca.SX.zeros(nx, n)
+    Ec = ca.SX.zeros(nx, n)
+    for i in range(n):
+        Ac[3 * i, 3 * i + 1] = 1.0
+        Ac[3 * i + 2, 3 * i + 2] = -ki_per_s
+        Bc[3 * i + 2, i] = ki_per_s
+        for j in range(n):
+            Ac[3 * i + 1, 3 * j + 2] = Mqi[i, j]
+            Ec[3 * i + 1, j] = -Mqi[i, j]
+    Aug = ca.SX.zeros(nx + 2 * n, nx + 2 * n)
+    Aug[:nx, :nx] = Ac
+    Aug[:nx, nx : nx + n] = Bc
+    Aug[:nx, nx + n :] = Ec
+    Md = _expm_taylor(Aug * dt_s, order)
+    return ca.Function("joint_space_masked_model", [y], [Md[:nx, :nx], Md[:nx, nx : nx + n], Md[:nx, nx + n :]],
+                       ["y"], ["A", "B", "E"])

@@ -109,8 +109,8 @@ class OffsetFreeMPC(LinearMPC):
         x_prev = state[self._sl_x]
         u_prev = state[self._sl["u_prev"]]
         d_prev = state[self._sl_d]
-        A, B = self._model(np.r_[x_prev, d_prev]) if self.linearise is not None else (self.A, self.B)
-        innov = x_meas - (A @ x_prev + B @ u_prev + self.E @ d_prev + self.c)
+        A, B, E = self._model(np.r_[x_prev, d_prev]) if self.linearise is not None else (self.A, self.B, self.E)
+        innov = x_meas - (A @ x_prev + B @ u_prev + E @ d_prev + self.c)
         return d_prev + self.ell * (self._Epinv @ innov)
 
     def step(self, state, y, ref, params=None):
