@@ -536,7 +536,7 @@ def test_linear_mpc_as_casadi_law_matches_osqp_and_compiles():
 
     ref = lambda k: 0.05 * np.sin(2 * np.pi * 0.6 * k * DT) * np.array([1.0, 0.5])  # noqa: E731
     d = np.array([3000.0, -1000.0])
-    mpc, mdl = _masked_mpc(settings=dict(eps_abs=1e-8, eps_rel=1e-8))
+    mpc, mdl = _masked_mpc(N=10, settings=dict(eps_abs=1e-8, eps_rel=1e-8))  # N = 10: faster C build
     law = mpc.casadi_law()
     assert isinstance(law, CasadiLaw)
     X0, U0, S0, _ = _closed_loop(mpc, mdl, ref, d, 60)
@@ -563,7 +563,7 @@ def test_casadi_law_generated_c_falls_back_when_qrqp_fails():
 
     if find_compiler() is None:
         pytest.skip("no C compiler")
-    mpc, _ = _masked_mpc()
+    mpc, _ = _masked_mpc(N=10, settings=dict(eps_abs=1e-8, eps_rel=1e-8))  # the build above, cached
     law = mpc.casadi_law()
     fast = law.compiled()
     x_bad = np.r_[0.25, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
