@@ -30,7 +30,7 @@ Valve: the design side is static, :math:`x_v = u` (normalised spool opening, see
 :math:`\ddot x_v = \omega_v^2 (\operatorname{sat}(u) - x_v) - 2\zeta\omega_v \dot x_v` with a
 spool rate limit and the stroke limit :math:`|x_v| \le 1` applied to the flow.
 
-Friction (plant): :math:`F_f = F_c \tanh(\dot x_L / v_c) + b\,\dot x_L`, opposing motion.
+Friction (plant): :math:`F_f = F_c\,\dot x_L/\sqrt{\dot x_L^2 + v_c^2} + b\,\dot x_L`, opposing motion.
 
 The flow gain follows Moog's rating convention (rated flow at the rated total drop,
 half of it across each land): :math:`k_q = Q_N / \sqrt{\Delta p_N / 2}`.
@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from optctl.models.config import Field, load_params
 
@@ -208,7 +209,9 @@ def _if(c, a, b):
 
 def ssqrt(d, d_reg):
     r"""Signed regularised square root :math:`d\,(d^2 + d_r^2)^{-1/4}` (smooth, no NaN)."""
-    return d / (d * d + d_reg * d_reg) ** 0.25
+    # two square roots, not pow(., 0.25): the hardware sqrt is ~5x cheaper in the plant loop
+    sq = ca.sqrt if isinstance(d, (ca.SX, ca.MX, ca.DM)) else np.sqrt
+    return d / sq(sq(d * d + d_reg * d_reg))
 
 
 def chamber_volumes(xL, p: CylinderParams):
@@ -260,9 +263,15 @@ def fluid_force(P1, P2, p: CylinderParams):
 
 
 def friction_force(vL, p: CylinderParams):
-    """Seal friction [N], Coulomb (tanh-smoothed) + viscous; it opposes ``vL``."""
-    tanh = ca.tanh if not isinstance(vL, (int, float)) else math.tanh
-    return p.F_coulomb_N * tanh(vL / p.v_coulomb_m_s) + p.b_viscous_Ns_per_m * vL
+    r"""Seal friction [N], Coulomb (smoothed) + viscous; it opposes ``vL``.
+
+    .. math:: F_f = F_c \frac{\dot x_L}{\sqrt{\dot x_L^2 + v_c^2}} + b\,\dot x_L
+
+    The algebraic smooth sign has the same role as :math:`\tanh(\dot x_L / v_c)`
+    (within 0.1 F_c for |v| > 3 v_c) and is cheaper in the plant's inner loop.
+    """
+    sq = ca.sqrt if isinstance(vL, (ca.SX, ca.MX, ca.DM)) else np.sqrt
+    return p.F_coulomb_N * vL / sq(vL * vL + p.v_coulomb_m_s**2) + p.b_viscous_Ns_per_m * vL
 
 
 def _sat(x, lim):
