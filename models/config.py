@@ -18,7 +18,7 @@ from typing import Any, Mapping
 
 from optctl.exceptions import ConfigError
 
-__all__ = ["Field", "load_params", "params_path", "validate"]
+__all__ = ["Field", "load_params", "params_path", "read_toml", "validate"]
 
 
 @dataclass(frozen=True)
@@ -181,10 +181,18 @@ def load_params(name_or_path: str | Path, schema: Schema) -> dict[str, dict[str,
         The file is missing, not TOML, or breaks the schema; the message names the
         file, section and key.
     """
+    path, data = read_toml(name_or_path)
+    return validate(data, schema, str(path))
+
+
+def read_toml(name_or_path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """Resolve (:func:`params_path`) and parse a parameter file, unvalidated.
+
+    Raises :class:`ConfigError` naming the file when it is missing or not TOML.
+    """
     path = params_path(name_or_path)
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return path, tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return validate(data, schema, str(path))

@@ -49,7 +49,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from optctl.models.config import Field, load_params
+from optctl.models.config import Field
 
 __all__ = [
     "CylinderParams",
@@ -183,18 +183,9 @@ def load_cylinder(name_or_path: str | Path = "zju6dof") -> CylinderParams:
     Only the ``[cylinder]``, ``[valve]`` and ``[fluid]`` sections are validated here;
     other sections of the same file belong to the platform model.
     """
-    import tomllib
+    from optctl.models.config import read_toml, validate
 
-    from optctl.models.config import params_path, validate
-
-    path = params_path(name_or_path)
-    with open(path, "rb") as fh:
-        try:
-            data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            from optctl.exceptions import ConfigError
-
-            raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    path, data = read_toml(name_or_path)
     sub = {k: data.get(k, {}) for k in CYLINDER_SCHEMA}
     sec = validate(sub, CYLINDER_SCHEMA, str(path))
     return cylinder_from_sections(sec, str(path))

@@ -63,7 +63,7 @@ import casadi as ca
 import numpy as np
 
 from optctl.exceptions import ConfigError, ModelError
-from optctl.models.config import Field, load_params, params_path, validate
+from optctl.models.config import Field, params_path, read_toml, validate
 from optctl.models.hydraulics import CYLINDER_SCHEMA, CylinderParams, cylinder_from_sections
 
 __all__ = [
@@ -529,14 +529,7 @@ def load_platform(name_or_path: str | Path = "zju6dof", **overrides: Any) -> Pla
         ``section__key=value`` replacements applied after loading (e.g.
         ``body__m_payload_kg=300.0``); validated like the file.
     """
-    import tomllib
-
-    path = params_path(name_or_path)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    path, data = read_toml(name_or_path)
     for k, v in overrides.items():
         sec, _, key = k.partition("__")
         if not key:
