@@ -1,0 +1,443 @@
+r"""OSQP embedded C for the linear MPC QP (:class:`optctl.mpc.linear.LinearMPC`).
+
+The sparse MPC QP of :mod:`optctl.mpc.qp`,
+
+.. math::
+
+    \min_z \tfrac12 z^T P z + q^T z \quad\text{s.t.}\quad l \le A z \le u,
+
+keeps ``P`` and ``A`` fixed for a constant model and weights, and only the vectors
+``q`` (targets), ``l, u`` (initial state, disturbance, bounds, previous input) change
+from step to step. So the embedded solver is generated with
+``parameters='vectors'`` (OSQP embedded mode 1: no refactorisation at run time, the
+KKT factor is computed once at generation time and stored as static data).
+
+Embedded mode has no adaptive step size, so :math:`\rho` is fixed at generation
+time. :func:`embedded_rho` takes the median of the step sizes the Python solver
+(adaptive, ``optctl.mpc.qp.DEFAULT_OSQP_SETTINGS``) settles on along a recorded
+closed loop: the value the adaptive rule itself finds for this problem family.
+
+Package layout (``generate_mpc_qp(mpc, out_dir, prefix)``)::
+
+    <prefix>_qp.h / .c   wrapper: status enum, input checks, warm start, bounded iterations
+    osqp/                OSQP 1.x embedded sources (vendored, own flags), workspace
+                         ``<prefix>_workspace.c`` with the factorised KKT system
+    bench_<prefix>.c     C timing of <prefix>_qp_solve along a recorded QP sequence
+    Makefile             ``make`` (static lib), ``make shared``, ``make bench``
+
+Deviations from the CasADi-core packages (:mod:`optctl.codegen.package`): OSQP's
+embedded workspace is a static global of the generated ``osqp/`` sources (one
+solver instance per prefix; the caller owns only the wrapper's input/output
+buffers), and OSQP's internal symbols (``osqp_solve``, ``QDLDL_*``, ...) are not
+prefixed — link one OSQP-based package per binary, or rename with
+``objcopy --prefix-symbols``. The generated workspace carries no timestamp (OSQP's
+header line is removed) so regeneration is byte-identical.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from optctl.codegen.build import cache_dir, find_compiler
+from optctl.exceptions import CodegenError
+
+__all__ = [
+    "EMBEDDED_SETTINGS",
+    "record_qp_sequence",
+    "embedded_rho",
+    "generate_mpc_qp",
+    "EmbeddedQP",
+    "platform_mpc",
+]
+
+#: OSQP settings of the embedded solver (rho is set by :func:`embedded_rho`).
+EMBEDDED_SETTINGS: dict = {
+    "verbose": False,
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
+    "max_iter": 400,  # bounded: status MAX_ITER with the last iterate beyond this
+    "polishing": False,
+    "adaptive_rho": False,
+    "check_termination": 5,
+    "warm_starting": True,
+    "scaling": 10,
+}
+
+STATUS = {"OK": 0, "MAX_ITER": 3, "E_NONFINITE": -1, "E_SOLVER": -3}
+
+
+def platform_mpc(N: int = 20, n: int = 6, dt_s: float = 0.002):
+    r"""The linear MPC of the 6-leg masked outer-loop model (:func:`optctl.mpc.linear.
+    masked_actuator_model`, 500 kg per leg, inner gain 30 /s, 500 Hz), horizon ``N``:
+    stroke ±0.22 m, force ±20 kN, rate ±2e6 N/s, stage weight ``1e6 q^2 + 1e2 v^2``,
+    ``R = 1e-6``, scaled (0.01 m, 0.1 m/s, 1e4 N). Returns ``(mpc, model)``."""
+    from optctl.mpc.linear import LinearMPC, masked_actuator_model
+
+    mdl = masked_actuator_model(500.0, 30.0, dt_s, n=n)
+    C = mdl["C"]
+    Q = 1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n)
+    mpc = LinearMPC(
+        mdl["A"], mdl["B"], dt_s=dt_s, N=N, Q=Q, R=1e-6 * np.eye(n), C=C, E=mdl["E"],
+        x_lb=[-0.22, -np.inf, -2e4] * n, x_ub=[0.22, np.inf, 2e4] * n, u_lb=-2e4, u_ub=2e4,
+        du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n,
+        name=f"mpc{N}",
+    )
+    return mpc, mdl
+
+
+def record_qp_sequence(mpc, mdl, steps: int = 200, seed: int = 0) -> dict[str, np.ndarray]:
+    r"""Closed loop of ``mpc`` on its own model with a seeded multi-sine reference
+    (±0.15 m, 0.5–3 Hz per leg) and a constant seeded load; records every QP the
+    Python MPC solves: ``q, l, u`` (the step data), the warm start ``x0, y0`` it was
+    given, the Python solution ``x, y``, iterations and the adapted ``rho``."""
+    rng = np.random.default_rng(seed)
+    n = mpc.nu
+    amp = rng.uniform(0.05, 0.15, n)
+    fr = rng.uniform(0.5, 3.0, n)
+    ph = rng.uniform(0, 2 * np.pi, n)
+    d = rng.uniform(-3000.0, 3000.0, n)
+    rec: dict[str, list] = {k: [] for k in ("q", "l", "u", "x0", "y0", "x", "y", "iters", "rho")}
+    qp = mpc.qp
+    orig = qp.solve
+
+    def spy(z0=None, y0=None, rho=None):
+        r = orig(z0, y0, rho)
+        rec["q"].append(qp.q.copy())
+        rec["l"].append(qp.l.copy())
+        rec["u"].append(qp.u.copy())
+        rec["x0"].append(np.zeros(qp.n) if z0 is None else np.array(z0, float))
+        rec["y0"].append(np.zeros(qp.m) if y0 is None else np.array(y0, float))
+        rec["x"].append(r.z.copy())
+        rec["y"].append(r.y.copy())
+        rec["iters"].append(r.iters)
+        rec["rho"].append(r.rho)
+        return r
+
+    qp.solve = spy
+    try:
+        x = np.zeros(3 * n)
+        s = mpc.initial_state(np.r_[x, d])
+        for k in range(steps):
+            t = k * mpc.dt_s
+            ref = amp * np.sin(2 * np.pi * fr * t + ph) * min(1.0, t / 0.1)
+            u, s, _ = mpc.step(s, np.r_[x, d], ref)
+            x = mdl["A"] @ x + mdl["B"] @ u + mdl["E"] @ d
+    finally:
+        del qp.solve
+    return {k: np.array(v, dtype=float) for k, v in rec.items()}
+
+
+def embedded_rho(seq: dict[str, np.ndarray]) -> float:
+    """Median of the step sizes the adaptive Python solver used along ``seq``."""
+    r = seq["rho"][np.isfinite(seq["rho"])]
+    return float(np.median(r)) if r.size else 0.1
+
+
+_WRAPPER_H = r"""/* @P@_qp.h -- embedded OSQP solver of the MPC QP "@NAME@" (optctl codegen).
+ *   min 1/2 z'Pz + q'z  s.t.  l <= A z <= u,   n = @U@_N variables, m = @U@_M rows.
+ * P and A are fixed (factorised at generation time, OSQP embedded mode 1); q, l, u
+ * change every call. rho = @RHO@ (fixed: embedded OSQP has no adaptive rho),
+ * eps_abs = eps_rel = @EPS@, at most @MAXIT@ iterations (bounded), warm start given.
+ *
+ * STATUS: 0 OK (solved); 3 MAX_ITER (iteration bound hit: z is the last iterate,
+ * valid but less accurate); -1 E_NONFINITE (NaN in q, l, u or the warm start: the
+ * solver is not run, z = warm start); -3 E_SOLVER (OSQP reported infeasibility or an
+ * error: z = warm start). +-Inf in l, u are clamped to OSQP's infinity (1e30).
+ * No heap, no stdio (printing disabled); the OSQP workspace is static (one instance).
+ */
+#ifndef @U@_QP_H
+#define @U@_QP_H
+#define @U@_N @NV@
+#define @U@_M @MC@
+#define @U@_MAX_ITER @MAXIT@
+/* Solve; z[N], y[M] out (may alias nothing); iters may be NULL. */
+int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
+                 const double *y_warm, double *z, double *y, int *iters);
+#endif
+"""
+
+_WRAPPER_C = r"""/* @P@_qp.c -- wrapper of the OSQP embedded solver (see @P@_qp.h). */
+#include <math.h>
+
+#include "osqp.h"
+#include "@P@_workspace.h"
+#include "@P@_qp.h"
+
+static OSQPFloat @P@_bl[@U@_M];
+static OSQPFloat @P@_bu[@U@_M];
+
+static int @P@_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (isnan(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static void @P@_copy(double *dst, const double *src, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        dst[i] = src[i];
+    }
+}
+
+int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
+                 const double *y_warm, double *z, double *y, int *iters)
+{
+    int i;
+    OSQPInt st;
+    if (q == 0 || l == 0 || u == 0 || z_warm == 0 || y_warm == 0 || z == 0 || y == 0) {
+        return -4;
+    }
+    if (!@P@_finite(q, @U@_N) || !@P@_finite(l, @U@_M) || !@P@_finite(u, @U@_M)
+        || !@P@_finite(z_warm, @U@_N) || !@P@_finite(y_warm, @U@_M)) {
+        @P@_copy(z, z_warm, @U@_N);
+        @P@_copy(y, y_warm, @U@_M);
+        return -1;
+    }
+    for (i = 0; i < @U@_N; ++i) {
+        if (isinf(q[i])) {
+            @P@_copy(z, z_warm, @U@_N);
+            @P@_copy(y, y_warm, @U@_M);
+            return -1;
+        }
+    }
+    for (i = 0; i < @U@_M; ++i) {
+        @P@_bl[i] = l[i] < -1e30 ? -1e30 : (l[i] > 1e30 ? 1e30 : l[i]);
+        @P@_bu[i] = u[i] < -1e30 ? -1e30 : (u[i] > 1e30 ? 1e30 : u[i]);
+    }
+    osqp_update_data_vec(&@P@_solver, q, @P@_bl, @P@_bu);
+    osqp_warm_start(&@P@_solver, z_warm, y_warm);
+    osqp_solve(&@P@_solver);
+    st = @P@_solver.info->status_val;
+    if (iters != 0) {
+        *iters = (int)@P@_solver.info->iter;
+    }
+    if (st == OSQP_SOLVED || st == OSQP_MAX_ITER_REACHED || st == OSQP_SOLVED_INACCURATE) {
+        @P@_copy(z, @P@_solver.solution->x, @U@_N);
+        @P@_copy(y, @P@_solver.solution->y, @U@_M);
+        return st == OSQP_SOLVED ? 0 : 3;
+    }
+    @P@_copy(z, z_warm, @U@_N);
+    @P@_copy(y, y_warm, @U@_M);
+    return -3;
+}
+"""
+
+_BENCH_C = r"""/* bench_@P@.c -- times @P@_qp_solve in C over a recorded QP sequence (binary file
+ * @P@_seq.bin: int32 steps, n, m; then per step q[n] l[m] u[m] z0[n] y0[m] as doubles),
+ * cycled for argv[1] solves; prints one JSON line. Not part of the library. */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "@P@_qp.h"
+
+static double now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
+}
+
+static int cmp(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+int main(int argc, char **argv)
+{
+    long n_solve = argc > 1 ? atol(argv[1]) : 100000L;
+    const char *path = argc > 2 ? argv[2] : "@P@_seq.bin";
+    FILE *f = fopen(path, "rb");
+    int hdr[3];
+    long rec, k;
+    double *data, *t, *iters;
+    static double z[@U@_N], y[@U@_M];
+    double sum_it = 0.0;
+    int it = 0, st, n_bad = 0;
+    if (f == NULL || fread(hdr, sizeof(int), 3, f) != 3 || hdr[1] != @U@_N || hdr[2] != @U@_M) {
+        printf("{\"error\": \"cannot read %s\"}\n", path);
+        return 1;
+    }
+    rec = 2L * @U@_N + 3L * @U@_M;
+    data = malloc(sizeof(double) * (size_t)(rec * hdr[0]));
+    t = malloc(sizeof(double) * (size_t)n_solve);
+    iters = malloc(sizeof(double) * (size_t)n_solve);
+    if (data == NULL || t == NULL || iters == NULL
+        || fread(data, sizeof(double), (size_t)(rec * hdr[0]), f) != (size_t)(rec * hdr[0])) {
+        printf("{\"error\": \"short read\"}\n");
+        return 1;
+    }
+    fclose(f);
+    for (k = 0; k < n_solve; ++k) {
+        const double *r = data + (k % hdr[0]) * rec;
+        double t0 = now_ns();
+        st = @P@_qp_solve(r, r + @U@_N, r + @U@_N + @U@_M, r + @U@_N + 2 * @U@_M,
+                          r + 2 * @U@_N + 2 * @U@_M, z, y, &it);
+        t[k] = now_ns() - t0;
+        iters[k] = (double)it;
+        sum_it += it;
+        n_bad += st != 0;
+    }
+    qsort(t, (size_t)n_solve, sizeof(double), cmp);
+    qsort(iters, (size_t)n_solve, sizeof(double), cmp);
+    printf("{\"prefix\": \"@P@\", \"n\": %ld, \"median_ns\": %.1f, \"p99_ns\": %.1f, \"max_ns\": %.1f, "
+           "\"iters_median\": %.0f, \"iters_p99\": %.0f, \"iters_mean\": %.2f, \"not_solved\": %d}\n",
+           n_solve, t[n_solve / 2], t[(long)(0.99 * (double)n_solve)], t[n_solve - 1],
+           iters[n_solve / 2], iters[(long)(0.99 * (double)n_solve)], sum_it / (double)n_solve, n_bad);
+    free(data);
+    free(t);
+    free(iters);
+    return 0;
+}
+"""
+
+_MAKEFILE = r"""# Makefile -- OSQP embedded MPC QP "@P@" (optctl codegen).
+#   make         lib@P@.a (wrapper: strict flags; vendored OSQP in osqp/: its own flags)
+#   make shared  lib@P@.so (ctypes)
+#   make bench   C timing over @P@_seq.bin
+CC ?= cc
+CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic
+OSQP_FLAGS = -std=c99 -O2 -w
+INC = -Iosqp -Iosqp/inc/public -Iosqp/inc/private
+OSQP_SRCS = $(wildcard osqp/src/*.c) osqp/@P@_workspace.c
+OSQP_OBJS = $(OSQP_SRCS:.c=.o)
+
+all: lib@P@.a
+
+osqp/%.o: osqp/%.c
+	$(CC) $(OSQP_FLAGS) -fPIC $(INC) -c $< -o $@
+
+@P@_qp.o: @P@_qp.c @P@_qp.h
+	$(CC) $(CFLAGS) -fPIC $(INC) -c @P@_qp.c -o $@
+
+lib@P@.a: @P@_qp.o $(OSQP_OBJS)
+	ar rcs $@ @P@_qp.o $(OSQP_OBJS)
+
+shared: lib@P@.so
+
+lib@P@.so: @P@_qp.o $(OSQP_OBJS)
+	$(CC) -shared @P@_qp.o $(OSQP_OBJS) -lm -o $@
+
+bench_@P@: bench_@P@.c lib@P@.a
+	$(CC) -std=c99 -O2 -Wall -Wextra bench_@P@.c lib@P@.a -lm -o $@
+
+bench: bench_@P@
+	./bench_@P@ 100000
+
+clean:
+	rm -f *.o osqp/*.o osqp/src/*.o lib@P@.a lib@P@.so bench_@P@
+
+.PHONY: all shared bench clean
+"""
+
+
+def _render(t: str, vals: dict[str, str]) -> str:
+    for k, v in vals.items():
+        t = t.replace(f"@{k}@", v)
+    if re.search(r"@[A-Z_]+@", t):
+        raise CodegenError(f"unfilled template keys {re.findall(r'@[A-Z_]+@', t)}")
+    return t
+
+
+def generate_mpc_qp(mpc, out_dir, prefix: str, rho: float, seq: dict[str, np.ndarray] | None = None,
+                    settings: dict | None = None) -> Path:
+    """Generate the OSQP embedded package of ``mpc``'s QP into ``out_dir`` (module
+    docstring). ``seq`` (from :func:`record_qp_sequence`) is written as
+    ``<prefix>_seq.bin`` for ``make bench``. The model and weights must be constant
+    (no ``linearise``, no time-varying ``Q``): only vectors change."""
+    import osqp
+
+    if getattr(mpc, "linearise", None) is not None:
+        raise CodegenError("embedded OSQP 'vectors' mode needs a constant model (linearise=None)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    qp = mpc.qp
+    qp._sync_mats()
+    st = dict(EMBEDDED_SETTINGS)
+    st.update(settings or {})
+    st["rho"] = float(rho)
+    s = osqp.OSQP()
+    # OSQP's cost scaling is computed from q at setup and kept on vector updates: set
+    # up with the first QP of the sequence, as the Python MPC's solver was
+    q0, l0, u0 = (qp.q, qp.l, qp.u) if seq is None else (seq["q"][0], seq["l"][0], seq["u"][0])
+    s.setup(qp._P_csc, q0, qp._A_csc, np.clip(l0, -1e30, 1e30), np.clip(u0, -1e30, 1e30), **st)
+    tmp = out / "osqp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    s.codegen(str(tmp), parameters="vectors", prefix=f"{prefix}_", force_rewrite=True,
+              printing_enable=False, profiling_enable=False, interrupt_enable=False,
+              include_codegen_src=True, compile=False)
+    for extra in ("emosqp.c", "setup.py", "bindings.cpp", "Makefile", "CMakeLists.txt"):
+        (tmp / extra).unlink(missing_ok=True)
+    for f in tmp.glob(f"{prefix}_workspace.*"):  # reproducible: drop OSQP's timestamp
+        f.write_text(re.sub(r" \* This file was autogenerated by OSQP on [^\n]*\n", " * Generated by OSQP (optctl codegen).\n", f.read_text()))
+    cfg = tmp / "osqp_configure.h"
+    cfg.write_text(re.sub(r" \* This file was autogenerated by OSQP on [^\n]*\n", " * Generated by OSQP (optctl codegen).\n", cfg.read_text()))
+    vals = {"P": prefix, "U": prefix.upper(), "NAME": mpc.name, "NV": str(qp.n), "MC": str(qp.m),
+            "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "MAXIT": str(int(st["max_iter"]))}
+    (out / f"{prefix}_qp.h").write_text(_render(_WRAPPER_H, vals))
+    (out / f"{prefix}_qp.c").write_text(_render(_WRAPPER_C, vals))
+    (out / f"bench_{prefix}.c").write_text(_render(_BENCH_C, vals))
+    (out / "Makefile").write_text(_render(_MAKEFILE, vals))
+    if seq is not None:
+        with open(out / f"{prefix}_seq.bin", "wb") as fh:
+            np.array([len(seq["q"]), qp.n, qp.m], dtype=np.int32).tofile(fh)
+            for k in range(len(seq["q"])):
+                np.concatenate([seq["q"][k], np.clip(seq["l"][k], -1e30, 1e30), np.clip(seq["u"][k], -1e30, 1e30),
+                                seq["x0"][k], seq["y0"][k]]).astype(np.float64).tofile(fh)
+    return out
+
+
+class EmbeddedQP:
+    """The generated solver loaded through ctypes (built with ``make shared``, cached
+    by the hash of the package sources)."""
+
+    def __init__(self, pkg_dir, prefix: str) -> None:
+        d = Path(pkg_dir)
+        if find_compiler() is None:
+            raise CodegenError("needs a C compiler")
+        h = hashlib.sha256()
+        for f in sorted(list(d.glob("*.c")) + list(d.glob("*.h")) + list((d / "osqp").rglob("*.[ch]"))):
+            h.update(f.name.encode() + f.read_bytes())
+        so = cache_dir() / "osqp_embedded" / f"lib{prefix}_{h.hexdigest()[:20]}.so"
+        if not so.exists():
+            r = subprocess.run(["make", "-s", "-C", str(d), "shared"], capture_output=True, text=True)
+            if r.returncode != 0:
+                raise CodegenError(f"building {prefix} failed:\n{r.stderr[-2000:]}")
+            so.parent.mkdir(parents=True, exist_ok=True)
+            tmp = so.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(d / f"lib{prefix}.so", tmp)
+            os.replace(tmp, so)
+        self._lib = ctypes.CDLL(str(so))
+        self._solve = getattr(self._lib, f"{prefix}_qp_solve")
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._solve.argtypes = [dp, dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
+        self._solve.restype = ctypes.c_int
+        self.so_path = so
+
+    def solve(self, q, l, u, z0, y0):
+        """``(z, y, status, iters)`` of one embedded solve."""
+        dp = ctypes.POINTER(ctypes.c_double)
+        a = [np.ascontiguousarray(v, dtype=float) for v in (q, l, u, z0, y0)]
+        z = np.zeros(a[0].size)
+        y = np.zeros(a[1].size)
+        it = ctypes.c_int(0)
+        st = self._solve(*[v.ctypes.data_as(dp) for v in a], z.ctypes.data_as(dp), y.ctypes.data_as(dp),
+                         ctypes.byref(it))
+        return z, y, int(st), int(it.value)
