@@ -28,6 +28,7 @@ from optctl.codegen.mpc_osqp import (  # noqa: E402
     generate_mpc_qp,
     platform_mpc,
     record_qp_sequence,
+    use_embedded,
 )
 
 HEAP = {"malloc", "calloc", "realloc", "free"}
@@ -87,3 +88,33 @@ def test_iteration_bound_reports_max_iter(leg, tmp_path):
     E = EmbeddedQP(d, "mpc20few")
     z, y, st, it = E.solve(seq["q"][0], seq["l"][0], seq["u"][0], seq["x0"][0], seq["y0"][0])
     assert st == 3 and it == 5 and np.all(np.isfinite(z))
+
+
+def test_closed_loop_mpc_with_embedded_solver_matches_python(leg):
+    """The LinearMPC with the generated C solver in the loop (QP-level SIL) on its model,
+    a new reference (seed 4): same inputs as the all-Python MPC within the solver
+    tolerance. The embedded solver's cost scaling was fixed from another loop's first QP
+    (seed 1), so its iterates differ from the Python solver's: agreement is eps-level
+    (OSQP's eps = 1e-5 bounds residuals of the scaled QP, not the solution; with
+    R = 1e-6 the input is weakly determined): asserted 5e-4 of the 20 kN force limit
+    (10 N); measured max 5.8 N, 0.03 N typical. Positions agree to 1e-5 m."""
+    mpc_py, mdl = platform_mpc(20, n=1)
+    mpc_c, _ = platform_mpc(20, n=1)
+    use_embedded(mpc_c, leg[3])
+    rng = np.random.default_rng(4)
+    d = np.array([1500.0])
+    xs = [np.zeros(3), np.zeros(3)]
+    ss = [m.initial_state(np.r_[xs[0], d]) for m in (mpc_py, mpc_c)]
+    amp, fr = rng.uniform(0.05, 0.2), rng.uniform(0.5, 3.0)
+    worst = 0.0
+    for k in range(120):
+        ref = np.array([amp * np.sin(2 * np.pi * fr * k * 0.002)])
+        out = []
+        for i, m in enumerate((mpc_py, mpc_c)):
+            u, ss[i], info = m.step(ss[i], np.r_[xs[i], d], ref)
+            xs[i] = mdl["A"] @ xs[i] + mdl["B"] @ u + mdl["E"] @ d
+            out.append((u, info.status))
+        assert out[0][1] == out[1][1] == 0
+        worst = max(worst, abs(out[0][0][0] - out[1][0][0]))
+    assert worst <= 5e-4 * 2e4, worst
+    assert abs(xs[0][0] - xs[1][0]) <= 1e-5, xs

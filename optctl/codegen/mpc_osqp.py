@@ -56,6 +56,7 @@ __all__ = [
     "generate_mpc_qp",
     "EmbeddedQP",
     "platform_mpc",
+    "use_embedded",
 ]
 
 #: OSQP settings of the embedded solver (rho is set by :func:`embedded_rho`).
@@ -441,3 +442,25 @@ class EmbeddedQP:
         st = self._solve(*[v.ctypes.data_as(dp) for v in a], z.ctypes.data_as(dp), y.ctypes.data_as(dp),
                          ctypes.byref(it))
         return z, y, int(st), int(it.value)
+
+
+def use_embedded(mpc, E: EmbeddedQP) -> None:
+    r"""Make ``mpc`` (a :class:`~optctl.mpc.linear.LinearMPC` whose package was generated
+    by :func:`generate_mpc_qp`) solve its QP with the generated C: the rest of the step
+    (targets, shifted warm start, fallback) stays Python, so the controller is the
+    Python MPC with the embedded solver in the loop (QP-level SIL). The rho argument
+    of the Python solve is ignored (fixed at generation)."""
+    from optctl.mpc.qp import QPResult
+
+    qp = mpc.qp
+    codes = {0: "solved", 3: "max_iter", -1: "error: non-finite QP data", -3: "infeasible"}
+
+    def solve(z0=None, y0=None, rho=None):
+        z0 = np.zeros(qp.n) if z0 is None else z0
+        y0 = np.zeros(qp.m) if y0 is None else y0
+        z, y, st, it = E.solve(qp.q, qp.l, qp.u, z0, y0)
+        status = codes.get(st, f"error: status {st}")
+        obj = qp.cost(z) if st in (0, 3) else float("nan")
+        return QPResult(z, y, status, it, obj, float("nan"))
+
+    qp.solve = solve
