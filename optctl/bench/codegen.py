@@ -21,6 +21,18 @@ trajectory replay and ``--fuzz-steps`` (default 1e5) random and adversarial step
 parameter writes, NaN state writes, resets); any sanitizer report, non-finite command
 or unflagged non-finite input fails the target.
 
+With ``--mpc`` the OSQP embedded C of the linear MPC QP (:mod:`optctl.codegen.mpc_osqp`,
+``parameters='vectors'``, rho fixed at the median of the adaptive Python solver's) is
+timed instead: horizon 20 for one masked leg (83 variables) and for six legs (498
+variables), C solve median/p99 over ``--steps`` solves (timed in C, cycling the QPs
+of a recorded 400-step closed loop with their warm starts), iterations, the Python
+OSQP solve on the same data, static RAM (data + bss of the library: OSQP's workspace
+is static) and code size. With ``--alloc`` the allocation QP in C: ``alloc8`` (the
+closed-form CasADi core, an ordinary target) against OSQP's embedded C in
+``parameters='matrices'`` mode (``P`` and ``A`` change with ``J`` every step: numeric
+refactorisation per solve), rho 1 and 0.1, over 1e5 solves cycling 2000 reachable
+wrenches with warm starts.
+
 Output: a table on stdout and, with ``--json PATH``, every number as JSON. The
 machine is shared (2 cores), so medians are the meaningful figure; p99 and max
 include preemption by other processes. No goal is asserted here.
@@ -37,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DESCRIPTION", "main", "bench_target", "fuzz_target"]
+__all__ = ["DESCRIPTION", "main", "bench_target", "fuzz_target", "bench_mpc_osqp"]
 
 DESCRIPTION = "generated C packages: C step median/p99, CasADi-from-Python call, SIL call, sizeof(ws), code size"
 
@@ -142,6 +154,125 @@ def fuzz_target(name: str, steps: int = 100_000) -> dict:
         return out
 
 
+def bench_mpc_osqp(n_legs: int = 1, N: int = 20, solves: int = 100_000, seed: int = 0) -> dict:
+    """Generate, build and time the OSQP embedded MPC QP (``n_legs`` masked legs,
+    horizon ``N``); return the numbers (ns, bytes)."""
+    from optctl.codegen.mpc_osqp import embedded_rho, generate_mpc_qp, platform_mpc, record_qp_sequence
+
+    mpc, mdl = platform_mpc(N, n=n_legs)
+    seq = record_qp_sequence(mpc, mdl, 400, seed)
+    rho = embedded_rho(seq)
+    name = f"mpc{N}_{n_legs}leg"
+    with tempfile.TemporaryDirectory() as tmp:
+        d = generate_mpc_qp(mpc, Path(tmp) / name, name, rho, seq)
+        mk = subprocess.run(["make", "-s", "-C", str(d), "all", f"bench_{name}"], capture_output=True, text=True)
+        if mk.returncode != 0:
+            raise RuntimeError(f"make failed for {name}:\n{mk.stderr[-2000:]}")
+        run = subprocess.run([str(d / f"bench_{name}"), str(solves), str(d / f"{name}_seq.bin")],
+                             capture_output=True, text=True, check=True)
+        c = json.loads(run.stdout.strip().splitlines()[-1])
+        objs = [d / f"{name}_qp.o", *sorted((d / "osqp").rglob("*.o"))]
+        sizes = _size(objs)
+        ws = _size([d / "osqp" / f"{name}_workspace.o"])
+    # the Python OSQP (MPCQP.solve, same data, warm starts and rho) for comparison
+    qp = mpc.qp
+    t = []
+    for k in range(len(seq["q"])):
+        qp.q, qp.l, qp.u = seq["q"][k], seq["l"][k], seq["u"][k]
+        t0 = time.perf_counter_ns()
+        qp.solve(seq["x0"][k], seq["y0"][k], rho)
+        t.append(time.perf_counter_ns() - t0)
+    return {
+        "target": name, "n_var": qp.n, "n_con": qp.m, "rho": rho, "c_steps": c["n"],
+        "c_median_ns": c["median_ns"], "c_p99_ns": c["p99_ns"], "c_max_ns": c["max_ns"],
+        "iters_median": c["iters_median"], "iters_p99": c["iters_p99"], "not_solved": c["not_solved"],
+        "python_osqp_median_ns": float(np.median(t)), "python_osqp_p99_ns": float(np.percentile(t, 99)),
+        "static_ram_bytes": sizes["data"] + sizes["bss"], "workspace_data_bss_bytes": ws["data"] + ws["bss"],
+        "code_text_bytes": sizes["text"],
+    }
+
+
+def bench_alloc_osqp(solves: int = 100_000, rho: float = 1.0) -> dict:
+    """OSQP embedded C (``parameters='matrices'``: P and A change with J) of the 8x6
+    allocation QP along 2000 reachable shaking-table wrenches, timed in C; with the
+    largest deviation of the (Python, same settings) OSQP solution from ``alloc8``."""
+    from optctl.codegen.alloc_law import allocation_law
+    from optctl.codegen.mpc_osqp import alloc_qp_sequence, generate_qp_matrices
+
+    Pp, Ap, seq = alloc_qp_sequence(2000, 0)
+    law = allocation_law()
+    x = law.initial_state(seq["y_law"][0])
+    dev = 0.0
+    for yk, fo in zip(seq["y_law"][:300], seq["f_osqp_N"][:300]):
+        f, x, _ = law.step(x, yk, np.zeros(0))
+        dev = max(dev, float(np.max(np.abs(f - fo))))
+    name = "alloc8osqp"
+    with tempfile.TemporaryDirectory() as tmp:
+        d = generate_qp_matrices(Pp, Ap, seq, Path(tmp) / name, name, rho, name="alloc8 QP (OSQP)")
+        mk = subprocess.run(["make", "-s", "-C", str(d), "all", f"bench_{name}"], capture_output=True, text=True)
+        if mk.returncode != 0:
+            raise RuntimeError(f"make failed for {name}:\n{mk.stderr[-2000:]}")
+        run = subprocess.run([str(d / f"bench_{name}"), str(solves), str(d / f"{name}_seq.bin")],
+                             capture_output=True, text=True, check=True)
+        c = json.loads(run.stdout.strip().splitlines()[-1])
+        sizes = _size([d / f"{name}_qp.o", *sorted((d / "osqp").rglob("*.o"))])
+    return {"target": f"{name}_rho{rho:g}", "c_steps": c["n"], "c_median_ns": c["median_ns"],
+            "c_p99_ns": c["p99_ns"], "iters_median": c["iters_median"], "iters_p99": c["iters_p99"],
+            "not_solved": c["not_solved"], "static_ram_bytes": sizes["data"] + sizes["bss"],
+            "code_text_bytes": sizes["text"], "max_dev_from_alloc8_N": dev}
+
+
+def _main_alloc(a) -> int:
+    rows = []
+    try:
+        r = bench_target("alloc8", max(100_000, a.steps), a.py_calls)
+        rows.append(r)
+        print(f"alloc8 (closed form, CasADi C): C median {r['c_median_ns'] / 1e3:.2f} us, p99 "
+              f"{r['c_p99_ns'] / 1e3:.2f} us over {r['c_steps']} steps (recorded trajectory, 7 % unreachable "
+              f"demands), ws {r['sizeof_ws_bytes']} B, text {r['code_text_bytes']} B")
+    except Exception as exc:  # noqa: BLE001
+        rows.append({"target": "alloc8", "error": str(exc)})
+        print(f"alloc8 FAILED: {exc}")
+    for rho in (1.0, 0.1):
+        try:
+            r = bench_alloc_osqp(max(100_000, a.steps), rho)
+            rows.append(r)
+            print(f"{r['target']} (OSQP embedded C, matrices): C median {r['c_median_ns'] / 1e3:.2f} us, p99 "
+                  f"{r['c_p99_ns'] / 1e3:.2f} us, iterations median {r['iters_median']:.0f} p99 "
+                  f"{r['iters_p99']:.0f}, RAM {r['static_ram_bytes']} B, text {r['code_text_bytes']} B, "
+                  f"max |f - f_alloc8| {r['max_dev_from_alloc8_N']:.3g} N")
+        except Exception as exc:  # noqa: BLE001
+            rows.append({"target": f"alloc8osqp_rho{rho:g}", "error": str(exc)})
+            print(f"alloc8osqp FAILED: {exc}")
+    if a.json is not None:
+        a.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0 if all("error" not in r for r in rows) else 1
+
+
+def _main_mpc(a) -> int:
+    rows = []
+    hdr = (f"{'artefact':16s} {'n':>5s} {'m':>5s} {'C med':>9s} {'C p99':>9s} {'iters':>6s} "
+           f"{'py osqp':>9s} {'RAM [B]':>9s} {'text [B]':>9s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for legs in (1, 6):
+        try:
+            r = bench_mpc_osqp(legs, 20, max(100_000, a.steps) if legs == 1 else max(10_000, a.steps // 10))
+        except Exception as exc:  # noqa: BLE001
+            print(f"mpc20_{legs}leg FAILED: {exc}")
+            rows.append({"target": f"mpc20_{legs}leg", "error": str(exc)})
+            continue
+        rows.append(r)
+        us = lambda v: f"{v / 1000:.1f}"  # noqa: E731
+        print(f"{r['target']:16s} {r['n_var']:>5d} {r['n_con']:>5d} {us(r['c_median_ns']):>9s} "
+              f"{us(r['c_p99_ns']):>9s} {r['iters_median']:>6.0f} {us(r['python_osqp_median_ns']):>9s} "
+              f"{r['static_ram_bytes']:>9d} {r['code_text_bytes']:>9d}")
+    print("times in microseconds; C timed in C (clock_gettime) over the solves shown in the JSON")
+    if a.json is not None:
+        a.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0 if all("error" not in r for r in rows) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """``optctl bench codegen [NAME ...] [--steps N] [--py-calls N] [--json PATH]``."""
     from optctl.codegen.targets import targets
@@ -153,7 +284,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--fuzz", action="store_true", help="run the sanitizer fuzz instead of timing")
     ap.add_argument("--fuzz-steps", type=int, default=100_000)
+    ap.add_argument("--mpc", action="store_true", help="time the OSQP embedded MPC QP (1 and 6 legs, N=20)")
+    ap.add_argument("--alloc", action="store_true",
+                    help="allocation QP in C: alloc8 (closed form) vs OSQP embedded (matrices mode)")
     a = ap.parse_args(argv)
+    if a.mpc:
+        return _main_mpc(a)
+    if a.alloc:
+        return _main_alloc(a)
     steps = max(100_000, a.steps)
     names = a.names or sorted(targets())
     if a.fuzz:
