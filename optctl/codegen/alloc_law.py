@@ -36,9 +36,14 @@ basis step, the feasible-branch QP (:func:`_qp_feasible`, :math:`1 + 2n` exact
 candidates) and the post-processing are flat SX routines; two explicit conditionals
 (``casadi.Function.if_else``) run the home re-anchoring and the fallback
 (:func:`_fallback_function`, a C loop over leg pairs) only when needed. Measured with
-``optctl bench codegen alloc8`` (2 shared cores, load ~4): C step median 2.3 µs on the
-recorded trajectory (7 % unreachable demands), 2.25 µs median / 2.35 µs p99 on
-reachable demands only; a fallback step ~15 µs.
+``optctl bench codegen --alloc`` (2 cores shared with other jobs, load 3-4, so
+absolute numbers vary by ~1.5x between runs): C step median 2.3-3.4 µs on the recorded
+trajectory (7 % unreachable demands; p99 18-32 µs = the fallback steps, ~15 µs each),
+2.25 µs median / 2.35 µs p99 on reachable demands only; OSQP's embedded C of the same
+QP (``parameters='matrices'``, refactorisation per step, warm start) 27 µs median /
+83 µs p99 at rho = 1 (32 / 202 µs at rho = 0.1), its solution within 0.08 N of
+``alloc8`` (OSQP eps 1e-5 of 36.4 kN). The closed form is therefore the default
+allocation artefact; it is exact (no solver tolerance: C vs Python <= 1e-9).
 """
 
 from __future__ import annotations

@@ -17,6 +17,19 @@ time. :func:`embedded_rho` takes the median of the step sizes the Python solver
 (adaptive, ``optctl.mpc.qp.DEFAULT_OSQP_SETTINGS``) settles on along a recorded
 closed loop: the value the adaptive rule itself finds for this problem family.
 
+Rho sweep (recorded, 200-step loop of :func:`platform_mpc`, warm-started): mean
+iterations 24.8 / 24.6 / 24.8 / 27 / 49 / 94 for rho = 0.02 / 0.05 / 0.1 / 0.2 / 0.5 / 1
+(one leg), 36 / 25 / 26 / 32 / 60 / 117 (six legs); the adaptive median (0.1) sits in
+the flat optimum. Cost scaling: OSQP computes it from ``q`` at setup and keeps it on
+updates, so the package is set up with the first QP of the recorded loop, exactly as
+the Python MPC's solver; then C and Python iterate identically (agreement to
+rounding). Measured (``optctl bench codegen --mpc``, loaded 2-core machine): horizon
+20, one leg (83 variables, 142 rows) 72 µs median / 172 µs p99, 25 iterations; six
+legs (498 / 852) 459 µs / 842 µs; the Python OSQP call on the same data 85 / 419 µs
+-- per-iteration cost (~2.9 µs for one leg) dominates, embedded C removes only the
+Python overhead. The 50 µs goal is not reached with sparse OSQP at this accuracy
+(eps 1e-5); a condensed dense active-set solver would be the next step.
+
 Package layout (``generate_mpc_qp(mpc, out_dir, prefix)``)::
 
     <prefix>_qp.h / .c   wrapper: status enum, input checks, warm start, bounded iterations
