@@ -297,8 +297,7 @@ def null_space_qp_sx(n: int, k: int, name: str = "alloc_nullspace_qp_sx") -> ca.
     if n - k != 2:
         raise ConfigError(f"null_space_qp_sx: n - k must be 2, got {n - k}")
     J, F, E = ca.SX.sym("J", n, k), ca.SX.sym("F", k), ca.SX.sym("E", n, 2)
-    lo, hi, w, fref, rho = (ca.SX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref")), None, None, None, None
-    lo, hi, w, fref = lo
+    lo, hi, w, fref = (ca.SX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref"))
     rho = ca.SX.sym("rho")
     s, lb, ub, xp, H, g, lo_s, hi_s = _reduce(J, F, E, lo, hi, w, fref, rho)
     xi, found = _qp_feasible(E, xp, H, g, lo_s, hi_s)
@@ -447,7 +446,7 @@ def allocation_law(
     fo_, xp_, lb_, ub_ = (ca.MX.sym(nm, n) for nm in ("f_ok", "xp", "lb", "ub"))
     e_ = ca.MX.sym("E", n, m)
     s_, lo_, hi_ = ca.MX.sym("s"), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
-    fb_args = [fo_, e_, xp_, lb_, ub_, s_, lo_, hi_]  # noqa: F841 - order of the branch inputs
+    fb_args = [fo_, e_, xp_, lb_, ub_, s_, lo_, hi_]
     choose = ca.Function.if_else(
         f"{name}_choose",
         ca.Function(f"{name}_solved", fb_args, [ca.vertcat(fo_, 1.0)]),
