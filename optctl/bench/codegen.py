@@ -31,7 +31,8 @@ is static) and code size. With ``--alloc`` the allocation QP in C: ``alloc8`` (t
 closed-form CasADi core, an ordinary target) against OSQP's embedded C in
 ``parameters='matrices'`` mode (``P`` and ``A`` change with ``J`` every step: numeric
 refactorisation per solve), rho 1 and 0.1, over 1e5 solves cycling 2000 reachable
-wrenches with warm starts.
+wrenches with warm starts; with ``--daqp-src DIR`` also DAQP's C from its PyPI sdist
+(``daqp_quadprog`` per step).
 
 Output: a table on stdout and, with ``--json PATH``, every number as JSON. The
 machine is shared (2 cores), so medians are the meaningful figure; p99 and max
@@ -222,6 +223,76 @@ def bench_alloc_osqp(solves: int = 100_000, rho: float = 1.0) -> dict:
             "code_text_bytes": sizes["text"], "max_dev_from_alloc8_N": dev}
 
 
+_DAQP_BENCH_C = r"""/* DAQP (C, from the PyPI sdist) on the 8x6 allocation QP sequence: daqp_quadprog per
+ * step (setup incl. its own allocation + solve, as the Python call does). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <math.h>
+#include <time.h>
+#include "api.h"
+static double now_ns(void){struct timespec t;clock_gettime(CLOCK_MONOTONIC,&t);return (double)t.tv_sec*1e9+(double)t.tv_nsec;}
+static int cmp(const void*a,const void*b){double x=*(const double*)a,y=*(const double*)b;return (x>y)-(x<y);}
+int main(int argc,char**argv){
+  long N=atol(argv[1]); FILE*f=fopen(argv[2],"rb"); int hdr[1]; if(fread(hdr,sizeof(int),1,f)!=1) return 1;
+  int S=hdr[0]; long rec=64+8+48+14+14+8; double*D=malloc(sizeof(double)*rec*S); if(fread(D,sizeof(double),rec*S,f)!=(size_t)(rec*S)) return 1;
+  double*t=malloc(sizeof(double)*N); double x[8], lam[14]; int sense[14]; double maxdev=0; int nbad=0;
+  DAQPSettings st; daqp_default_settings(&st);
+  for(long k=0;k<N;k++){
+    double*r=D+(k%S)*rec; DAQPProblem qp; DAQPResult res; int i;
+    for(i=0;i<14;i++) sense[i]= i>=8 ? 5 : 0;  /* rows 8..13: J^T f = F (equality: active+immutable) */
+    qp.n=8; qp.m=14; qp.ms=8; qp.H=r; qp.f=r+64; qp.A=r+72; qp.blower=r+120; qp.bupper=r+134; qp.sense=sense;
+    qp.break_points=NULL; qp.nh=0; qp.problem_type=0;
+    res.x=x; res.lam=lam;
+    double t0=now_ns(); daqp_quadprog(&res,&qp,&st); t[k]=now_ns()-t0;
+    if(res.exitflag<1) nbad++;
+    for(i=0;i<8;i++){double d=fabs(x[i]-r[148+i]); if(d>maxdev) maxdev=d;}
+  }
+  qsort(t,N,sizeof(double),cmp);
+  printf("{\"n\": %ld, \"median_ns\": %.1f, \"p99_ns\": %.1f, \"not_optimal\": %d, \"max_dev_scaled\": %.3g}\n",N,t[N/2],t[(long)(0.99*N)],nbad,maxdev);
+  return 0;}
+"""
+
+
+def bench_alloc_daqp(daqp_csrc: Path, solves: int = 100_000) -> dict:
+    """DAQP's C (``csrc`` folder of the PyPI sdist: ``pip download --no-binary daqp
+    --no-deps daqp``) on the same 2000 allocation QPs as :func:`bench_alloc_osqp`:
+    ``daqp_quadprog`` per step (setup with its own heap allocation + solve, bounds as
+    simple bounds, ``J^T f = F`` as immutable active rows), timed in C; with the
+    largest deviation from ``alloc8`` (scaled units)."""
+    from optctl.codegen.alloc_law import allocation_law
+    from optctl.codegen.mpc_osqp import alloc_qp_sequence
+
+    _, _, seq = alloc_qp_sequence(2000, 0)
+    law = allocation_law()
+    x = law.initial_state(seq["y_law"][0])
+    n = 8
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        with open(d / "seq.bin", "wb") as fh:
+            np.array([len(seq["y_law"])], dtype=np.int32).tofile(fh)
+            for yk in seq["y_law"]:
+                f, x, _ = law.step(x, yk, np.zeros(0))
+                J = yk[:48].reshape(6, 8).T
+                F, lo, hi = yk[48:54], yk[54:62], yk[62:70]
+                sc = max(np.max(np.abs(lo)), np.max(np.abs(hi)))
+                PN = np.eye(n) - J @ np.linalg.solve(J.T @ J, J.T)
+                H = np.eye(n) + 0.2 * PN  # rho = 0.1, w = 1 (as alloc8's defaults)
+                np.concatenate([H.ravel(), np.zeros(n), J.T.ravel(), np.r_[lo / sc, F / sc],
+                                np.r_[hi / sc, F / sc], f / sc]).tofile(fh)
+        (d / "bench_daqp.c").write_text(_DAQP_BENCH_C)
+        src = Path(daqp_csrc)
+        cmd = ["gcc", "-std=c99", "-O2", "-w", f"-I{src / 'include'}", str(d / "bench_daqp.c"),
+               *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_daqp")]
+        subprocess.run(cmd, check=True, capture_output=True)
+        r = subprocess.run([str(d / "bench_daqp"), str(solves), str(d / "seq.bin")], capture_output=True,
+                           text=True, check=True)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    return {"target": "alloc8_daqp_c", "c_steps": out["n"], "c_median_ns": out["median_ns"],
+            "c_p99_ns": out["p99_ns"], "not_optimal": out["not_optimal"],
+            "max_dev_from_alloc8_scaled": out["max_dev_scaled"]}
+
+
 def _main_alloc(a) -> int:
     rows = []
     try:
@@ -244,6 +315,16 @@ def _main_alloc(a) -> int:
         except Exception as exc:  # noqa: BLE001
             rows.append({"target": f"alloc8osqp_rho{rho:g}", "error": str(exc)})
             print(f"alloc8osqp FAILED: {exc}")
+    if a.daqp_src is not None:
+        try:
+            r = bench_alloc_daqp(a.daqp_src, max(100_000, a.steps))
+            rows.append(r)
+            print(f"DAQP C (daqp_quadprog per step, heap): C median {r['c_median_ns'] / 1e3:.2f} us, p99 "
+                  f"{r['c_p99_ns'] / 1e3:.2f} us, not optimal {r['not_optimal']}, max |f - f_alloc8| "
+                  f"{r['max_dev_from_alloc8_scaled']:.2g} (scaled)")
+        except Exception as exc:  # noqa: BLE001
+            rows.append({"target": "alloc8_daqp_c", "error": str(exc)})
+            print(f"DAQP C FAILED: {exc}")
     if a.json is not None:
         a.json.write_text(json.dumps(rows, indent=1) + "\n")
     return 0 if all("error" not in r for r in rows) else 1
@@ -287,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mpc", action="store_true", help="time the OSQP embedded MPC QP (1 and 6 legs, N=20)")
     ap.add_argument("--alloc", action="store_true",
                     help="allocation QP in C: alloc8 (closed form) vs OSQP embedded (matrices mode)")
+    ap.add_argument("--daqp-src", type=Path, default=None,
+                    help="with --alloc: DAQP's csrc folder (PyPI sdist) to time DAQP's C too")
     a = ap.parse_args(argv)
     if a.mpc:
         return _main_mpc(a)
