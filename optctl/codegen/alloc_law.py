@@ -195,19 +195,20 @@ def _qp_feasible(E, xp, H, g, lo_s, hi_s):
             c = crs[i, l]
             par = ca.fabs(c) <= _EPS  # slab l parallel to line i: no bound on tau
             inv_c = 1.0 / ca.if_else(par, 1.0, c)
-            coef.append((l, dot[i, l] * inv_na2, par, inv_c))
+            coef.append((l, dot[i, l] * inv_na2, par, inv_c, par * _BIG, (1 - par) * _BIG))
         for t in (lo_s[i], hi_s[i]):
             pvec = a[i] * (t * inv_na2)
             tau = -(ca.dot(Hd, pvec) + gd) * inv_dHd
             lows, ups = [], []
             pviol = []
-            for l, kap, par, inv_c in coef:
+            for l, kap, par, inv_c, big_par, big_npar in coef:
                 base = t * kap  # = e_l^T p: slab value at tau = 0
                 r_lo = (lo_s[l] - base) * inv_c
                 r_hi = (hi_s[l] - base) * inv_c
-                lows.append(ca.if_else(par, -_BIG, ca.fmin(r_lo, r_hi)))
-                ups.append(ca.if_else(par, _BIG, ca.fmax(r_lo, r_hi)))
-                pviol.append(ca.if_else(par, ca.fmax(base - hi_s[l], lo_s[l] - base), -_BIG))
+                # parallel: the -/+1e300 shift removes the (finite, meaningless) tau bound
+                lows.append(ca.fmin(r_lo, r_hi) - big_par)
+                ups.append(ca.fmax(r_lo, r_hi) + big_par)
+                pviol.append(ca.fmax(base - hi_s[l], lo_s[l] - base) - big_npar)
             t_lo, t_hi = ca.mmax(ca.vertcat(*lows)), ca.mmin(ca.vertcat(*ups))
             tau_c = ca.fmin(ca.fmax(tau, t_lo), t_hi)
             xe = pvec + tau_c * d
