@@ -1,0 +1,547 @@
+r"""compare-analytic-mpc — analytic cascade laws vs MPC variants 1-4 on the same plant (issue 8).
+
+What does MPC buy on the hydraulic Stewart platform, and at what cost per step?
+
+**Plant**: :class:`optctl.sim.hydraulic_platform.HydraulicPlatformPlant` on ``zju6dof``
+(valve spool dynamics and stroke/rate limits, friction, air-release bulk modulus,
+sensor noise/quantisation/low-pass, 500 Hz sample-and-hold, design-vs-plant mismatch
+with mismatch seed 0), exactly as in the experiments the references come from.
+
+**Scenarios** (``SCENARIOS``; metrics skip each scenario's fade-in):
+
+- ``heave``: the seed-001 reference ``z = 1.540 + 0.050 sin(pi t / 8)`` m, 1 s fade-in,
+  centred payload (the ``seed001-dob-cascade`` plant);
+- ``multiaxis``: the seed-000 six-axis sinusoids (``seed000_sync_cascade.AXES``),
+  1 s fade-in, payload off centre at ``PAYLOAD_COM_M`` (the ``seed000-sync-cascade`` plant);
+- ``constrained``: a fast, large heave ``z = 1.540 + 0.110 sin(2 pi 1.1 t)`` m plus a
+  40 mrad roll at 0.9 Hz, 0.3 s fade-in: the legs are asked for up to ~0.75 m/s,
+  above the ~0.5 m/s the servo valves can deliver against the load
+  (:func:`optctl.laws.mpc_cascade.valve_velocity_limits`), so valve and force-loop
+  limits saturate: the situation where the analytic laws wind up.
+
+**Controllers** (names in ``metrics.json``):
+
+- ``cascade-dob``: seed-001 cascade (feedback-linearising force loop + DOB + sliding outer
+  loop, Kalman velocity), gains from the seed-001 experiment's own recorded tuning
+  procedure (``_seed001_common``: grid then coordinate search on its 6 s heave tuning
+  run, noise seed 1000), run here at start-up (a few seconds) and logged in
+  ``settings.json``;
+- ``sync-cascade``: seed-000 synchronous cascade, gains from
+  ``seed000_sync_cascade_gains.json`` (that experiment's recorded tuning);
+- ``mpc-linear`` (variant 1): :class:`optctl.mpc.linear.LinearMPC` on the joint-space
+  coupled masked model (:func:`optctl.mpc.linear.joint_space_masked_model`,
+  :math:`M_q = J^{-\top} M J^{-1}` at the neutral pose) commanding desired leg forces
+  tracked by the seed-001 inner loop (:class:`optctl.laws.mpc_cascade.MPCForceCascade`);
+  leg load = the design model's static leg forces (fixed);
+- ``mpc-crosscoupled`` (variant 2): :class:`optctl.mpc.crosscoupled.CrossCoupledMPC`, the
+  same plus the seed-000 synchronisation error in the stage cost;
+- ``mpc-offset-free`` (variant 3): :class:`optctl.mpc.offset_free.OffsetFreeMPC` with the
+  seed-001 DOB estimate as the measured disturbance;
+- ``nmpc-rti`` (variant 4): one :class:`optctl.mpc.nonlinear.HydraulicNMPC` per leg on the
+  full valve-controlled cylinder (pressures, orifice flow), valve commanded directly,
+  RTI (one OSQP QP per step, QP data as generated C), DOB load, Kalman velocity
+  (:class:`optctl.laws.mpc_cascade.PerLegNMPC`).
+
+**MPC settings (justified analytically, all here)**: sample time = the plant's 2 ms;
+linear horizon ``N_LIN = 20`` (40 ms, ~2 periods of the 50 rad/s closed loop, beyond
+which the DARE terminal weight carries the tail); stage weights
+:math:`Q = q_p C^\top C`, :math:`R = r I` with :math:`q_p = \omega_c^4 \bar m^2 r`: for
+a mass :math:`\bar m` driven by a force, the LQR with these weights has the closed-loop
+poles of a Butterworth pair at :math:`\omega_c` (:math:`\zeta = 1/\sqrt2`), so
+``OMEGA_C`` [rad/s] is the outer-loop bandwidth; 50 rad/s sits a factor > 4 below the
+effective inner force lag :math:`k_i/1.46` (``_seed001_common``/``cascade.py``: the
+500 Hz force loop's time constant is ~1.46/ki) and a decade above the fastest
+reference (6.9 rad/s); ``r = 1e-6 /N^2`` only scales the QP. The inner loop of the MPC
+variants uses the tuned ``ki`` of ``cascade-dob`` (the same force loop), without
+feed-forward, and the model's lag is ``ki / 1.46``. Constraints: desired force within
+the supply-pressure range :math:`[A_1P_r - A_2P_s, A_1P_s - A_2P_r]`; its rate within
+``DF_FRACTION`` x the inner loop's input gain :math:`g` at mid-stroke (the valve's
+force-rate authority); leg stroke within ``STROKE_MARGIN_M`` of the end stops and leg
+velocity within ``V_FRACTION`` x the steady full-opening speeds against the nominal
+load (both soft, exact penalty). Cross-coupling weight ``W_sync`` =
+:math:`q_p q_n^2 / 4`: a synchronisation error costs the same as a tracking error of
+the same length at the neutral leg length :math:`q_n` (``T ~ 2/q_n``). NMPC:
+``N_NMPC = 20`` shooting intervals of 2 ms (40 ms, ~1.5 hydraulic periods at 270 rad/s),
+RK4 with 2 sub-steps, the module's default weights (``NMPCWeights``: 1 mm of position
+error costs as much as 10 % valve opening), masses the diagonal of :math:`M_q`.
+
+**Metrics** (after the fade-in; seed = sensor-noise seed): ``rmse_joint_mm`` (true
+lengths vs the reference), ``max_task_mm`` (FK of the *measured* lengths vs the
+reference pose, every 5th sample), ``rmse_sync_mm`` (RMS of
+:math:`\varepsilon_i q_{id}`, :math:`\varepsilon = T e`, true lengths, seed 000),
+``constraint_violation`` = ``violation_valve``: the largest excess of the valve command
+the controller *requested* over :math:`\pm u_{max}` [normalised valve command,
+1 = full spool opening] — the clip hides it from the plant, so it is the wind-up
+measure (analytic laws: their own unclipped inner-loop command, recovered by replaying
+the run through the same law built with an unbounded command — exact, since no
+state of theirs integrates the command; MPC variants: the inner loop's unclipped
+command; NMPC: its QP command); ``violation_force_N`` (true net fluid force beyond
+the supply-pressure range [N]); ``violation_stroke_mm`` (true leg length within less
+than ``STROKE_MARGIN_M`` of an end stop [mm]); ``sat_fraction``; ``step_us_median`` /
+``step_us_p99`` (wall time of the controller's Python ``step`` per sample [us]; the
+analytic laws run as generated C through ctypes); ``qp_iters_median`` (OSQP iterations
+per step, NMPC summed over the six legs' QPs).
+
+``extra``: ``rti_vs_ipopt`` — ``nmpc-rti`` and the same NMPC solved to convergence by
+IPOPT each step, closed loop on the constrained scenario for ``IPOPT_S`` seconds
+from the start of its full-amplitude part (the shared NMPC stage cost summed over the
+true closed-loop trajectory, ratio RTI / IPOPT); ``warm_start`` — ``mpc-linear`` warm
+vs cold started over the same window (median and mean OSQP iterations).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optctl.laws.cascade import build_cascade_law, force_limits, g_floor
+from optctl.laws.mpc_cascade import MPCForceCascade, PerLegNMPC, valve_velocity_limits
+from optctl.laws.synchronous import sync_matrices
+from optctl.models.stewart import load_platform
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.sim import simulate
+from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+from optctl.sim.metrics import peak, rms, settle_mask, task_errors
+from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+__all__ = ["EXPERIMENT", "CompareAnalyticMPC", "SCENARIOS", "CONTROLLERS", "MPC_CONTROLLERS"]
+
+DT = 0.002  # [s] 500 Hz, the seeds' control rate
+N_LIN = 20  # linear MPC horizon [samples]
+N_NMPC = 20  # NMPC shooting intervals
+OMEGA_C = 50.0  # [rad/s] outer-loop bandwidth of the linear MPC weights
+R_FORCE = 1e-6  # [1/N^2] input weight (scale only)
+KI_LAG = 1.46  # effective force-lag factor of the 500 Hz inner loop (cascade.py docstring)
+KI_MPC = 150.0  # [1/s] inner force-loop gain under the MPC variants (ki*dt = 0.3: a first-order lag)
+OSQP_MAX_ITER = 400  # per step: a real-time budget; a MAX_ITER plan is still applied (status 2)
+SOFT_WEIGHT = (1e6, 1e4)  # (per unit^2, per unit) exact-penalty weights of the soft stroke/velocity bounds
+OSQP_EPS = 1e-3  # OSQP tolerances on the scaled QP (x ~ 1 = 10 mm, 0.1 m/s, 10 kN)
+DF_FRACTION = 0.5  # desired-force rate bound as a fraction of g at mid-stroke
+V_FRACTION = 0.85  # leg-velocity bound as a fraction of the full-opening speed (kq mismatch +-5 %)
+STROKE_MARGIN_M = 0.010  # [m] stroke band kept free at each end
+IPOPT_S = 0.3  # [s] closed-loop window of the RTI-vs-IPOPT and warm-vs-cold comparison
+PAYLOAD_COM_M = (0.25, 0.15, 0.25)  # seed-000 off-centre payload [m]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    axes: tuple
+    ramp_s: float
+    payload_com_m: tuple | None
+
+
+def _seed000_axes():
+    from optctl.experiments.seed000_sync_cascade import AXES
+
+    return tuple(AXES)
+
+
+SCENARIOS = (
+    Scenario("heave", (SineAxis(2, 0.050, (np.pi / 8) / (2 * np.pi)),), 1.0, None),
+    Scenario("multiaxis", _seed000_axes(), 1.0, PAYLOAD_COM_M),
+    Scenario("constrained", (SineAxis(2, 0.110, 1.1), SineAxis(3, 0.040, 0.9, 0.5)), 0.3, None),
+)
+MPC_CONTROLLERS = ("mpc-linear", "mpc-crosscoupled", "mpc-offset-free", "nmpc-rti")
+CONTROLLERS = ("cascade-dob", "sync-cascade", *MPC_CONTROLLERS)
+
+
+def _preview(qd: np.ndarray, N: int) -> np.ndarray:
+    """Rows ``[q_d(k), ..., q_d(k+N)]`` (time-major, last sample held)."""
+    K, n = qd.shape
+    idx = np.minimum(np.arange(K)[:, None] + np.arange(N + 1)[None, :], K - 1)
+    return qd[idx].reshape(K, (N + 1) * n)
+
+
+class CompareAnalyticMPC(Experiment):
+    name = "compare-analytic-mpc"
+    description = (
+        "issue 8: cascade+DOB and sync cascade vs linear / cross-coupled / offset-free MPC and per-leg "
+        "NMPC (RTI) on the 6-DOF hydraulic platform: seed-001 heave, seed-000 multi-axis, constrained"
+    )
+    default_duration_s = 4.0  # per scenario
+    ci_duration_s = 1.6  # per scenario
+
+    def __init__(self) -> None:
+        self._cache: dict[str, Any] = {}
+
+    # -- models ------------------------------------------------------------------------
+    def design(self):
+        if "design" not in self._cache:
+            d = load_platform("zju6dof")
+            X0 = d.X0
+            J = d.jacobian_num(X0)
+            Ji = np.linalg.inv(J)
+            M, _, G = (np.asarray(v, float) for v in d.dynamics(X0, np.zeros(6)))
+            Mq = Ji.T @ M @ Ji
+            F_static = np.linalg.solve(J.T, G.reshape(-1))  # J^T F = G at rest
+            self._cache["design"] = {"platform": d, "Mq": Mq, "F_static": F_static, "q_n": d.lengths(X0)}
+        return self._cache["design"]
+
+    def plant(self, sc: Scenario) -> HydraulicPlatformPlant:
+        key = f"plant-{sc.payload_com_m}"
+        if key not in self._cache:
+            self._cache[key] = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0,
+                                                      payload_com_m=sc.payload_com_m)
+        return self._cache[key]
+
+    def reference(self, sc: Scenario, duration_s: float):
+        d = self.design()["platform"]
+        t = np.arange(int(round(duration_s / DT))) * DT
+        X, Xd, Xdd = sine_pose_trajectory(d.X0, list(sc.axes), t, ramp_s=sc.ramp_s)
+        return t, X, Xd, Xdd, joint_reference(d, X, Xd, Xdd)
+
+    # -- analytic laws ------------------------------------------------------------------
+    def cascade_gains(self, seed: int, progress: Progress) -> dict[str, Any]:
+        """``cascade-dob`` gains by the seed-001 experiment's own tuning procedure."""
+        if "cascade_tuning" not in self._cache:
+            from optctl.experiments._seed001_common import COST_TEXT, GRIDS, STAGES
+            from optctl.experiments.seed001_dob_cascade import EXPERIMENT as E001
+            from optctl.tuning import grid_then_coordinate
+
+            progress.start("cascade-dob (tuning)")
+            E001._duration = E001.tune_s
+            plant = E001._plant()
+            S = E001._setup(plant, E001.tune_s)
+            law = E001._cascade(plant, True)
+            run = E001._cost(S, law, seed)
+            n = plant.n
+            x0 = {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
+                  "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
+            desc = f"seed001-dob-cascade procedure: {COST_TEXT}; {E001.tune_s:g} s run, noise seed {seed + 1000}"
+            r = grid_then_coordinate(lambda g: run(E001._cascade_params(law, g)), GRIDS["cascade-dob"], x0,
+                                     stages=STAGES, description=desc)
+            progress.done()
+            self._cache["cascade_tuning"] = r.to_dict()
+        return self._cache["cascade_tuning"]
+
+    def cascade_law(self, unbounded: bool = False):
+        key = f"cascade-{unbounded}"
+        if key not in self._cache:
+            d = self.design()["platform"]
+            cyl = d.cylinder.with_(u_max=1e9) if unbounded else d.cylinder
+            self._cache[key] = build_cascade_law(d, cylinder=cyl, dob=True, velocity="kalman",
+                                                 name="cascade_dob").compiled()
+        return self._cache[key]
+
+    def sync_law(self, unbounded: bool = False):
+        key = f"sync-{unbounded}"
+        if key not in self._cache:
+            from optctl.laws.synchronous import PAPER_GAINS, build_sync_cascade_law
+
+            d = self.design()["platform"]
+            rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+            cyl = d.cylinder.with_(u_max=1e9) if unbounded else d.cylinder
+            self._cache[key] = build_sync_cascade_law(rodless, cyl, DT, m_piston_kg=d.params.m_rod_kg,
+                                                      gains=PAPER_GAINS, fip="desired").compiled()
+        return self._cache[key]
+
+    def sync_params(self) -> tuple[np.ndarray, dict]:
+        from optctl.experiments.seed000_sync_cascade import EXPERIMENT as E000
+        from optctl.laws.synchronous import SYNC_CASCADE_PARAMS
+
+        g = E000.load_gains()["sync-cascade"]["gains"]
+        p = self.sync_law().default_params()
+        for k, v in g.items():
+            p[SYNC_CASCADE_PARAMS.index(k)] = v
+        return p, g
+
+    # -- MPC variants --------------------------------------------------------------------
+    def mpc_settings(self, ki_per_s: float) -> dict[str, Any]:
+        key = f"mpc-settings-{ki_per_s}"
+        if key not in self._cache:
+            self._cache[key] = self._mpc_settings(ki_per_s)
+        return self._cache[key]
+
+    def _mpc_settings(self, ki_per_s: float) -> dict[str, Any]:
+        from optctl.mpc.linear import joint_space_masked_model
+
+        D = self.design()
+        d = D["platform"]
+        n = d.n
+        cyl = d.cylinder
+        ki_model = ki_per_s / KI_LAG
+        f = joint_space_masked_model(d, ki_model, DT)
+        A, B, E = (np.asarray(v, float) for v in f(np.r_[np.zeros(4 * n), d.X0]))
+        m_bar = float(np.mean(np.diag(D["Mq"])))
+        q_p = OMEGA_C**4 * m_bar**2 * R_FORCE
+        C = np.zeros((n, 3 * n))
+        C[np.arange(n), 3 * np.arange(n)] = 1.0
+        Fmin, Fmax = force_limits(cyl)
+        g_mid = g_floor(cyl) / 0.02
+        v_ext, v_ret = valve_velocity_limits(cyl, float(np.mean(D["F_static"])))
+        qn = D["q_n"]
+        lo = d.params.q_min_m + STROKE_MARGIN_M - qn
+        hi = d.params.q_min_m + d.params.stroke_m - STROKE_MARGIN_M - qn
+        x_lb = np.ravel(np.column_stack([lo, np.full(n, -V_FRACTION * v_ret), np.full(n, -np.inf)]))
+        x_ub = np.ravel(np.column_stack([hi, np.full(n, V_FRACTION * v_ext), np.full(n, np.inf)]))
+        common = dict(
+            settings={"max_iter": OSQP_MAX_ITER, "eps_abs": OSQP_EPS, "eps_rel": OSQP_EPS},
+            dt_s=DT, N=N_LIN, Q=q_p * C.T @ C, R=R_FORCE * np.eye(n), C=C, E=E, x_lb=x_lb, x_ub=x_ub,
+            u_lb=Fmin, u_ub=Fmax, du_lb=-DF_FRACTION * g_mid, du_ub=DF_FRACTION * g_mid,
+            x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n, soft_x=[True, True, False] * n,
+            soft_weight=SOFT_WEIGHT, preview=True,
+        )
+        W_sync = q_p * float(np.mean(qn)) ** 2 / 4.0
+        return {"A": A, "B": B, "common": common, "W_sync": W_sync, "ki_model_per_s": ki_model, "q_p": q_p,
+                "m_bar_kg": m_bar, "F_range_N": (Fmin, Fmax), "dF_max_N_s": DF_FRACTION * g_mid,
+                "v_max_m_s": (V_FRACTION * v_ext, V_FRACTION * v_ret)}
+
+    def mpc_controller(self, name: str, ki_per_s: float, ko_per_s: float, warm_start: bool = True,
+                       solver: str = "rti"):
+        from optctl.mpc.crosscoupled import CrossCoupledMPC
+        from optctl.mpc.linear import LinearMPC
+        from optctl.mpc.offset_free import OffsetFreeMPC
+
+        D = self.design()
+        d = D["platform"]
+        cyl = d.cylinder
+        m_dob = np.full(d.n, float(np.mean(np.diag(D["Mq"]))))  # equal at the symmetric neutral pose
+        if name == "nmpc-rti":
+            from optctl.mpc.nonlinear import HydraulicNMPC
+
+            legs = []
+            for i in range(d.n):
+                kw = dict(m_kg=float(m_dob[i]), dt_s=DT, N=N_NMPC, solver=solver, preview=True,
+                          stroke_margin_m=STROKE_MARGIN_M)
+                if solver == "rti":
+                    try:
+                        legs.append(HydraulicNMPC(cyl, compiled=True, **kw))
+                        continue
+                    except Exception:  # noqa: BLE001 - no C compiler: the CasADi VM runs the same maths
+                        pass
+                legs.append(HydraulicNMPC(cyl, **kw))
+            return PerLegNMPC(legs, cyl, q0_m=d.params.q_min_m, ko_per_s=ko_per_s, m_dob_kg=m_dob,
+                              name=f"nmpc-{solver}")
+        s = self.mpc_settings(ki_per_s)
+        common = dict(s["common"], warm_start=warm_start)
+        if name == "mpc-linear":
+            mpc = LinearMPC(s["A"], s["B"], name=name, **common)
+            src = "nominal"
+        elif name == "mpc-crosscoupled":
+            mpc = CrossCoupledMPC(s["A"], s["B"], W_sync=s["W_sync"], q0_m=D["q_n"], T_update="nominal",
+                                  name=name, **common)
+            src = "nominal"
+        elif name == "mpc-offset-free":
+            mpc = OffsetFreeMPC(s["A"], s["B"], estimator="measured", name=name, **common)
+            src = "dob"
+        else:
+            raise KeyError(name)
+        return MPCForceCascade(mpc, cyl, q_neutral_m=D["q_n"], q0_m=d.params.q_min_m, ki_per_s=ki_per_s,
+                               d_source=src, d_nominal_N=D["F_static"], ko_per_s=ko_per_s, m_dob_kg=m_dob,
+                               name=name)
+
+    # -- one run -----------------------------------------------------------------------
+    def simulate_one(self, name: str, sc: Scenario, duration_s: float, seed: int, gains: dict,
+                     progress=None, controller=None):
+        t, X, Xd, Xdd, jref = self.reference(sc, duration_s)
+        plant = self.plant(sc)
+        n = plant.n
+        if name == "cascade-dob":
+            law = self.cascade_law()
+            ref = jref
+            p = law.default_params()
+            for k, v in gains["cascade"].items():
+                p[law.param_names.index(k)] = v
+        elif name == "sync-cascade":
+            law = self.sync_law()
+            ref = np.hstack([X, Xd, Xdd])
+            p = gains["sync_p"]
+        else:
+            law = controller or self.mpc_controller(name, KI_MPC, gains["cascade"]["ko_per_s"])
+            ref = _preview(jref[:, :n], law.N)
+            p = None
+        tr = simulate(plant, law, ref, seed=seed, params=p, progress=progress, time_controller=True)
+        u_req = self._u_request(name, tr, ref, p)
+        return tr, X, jref, u_req
+
+    def _u_request(self, name, tr, ref, p) -> np.ndarray:
+        n = tr.u.shape[1]
+        if name in ("cascade-dob", "sync-cascade"):
+            law = self.cascade_law(True) if name == "cascade-dob" else self.sync_law(True)
+            x = law.initial_state(tr.y[0])
+            U = np.empty_like(tr.u)
+            for k in range(tr.n):
+                u, x, _ = law.step(x, tr.y[k], ref[k], p)
+                U[k] = u
+            return U
+        return tr.diag[:, 2 : 2 + n]
+
+    def metrics(self, name: str, sc: Scenario, tr, X_ref, jref, u_req) -> ControllerRun:
+        D = self.design()
+        d = D["platform"]
+        n = d.n
+        N = tr.n
+        m = settle_mask(tr.t_s, sc.ramp_s)
+        q_d = jref[:N, :n]
+        q = tr.truth["q"]
+        e = q - q_d
+        eps = np.empty_like(e)
+        for k in range(N):
+            eps[k] = sync_matrices(q_d[k], np.zeros(n), np.zeros(n))[0] @ e[k]
+        pos, _ = task_errors(d, tr.y[:, :n], X_ref[:N], stride=5)
+        m5 = m[::5]
+        cyl = d.cylinder
+        Fmin, Fmax = force_limits(cyl)
+        Fp = tr.truth["Fp"]
+        lo, hi = d.params.q_min_m + STROKE_MARGIN_M, d.params.q_min_m + d.params.stroke_m - STROKE_MARGIN_M
+        v_valve = float(max(0.0, np.max(np.abs(u_req)) - cyl.u_max)) if u_req.size else 0.0
+        step_us = 1e6 * tr.step_s
+        is_mpc = name in MPC_CONTROLLERS or name.startswith("nmpc")
+        metrics = {
+            "rmse_joint_mm": 1e3 * rms(e[m]),
+            "max_task_mm": 1e3 * peak(np.linalg.norm(pos[m5], axis=1)),
+            "rmse_sync_mm": 1e3 * rms((eps * q_d)[m]),
+            "constraint_violation": v_valve,
+            "violation_valve": v_valve,
+            "violation_force_N": float(max(0.0, np.max(Fp - Fmax), np.max(Fmin - Fp))),
+            "violation_stroke_mm": 1e3 * float(max(0.0, np.max(q - hi), np.max(lo - q))),
+            "sat_fraction": float(np.mean(np.abs(u_req[m]) > cyl.u_max)) if u_req.size else 0.0,
+            "step_us_median": float(np.median(step_us)),
+            "step_us_p99": float(np.percentile(step_us, 99)),
+            "qp_iters_median": float(np.median(tr.diag[:, 0])) if is_mpc else float("nan"),
+        }
+        if tr.diverged:
+            metrics["max_task_mm"] = float("inf")
+        series = {"t_s": tr.t_s, "e_joint_m": e, "u": tr.u, "u_request": u_req, "Fp_N": Fp,
+                  "q_true_m": q, "q_ref_m": q_d}
+        units = {"t_s": "s", "e_joint_m": "m", "u": "1 (normalised valve)", "u_request": "1 (normalised valve)",
+                 "Fp_N": "N", "q_true_m": "m", "q_ref_m": "m"}
+        if is_mpc:
+            series["qp_iter"] = tr.diag[:, 0]
+            units["qp_iter"] = "1"
+        return ControllerRun(f"{sc.name}/{name}", metrics, tr.diverged, tr.message, series, units)
+
+    # -- the experiment --------------------------------------------------------------------
+    def gains(self, seed: int, progress: Progress) -> dict[str, Any]:
+        tun = self.cascade_gains(seed, progress)
+        sp, sg = self.sync_params()
+        return {"cascade": tun["gains"], "cascade_tuning": tun, "sync_p": sp, "sync": sg}
+
+    def run(self, duration_s: float, seed: int, progress: Progress,
+            scenarios: tuple[str, ...] | None = None, controllers: tuple[str, ...] | None = None,
+            extras: bool = True) -> ExperimentResult:
+        G = self.gains(seed, progress)
+        runs: list[ControllerRun] = []
+        for sc in SCENARIOS:
+            if scenarios is not None and sc.name not in scenarios:
+                continue
+            for name in controllers or CONTROLLERS:
+                progress.start(f"{sc.name}/{name}")
+                tr, X, jref, u_req = self.simulate_one(name, sc, duration_s, seed, G, progress=progress.update)
+                progress.done()
+                runs.append(self.metrics(name, sc, tr, X, jref, u_req))
+        s = self.mpc_settings(KI_MPC)
+        extra: dict[str, Any] = {
+            "scenarios": {sc.name: {"axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase}
+                                             for a in sc.axes], "fade_in_s": sc.ramp_s,
+                                    "payload_com_m": sc.payload_com_m} for sc in SCENARIOS},
+            "duration_per_scenario_s": duration_s,
+            "cascade_dob_tuning": G["cascade_tuning"],
+            "sync_cascade_gains": G["sync"],
+            "mpc": {"N_linear": N_LIN, "N_nmpc": N_NMPC, "dt_s": DT, "omega_c_rad_s": OMEGA_C, "R_per_N2": R_FORCE,
+                    "q_p_per_m2": s["q_p"], "m_bar_kg": s["m_bar_kg"], "W_sync": s["W_sync"],
+                    "ki_inner_per_s": KI_MPC, "osqp_max_iter": OSQP_MAX_ITER, "ki_model_per_s": s["ki_model_per_s"],
+                    "force_range_N": s["F_range_N"], "dF_max_N_s": s["dF_max_N_s"],
+                    "v_max_ext_ret_m_s": s["v_max_m_s"], "stroke_margin_m": STROKE_MARGIN_M},
+            "constraint_violation_units": "normalised valve command (1 = full spool opening): "
+                                          "max(0, max |u_requested| - u_max)",
+        }
+        if extras:
+            extra.update(self.solver_comparison(duration_s, seed, G, progress))
+        return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def solver_comparison(self, duration_s: float, seed: int, G: dict, progress: Progress) -> dict[str, Any]:
+        """RTI vs IPOPT (closed-loop NMPC cost) and warm vs cold OSQP, constrained scenario."""
+        from optctl.mpc.nonlinear import NMPCWeights
+
+        sc = SCENARIOS[2]
+        T = min(duration_s, sc.ramp_s + IPOPT_S)
+        ki, ko = KI_MPC, G["cascade"]["ko_per_s"]
+        out: dict[str, Any] = {}
+        W = NMPCWeights()
+        d = self.design()["platform"]
+        res = {}
+        for solver in ("rti", "ipopt"):
+            c = self.mpc_controller("nmpc-rti", ki, ko, solver=solver)
+            progress.start(f"rti-vs-ipopt ({solver})")
+            tr, X, jref, _ = self.simulate_one("nmpc", sc, T, seed, G, progress=progress.update, controller=c)
+            progress.done()
+            r = jref[: tr.n, : d.n] - d.params.q_min_m
+            vr = jref[: tr.n, d.n : 2 * d.n]
+            xL = tr.truth["q"] - d.params.q_min_m
+            u = tr.u
+            du = np.diff(np.vstack([np.zeros((1, d.n)), u]), axis=0)
+            m = tr.t_s >= sc.ramp_s
+            J = 0.5 * np.sum(W.q_x * (xL - r) ** 2 + W.q_v * (tr.truth["qd"] - vr) ** 2 + W.r_u * u**2
+                             + W.r_du * du**2, axis=1)
+            res[solver] = {"closed_loop_cost": float(np.sum(J[m])), "qp_or_nlp_iters_median": float(np.median(tr.diag[:, 0])),
+                           "step_us_median": float(1e6 * np.median(tr.step_s)), "diverged": bool(tr.diverged)}
+        out["rti_vs_ipopt"] = {
+            **res, "window_s": [sc.ramp_s, T], "scenario": sc.name,
+            "cost_ratio_rti_over_ipopt": res["rti"]["closed_loop_cost"] / res["ipopt"]["closed_loop_cost"]
+            if res["ipopt"]["closed_loop_cost"] > 0 else float("nan"),
+            "cost": "sum over steps after the fade-in and legs of the NMPC stage cost (NMPCWeights) on the true states",
+        }
+        ws = {}
+        for warm in (True, False):
+            c = self.mpc_controller("mpc-linear", ki, ko, warm_start=warm)
+            progress.start(f"mpc-linear {'warm' if warm else 'cold'}")
+            tr, *_ = self.simulate_one("mpc-linear", sc, T, seed, G, progress=progress.update, controller=c)
+            progress.done()
+            it = tr.diag[tr.t_s >= 0, 0]
+            ws["warm" if warm else "cold"] = {"qp_iters_median": float(np.median(it)), "qp_iters_mean": float(np.mean(it)),
+                                              "step_us_median": float(1e6 * np.median(tr.step_s))}
+        ws["iteration_saving_mean"] = 1.0 - ws["warm"]["qp_iters_mean"] / ws["cold"]["qp_iters_mean"]
+        out["warm_start"] = {**ws, "window_s": [0.0, T], "scenario": sc.name, "controller": "mpc-linear"}
+        return out
+
+    # -- plots -------------------------------------------------------------------------
+    def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        out_dir = Path(out_dir)
+        paths = []
+        scs = sorted({r.name.split("/")[0] for r in result.runs}, key=[s.name for s in SCENARIOS].index)
+        for scn in scs:
+            fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+            for r in result.runs:
+                if not r.name.startswith(scn + "/"):
+                    continue
+                s = r.series
+                lab = r.name.split("/", 1)[1]
+                ax[0].plot(s["t_s"], 1e3 * s["e_joint_m"][:, 0], lw=0.8, label=lab)
+                ax[1].plot(s["t_s"], s["u_request"][:, 0], lw=0.8, label=lab)
+            ax[0].set_ylabel("leg 1 error q - q_d [mm]")
+            ax[1].set_ylabel("leg 1 requested valve command")
+            ax[1].axhline(1.0, color="k", ls="--", lw=0.6)
+            ax[1].axhline(-1.0, color="k", ls="--", lw=0.6)
+            ax[1].set_xlabel("t [s]")
+            for a in ax:
+                a.grid(True)
+                a.legend(fontsize=7, ncol=3)
+            fig.suptitle(f"{self.name}: {scn}")
+            fig.tight_layout()
+            p = out_dir / f"{scn}_leg1.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths.append(p)
+        return paths
+
+
+EXPERIMENT = CompareAnalyticMPC()
+
+if __name__ == "__main__":
+    dur = float(sys.argv[1]) if len(sys.argv) > 1 else EXPERIMENT.ci_duration_s
+    res = EXPERIMENT.run(dur, 0, Progress(True))
+    print(res.table())
+    print(json.dumps({k: v for k, v in res.extra.items() if k in ("rti_vs_ipopt", "warm_start")}, indent=1,
+                     default=float))

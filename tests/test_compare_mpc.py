@@ -1,0 +1,100 @@
+"""compare-analytic-mpc, shortened (the CI check of issue 8).
+
+Runs the experiment at its ``ci_duration_s`` on seed 0 (sensor-noise seed; plant
+mismatch seed 0) and checks that every MPC variant stays finite and within the
+constraints it enforces, and that on the constrained scenario the best MPC variant
+asks for less beyond the valve limit (``constraint_violation``) than the analytic
+cascade. Also unit checks of the glue (:mod:`optctl.laws.mpc_cascade`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optctl.experiments.compare_analytic_mpc import (
+    CONTROLLERS,
+    EXPERIMENT,
+    MPC_CONTROLLERS,
+    STROKE_MARGIN_M,
+    _preview,
+)
+from optctl.laws.mpc_cascade import valve_velocity_limits
+from optctl.models.hydraulics import load_cylinder, orifice_flows
+from optctl.runner import Progress
+
+
+@pytest.fixture(scope="module")
+def result():
+    return EXPERIMENT.run(EXPERIMENT.ci_duration_s, 0, Progress(False))
+
+
+def test_valve_velocity_limits_satisfy_the_orifice_law():
+    """At the returned speed the orifice flows equal A1 v and A2 v with A1 P1 - A2 P2 = F."""
+    cyl = load_cylinder("zju6dof")
+    F = 1300.0
+    v_ext, v_ret = valve_velocity_limits(cyl, F)
+    assert 0.2 < v_ext < 2.0 and 0.2 < v_ret < 2.0
+    A1, A2 = cyl.A1_m2, cyl.A2_m2
+    den = A1 + A2**3 / A1**2
+    # extend: P1 = Ps - (A1 v / kq)^2, P2 = Pr + (A2 v / kq)^2
+    P1 = cyl.p_supply_Pa - (A1 * v_ext / cyl.kq) ** 2
+    P2 = cyl.p_return_Pa + (A2 * v_ext / cyl.kq) ** 2
+    assert A1 * P1 - A2 * P2 == pytest.approx(F, rel=1e-9)
+    Q1, Q2 = (float(q) for q in orifice_flows(1.0, P1, P2, cyl))
+    assert Q1 == pytest.approx(A1 * v_ext, rel=1e-3) and Q2 == pytest.approx(A2 * v_ext, rel=1e-3)
+    P1 = cyl.p_return_Pa + (A1 * v_ret / cyl.kq) ** 2
+    P2 = cyl.p_supply_Pa - (A2 * v_ret / cyl.kq) ** 2
+    assert A1 * P1 - A2 * P2 == pytest.approx(F, rel=1e-9)
+    assert den > 0
+
+
+def test_preview_rows_hold_the_last_sample():
+    q = np.arange(12.0).reshape(4, 3)
+    P = _preview(q, 2)
+    assert P.shape == (4, 9)
+    np.testing.assert_array_equal(P[0], [0, 1, 2, 3, 4, 5, 6, 7, 8])
+    np.testing.assert_array_equal(P[3], [9, 10, 11] * 3)
+
+
+def test_every_controller_ran_on_every_scenario(result):
+    names = {r.name for r in result.runs}
+    for sc in ("heave", "multiaxis", "constrained"):
+        for c in CONTROLLERS:
+            assert f"{sc}/{c}" in names
+
+
+def test_mpc_variants_finite_and_within_constraints(result):
+    for r in result.runs:
+        sc, c = r.name.split("/")
+        if c not in MPC_CONTROLLERS:
+            continue
+        assert not r.diverged, (r.name, r.message)
+        s = r.series
+        for k in ("e_joint_m", "u", "u_request", "Fp_N"):
+            assert np.all(np.isfinite(s[k])), (r.name, k)
+        assert np.max(np.abs(s["u"])) <= 1.0 + 1e-12  # applied valve commands within +-u_max
+        # the stroke band the MPCs enforce (soft bounds): never left
+        assert r.metrics["violation_stroke_mm"] == 0.0, r.name
+        assert r.metrics["violation_force_N"] == 0.0, r.name
+        for k in ("rmse_joint_mm", "max_task_mm", "rmse_sync_mm", "step_us_median", "step_us_p99",
+                  "qp_iters_median", "constraint_violation"):
+            assert np.isfinite(r.metrics[k]), (r.name, k)
+        if c == "nmpc-rti":  # the valve command is a bounded QP variable
+            assert r.metrics["constraint_violation"] == 0.0
+
+
+def test_best_mpc_winds_up_less_than_the_cascade_when_constrained(result):
+    cv = {r.name.split("/")[1]: r.metrics["constraint_violation"] for r in result.runs
+          if r.name.startswith("constrained/")}
+    assert cv["cascade-dob"] > 0.1  # the scenario does drive the cascade into the valve limit
+    best = min(cv[c] for c in MPC_CONTROLLERS if c != "nmpc-rti")  # the force-commanding variants
+    assert best < cv["cascade-dob"], cv
+    assert min(cv[c] for c in MPC_CONTROLLERS) < cv["cascade-dob"]
+
+
+def test_solver_comparisons_reported(result):
+    rv = result.extra["rti_vs_ipopt"]
+    assert np.isfinite(rv["cost_ratio_rti_over_ipopt"]) and rv["cost_ratio_rti_over_ipopt"] > 0
+    ws = result.extra["warm_start"]
+    assert ws["warm"]["qp_iters_mean"] > 0 and ws["cold"]["qp_iters_mean"] > 0
