@@ -601,29 +601,56 @@ def generate_package(
 # CLI entry points
 
 
+def _qp_targets() -> dict[str, tuple[str, Callable[[str | os.PathLike], Path]]]:
+    """Generatable QP solvers that are not ``CasadiLaw`` s (OSQP embedded C)."""
+
+    def mpc(n: int, name: str):
+        def make(out_dir):
+            from optctl.codegen.mpc_osqp import embedded_rho, generate_mpc_qp, platform_mpc, record_qp_sequence
+
+            m, mdl = platform_mpc(20, n=n)
+            seq = record_qp_sequence(m, mdl, 150, seed=1)
+            return generate_mpc_qp(m, out_dir, name, embedded_rho(seq), seq)
+
+        return make
+
+    return {
+        "mpc20_osqp": ("linear MPC QP (masked outer-loop model, 6 legs, N = 20) as OSQP embedded C, "
+                       "vectors mode", mpc(6, "mpc20_osqp")),
+        "mpc20_osqp_leg": ("linear MPC QP of one leg (N = 20) as OSQP embedded C, vectors mode",
+                           mpc(1, "mpc20_osqp_leg")),
+    }
+
+
 def list_targets() -> list[tuple[str, str]]:
     """``(name, description)`` of every generatable target, sorted by name.
 
-    ``optctl codegen --list`` prints one ``name  description`` line per entry.
+    ``optctl codegen --list`` prints one ``name  description`` line per entry: the
+    law registry (:mod:`optctl.codegen.targets`) plus the OSQP-embedded QP solvers.
     """
     from optctl.codegen.targets import targets
 
-    return [(name, t[0]) for name, t in sorted(targets().items())]
+    rows = [(name, t[0]) for name, t in targets().items()]
+    rows += [(name, t[0]) for name, t in _qp_targets().items()]
+    return sorted(rows)
 
 
 def generate(name: str, out_dir: str | os.PathLike) -> Path:
-    """Build target ``name`` of the registry and generate its package into ``out_dir``.
+    """Build target ``name`` and generate its package into ``out_dir``.
 
     Raises
     ------
     CodegenError
-        If ``name`` is not a registered target (the message lists them).
+        If ``name`` is not a known target (the message lists them).
     """
     from optctl.codegen.targets import targets, trajectory_for
 
+    qp = _qp_targets()
+    if name in qp:
+        return qp[name][1](out_dir)
     reg = targets()
     if name not in reg:
-        raise CodegenError(f"unknown codegen target {name!r}; known: {', '.join(sorted(reg))}")
+        raise CodegenError(f"unknown codegen target {name!r}; known: {', '.join(n for n, _ in list_targets())}")
     _, factory = reg[name]
     law = factory()
     maker: Callable | None = trajectory_for(name)
