@@ -48,22 +48,31 @@ which the DARE terminal weight carries the tail); stage weights
 :math:`Q = q_p C^\top C`, :math:`R = r I` with :math:`q_p = \omega_c^4 \bar m^2 r`: for
 a mass :math:`\bar m` driven by a force, the LQR with these weights has the closed-loop
 poles of a Butterworth pair at :math:`\omega_c` (:math:`\zeta = 1/\sqrt2`), so
-``OMEGA_C`` [rad/s] is the outer-loop bandwidth; 50 rad/s sits a factor > 4 below the
-effective inner force lag :math:`k_i/1.46` (``_seed001_common``/``cascade.py``: the
-500 Hz force loop's time constant is ~1.46/ki) and a decade above the fastest
-reference (6.9 rad/s); ``r = 1e-6 /N^2`` only scales the QP. The inner loop of the MPC
-variants uses the tuned ``ki`` of ``cascade-dob`` (the same force loop), without
-feed-forward, and the model's lag is ``ki / 1.46``. Constraints: desired force within
-the supply-pressure range :math:`[A_1P_r - A_2P_s, A_1P_s - A_2P_r]`; its rate within
-``DF_FRACTION`` x the inner loop's input gain :math:`g` at mid-stroke (the valve's
-force-rate authority); leg stroke within ``STROKE_MARGIN_M`` of the end stops and leg
-velocity within ``V_FRACTION`` x the steady full-opening speeds against the nominal
-load (both soft, exact penalty). Cross-coupling weight ``W_sync`` =
-:math:`q_p q_n^2 / 4`: a synchronisation error costs the same as a tracking error of
-the same length at the neutral leg length :math:`q_n` (``T ~ 2/q_n``). NMPC:
-``N_NMPC = 20`` shooting intervals of 2 ms (40 ms, ~1.5 hydraulic periods at 270 rad/s),
-RK4 with 2 sub-steps, the module's default weights (``NMPCWeights``: 1 mm of position
-error costs as much as 10 % valve opening), masses the diagonal of :math:`M_q`.
+``OMEGA_C`` [rad/s] is the outer-loop bandwidth; 50 rad/s sits a factor 2 below the
+effective inner force lag :math:`k_i/1.46 = 103` /s (``cascade.py``: the 500 Hz force
+loop's time constant is ~1.46/ki; the lag is in the model, so the factor need not be
+large) and a decade above the fastest reference (6.9 rad/s); ``r = 1e-6 /N^2`` only scales the QP. The inner loop under the
+MPC variants is the seed-001 force loop without feed-forward at ``KI_MPC = 150 /s``
+(``ki dt = 0.3``, so the discrete loop is close to the first-order lag the masked model
+assumes; the model's lag is ``KI_MPC / 1.46``). The tuned ``ki = 420 /s`` of
+``cascade-dob`` (``ki dt = 0.84``) is no first-order lag: with it the MPC loop diverged
+in a force oscillation within 0.6 s (heave, seed 0) — measured, not assumed.
+Constraints: desired force within the supply-pressure range
+:math:`[A_1P_r - A_2P_s, A_1P_s - A_2P_r]`; its rate within ``DF_FRACTION`` x the inner
+loop's input gain :math:`g` at mid-stroke (the valve's force-rate authority); leg stroke
+within ``STROKE_MARGIN_M`` of the end stops and leg velocity within ``V_FRACTION`` x the
+steady full-opening speeds against the nominal load (both soft, exact penalty
+``SOFT_WEIGHT``) — the velocity bound is what makes the MPC aware of the valve's flow
+limit. OSQP: tolerances ``OSQP_EPS`` on the scaled QP, at most ``OSQP_MAX_ITER``
+iterations per solve (a real-time budget; a ``MAX_ITER`` plan is applied, status 2).
+Cross-coupling weight ``W_sync`` = :math:`q_p q_n^2 / 4`: a synchronisation error costs
+the same as a tracking error of the same length at the neutral leg length
+:math:`q_n` (``T ~ 2/q_n``). Offset-free: the DOB at ``KO_MPC = 20 /s`` (the tuned
+cascade gain 120 /s passes the legs' inertial coupling, which the coupled model
+already contains, into the estimate: 10 mm RMS on the multi-axis run). NMPC:
+``N_NMPC = 20`` shooting intervals of 2 ms (40 ms, ~1.5 hydraulic periods at
+270 rad/s), RK4 with 2 sub-steps, masses the diagonal of :math:`M_q`, DOB at
+``KO_MPC``, weights ``NMPC_WEIGHTS`` chosen by the recorded grid ``NMPC_GRID_LOG``.
 
 **Metrics** (after the fade-in; seed = sensor-noise seed): ``rmse_joint_mm`` (true
 lengths vs the reference), ``max_task_mm`` (FK of the *measured* lengths vs the
@@ -124,7 +133,26 @@ OSQP_EPS = 1e-3  # OSQP tolerances on the scaled QP (x ~ 1 = 10 mm, 0.1 m/s, 10 
 DF_FRACTION = 0.5  # desired-force rate bound as a fraction of g at mid-stroke
 V_FRACTION = 0.85  # leg-velocity bound as a fraction of the full-opening speed (kq mismatch +-5 %)
 STROKE_MARGIN_M = 0.010  # [m] stroke band kept free at each end
-IPOPT_S = 0.3  # [s] closed-loop window of the RTI-vs-IPOPT and warm-vs-cold comparison
+IPOPT_S = 0.2  # [s] closed-loop window of the RTI-vs-IPOPT and warm-vs-cold comparison
+KO_MPC = 20.0  # [1/s] DOB gain feeding the offset-free MPC: slow load only (the coupled model has the inertia)
+NMPC_WEIGHTS = dict(q_x=1e7, q_xN=1e7, r_du=1e4)  # NMPCWeights overrides, from NMPC_GRID_LOG
+#: Recorded NMPC weight/DOB-gain grid (the procedure: every combination of q_x = q_xN in
+#: {1e6, 1e7} [1/m^2], r_du in {1e3, 1e4}, DOB gain ko in {2, 20} [1/s], other weights the
+#: NMPCWeights defaults; cost = RMS true joint error after the 1 s fade-in of a 1.5 s run of
+#: the heave scenario with noise seed 1000 (never a reported seed); best kept). The module
+#: defaults (r_du = 10, ko = 120 as tuned for the cascade) oscillate at ~10 Hz on the
+#: platform (4 mm RMS, DOB estimate swinging +-50 kN): the per-leg model lacks the
+#: inertial coupling between legs, so the valve moves must be damped (r_du) and the DOB slow.
+NMPC_GRID_LOG = (
+    {"q_x": 1e6, "r_du": 1e3, "ko_per_s": 2.0, "rmse_joint_mm": 0.02035},
+    {"q_x": 1e6, "r_du": 1e3, "ko_per_s": 20.0, "rmse_joint_mm": 0.01808},
+    {"q_x": 1e6, "r_du": 1e4, "ko_per_s": 2.0, "rmse_joint_mm": 0.02856},
+    {"q_x": 1e6, "r_du": 1e4, "ko_per_s": 20.0, "rmse_joint_mm": 0.02618},
+    {"q_x": 1e7, "r_du": 1e3, "ko_per_s": 2.0, "rmse_joint_mm": 2.2297},
+    {"q_x": 1e7, "r_du": 1e3, "ko_per_s": 20.0, "rmse_joint_mm": 2.9910},
+    {"q_x": 1e7, "r_du": 1e4, "ko_per_s": 2.0, "rmse_joint_mm": 0.01689},
+    {"q_x": 1e7, "r_du": 1e4, "ko_per_s": 20.0, "rmse_joint_mm": 0.01665},
+)
 PAYLOAD_COM_M = (0.25, 0.15, 0.25)  # seed-000 off-centre payload [m]
 
 
@@ -165,7 +193,7 @@ class CompareAnalyticMPC(Experiment):
         "NMPC (RTI) on the 6-DOF hydraulic platform: seed-001 heave, seed-000 multi-axis, constrained"
     )
     default_duration_s = 4.0  # per scenario
-    ci_duration_s = 1.6  # per scenario
+    ci_duration_s = 1.4  # per scenario
 
     def __init__(self) -> None:
         self._cache: dict[str, Any] = {}
@@ -303,11 +331,12 @@ class CompareAnalyticMPC(Experiment):
         cyl = d.cylinder
         m_dob = np.full(d.n, float(np.mean(np.diag(D["Mq"]))))  # equal at the symmetric neutral pose
         if name == "nmpc-rti":
-            from optctl.mpc.nonlinear import HydraulicNMPC
+            from optctl.mpc.nonlinear import HydraulicNMPC, NMPCWeights
 
             legs = []
             for i in range(d.n):
                 kw = dict(m_kg=float(m_dob[i]), dt_s=DT, N=N_NMPC, solver=solver, preview=True,
+                          weights=NMPCWeights(**NMPC_WEIGHTS),
                           stroke_margin_m=STROKE_MARGIN_M)
                 if solver == "rti":
                     try:
@@ -316,7 +345,7 @@ class CompareAnalyticMPC(Experiment):
                     except Exception:  # noqa: BLE001 - no C compiler: the CasADi VM runs the same maths
                         pass
                 legs.append(HydraulicNMPC(cyl, **kw))
-            return PerLegNMPC(legs, cyl, q0_m=d.params.q_min_m, ko_per_s=ko_per_s, m_dob_kg=m_dob,
+            return PerLegNMPC(legs, cyl, q0_m=d.params.q_min_m, ko_per_s=KO_MPC, m_dob_kg=m_dob,
                               name=f"nmpc-{solver}")
         s = self.mpc_settings(ki_per_s)
         common = dict(s["common"], warm_start=warm_start)
@@ -333,7 +362,7 @@ class CompareAnalyticMPC(Experiment):
         else:
             raise KeyError(name)
         return MPCForceCascade(mpc, cyl, q_neutral_m=D["q_n"], q0_m=d.params.q_min_m, ki_per_s=ki_per_s,
-                               d_source=src, d_nominal_N=D["F_static"], ko_per_s=ko_per_s, m_dob_kg=m_dob,
+                               d_source=src, d_nominal_N=D["F_static"], ko_per_s=KO_MPC, m_dob_kg=m_dob,
                                name=name)
 
     # -- one run -----------------------------------------------------------------------
@@ -448,7 +477,9 @@ class CompareAnalyticMPC(Experiment):
                     "q_p_per_m2": s["q_p"], "m_bar_kg": s["m_bar_kg"], "W_sync": s["W_sync"],
                     "ki_inner_per_s": KI_MPC, "osqp_max_iter": OSQP_MAX_ITER, "ki_model_per_s": s["ki_model_per_s"],
                     "force_range_N": s["F_range_N"], "dF_max_N_s": s["dF_max_N_s"],
-                    "v_max_ext_ret_m_s": s["v_max_m_s"], "stroke_margin_m": STROKE_MARGIN_M},
+                    "v_max_ext_ret_m_s": s["v_max_m_s"], "stroke_margin_m": STROKE_MARGIN_M,
+                    "osqp_eps": OSQP_EPS, "soft_weight": SOFT_WEIGHT, "ko_mpc_per_s": KO_MPC,
+                    "nmpc_weights": NMPC_WEIGHTS, "nmpc_grid_log": list(NMPC_GRID_LOG)},
             "constraint_violation_units": "normalised valve command (1 = full spool opening): "
                                           "max(0, max |u_requested| - u_max)",
         }
@@ -464,7 +495,7 @@ class CompareAnalyticMPC(Experiment):
         T = min(duration_s, sc.ramp_s + IPOPT_S)
         ki, ko = KI_MPC, G["cascade"]["ko_per_s"]
         out: dict[str, Any] = {}
-        W = NMPCWeights()
+        W = NMPCWeights(**NMPC_WEIGHTS)
         d = self.design()["platform"]
         res = {}
         for solver in ("rti", "ipopt"):

@@ -212,7 +212,7 @@ class MPCForceCascade(Controller):
         state = np.asarray(state, float)
         y = np.asarray(y, float).reshape(-1)
         r = np.asarray(ref, float).reshape(-1)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(state))):
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(state[: self._ne]))):
             z = np.zeros(n)
             return z, state.copy(), StepInfo(int(Status.E_NONFINITE), np.r_[0.0, -2.0, z, z, z])
         x_mpc, Fd, v_hat, est_next = (np.asarray(o, float).ravel() for o in self.est(state[: self._ne], y))
@@ -278,7 +278,7 @@ class PerLegNMPC(Controller):
         state = np.asarray(state, float)
         y = np.asarray(y, float).reshape(-1)
         r = np.asarray(ref, float).reshape(-1)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(state))):
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(state[: self._ne]))):
             z = np.zeros(n)
             return z, state.copy(), StepInfo(int(Status.E_NONFINITE), np.r_[0.0, -2.0, z, z, z])
         x_mpc, Fd, v_hat, est_next = (np.asarray(o, float).ravel() for o in self.est(state[: self._ne], y))
