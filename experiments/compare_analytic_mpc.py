@@ -529,6 +529,7 @@ class CompareAnalyticMPC(Experiment):
             ws["warm" if warm else "cold"] = {"qp_iters_median": float(np.median(it)), "qp_iters_mean": float(np.mean(it)),
                                               "step_us_median": float(1e6 * np.median(tr.step_s))}
         ws["iteration_saving_mean"] = 1.0 - ws["warm"]["qp_iters_mean"] / ws["cold"]["qp_iters_mean"]
+        ws["iteration_saving_median"] = 1.0 - ws["warm"]["qp_iters_median"] / ws["cold"]["qp_iters_median"]
         out["warm_start"] = {**ws, "window_s": [0.0, T], "scenario": sc.name, "controller": "mpc-linear"}
         return out
 
