@@ -98,3 +98,32 @@ def test_solver_comparisons_reported(result):
     assert np.isfinite(rv["cost_ratio_rti_over_ipopt"]) and rv["cost_ratio_rti_over_ipopt"] > 0
     ws = result.extra["warm_start"]
     assert ws["warm"]["qp_iters_mean"] > 0 and ws["cold"]["qp_iters_mean"] > 0
+
+
+def test_force_cascade_measurement_and_nonfinite_guard():
+    """The MPC sees [q - q_n, v_hat, A1 P1 - A2 P2] per leg; a NaN measurement holds the state."""
+    from optctl.protocol import Status
+
+    c = EXPERIMENT.mpc_controller("mpc-offset-free", 150.0, 20.0)
+    D = EXPERIMENT.design()
+    d = D["platform"]
+    cyl = d.cylinder
+    n = d.n
+    q = D["q_n"] + 0.01 * np.arange(n)
+    P1 = np.full(n, 5e6)
+    P2 = np.full(n, 3e6)
+    y = np.r_[q, P1, P2]
+    s = c.initial_state(y)
+    x_mpc, Fd, v, _ = (np.asarray(o).ravel() for o in c.est(s[: 4 * n], y))
+    np.testing.assert_allclose(x_mpc[0::3], q - D["q_n"], atol=1e-12)
+    np.testing.assert_allclose(x_mpc[2::3], cyl.A1_m2 * P1 - cyl.A2_m2 * P2, rtol=1e-12)
+    np.testing.assert_allclose(Fd, cyl.A1_m2 * P1 - cyl.A2_m2 * P2, rtol=1e-9)  # DOB starts at Fp
+    ref = np.tile(q, c.N + 1)
+    u, s1, info = c.step(s, y, ref)
+    assert info.status >= 0 and np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
+    yb = y.copy()
+    yb[2] = np.nan
+    u, s2, info = c.step(s1, yb, ref)
+    assert info.status == int(Status.E_NONFINITE)
+    np.testing.assert_array_equal(u, 0.0)
+    np.testing.assert_array_equal(s2, s1)
