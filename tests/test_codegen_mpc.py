@@ -25,6 +25,7 @@ pytest.importorskip("osqp")
 from optctl.codegen.mpc_osqp import (  # noqa: E402
     EmbeddedQP,
     embedded_rho,
+    fuzz_mpc_qp,
     generate_mpc_qp,
     platform_mpc,
     record_qp_sequence,
@@ -74,6 +75,18 @@ def test_embedded_qp_bad_input_and_library_rules(leg):
     hi = seq["u"][5].copy()
     hi[-1] = np.inf
     assert E.solve(seq["q"][5], seq["l"][5], hi, seq["x0"][5], seq["y0"][5])[2] == 0
+    # l > u in one row, huge q, NaN warm start: negative status, finite outputs
+    lo = seq["l"][5].copy()
+    lo[-1] = seq["u"][5][-1] + 1.0
+    z, y, st, _ = E.solve(seq["q"][5], lo, seq["u"][5], seq["x0"][5], seq["y0"][5])
+    assert st == -5 and np.array_equal(z, seq["x0"][5])
+    q = seq["q"][5].copy()
+    q[0] = 1e25
+    assert E.solve(q, seq["l"][5], seq["u"][5], seq["x0"][5], seq["y0"][5])[2] == -2
+    zw = seq["x0"][5].copy()
+    zw[1] = np.nan
+    z, y, st, _ = E.solve(seq["q"][5], seq["l"][5], seq["u"][5], zw, seq["y0"][5])
+    assert st == -1 and np.all(z == 0.0) and np.array_equal(y, seq["y0"][5])
     r = subprocess.run(["make", "-s", "-C", str(d), "all"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     undef = set(subprocess.run(["nm", "-u", str(d / "libmpc20leg.a")], capture_output=True, text=True).stdout.split())
@@ -118,3 +131,96 @@ def test_closed_loop_mpc_with_embedded_solver_matches_python(leg):
         worst = max(worst, abs(out[0][0][0] - out[1][0][0]))
     assert worst <= 5e-4 * 2e4, worst
     assert abs(xs[0][0] - xs[1][0]) <= 1e-5, xs
+
+
+def _run(cmd, **kw):
+    return subprocess.run(cmd, capture_output=True, text=True, **kw)
+
+
+def test_make_test_replays_python_solution_and_fails_on_mismatch(leg, tmp_path):
+    """``make test``: the C replay of the 150 recorded QPs meets the stated tolerance
+    ``10 (eps_abs + eps_rel max(1, |z_ref|_inf))`` (1e-4 here) and the status of every
+    step; measured max |dz| ~5e-13. A perturbed expected value (1e-3, ten times the
+    tolerance, in one entry of one step) or a changed status makes it fail."""
+    _, seq, d, _ = leg
+    r = _run(["make", "-s", "-C", str(d), "test"])
+    assert r.returncode == 0, r.stdout + r.stderr[-2000:]
+    line = [x for x in r.stdout.splitlines() if x.startswith("test_mpc20leg:")][-1]
+    assert "PASS steps 150 failed 0" in line, line
+    assert float(line.split("max|dz| ")[1].split()[0]) < 1e-8
+    ref = np.fromfile(d / "mpc20leg_ref.bin", dtype="<f8", offset=12).reshape(150, 2 + 83 + 142)
+    assert np.array_equal(ref[:, 2:85], seq["x"]) and np.all(ref[:, 0] == 0)
+    hdr = (d / "mpc20leg_ref.bin").read_bytes()[:12]
+    for k, col, delta in ((77, 2 + 40, 1e-3 * (1 + abs(ref[77, 42]))), (3, 0, 3.0)):
+        bad = ref.copy()
+        bad[k, col] += delta
+        p = tmp_path / f"bad_{k}.bin"
+        p.write_bytes(hdr + bad.astype("<f8").tobytes())
+        r = _run([str(d / "test_mpc20leg"), str(d / "mpc20leg_seq.bin"), str(p)])
+        assert r.returncode == 1 and "FAIL steps 150 failed 1" in r.stdout, r.stdout
+        assert f"step {k} " in r.stdout
+    # the example solves one QP and prints (only the example prints)
+    ex = _run([str(d / "example_mpc20leg")])
+    assert ex.returncode == 0 and "status 0 (ok)" in ex.stdout, ex.stdout
+
+
+def test_no_heap_strict_flags_and_byte_identical_regeneration(leg, tmp_path):
+    mpc, seq, d, _ = leg
+    assert _run(["make", "-s", "-C", str(d), "all"]).returncode == 0
+    objs = [d / "mpc20leg_qp.o", *sorted((d / "osqp").rglob("*.o"))]
+    assert len(objs) >= 13
+    for o in objs:
+        und = set(_run(["nm", "-u", str(o)]).stdout.split())
+        assert not (und & HEAP), (o.name, und & HEAP)
+    assert not (set(_run(["nm", "-u", str(objs[0])]).stdout.split()) & STDIO)
+    # wrapper, example and test compile clean under the strict flags (no -Wno-...)
+    strict = ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only",
+              f"-I{d / 'osqp'}", f"-I{d / 'osqp/inc/public'}", f"-I{d / 'osqp/inc/private'}", f"-I{d}"]
+    for src in ("mpc20leg_qp.c", "main.c", "test_mpc20leg.c", "fuzz_mpc20leg.c"):
+        r = _run([*strict, str(d / src)])
+        assert r.returncode == 0, (src, r.stderr[-1500:])
+    # regeneration: a fresh recording and generation elsewhere gives the same bytes
+    from optctl.codegen.mpc_osqp import platform_mpc, record_qp_sequence
+
+    mpc2, mdl2 = platform_mpc(20, n=1)
+    seq2 = record_qp_sequence(mpc2, mdl2, 150, seed=1)
+    d2 = generate_mpc_qp(mpc2, tmp_path / "mpc20leg", "mpc20leg", embedded_rho(seq2), seq2)
+    built = {".o", ".a", ".so"}
+
+    def tree(root):
+        return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*"))
+                if f.is_file() and f.suffix not in built and f.parent.name != "san"
+                and f.name not in ("example_mpc20leg", "test_mpc20leg", "fuzz_mpc20leg")}
+
+    t1, t2 = tree(d), tree(d2)
+    assert sorted(t1) == sorted(t2)
+    assert [k for k in t1 if t1[k] != t2[k]] == []
+    assert {"CMakeLists.txt", "Makefile", "main.c", "test_mpc20leg.c", "mpc20leg_ref.bin"} <= set(t1)
+
+
+def test_sanitizer_fuzz(leg, tmp_path):
+    """2e4 random/adversarial cases (NaN, Inf, huge, l > u, perturbed data, warm-start
+    chains; seed 7) under ASan+UBSan: no report, outputs finite, bad input negative,
+    clean replays after bad input unchanged. ``make fuzz`` defaults to 1e5 cases.
+    Two mutants show the checks bite: a NaN-propagating fallback (violations) and an
+    off-by-one write (ASan report)."""
+    _, _, d, _ = leg
+    r = fuzz_mpc_qp(d, 20_000, seed=7)
+    assert r["returncode"] == 0 and not r["sanitizer_report"], r
+    assert r["violations"] == 0 and r["cases"] == 20_000
+    assert min(r["per_mode"]) > 1500 and r["negative"] > 0.3 * r["cases"] and r["ok"] > 0.2 * r["cases"]
+    assert r["max_dz_clean_replay"] == 0.0
+    src = (d / "mpc20leg_qp.c").read_text()
+    for name, old, new in (("nan", "z[i] = okz ? z_warm[i] : 0.0;", "z[i] = z_warm[i];"),
+                           ("oob", "for (i = 0; i < MPC20LEG_M; ++i) {\n        y[i] = oky",
+                            "for (i = 0; i <= MPC20LEG_M; ++i) {\n        y[i] = oky")):
+        m = tmp_path / name
+        shutil.copytree(d, m)
+        assert old in src
+        (m / "mpc20leg_qp.c").write_text(src.replace(old, new))
+        rm = fuzz_mpc_qp(m, 300, seed=7)
+        assert rm["returncode"] != 0, rm
+        if name == "nan":
+            assert rm["violations"] > 0 and not rm["sanitizer_report"], rm
+        else:
+            assert rm["sanitizer_report"] and "global-buffer-overflow" in rm["stderr"], rm["stderr"]

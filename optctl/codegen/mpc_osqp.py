@@ -30,13 +30,32 @@ legs (498 / 852) 459 µs / 842 µs; the Python OSQP call on the same data 85 / 4
 Python overhead. The 50 µs goal is not reached with sparse OSQP at this accuracy
 (eps 1e-5); a condensed dense active-set solver would be the next step.
 
-Package layout (``generate_mpc_qp(mpc, out_dir, prefix)``)::
+Package layout (``generate_mpc_qp(mpc, out_dir, prefix, rho, seq)``)::
 
-    <prefix>_qp.h / .c   wrapper: status enum, input checks, warm start, bounded iterations
+    <prefix>_qp.h / .c   wrapper: status enum + status_str, NaN/range/bound checks, warm
+                         start, bounded iterations (strict C99, -Wall -Wextra -Werror -pedantic)
     osqp/                OSQP 1.x embedded sources (vendored, own flags), workspace
                          ``<prefix>_workspace.c`` with the factorised KKT system
+    main.c               example: one solve of the first recorded QP, printed
+    test_<prefix>.c      C replay test (``make test``, ctest)
+    fuzz_<prefix>.c      random/adversarial inputs under ASan+UBSan (``make fuzz``)
     bench_<prefix>.c     C timing of <prefix>_qp_solve along a recorded QP sequence
-    Makefile             ``make`` (static lib), ``make shared``, ``make bench``
+    <prefix>_seq.bin     recorded QP data + warm starts (layout: :func:`write_sequence`)
+    <prefix>_ref.bin     the Python OSQP status, iterations and solution per step
+    Makefile             ``make`` (static lib + example), ``make test``, ``make fuzz`` /
+                         ``make sanitize`` (FUZZ_N=100000), ``make shared``, ``make bench``
+    CMakeLists.txt       library (OSQP objects with their own flags), example, ctest test
+
+Test tolerance (``make test``): every step's status equal to the Python one, and
+:math:`\max_i |z_i - z^{ref}_i| \le 10\,(\epsilon_{abs} + \epsilon_{rel}
+\max(1, \|z^{ref}\|_\infty))` in the scaled QP variables (1e-4 for eps = 1e-5): a
+bound any OSQP build stopping on the same residual test meets; measured here (same
+ADMM iteration in C and Python) 4.7e-13 (1 leg) and 7.0e-13 (6 legs).
+
+Bad input (documented in the header): NaN anywhere or Inf in ``q``/warm start ->
+-1; magnitudes beyond 1e20 (except "no bound" :math:`l \le -10^{30}`,
+:math:`u \ge 10^{30}`) -> -2; ``l > u`` -> -5; infeasible or non-finite iterate -> -3;
+outputs are then the warm start if finite, else zeros -- never NaN.
 
 Deviations from the CasADi-core packages (:mod:`optctl.codegen.package`): OSQP's
 embedded workspace is a static global of the generated ``osqp/`` sources (one
@@ -59,6 +78,7 @@ from pathlib import Path
 
 import numpy as np
 
+from optctl.codegen import mpc_osqp_templates as T
 from optctl.codegen.build import cache_dir, find_compiler
 from optctl.exceptions import CodegenError
 
@@ -72,6 +92,10 @@ __all__ = [
     "use_embedded",
     "generate_qp_matrices",
     "alloc_qp_sequence",
+    "STATUS",
+    "status_code",
+    "write_sequence",
+    "fuzz_mpc_qp",
 ]
 
 #: OSQP settings of the embedded solver (rho is set by :func:`embedded_rho`).
@@ -87,7 +111,14 @@ EMBEDDED_SETTINGS: dict = {
     "scaling": 10,
 }
 
-STATUS = {"OK": 0, "MAX_ITER": 3, "E_NONFINITE": -1, "E_SOLVER": -3}
+#: Status codes of the generated wrapper (``<prefix>_qp.h``).
+STATUS = {"OK": 0, "INACCURATE": 2, "MAX_ITER": 3, "E_NONFINITE": -1, "E_RANGE": -2, "E_SOLVER": -3,
+          "E_NULL": -4, "E_BOUNDS": -5}
+
+
+def status_code(py_status: str) -> int:
+    """Wrapper status code of a :class:`optctl.mpc.qp.QPResult` status string."""
+    return {"solved": 0, "inaccurate": 2, "max_iter": 3}.get(py_status, -3)
 
 
 def platform_mpc(N: int = 20, n: int = 6, dt_s: float = 0.002):
@@ -120,7 +151,7 @@ def record_qp_sequence(mpc, mdl, steps: int = 200, seed: int = 0) -> dict[str, n
     fr = rng.uniform(0.5, 3.0, n)
     ph = rng.uniform(0, 2 * np.pi, n)
     d = rng.uniform(-3000.0, 3000.0, n)
-    rec: dict[str, list] = {k: [] for k in ("q", "l", "u", "x0", "y0", "x", "y", "iters", "rho")}
+    rec: dict[str, list] = {k: [] for k in ("q", "l", "u", "x0", "y0", "x", "y", "iters", "rho", "status")}
     qp = mpc.qp
     orig = qp.solve
 
@@ -135,6 +166,7 @@ def record_qp_sequence(mpc, mdl, steps: int = 200, seed: int = 0) -> dict[str, n
         rec["y"].append(r.y.copy())
         rec["iters"].append(r.iters)
         rec["rho"].append(r.rho)
+        rec["status"].append(status_code(r.status))
         return r
 
     qp.solve = spy
@@ -163,22 +195,45 @@ _WRAPPER_H = r"""/* @P@_qp.h -- embedded OSQP solver of the MPC QP "@NAME@" (opt
  * change every call. rho = @RHO@ (fixed: embedded OSQP has no adaptive rho),
  * eps_abs = eps_rel = @EPS@, at most @MAXIT@ iterations (bounded), warm start given.
  *
- * STATUS: 0 OK (solved); 3 MAX_ITER (iteration bound hit: z is the last iterate,
- * valid but less accurate); -1 E_NONFINITE (NaN in q, l, u or the warm start: the
- * solver is not run, z = warm start); -3 E_SOLVER (OSQP reported infeasibility or an
- * error: z = warm start). +-Inf in l, u are clamped to OSQP's infinity (1e30).
- * No heap, no stdio (printing disabled); the OSQP workspace is static (one instance).
+ * STATUS (return value of @P@_qp_solve, enum below):
+ *    0 OK          solved to eps_abs/eps_rel;
+ *    2 INACCURATE  OSQP "solved inaccurate": z valid, tolerance not met;
+ *    3 MAX_ITER    iteration bound hit: z is the last iterate, valid but less accurate;
+ *   -1 E_NONFINITE NaN in q, l, u or the warm start, or +-Inf in q or the warm start;
+ *   -2 E_RANGE     |q_i| or |warm start| > @U@_BIG, l_i > @U@_BIG (incl. +Inf),
+ *                  u_i < -@U@_BIG (incl. -Inf), or @U@_BIG < |l_i|, |u_i| < 1e30;
+ *   -3 E_SOLVER    OSQP reported infeasibility / an error, or a non-finite iterate;
+ *   -4 E_NULL      a NULL pointer argument (outputs untouched if NULL);
+ *   -5 E_BOUNDS    l_i > u_i in some row.
+ * NaN POLICY: on any negative status the solver is not run (or its result dropped) and
+ * z, y = the warm start if that is finite, else zeros: outputs are always finite.
+ * Bounds l_i <= -1e30 and u_i >= 1e30 (incl. -Inf / +Inf) mean "no bound" (clamped to
+ * OSQP's infinity 1e30). No heap, no stdio (printing disabled), no recursion, every loop
+ * bounded; the OSQP workspace is static (one instance per prefix, not re-entrant).
  */
 #ifndef @U@_QP_H
 #define @U@_QP_H
 #define @U@_N @NV@
 #define @U@_M @MC@
 #define @U@_MAX_ITER @MAXIT@
+#define @U@_BIG 1e20   /* input magnitude limit (see STATUS) */
 #define @U@_NPX @NPX@  /* values of P (upper triangle, CSC order); 0 = P fixed */
 #define @U@_NAX @NAX@  /* values of A (CSC order); 0 = A fixed */
-/* Solve; z[N], y[M] out (may alias nothing); iters may be NULL. */
+enum @P@_qp_status {
+    @U@_QP_OK = 0,
+    @U@_QP_INACCURATE = 2,
+    @U@_QP_MAX_ITER = 3,
+    @U@_QP_E_NONFINITE = -1,
+    @U@_QP_E_RANGE = -2,
+    @U@_QP_E_SOLVER = -3,
+    @U@_QP_E_NULL = -4,
+    @U@_QP_E_BOUNDS = -5
+};
+/* Solve; z[N], y[M] out (must not alias the inputs); iters may be NULL. */
 int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
                  const double *y_warm, double *z, double *y, int *iters);
+/* Name of a status code (static string). */
+const char *@P@_qp_status_str(int status);
 #if @U@_NPX > 0
 /* 'matrices' mode: new values of P and A (same sparsity), then @P@_qp_solve; the KKT
  * matrix is refactorised (QDLDL numeric factorisation, no heap). */
@@ -196,86 +251,157 @@ _WRAPPER_C = r"""/* @P@_qp.c -- wrapper of the OSQP embedded solver (see @P@_qp.
 #include "@P@_workspace.h"
 #include "@P@_qp.h"
 
+#define @U@_INF 1e30
+
 static OSQPFloat @P@_bl[@U@_M];
 static OSQPFloat @P@_bu[@U@_M];
+
+/* 1 if every v[i] is finite and |v[i]| <= BIG; 0 if some NaN/Inf; -1 if some too large */
+static int @P@_check(const double *v, int n)
+{
+    int i, r = 1;
+    for (i = 0; i < n; ++i) {
+        if (isnan(v[i]) || isinf(v[i])) {
+            return 0;
+        }
+        if (fabs(v[i]) > @U@_BIG) {
+            r = -1;
+        }
+    }
+    return r;
+}
 
 static int @P@_finite(const double *v, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        if (isnan(v[i])) {
+        if (isnan(v[i]) || isinf(v[i])) {
             return 0;
         }
     }
     return 1;
 }
 
-static void @P@_copy(double *dst, const double *src, int n)
+/* z, y = warm start if finite, else zeros; returns status */
+static int @P@_fallback(int status, const double *z_warm, const double *y_warm, double *z, double *y)
 {
-    int i;
-    for (i = 0; i < n; ++i) {
-        dst[i] = src[i];
+    int i, okz = @P@_finite(z_warm, @U@_N), oky = @P@_finite(y_warm, @U@_M);
+    for (i = 0; i < @U@_N; ++i) {
+        z[i] = okz ? z_warm[i] : 0.0;
+    }
+    for (i = 0; i < @U@_M; ++i) {
+        y[i] = oky ? y_warm[i] : 0.0;
+    }
+    return status;
+}
+
+const char *@P@_qp_status_str(int status)
+{
+    switch (status) {
+    case @U@_QP_OK: return "ok";
+    case @U@_QP_INACCURATE: return "solved inaccurate";
+    case @U@_QP_MAX_ITER: return "max iterations";
+    case @U@_QP_E_NONFINITE: return "error: non-finite input";
+    case @U@_QP_E_RANGE: return "error: input out of range";
+    case @U@_QP_E_SOLVER: return "error: infeasible or solver failure";
+    case @U@_QP_E_NULL: return "error: null pointer";
+    case @U@_QP_E_BOUNDS: return "error: l > u";
+    default: return "unknown status";
     }
 }
 
 int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
                  const double *y_warm, double *z, double *y, int *iters)
 {
-    int i;
+    int i, c, range = 0;
     OSQPInt st;
-    if (q == 0 || l == 0 || u == 0 || z_warm == 0 || y_warm == 0 || z == 0 || y == 0) {
-        return -4;
+    if (iters != 0) {
+        *iters = 0;
     }
-    if (!@P@_finite(q, @U@_N) || !@P@_finite(l, @U@_M) || !@P@_finite(u, @U@_M)
-        || !@P@_finite(z_warm, @U@_N) || !@P@_finite(y_warm, @U@_M)) {
-        @P@_copy(z, z_warm, @U@_N);
-        @P@_copy(y, y_warm, @U@_M);
-        return -1;
+    if (z == 0 || y == 0) {
+        return @U@_QP_E_NULL;
     }
-    for (i = 0; i < @U@_N; ++i) {
-        if (isinf(q[i])) {
-            @P@_copy(z, z_warm, @U@_N);
-            @P@_copy(y, y_warm, @U@_M);
-            return -1;
+    if (q == 0 || l == 0 || u == 0 || z_warm == 0 || y_warm == 0) {
+        for (i = 0; i < @U@_N; ++i) {
+            z[i] = 0.0;
         }
+        for (i = 0; i < @U@_M; ++i) {
+            y[i] = 0.0;
+        }
+        return @U@_QP_E_NULL;
+    }
+    c = @P@_check(q, @U@_N);
+    range |= c < 0;
+    if (c == 0) {
+        return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
+    }
+    c = @P@_check(z_warm, @U@_N);
+    range |= c < 0;
+    if (c == 0) {
+        return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
+    }
+    c = @P@_check(y_warm, @U@_M);
+    range |= c < 0;
+    if (c == 0) {
+        return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
     }
     for (i = 0; i < @U@_M; ++i) {
-        @P@_bl[i] = l[i] < -1e30 ? -1e30 : (l[i] > 1e30 ? 1e30 : l[i]);
-        @P@_bu[i] = u[i] < -1e30 ? -1e30 : (u[i] > 1e30 ? 1e30 : u[i]);
+        if (isnan(l[i]) || isnan(u[i])) {
+            return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
+        }
+        if (l[i] > @U@_BIG || u[i] < -@U@_BIG || (l[i] < -@U@_BIG && l[i] > -@U@_INF)
+            || (u[i] > @U@_BIG && u[i] < @U@_INF)) {
+            range = 1;
+        }
     }
-    osqp_update_data_vec(&@P@_solver, q, @P@_bl, @P@_bu);
-    osqp_warm_start(&@P@_solver, z_warm, y_warm);
+    if (range) {
+        return @P@_fallback(@U@_QP_E_RANGE, z_warm, y_warm, z, y);
+    }
+    for (i = 0; i < @U@_M; ++i) {
+        if (l[i] > u[i]) {
+            return @P@_fallback(@U@_QP_E_BOUNDS, z_warm, y_warm, z, y);
+        }
+        @P@_bl[i] = l[i] < -@U@_INF ? -@U@_INF : l[i];
+        @P@_bu[i] = u[i] > @U@_INF ? @U@_INF : u[i];
+    }
+    if (osqp_update_data_vec(&@P@_solver, q, @P@_bl, @P@_bu) != 0
+        || osqp_warm_start(&@P@_solver, z_warm, y_warm) != 0) {
+        return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
+    }
     osqp_solve(&@P@_solver);
     st = @P@_solver.info->status_val;
     if (iters != 0) {
         *iters = (int)@P@_solver.info->iter;
     }
-    if (st == OSQP_SOLVED || st == OSQP_MAX_ITER_REACHED || st == OSQP_SOLVED_INACCURATE) {
-        @P@_copy(z, @P@_solver.solution->x, @U@_N);
-        @P@_copy(y, @P@_solver.solution->y, @U@_M);
-        return st == OSQP_SOLVED ? 0 : 3;
+    if ((st == OSQP_SOLVED || st == OSQP_MAX_ITER_REACHED || st == OSQP_SOLVED_INACCURATE)
+        && @P@_finite(@P@_solver.solution->x, @U@_N) && @P@_finite(@P@_solver.solution->y, @U@_M)) {
+        for (i = 0; i < @U@_N; ++i) {
+            z[i] = @P@_solver.solution->x[i];
+        }
+        for (i = 0; i < @U@_M; ++i) {
+            y[i] = @P@_solver.solution->y[i];
+        }
+        return st == OSQP_SOLVED ? @U@_QP_OK : (st == OSQP_SOLVED_INACCURATE ? @U@_QP_INACCURATE
+                                                                            : @U@_QP_MAX_ITER);
     }
-    @P@_copy(z, z_warm, @U@_N);
-    @P@_copy(y, y_warm, @U@_M);
-    return -3;
+    return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
 }
 #if @U@_NPX > 0
 int @P@_qp_solve_mat(const double *Px, const double *Ax, const double *q, const double *l,
                      const double *u, const double *z_warm, const double *y_warm, double *z,
                      double *y, int *iters)
 {
+    if (iters != 0) {
+        *iters = 0;
+    }
     if (Px == 0 || Ax == 0 || z == 0 || y == 0 || z_warm == 0 || y_warm == 0) {
-        return -4;
+        return @U@_QP_E_NULL;
     }
     if (!@P@_finite(Px, @U@_NPX) || !@P@_finite(Ax, @U@_NAX)) {
-        @P@_copy(z, z_warm, @U@_N);
-        @P@_copy(y, y_warm, @U@_M);
-        return -1;
+        return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
     }
     if (osqp_update_data_mat(&@P@_solver, Px, 0, @U@_NPX, Ax, 0, @U@_NAX) != 0) {
-        @P@_copy(z, z_warm, @U@_N);
-        @P@_copy(y, y_warm, @U@_M);
-        return -3;
+        return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
     }
     return @P@_qp_solve(q, l, u, z_warm, y_warm, z, y, iters);
 }
@@ -440,20 +566,57 @@ def generate_mpc_qp(mpc, out_dir, prefix: str, rho: float, seq: dict[str, np.nda
         f.write_text(re.sub(r" \* This file was autogenerated by OSQP on [^\n]*\n", " * Generated by OSQP (optctl codegen).\n", f.read_text()))
     cfg = tmp / "osqp_configure.h"
     cfg.write_text(re.sub(r" \* This file was autogenerated by OSQP on [^\n]*\n", " * Generated by OSQP (optctl codegen).\n", cfg.read_text()))
+    srcs = [f"osqp/src/{f.name}" for f in sorted((tmp / "src").glob("*.c"))] + [f"osqp/{prefix}_workspace.c"]
+    ex_q, ex_l, ex_u = (qp.q, qp.l, qp.u) if seq is None else (seq["q"][0], seq["l"][0], seq["u"][0])
     vals = {"P": prefix, "U": prefix.upper(), "NAME": mpc.name, "NV": str(qp.n), "MC": str(qp.m),
-            "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "MAXIT": str(int(st["max_iter"])),
-            "NPX": "0", "NAX": "0"}
-    (out / f"{prefix}_qp.h").write_text(_render(_WRAPPER_H, vals))
-    (out / f"{prefix}_qp.c").write_text(_render(_WRAPPER_C, vals))
-    (out / f"bench_{prefix}.c").write_text(_render(_BENCH_C, vals))
-    (out / "Makefile").write_text(_render(_MAKEFILE, vals))
+            "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "EPS_REL": repr(st["eps_rel"]),
+            "MAXIT": str(int(st["max_iter"])), "NPX": "0", "NAX": "0",
+            "OSQP_SRCS_MK": " \\\n\t".join(srcs), "OSQP_SRCS_CMAKE": "".join(f"    {f}\n" for f in srcs),
+            "EX_Q": _c_array(ex_q), "EX_L": _c_array(ex_l), "EX_U": _c_array(ex_u)}
+    for name, tpl in ((f"{prefix}_qp.h", _WRAPPER_H), (f"{prefix}_qp.c", _WRAPPER_C), (f"bench_{prefix}.c", _BENCH_C),
+                      ("Makefile", T.MAKEFILE), ("CMakeLists.txt", T.CMAKELISTS), ("main.c", T.MAIN_C),
+                      (f"test_{prefix}.c", T.TEST_C), (f"fuzz_{prefix}.c", T.FUZZ_C)):
+        (out / name).write_text(_render(tpl, vals))
     if seq is not None:
-        with open(out / f"{prefix}_seq.bin", "wb") as fh:
-            np.array([len(seq["q"]), qp.n, qp.m], dtype=np.int32).tofile(fh)
-            for k in range(len(seq["q"])):
-                np.concatenate([seq["q"][k], np.clip(seq["l"][k], -1e30, 1e30), np.clip(seq["u"][k], -1e30, 1e30),
-                                seq["x0"][k], seq["y0"][k]]).astype(np.float64).tofile(fh)
+        write_sequence(out / f"{prefix}_seq.bin", out / f"{prefix}_ref.bin", seq)
     return out
+
+
+def _c_array(v) -> str:
+    """Comma-separated C initialiser of ``v`` (shortest round-trip repr, bounds clipped
+    to OSQP's infinity), wrapped at ~100 columns."""
+    items = [repr(float(x)) for x in np.clip(np.asarray(v, float), -1e30, 1e30)]
+    lines, cur = [], ""
+    for it in items:
+        if len(cur) + len(it) > 92:
+            lines.append(cur)
+            cur = ""
+        cur += it + ", "
+    lines.append(cur)
+    return "\n    " + "\n    ".join(x.rstrip() for x in lines) + "\n"
+
+
+def write_sequence(seq_path, ref_path, seq: dict[str, np.ndarray]) -> None:
+    r"""Write a recorded QP sequence (vectors mode) as the package's data files.
+
+    ``seq_path`` (``<prefix>_seq.bin``): int32 ``steps, n, m``, then per step float64
+    ``q[n] l[m] u[m] z0[n] y0[m]`` (bounds clipped to :math:`\pm 10^{30}`).
+    ``ref_path`` (``<prefix>_ref.bin``): int32 ``steps, n, m``, then per step float64
+    ``status, iters, z[n], y[m]`` -- the Python OSQP result (status codes of the
+    wrapper header: :data:`STATUS`), the expected output of ``make test``."""
+    steps, n, m = len(seq["q"]), seq["q"].shape[1], seq["l"].shape[1]
+    with open(seq_path, "wb") as fh:
+        np.array([steps, n, m], dtype="<i4").tofile(fh)
+        for k in range(steps):
+            np.concatenate([seq["q"][k], np.clip(seq["l"][k], -1e30, 1e30), np.clip(seq["u"][k], -1e30, 1e30),
+                            seq["x0"][k], seq["y0"][k]]).astype("<f8").tofile(fh)
+    if ref_path is None or "x" not in seq:
+        return
+    status = seq["status"] if "status" in seq else np.zeros(steps)
+    with open(ref_path, "wb") as fh:
+        np.array([steps, n, m], dtype="<i4").tofile(fh)
+        for k in range(steps):
+            np.concatenate([[status[k], seq["iters"][k]], seq["x"][k], seq["y"][k]]).astype("<f8").tofile(fh)
 
 
 def generate_qp_matrices(P_csc, A_csc, seq: dict[str, np.ndarray], out_dir, prefix: str, rho: float,
@@ -552,6 +715,41 @@ def alloc_qp_sequence(n_steps: int = 2000, seed: int = 0, rho_pen: float = 0.1) 
     return Pp, Ap, {key: np.array(v) for key, v in seq.items()}
 
 
+def fuzz_mpc_qp(pkg_dir, cases: int = 100_000, seed: int = 1) -> dict:
+    r"""Build and run the package's sanitizer fuzz (as ``make fuzz``: ``fuzz_<prefix>.c``
+    with the wrapper and OSQP sources compiled with ``-fsanitize=address,undefined
+    -fno-sanitize-recover=all``) on ``cases`` random/adversarial ``q, l, u`` (and warm
+    starts) seeded by ``seed``. Returns the program's JSON summary (``violations``,
+    ``ok``/``positive``/``negative`` status counts, ``per_mode``; ``None`` values if
+    it crashed) plus ``returncode``, ``sanitizer_report`` (an ASan/UBSan message on
+    stderr), ``seconds`` (run only), ``violation_lines`` and ``stderr`` (head).
+    Raises :class:`CodegenError` if the fuzz program cannot be built."""
+    import json
+    import time
+
+    d = Path(pkg_dir)
+    srcs = sorted(d.glob("fuzz_*.c"))
+    if not srcs:
+        raise CodegenError(f"{d} has no fuzz_<prefix>.c")
+    exe = srcs[0].stem
+    prefix = exe[len("fuzz_"):]
+    mk = subprocess.run(["make", "-s", "-C", str(d), exe], capture_output=True, text=True)
+    if mk.returncode != 0:
+        raise CodegenError(f"building {exe} failed:\n{mk.stderr[-2000:]}")
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    t0 = time.perf_counter()
+    r = subprocess.run([f"./{exe}", str(int(cases)), str(int(seed)), f"{prefix}_seq.bin"], cwd=d, env=env,
+                       capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
+    out: dict = json.loads(lines[-1]) if lines else {"cases": None, "violations": None}
+    rep = any(k in r.stderr for k in ("runtime error", "AddressSanitizer", "LeakSanitizer", "UndefinedBehavior"))
+    out.update(returncode=r.returncode, sanitizer_report=rep, seconds=dt, stderr=r.stderr[:3000],
+               violation_lines=[x for x in r.stdout.splitlines() if x.startswith("violation")])
+    return out
+
+
 class EmbeddedQP:
     """The generated solver loaded through ctypes (built with ``make shared``, cached
     by the hash of the package sources)."""
@@ -600,14 +798,15 @@ def use_embedded(mpc, E: EmbeddedQP) -> None:
     from optctl.mpc.qp import QPResult
 
     qp = mpc.qp
-    codes = {0: "solved", 3: "max_iter", -1: "error: non-finite QP data", -3: "infeasible"}
+    codes = {0: "solved", 2: "inaccurate", 3: "max_iter", -1: "error: non-finite QP data",
+             -2: "error: QP data out of range", -3: "infeasible", -5: "error: l > u"}
 
     def solve(z0=None, y0=None, rho=None):
         z0 = np.zeros(qp.n) if z0 is None else z0
         y0 = np.zeros(qp.m) if y0 is None else y0
         z, y, st, it = E.solve(qp.q, qp.l, qp.u, z0, y0)
         status = codes.get(st, f"error: status {st}")
-        obj = qp.cost(z) if st in (0, 3) else float("nan")
+        obj = qp.cost(z) if st in (0, 2, 3) else float("nan")
         return QPResult(z, y, status, it, obj, float("nan"))
 
     qp.solve = solve
