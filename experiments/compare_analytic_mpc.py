@@ -14,10 +14,12 @@ with mismatch seed 0), exactly as in the experiments the references come from.
 - ``multiaxis``: the seed-000 six-axis sinusoids (``seed000_sync_cascade.AXES``),
   1 s fade-in, payload off centre at ``PAYLOAD_COM_M`` (the ``seed000-sync-cascade`` plant);
 - ``constrained``: a fast, large heave ``z = 1.540 + 0.110 sin(2 pi 1.1 t)`` m plus a
-  40 mrad roll at 0.9 Hz, 0.3 s fade-in: the legs are asked for up to ~0.75 m/s,
-  above the ~0.5 m/s the servo valves can deliver against the load
-  (:func:`optctl.laws.mpc_cascade.valve_velocity_limits`), so valve and force-loop
-  limits saturate: the situation where the analytic laws wind up.
+  40 mrad roll at 0.9 Hz, 0.3 s fade-in: the legs are asked for up to 0.83 m/s,
+  above the 0.58 m/s (extending) / 0.43 m/s (retracting) the servo valves deliver at
+  full opening against the nominal 1.3 kN leg load
+  (:func:`optctl.laws.mpc_cascade.valve_velocity_limits`), so the valves saturate:
+  the situation where the analytic laws wind up. No controller can track it; the
+  question is how each behaves at the limit.
 
 **Controllers** (names in ``metrics.json``):
 
@@ -90,6 +92,19 @@ than ``STROKE_MARGIN_M`` of an end stop [mm]); ``sat_fraction``; ``step_us_media
 ``step_us_p99`` (wall time of the controller's Python ``step`` per sample [us]; the
 analytic laws run as generated C through ctypes); ``qp_iters_median`` (OSQP iterations
 per step, NMPC summed over the six legs' QPs).
+
+**Findings** (seed 0, 4 s per scenario, ``optctl run compare-analytic-mpc``): on the
+feasible references the analytic laws are as accurate as anything here and ~100x
+cheaper per step (generated C, 9-10 us vs 1-5 ms of Python MPC); among the MPCs only
+the offset-free variant (heave 0.036 mm RMS vs cascade-dob 0.023) and the NMPC (heave
+0.013 mm, multi-axis 0.13 mm vs sync-cascade 0.07 mm) reach that class; variants 1-2,
+with a fixed nominal load, carry friction/payload offsets (0.6 / 1.2 mm). On the
+constrained reference the force-commanding MPCs ask 0.29-0.43 beyond full valve
+opening against 0.91 (cascade-dob) and 1.77 (sync-cascade), at slightly larger
+tracking error (they slow down to the velocity bound instead of over-asking); the
+NMPC, whose valve command is a bounded decision variable, asks nothing beyond the
+limit and also tracks best (28 mm RMS vs 35 / 32 mm). RTI closed-loop cost = 1.0004 x
+IPOPT's at 1/40 of the step time; warm starts cut OSQP iterations by 72 % (median).
 
 ``extra``: ``rti_vs_ipopt`` — ``nmpc-rti`` and the same NMPC solved to convergence by
 IPOPT each step, closed loop on the constrained scenario for ``IPOPT_S`` seconds
