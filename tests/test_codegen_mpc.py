@@ -224,3 +224,19 @@ def test_sanitizer_fuzz(leg, tmp_path):
             assert rm["violations"] > 0 and not rm["sanitizer_report"], rm
         else:
             assert rm["sanitizer_report"] and "global-buffer-overflow" in rm["stderr"], rm["stderr"]
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None or shutil.which("ctest") is None, reason="needs cmake")
+def test_cmake_build_and_ctest(leg, tmp_path):
+    """The CMake build (library, example, test) and ``ctest`` pass out of the source tree."""
+    _, _, d, _ = leg
+    b = tmp_path / "build"
+    r = _run(["cmake", "-S", str(d), "-B", str(b)])
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = _run(["cmake", "--build", str(b)])
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    r = _run(["ctest", "--test-dir", str(b), "--output-on-failure"])
+    assert r.returncode == 0 and "0 tests failed out of 1" in r.stdout, r.stdout
+    t = _run([str(b / "test_mpc20leg"), str(d / "mpc20leg_seq.bin"), str(d / "mpc20leg_ref.bin")])
+    assert "PASS steps 150" in t.stdout, t.stdout
+    assert (b / "example_mpc20leg").exists() and (b / "libmpc20leg.a").exists()

@@ -96,6 +96,7 @@ __all__ = [
     "status_code",
     "write_sequence",
     "fuzz_mpc_qp",
+    "fuzz_mpc_target",
 ]
 
 #: OSQP settings of the embedded solver (rho is set by :func:`embedded_rho`).
@@ -747,6 +748,22 @@ def fuzz_mpc_qp(pkg_dir, cases: int = 100_000, seed: int = 1) -> dict:
     rep = any(k in r.stderr for k in ("runtime error", "AddressSanitizer", "LeakSanitizer", "UndefinedBehavior"))
     out.update(returncode=r.returncode, sanitizer_report=rep, seconds=dt, stderr=r.stderr[:3000],
                violation_lines=[x for x in r.stdout.splitlines() if x.startswith("violation")])
+    return out
+
+
+def fuzz_mpc_target(n_legs: int = 1, cases: int = 100_000, seed: int = 1, N: int = 20) -> dict:
+    """Generate the MPC QP package of ``n_legs`` legs (as ``optctl codegen
+    mpc20_osqp_leg`` / ``mpc20_osqp``: recorded loop seed 1, 150 steps) in a temporary
+    folder and run :func:`fuzz_mpc_qp` on it (for ``optctl bench codegen``)."""
+    import tempfile
+
+    mpc, mdl = platform_mpc(N, n=n_legs)
+    seq = record_qp_sequence(mpc, mdl, 150, seed=1)
+    name = {1: f"mpc{N}_osqp_leg", 6: f"mpc{N}_osqp"}.get(n_legs, f"mpc{N}_osqp_{n_legs}leg")
+    with tempfile.TemporaryDirectory() as tmp:
+        d = generate_mpc_qp(mpc, Path(tmp) / name, name, embedded_rho(seq), seq)
+        out = fuzz_mpc_qp(d, cases, seed)
+    out["target"] = name
     return out
 
 
