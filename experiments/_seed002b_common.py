@@ -81,6 +81,7 @@ BYPASS_CT = 1.0e-9  # [m^3/(s Pa)] cross-port bypass of a failed actuator (zero 
 
 POSITION_START = {"kP": 20.0, "kI": 40.0, "k_af": 0.003}
 FORCE_START = {"k_fP": 2.0, "k_fI": 0.5}  # the paper's internal-force gains
+MPC_ALLOC_START = {"omega_c_rad_s": 75.0}  # [rad/s] half the MPC's 150 /s inner force loop
 CASCADE_START = {"kp_per_s2": 400.0, "kd_per_s": 40.0, "ki_per_s3": 1000.0, "ki_force_per_s": 30.0}
 
 
@@ -273,7 +274,7 @@ def margin_cost(design, E_ref, tr, X_ref) -> float:
 
 
 def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[str, ...] = ("position-only",
-         "internal-force-pi", "cascade-qp")) -> dict[str, Any]:
+         "internal-force-pi", "cascade-qp", "mpc-alloc")) -> dict[str, Any]:
     """Run the recorded tuning procedure (memoised per process).
 
     Parameters
@@ -336,10 +337,31 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
 
         res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES, description=desc)
         out["cascade-qp"] = res.to_dict()
+    if "mpc-alloc" in which:
+        # the allocation-aware MPC's weights are analytic (optctl.laws.mpc_alloc: Bryson's rule for
+        # the internal force and the force regulariser, per-axis position weights from one target
+        # LQR bandwidth omega_c); the bandwidth is the one number searched, with the same cost
+        from optctl.laws.mpc_alloc import MPCAllocController
+
+        say("tuning mpc-alloc")
+
+        def mpca_cost(g):
+            ctrl = MPCAllocController(design, DT, weights=g)
+            c0 = tracking_cost(design, E_ref, simulate(plant, ctrl, r, seed=tseed, fused=False), X_ref)
+            if not np.isfinite(c0):
+                return c0
+            scaled = ScaledCommand(MPCAllocController(design, DT, weights=g), GAIN_MARGIN)
+            c1 = margin_cost(design, E_ref, simulate(plant, scaled, r, seed=tseed, fused=False), X_ref)
+            return max(c0, 0.5 * c1)
+
+        res = coordinate_search(mpca_cost, MPC_ALLOC_START, stages=STAGES, bounds={"omega_c_rad_s": (10.0, 400.0)},
+                                description=desc)
+        out["mpc-alloc"] = res.to_dict()
     out["procedure"] = (
         "optctl.tuning.coordinate_search, stages " + str(STAGES) + f"; cost {desc}; starts: position-only "
         f"{POSITION_START}, internal-force-pi {FORCE_START} (paper) with the position-only gains fixed, "
-        f"cascade-qp {CASCADE_START} (ki_force = the seed-001 paper's 30)"
+        f"cascade-qp {CASCADE_START} (ki_force = the seed-001 paper's 30), mpc-alloc {MPC_ALLOC_START} "
+        "(target LQR bandwidth = ki/2 of its 150 /s inner loop; other weights analytic)"
     )
     _TUNED[key] = out
     return out

@@ -12,6 +12,12 @@ heave sinusoid at 28 MPa supply with ``F_rd = 0``, three controllers:
 - ``cascade-qp``: the toolkit's force-based scheme: task-space computed-wrench PID ->
   QP allocation (DAQP, internal-force penalty, force bounds) -> seed-001 force
   inner loop per actuator (:class:`optctl.laws.shaking_table.CascadeQPController`).
+- ``mpc-alloc``: the allocation-aware MPC (issue 8, formulation 5): one OSQP QP plans
+  the motion and the 8 actuator forces (J^T f dynamics, internal force priced in the
+  cost, force bounds hard) -> the same seed-001 force inner loop
+  (:class:`optctl.laws.mpc_alloc.MPCAllocController`; analytic weights, the target
+  bandwidth searched by the common procedure). Extra metrics ``qp_solve_us_median``
+  and ``step_us_median`` (Python, this machine).
 
 Robustness rows ``<controller> (plant k)``: the same tuned controllers (gains not
 retuned) on other draws of the imperfections (mismatch seeds in ``ROBUST_PLANTS``),
@@ -31,19 +37,20 @@ from optctl.experiments._seed002b_common import (
     A_EFF_M2, DT, HEAVE, MISMATCH, JOINT_ERROR_M, ROBUST_PLANTS, cascade_params, hybrid_gains_params, internal_force_MPa,
     make_plant, plot_forces, reference, table_metrics, tune,
 )
+from optctl.laws.mpc_alloc import MPCAllocController
 from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim import simulate
 
 __all__ = ["EXPERIMENT", "ShakingTable", "CONTROLLERS"]
 
-CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp")
+CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp", "mpc-alloc")
 
 
 class ShakingTable(Experiment):
     name = "seed002b-shaking-table"
     description = ("HPM-2AR 8-actuator shaking table, 60 mm 2 Hz heave: position-only vs the paper's "
-                   "internal-force PI loop vs cascade + QP allocation (seed 002 b, Fig. 6)")
+                   "internal-force PI loop vs cascade + QP allocation vs allocation-aware MPC (seed 002 b, Fig. 6)")
     default_duration_s = 6.0
     ci_duration_s = 3.0
 
@@ -65,7 +72,10 @@ class ShakingTable(Experiment):
                 g = tuned[name]["gains"]
                 label = name if ms == 0 else f"{name} (plant {ms})"
                 progress.start(label)
-                if name == "cascade-qp":
+                if name == "mpc-alloc":
+                    ctrl = MPCAllocController(design, DT, weights=g)
+                    tr = simulate(pl, ctrl, r, seed=seed, fused=False, progress=progress.update)
+                elif name == "cascade-qp":
                     ctrl = CascadeQPController(design, DT)
                     tr = simulate(pl, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
                                   progress=progress.update)
@@ -91,6 +101,12 @@ class ShakingTable(Experiment):
         if name.startswith("cascade-qp"):
             metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -2]))
             metrics["qp_fallback_fraction"] = float(np.mean(tr.diag[:, -3] != 0))
+        if name.startswith("mpc-alloc"):  # diag [f_star, F_r, qp_status, qp_iter, qp_us, step_us, fk_res]
+            metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -3]))
+            metrics["step_us_median"] = float(np.median(tr.diag[:, -2]))
+            metrics["qp_iters_median"] = float(np.median(tr.diag[:, -4]))
+            metrics["qp_not_solved_fraction"] = float(np.mean(tr.diag[:, -5] != 0))
+            metrics["f_star_max_abs_N"] = float(np.abs(tr.diag[:, :design.n]).max())
         Fr = internal_force_MPa(design, E_ref, tr.truth["X"], tr.truth["Fp"])
         data = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n], "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6,
                   "Fr_MPa": Fr, "u": tr.u}

@@ -19,6 +19,7 @@ from optctl.sim import simulate
 
 POS = {"kP": 20.0, "kI": 7.0, "k_af": 0.0015}
 CQP = {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 43.75, "ki_force_per_s": 336.0}
+MPCA = {"omega_c_rad_s": 75.0}  # the procedure's start (the analytic choice ki / 2)
 
 
 @pytest.fixture(scope="module")
@@ -97,22 +98,45 @@ def test_reallocation_keeps_tracking_after_actuator_loss():
 
 def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
     gains = {"position-only": {"gains": POS}, "internal-force-pi": {"gains": {**POS, "k_fP": 2.0, "k_fI": 0.5}},
-             "cascade-qp": {"gains": CQP}, "procedure": "fixed for the test"}
+             "cascade-qp": {"gains": CQP}, "mpc-alloc": {"gains": MPCA}, "procedure": "fixed for the test"}
     monkeypatch.setattr(table_exp, "tune", lambda seed, say=None, which=None: gains)
     monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None, which=None: gains)
     res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False))
-    names = ["position-only", "internal-force-pi", "cascade-qp"]
+    names = ["position-only", "internal-force-pi", "cascade-qp", "mpc-alloc"]
     assert [r.name for r in res.runs] == names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
     for r in res.runs:
         assert not r.diverged
         for k in ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm"):
             assert np.isfinite(r.metrics[k])
     assert res.run("cascade-qp").metrics["qp_solve_us_median"] > 0.0
+    ma = res.run("mpc-alloc").metrics
+    assert 0.0 < ma["qp_solve_us_median"] < ma["step_us_median"]
     assert all(p.exists() for p in table_exp.EXPERIMENT.plot(res, tmp_path))
     res2 = loss_exp.EXPERIMENT.run(2.4, 0, Progress(False))
     assert {r.name for r in res2.runs} == {"cascade-qp-realloc", "cascade-qp-norealloc"}
     assert all(np.isfinite(r.metrics["rmse_task_after_mm"]) for r in res2.runs)
     assert all(p.exists() for p in loss_exp.EXPERIMENT.plot(res2, tmp_path))
+
+
+def test_mpc_alloc_tracks_within_force_limits_with_less_internal_force(setup):
+    from optctl.laws.mpc_alloc import MPCAllocController
+
+    plant = setup[0]
+    design = plant.design
+    t, X_ref, r = common.reference(plant, 2.0)
+    c = MPCAllocController(design, common.DT, weights=MPCA)
+    tr = simulate(plant, c, r, seed=3, fused=False)
+    assert not tr.diverged, tr.message
+    ma = common.table_metrics(design, c.E_ref, tr, X_ref)
+    tr0, X_ref0, E_ref = _hyb(setup, POS, 2.0)
+    po = common.table_metrics(design, E_ref, tr0, X_ref0)
+    f_star = tr.diag[:, : design.n]
+    assert np.all(f_star >= c.f_min - 1e-6) and np.all(f_star <= c.f_max + 1e-6)  # planned forces in bounds
+    assert np.all(tr.diag[:, -5] == 0)  # every QP solved
+    assert ma["sat_fraction"] == 0.0  # the valves never clip
+    assert ma["peak_internal_MPa"] < 0.25 * po["peak_internal_MPa"]
+    assert ma["rms_internal_MPa"] < 0.25 * po["rms_internal_MPa"]
+    assert ma["rmse_task_mm"] < 5.0  # [mm] on a 60 mm heave
 
 
 def test_ci_durations_and_registry():
