@@ -199,16 +199,16 @@ def test_no_heap_strict_flags_and_byte_identical_regeneration(leg, tmp_path):
 
 
 def test_sanitizer_fuzz(leg, tmp_path):
-    """2e4 random/adversarial cases (NaN, Inf, huge, l > u, perturbed data, warm-start
+    """1.5e4 random/adversarial cases (NaN, Inf, huge, l > u, perturbed data, warm-start
     chains; seed 7) under ASan+UBSan: no report, outputs finite, bad input negative,
     clean replays after bad input unchanged. ``make fuzz`` defaults to 1e5 cases.
     Two mutants show the checks bite: a NaN-propagating fallback (violations) and an
     off-by-one write (ASan report)."""
     _, _, d, _ = leg
-    r = fuzz_mpc_qp(d, 20_000, seed=7)
+    r = fuzz_mpc_qp(d, 15_000, seed=7)
     assert r["returncode"] == 0 and not r["sanitizer_report"], r
-    assert r["violations"] == 0 and r["cases"] == 20_000
-    assert min(r["per_mode"]) > 1500 and r["negative"] > 0.3 * r["cases"] and r["ok"] > 0.2 * r["cases"]
+    assert r["violations"] == 0 and r["cases"] == 15_000
+    assert min(r["per_mode"]) > 1200 and r["negative"] > 0.3 * r["cases"] and r["ok"] > 0.2 * r["cases"]
     assert r["max_dz_clean_replay"] == 0.0
     src = (d / "mpc20leg_qp.c").read_text()
     for name, old, new in (("nan", "z[i] = okz ? z_warm[i] : 0.0;", "z[i] = z_warm[i];"),

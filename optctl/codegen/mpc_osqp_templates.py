@@ -16,7 +16,7 @@ TEST_C = r"""/* test_@P@.c -- replays the QP sequence of the Python MPC (recorde
  * through @P@_qp_solve and fails (exit 1) on mismatch with the Python OSQP solution.
  *
  * Data (little-endian, written by optctl.codegen.mpc_osqp):
- *   @P@_seq.bin: int32 steps, n, m; then per step doubles q[n] l[m] u[m] zw[n] yw[m]
+ *   @P@_seq.bin: int32 steps, n, m; then per step doubles q[n] l[m] u[m] z_warm[n] y_warm[m]
  *                (QP data and the warm start the Python MPC gave its solver).
  *   @P@_ref.bin: int32 steps, n, m; then per step doubles status, iters, z[n], y[m]
  *                (status code of @P@_qp.h and the solution of the Python OSQP).
@@ -116,11 +116,12 @@ FUZZ_C = r"""/* fuzz_@P@.c -- feeds random and adversarial QP data to @P@_qp_sol
  *   0 recorded step + recorded warm start   -> must reproduce the recorded solve (status >= 0,
  *                                              same z as a fresh replay: bad input before
  *                                              must not corrupt the solver)
- *   1 q scaled/perturbed (|q| <= 1e6)        -> any status, finite output
+ *   1 q scaled/perturbed (|q| <= 1e6, sometimes one |q_i| up to BIG) -> any status, finite output
  *   2 l, u shifted together (l <= u kept)    -> any status, finite output
  *   3 NaN in q, l, u, zw or yw               -> status < 0
  *   4 +-Inf in q, +Inf in l or -Inf in u      -> status < 0
- *   5 -Inf in l / +Inf in u (legal: no bound) -> any status, finite output
+ *   5 -Inf in l / +Inf in u (legal: no bound), l_i = -BIG or -1e300, u_i = BIG or 1e300 (legal)
+ *                                            -> any status, finite output
  *   6 huge (1e21 .. 1e308) in q, l, u, zw, yw -> status < 0
  *   7 l > u in one row                        -> status < 0
  *   8 warm start = previous output, random data (random length chains)
@@ -223,6 +224,9 @@ int main(int argc, char **argv)
                 q[i] = s * (q[i] + (unif() - 0.5) * (rnd() % 4 == 0 ? 1e3 : 1.0));
                 q[i] = q[i] > 1e6 ? 1e6 : (q[i] < -1e6 ? -1e6 : q[i]);
             }
+            if (rnd() % 4 == 0) { /* legal extreme: |q_i| up to the limit BIG */
+                q[rnd() % @U@_N] = (rnd() & 1 ? 1.0 : -1.0) * @U@_BIG * unif();
+            }
             break;
         }
         case 2: {
@@ -257,6 +261,12 @@ int main(int argc, char **argv)
         case 5:
             for (i = 0; i < 1 + (int)(rnd() % 8); ++i) {
                 if (rnd() & 1) { l[rnd() % @U@_M] = -INFINITY; } else { u[rnd() % @U@_M] = INFINITY; }
+            }
+            if (rnd() % 2 == 0) { /* legal extremes: -BIG <= l, u <= BIG, "no bound" beyond 1e30 */
+                i = (int)(rnd() % @U@_M);
+                l[i] = rnd() & 1 ? -@U@_BIG : -1e300;
+                i = (int)(rnd() % @U@_M);
+                u[i] = rnd() & 1 ? @U@_BIG : 1e300;
             }
             break;
         case 6:
