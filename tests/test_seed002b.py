@@ -19,7 +19,7 @@ from optctl.sim import simulate
 
 POS = {"kP": 20.0, "kI": 7.0, "k_af": 0.0015}
 CQP = {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 43.75, "ki_force_per_s": 336.0}
-MPCA = {"omega_c_rad_s": 75.0}  # the procedure's start (the analytic choice ki / 2)
+MPCA = {"omega_c_rad_s": 105.0}  # the recorded procedure's pick (seed 0; start 75 = ki / 2)
 
 
 @pytest.fixture(scope="module")

@@ -40,19 +40,36 @@ dynamically consistent ones (:class:`_TrajectoryTargetMPC`): :math:`\bar X_j = X
 (minimum norm: zero internal force), :math:`\bar f^\star_j = \bar f_j + \dot{\bar f}_j/k_i`.
 A slow integral of the position error shifts the reference
 (:math:`X^r \leftarrow X^r + k_{I} \int (X_d - \hat X) dt`, clamped) to remove the
-offset the payload / friction mismatch leaves (the MPC has no disturbance model).
+offset the payload / friction mismatch leaves (the MPC has no disturbance model);
+:math:`k_I = 2` /s, some 40 times below the position bandwidth :math:`\omega_c`, so it
+does not change the designed loop.
 
-Weights (analytic, Bryson's rule — each term divided by the square of its acceptable
-size, so one unit of cost is "one acceptable error"):
+Weights (analytic, with one searched number):
 
-- :math:`Q_X = 1/(1\ \text{mm})^2 = 10^6` per m² on translations and
-  :math:`1/(1\ \text{mrad})^2 = 10^6` per rad² on rotations;
-- :math:`Q_{\dot X} = 1/(0.05\ \text{m/s})^2 = 400` (about 7 % of the 0.75 m/s heave
-  velocity amplitude);
 - :math:`W_{int} = 1/(0.1\ \text{MPa} \cdot A)^2 = 1/(130\ \text{N})^2 = 5.9\cdot10^{-5}`
-  per N² (the paper's achieved level is 0.4 MPa; we ask for a quarter);
-- :math:`r_f = 1/(p_s A)^2 = 1/(36.4\ \text{kN})^2 = 7.5\cdot10^{-10}` per N²: only a
-  regulariser on the deviation from the consistent force target.
+  per N² (Bryson's rule: the square of the acceptable internal force; the paper
+  reaches 0.4 MPa, we ask for a quarter);
+- :math:`r_f = 1/(p_s A)^2 = 1/(36.4\ \text{kN})^2 = 7.5\cdot10^{-10}` per N²
+  (Bryson's rule on the actuator force scale);
+- :math:`Q_{\dot X} = 0`;
+- :math:`Q_{X,j}` per task axis from a target closed-loop bandwidth
+  :math:`\omega_c`: with the minimum-norm split :math:`f = (J_0^\top)^+ F`, a wrench
+  component :math:`F_j` costs :math:`r_f [(J_0^\top J_0)^{-1}]_{jj} F_j^2`; for the
+  decoupled axis :math:`M_{0,jj}\ddot X_j = F_j` the LQR with weights
+  :math:`(Q_{X,j}, r_{eff,j})` closes the Butterworth loop
+  :math:`s^2 + \sqrt2\,\omega_c s + \omega_c^2` with
+  :math:`\omega_c^4 = Q_{X,j}/(r_{eff,j} M_{0,jj}^2)`, hence
+  :math:`Q_{X,j} = \omega_c^4\, r_f\, [(J_0^\top J_0)^{-1}]_{jj}\, M_{0,jj}^2`
+  (one bandwidth for all six axes; ``Q_Xdot = 0`` keeps :math:`\zeta = 1/\sqrt2`).
+  The analytic start is :math:`\omega_c = k_i/2 = 75` rad/s (below the 150 /s force
+  lag the model carries, far below the valve and oil-column modes it does not);
+  ``seed002b-shaking-table`` refines it with the experiment's recorded coordinate
+  search (``experiments/_seed002b_common.tune``). A plain Bryson weight
+  :math:`Q_X = 1/(1\ \text{mm})^2 = 1/(1\ \text{mrad})^2 = 10^6` (with
+  :math:`Q_{\dot X} = 1/(0.05\ \text{m/s})^2`) was tried first: it means
+  :math:`\omega_c \approx 190` rad/s (x, y), 220 (heave) to 420 (roll, pitch), above the inner loop,
+  and on the experiment plant the planned forces chattered between the bounds
+  (peak internal force 6.8 MPa, worse than position-only).
 
 Controller state (explicit): ``[X_hat (6), Xd_hat (6), int e (6), E (n m), MPC state
 (plan, multipliers, rho, counters), ...]``; the only memory outside it is OSQP's
@@ -78,8 +95,8 @@ from optctl.protocol import Controller, Status, StepInfo
 
 __all__ = ["MPC_ALLOC_WEIGHTS", "MPCAllocController"]
 
-#: Bryson's-rule weights (module docstring): Q_X [1/m^2, 1/rad^2], Q_Xdot [s^2/m^2],
-#: W_internal [1/N^2] = 1/(0.1 MPa x 0.0013 m^2)^2, r_force [1/N^2] = 1/(28 MPa x 0.0013 m^2)^2.
+#: Weights (module docstring): omega_c_rad_s target LQR bandwidth [rad/s] (sets Q_X per axis),
+#: Q_Xdot [s^2/m^2], W_internal [1/N^2] = 1/(0.1 MPa x 0.0013 m^2)^2, r_force [1/N^2] = 1/(28 MPa x 0.0013 m^2)^2.
 MPC_ALLOC_WEIGHTS = {"omega_c_rad_s": 75.0, "q_Xdot": 0.0, "W_internal": 1.0 / (0.1e6 * 0.0013) ** 2,
                      "r_force": 1.0 / (28e6 * 0.0013) ** 2}
 
@@ -121,7 +138,7 @@ class MPCAllocController(Controller):
     wc_v_rad_s : float
         Cut-off of the pose-rate filter [rad/s].
     weights : dict, optional
-        Overrides of :data:`MPC_ALLOC_WEIGHTS`.
+        Overrides of :data:`MPC_ALLOC_WEIGHTS` (e.g. ``{"omega_c_rad_s": 100.0}``).
     compiled : bool
         Run the two CasADi parts as generated C.
     """
