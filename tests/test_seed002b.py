@@ -139,6 +139,34 @@ def test_mpc_alloc_tracks_within_force_limits_with_less_internal_force(setup):
     assert ma["rmse_task_mm"] < 5.0  # [mm] on a 60 mm heave
 
 
+def test_mpc_alloc_state_is_explicit(setup):
+    # replaying a step from a stored state reproduces its command: everything the law
+    # remembers (estimators, integral, plan, multipliers, rho) is in the state vector
+    from optctl.laws.mpc_alloc import MPCAllocController
+
+    design = setup[0].design
+    n = design.n
+    rng = np.random.default_rng(7)
+    c = MPCAllocController(design, common.DT, weights=MPCA)
+    f0 = design.static_leg_forces(design.X0)
+    P1 = 14e6 + 0.5 * f0 / design.cylinder.A1_m2
+    P2 = 14e6 - 0.5 * f0 / design.cylinder.A1_m2
+    t, _, r = common.reference(setup[0], 0.2)
+    ys = [np.concatenate([design.lengths(design.X0) + 1e-4 * rng.standard_normal(n), P1 + 1e4 * rng.standard_normal(n),
+                          P2, np.zeros(6)]) for _ in range(8)]
+    s = c.initial_state(ys[0])
+    states, us = [], []
+    for k, y in enumerate(ys):
+        states.append(s)
+        u, s, info = c.step(s, y, r[50 + k])
+        assert info.status >= 0
+        us.append(u)
+    for k in (3, 6):
+        c.step(states[0], ys[0], r[50])  # disturb whatever the solver object holds
+        u, _, _ = c.step(states[k], ys[k], r[50 + k])
+        np.testing.assert_allclose(u, us[k], atol=1e-9)  # measured: identical; |u| ~ 0.25, step-to-step 0.03-0.06
+
+
 def test_ci_durations_and_registry():
     from optctl.runner import registry
 
