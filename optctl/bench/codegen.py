@@ -377,6 +377,17 @@ def main(argv: list[str] | None = None) -> int:
         return _main_alloc(a)
     steps = max(100_000, a.steps)
     names = a.names or sorted(targets())
+    if a.fuzz and a.mpc:
+        from optctl.codegen.mpc_osqp import fuzz_mpc_target
+
+        bad = False
+        for legs, cases in ((1, max(100_000, a.fuzz_steps)), (6, 10_000)):
+            r = fuzz_mpc_target(legs, cases, 1)
+            print(f"{r['target']:24s} cases {cases}  violations {r.get('violations')}  sanitizer report "
+                  f"{r.get('sanitizer_report')}  ok {r.get('ok')}  degraded {r.get('positive')}  negative "
+                  f"{r.get('negative')}  ({r.get('seconds', float('nan')):.1f} s)")
+            bad = bad or bool(r.get("violations")) or bool(r.get("sanitizer_report"))
+        return 1 if bad else 0
     if a.fuzz:
         rows = []
         for n in names:
