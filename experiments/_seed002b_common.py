@@ -81,8 +81,17 @@ BYPASS_CT = 1.0e-9  # [m^3/(s Pa)] cross-port bypass of a failed actuator (zero 
 
 POSITION_START = {"kP": 20.0, "kI": 40.0, "k_af": 0.003}
 FORCE_START = {"k_fP": 2.0, "k_fI": 0.5}  # the paper's internal-force gains
-MPC_ALLOC_START = {"omega_c_rad_s": 75.0}  # [rad/s] half the MPC's 150 /s inner force loop
 CASCADE_START = {"kp_per_s2": 400.0, "kd_per_s": 40.0, "ki_per_s3": 1000.0, "ki_force_per_s": 30.0}
+
+
+def _mpca_w_rule() -> float:
+    from optctl.laws.mpc_alloc import MPC_ALLOC_WEIGHTS, internal_force_weight
+
+    return internal_force_weight(150.0, DT, MPC_ALLOC_WEIGHTS["r_force"])
+
+
+# mpc-alloc: [rad/s] half the MPC's 150 /s inner force loop; [1/N^2] null-space pole exp(-2 ki T)
+MPC_ALLOC_START = {"omega_c_rad_s": 75.0, "W_internal": _mpca_w_rule()}
 
 
 class FailingPlant(HydraulicPlatformPlant):
@@ -339,8 +348,9 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
         out["cascade-qp"] = res.to_dict()
     if "mpc-alloc" in which:
         # the allocation-aware MPC's weights are analytic (optctl.laws.mpc_alloc: Bryson's rule for
-        # the internal force and the force regulariser, per-axis position weights from one target
-        # LQR bandwidth omega_c); the bandwidth is the one number searched, with the same cost
+        # the force regulariser, per-axis position weights from one target LQR bandwidth omega_c,
+        # the internal-force weight from a null-space pole); omega_c and W_internal are searched
+        # from those analytic starts with the same cost
         from optctl.laws.mpc_alloc import MPCAllocController
 
         say("tuning mpc-alloc")
@@ -361,7 +371,8 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
         "optctl.tuning.coordinate_search, stages " + str(STAGES) + f"; cost {desc}; starts: position-only "
         f"{POSITION_START}, internal-force-pi {FORCE_START} (paper) with the position-only gains fixed, "
         f"cascade-qp {CASCADE_START} (ki_force = the seed-001 paper's 30), mpc-alloc {MPC_ALLOC_START} "
-        "(target LQR bandwidth = ki/2 of its 150 /s inner loop; other weights analytic)"
+        "(target LQR bandwidth = ki/2 of its 150 /s inner loop, internal weight for the null-space pole "
+        "exp(-2 ki T); other weights analytic)"
     )
     _TUNED[key] = out
     return out

@@ -19,7 +19,7 @@ from optctl.sim import simulate
 
 POS = {"kP": 20.0, "kI": 7.0, "k_af": 0.0015}
 CQP = {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 43.75, "ki_force_per_s": 336.0}
-MPCA = {"omega_c_rad_s": 105.0}  # the recorded procedure's pick (seed 0; start 75 = ki / 2)
+MPCA = {"omega_c_rad_s": 210.0, "W_internal": 1.87e-8}  # the recorded procedure's pick (seed 0)
 
 
 @pytest.fixture(scope="module")
@@ -131,12 +131,32 @@ def test_mpc_alloc_tracks_within_force_limits_with_less_internal_force(setup):
     tr0, X_ref0, E_ref = _hyb(setup, POS, 2.0)
     po = common.table_metrics(design, E_ref, tr0, X_ref0)
     f_star = tr.diag[:, : design.n]
-    assert np.all(f_star >= c.f_min - 1e-6) and np.all(f_star <= c.f_max + 1e-6)  # planned forces in bounds
+    # planned forces in bounds (measured max |f_star| 13.2 kN of 36 kN: the bounds are not active
+    # on this reference; their enforcement is tested in tests/test_mpc.py)
+    assert np.all(f_star >= c.f_min - 1e-6) and np.all(f_star <= c.f_max + 1e-6)
     assert np.all(tr.diag[:, -5] == 0)  # every QP solved
     assert ma["sat_fraction"] == 0.0  # the valves never clip
-    assert ma["peak_internal_MPa"] < 0.25 * po["peak_internal_MPa"]
-    assert ma["rms_internal_MPa"] < 0.25 * po["rms_internal_MPa"]
-    assert ma["rmse_task_mm"] < 5.0  # [mm] on a 60 mm heave
+    assert ma["peak_internal_MPa"] < 0.25 * po["peak_internal_MPa"]  # measured 0.47 vs 3.81 MPa
+    assert ma["rms_internal_MPa"] < 0.25 * po["rms_internal_MPa"]  # measured 0.19 vs 1.99 MPa
+    assert ma["rmse_task_mm"] < 1.0  # [mm] on a 60 mm heave (measured 0.53 mm at seed 0)
+
+
+def test_internal_force_weight_places_the_null_space_pole():
+    import scipy.linalg as sla
+
+    from optctl.exceptions import ConfigError
+    from optctl.laws.mpc_alloc import internal_force_weight
+
+    ki, T, r = 150.0, common.DT, 7.5e-10
+    a = np.exp(-ki * T)
+    b = 1.0 - a
+    for p in (0.1, a * a, 0.7):
+        W = internal_force_weight(ki, T, r, p)
+        P = sla.solve_discrete_are(np.array([[a]]), np.array([[b]]), np.array([[W]]), np.array([[r]]))[0, 0]
+        K = a * b * P / (r + b * b * P)
+        assert a - b * K == pytest.approx(p, rel=1e-8)
+    with pytest.raises(ConfigError):
+        internal_force_weight(ki, T, r, a + 0.01)
 
 
 def test_mpc_alloc_state_is_explicit(setup):

@@ -46,11 +46,21 @@ does not change the designed loop.
 
 Weights (analytic, with one searched number):
 
-- :math:`W_{int} = 1/(0.1\ \text{MPa} \cdot A)^2 = 1/(130\ \text{N})^2 = 5.9\cdot10^{-5}`
-  per N² (Bryson's rule: the square of the acceptable internal force; the paper
-  reaches 0.4 MPa, we ask for a quarter);
 - :math:`r_f = 1/(p_s A)^2 = 1/(36.4\ \text{kN})^2 = 7.5\cdot10^{-10}` per N²
   (Bryson's rule on the actuator force scale);
+- :math:`W_{int}` from the null-space pole (:func:`internal_force_weight`): in the
+  null space of :math:`J_0^\top` the force states do not move the table, so each
+  null direction is the scalar loop :math:`f^+ = a f + b f^\star`,
+  :math:`a = e^{-k_i T}`, :math:`b = 1 - a`, cost :math:`W_{int} f^2 + r_f f^{\star 2}`,
+  whose LQR pole is :math:`p = a - bK`. Inverting the scalar DARE for a chosen
+  :math:`p` (:math:`K = (a - p)/b`, :math:`P = r_f K/(b p)`,
+  :math:`W_{int} = P(1 - a^2 + abK)`) gives the weight. We take
+  :math:`p = e^{-2 k_i T} = 0.55` (internal force decays at twice the inner-loop
+  rate): :math:`W_{int} = 3.1\, r_f`. Bryson's rule
+  (:math:`W_{int} = 1/(0.1\ \text{MPa}\cdot A)^2 = 7.9\cdot10^4 r_f`) was tried first:
+  it makes the null-space loop dead-beat (:math:`p \approx 0`, :math:`K = 2.86`),
+  which the valve and pressure-filter delays the model omits do not tolerate: with
+  the tuning's 1.5 x valve-gain margin run the internal force rose to 17 MPa rms;
 - :math:`Q_{\dot X} = 0`;
 - :math:`Q_{X,j}` per task axis from a target closed-loop bandwidth
   :math:`\omega_c`: with the minimum-norm split :math:`f = (J_0^\top)^+ F`, a wrench
@@ -63,7 +73,7 @@ Weights (analytic, with one searched number):
   (one bandwidth for all six axes; ``Q_Xdot = 0`` keeps :math:`\zeta = 1/\sqrt2`).
   The analytic start is :math:`\omega_c = k_i/2 = 75` rad/s (below the 150 /s force
   lag the model carries, far below the valve and oil-column modes it does not);
-  ``seed002b-shaking-table`` refines it with the experiment's recorded coordinate
+  ``seed002b-shaking-table`` refines it and :math:`W_{int}` with the experiment's recorded coordinate
   search (``experiments/_seed002b_common.tune``). A plain Bryson weight
   :math:`Q_X = 1/(1\ \text{mm})^2 = 1/(1\ \text{mrad})^2 = 10^6` (with
   :math:`Q_{\dot X} = 1/(0.05\ \text{m/s})^2`) was tried first: it means
@@ -93,12 +103,32 @@ from optctl.models.stewart import Platform
 from optctl.mpc.linear import AllocationAwareMPC
 from optctl.protocol import Controller, Status, StepInfo
 
-__all__ = ["MPC_ALLOC_WEIGHTS", "MPCAllocController"]
+__all__ = ["MPC_ALLOC_WEIGHTS", "MPCAllocController", "internal_force_weight"]
 
 #: Weights (module docstring): omega_c_rad_s target LQR bandwidth [rad/s] (sets Q_X per axis),
 #: Q_Xdot [s^2/m^2], W_internal [1/N^2] = 1/(0.1 MPa x 0.0013 m^2)^2, r_force [1/N^2] = 1/(28 MPa x 0.0013 m^2)^2.
-MPC_ALLOC_WEIGHTS = {"omega_c_rad_s": 75.0, "q_Xdot": 0.0, "W_internal": 1.0 / (0.1e6 * 0.0013) ** 2,
-                     "r_force": 1.0 / (28e6 * 0.0013) ** 2}
+#: W_internal None = :func:`internal_force_weight` with the pole exp(-2 ki T).
+MPC_ALLOC_WEIGHTS = {"omega_c_rad_s": 75.0, "q_Xdot": 0.0, "W_internal": None, "r_force": 1.0 / (28e6 * 0.0013) ** 2}
+
+
+def internal_force_weight(ki_per_s: float, dt_s: float, r_force: float, pole: float | None = None) -> float:
+    r"""Internal-force weight giving the null-space LQR pole ``pole`` (module docstring).
+
+    .. math::
+
+        a = e^{-k_i T},\ b = 1 - a,\ K = \frac{a - p}{b},\ P = \frac{r_f K}{b p},\
+        W_{int} = P\,(1 - a^2 + a b K)
+
+    ``pole`` defaults to :math:`e^{-2 k_i T}`; it must lie in ``(0, a)``.
+    """
+    a = float(np.exp(-ki_per_s * dt_s))
+    b = 1.0 - a
+    p = a * a if pole is None else float(pole)
+    if not 0.0 < p < a:
+        raise ConfigError(f"internal_force_weight: pole must be in (0, {a:.3f}), got {p}")
+    K = (a - p) / b
+    P = r_force * K / (b * p)
+    return float(P * (1.0 - a * a + a * b * K))
 
 
 class _TrajectoryTargetMPC(AllocationAwareMPC):
@@ -158,6 +188,8 @@ class MPCAllocController(Controller):
         if unknown:
             raise ConfigError(f"MPCAllocController: unknown weights {sorted(unknown)}")
         w.update(weights or {})
+        if w["W_internal"] is None:
+            w["W_internal"] = internal_force_weight(ki_per_s, dt_s, w["r_force"])
         self.weights = w
         self.platform, self.cyl, self.name, self.dt_s = platform, c, name, float(dt_s)
         self.n, self.m = n, n - 6
