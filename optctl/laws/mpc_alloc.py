@@ -44,7 +44,7 @@ offset the payload / friction mismatch leaves (the MPC has no disturbance model)
 :math:`k_I = 2` /s, some 40 times below the position bandwidth :math:`\omega_c`, so it
 does not change the designed loop.
 
-Weights (analytic, with one searched number):
+Weights (analytic starts; two of them then searched):
 
 - :math:`r_f = 1/(p_s A)^2 = 1/(36.4\ \text{kN})^2 = 7.5\cdot10^{-10}` per N²
   (Bryson's rule on the actuator force scale);
@@ -72,14 +72,19 @@ Weights (analytic, with one searched number):
   :math:`Q_{X,j} = \omega_c^4\, r_f\, [(J_0^\top J_0)^{-1}]_{jj}\, M_{0,jj}^2`
   (one bandwidth for all six axes; ``Q_Xdot = 0`` keeps :math:`\zeta = 1/\sqrt2`).
   The analytic start is :math:`\omega_c = k_i/2 = 75` rad/s (below the 150 /s force
-  lag the model carries, far below the valve and oil-column modes it does not);
-  ``seed002b-shaking-table`` refines it and :math:`W_{int}` with the experiment's recorded coordinate
-  search (``experiments/_seed002b_common.tune``). A plain Bryson weight
-  :math:`Q_X = 1/(1\ \text{mm})^2 = 1/(1\ \text{mrad})^2 = 10^6` (with
-  :math:`Q_{\dot X} = 1/(0.05\ \text{m/s})^2`) was tried first: it means
-  :math:`\omega_c \approx 190` rad/s (x, y), 220 (heave) to 420 (roll, pitch), above the inner loop,
-  and on the experiment plant the planned forces chattered between the bounds
-  (peak internal force 6.8 MPa, worse than position-only).
+  lag the model carries, far below the valve and oil-column modes it does not).
+
+``seed002b-shaking-table`` refines :math:`\omega_c` and :math:`W_{int}` from these
+starts with the experiment's recorded coordinate search
+(``experiments/_seed002b_common.tune``, the same cost and 1.5 x valve-gain margin run as
+every controller there). Seed 0 picks :math:`\omega_c = 210` rad/s and
+:math:`W_{int} = 1.87\cdot10^{-8} = 25\, r_f` (null-space pole 0.24): the prediction
+carries the 150 /s force lag, so the MPC can close the position loop above it. The first
+attempt, plain Bryson weights throughout (:math:`Q_X = 1/(1\ \text{mm})^2 =
+1/(1\ \text{mrad})^2 = 10^6`, i.e. :math:`\omega_c` 190-420 rad/s depending on the axis,
+:math:`Q_{\dot X} = 1/(0.05\ \text{m/s})^2`, the dead-beat :math:`W_{int}`), made the
+planned forces chatter between the bounds on the experiment plant (peak internal force
+6.8 MPa, worse than position-only).
 
 Controller state (explicit): ``[X_hat (6), Xd_hat (6), int e (6), E (n m), MPC state
 (plan, multipliers, rho, counters), ...]``; the only memory outside it is OSQP's
