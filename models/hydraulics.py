@@ -59,6 +59,7 @@ __all__ = [
     "ssqrt",
     "chamber_volumes",
     "orifice_flows",
+    "valve_drops",
     "bulk_modulus",
     "pressure_rates",
     "fluid_force",
@@ -216,10 +217,18 @@ def orifice_flows(xv, P1, P2, p: CylinderParams):
     ``xv`` is the normalised spool opening (positive extends). Both sign branches of
     seed 001 Eq. (3); continuous at ``xv = 0`` because the flow vanishes there.
     """
-    ext = xv >= 0
-    dP1 = _if(ext, p.p_supply_Pa - P1, P1 - p.p_return_Pa)
-    dP2 = _if(ext, P2 - p.p_return_Pa, p.p_supply_Pa - P2)
+    dP1, dP2 = valve_drops(xv >= 0, P1, P2, p)
     return p.kq * xv * ssqrt(dP1, p.dp_reg_Pa), p.kq * xv * ssqrt(dP2, p.dp_reg_Pa)
+
+
+def valve_drops(extending, P1, P2, p: CylinderParams):
+    """Pressure drops ``(dP1, dP2)`` across the two metering lands [Pa].
+
+    Extending: supply -> chamber 1, chamber 2 -> return; retracting the reverse.
+    """
+    dP1 = _if(extending, p.p_supply_Pa - P1, P1 - p.p_return_Pa)
+    dP2 = _if(extending, P2 - p.p_return_Pa, p.p_supply_Pa - P2)
+    return dP1, dP2
 
 
 def bulk_modulus(P, p: CylinderParams, *, air_release: bool = True):
@@ -312,9 +321,7 @@ def inner_loop_fg(xL, vL, P1, P2, branch, p: CylinderParams):
     f = -vL * b * (p.A1_m2**2 / V1 + p.A2_m2**2 / V2) - b * p.Ct_m3_per_s_Pa * (P1 - P2) * (
         p.A1_m2 / V1 + p.A2_m2 / V2
     )
-    ext = branch >= 0
-    dP1 = _if(ext, p.p_supply_Pa - P1, P1 - p.p_return_Pa)
-    dP2 = _if(ext, P2 - p.p_return_Pa, p.p_supply_Pa - P2)
+    dP1, dP2 = valve_drops(branch >= 0, P1, P2, p)
     g = b * p.kq * (p.A1_m2 * ssqrt(dP1, p.dp_reg_Pa) / V1 + p.A2_m2 * ssqrt(dP2, p.dp_reg_Pa) / V2)
     return f, g
 
