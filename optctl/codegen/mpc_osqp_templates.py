@@ -372,16 +372,19 @@ SAN_FLAGS = -std=c99 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined
 FUZZ_N ?= 100000
 FUZZ_SEED ?= 1
 INC = -Iosqp -Iosqp/inc/public -Iosqp/inc/private
+# OSQP's external symbols renamed @P@_* (the wrapper includes the header itself)
+NAMES_H = osqp/@P@_osqp_names.h
+NAMES = -include $(NAMES_H)
 OSQP_SRCS = @OSQP_SRCS_MK@
 OSQP_OBJS = $(OSQP_SRCS:.c=.o)
 SAN_OBJS = $(patsubst %.c,san/%.o,@P@_qp.c $(OSQP_SRCS))
 
 all: lib@P@.a example_@P@
 
-osqp/%.o: osqp/%.c
-	$(CC) $(OSQP_FLAGS) -fPIC $(INC) -c $< -o $@
+osqp/%.o: osqp/%.c $(NAMES_H)
+	$(CC) $(OSQP_FLAGS) -fPIC $(INC) $(NAMES) -c $< -o $@
 
-@P@_qp.o: @P@_qp.c @P@_qp.h
+@P@_qp.o: @P@_qp.c @P@_qp.h $(NAMES_H)
 	$(CC) $(CFLAGS) -fPIC $(INC) -c @P@_qp.c -o $@
 
 lib@P@.a: @P@_qp.o $(OSQP_OBJS)
@@ -396,9 +399,9 @@ test_@P@: test_@P@.c @P@_qp.h lib@P@.a
 test: test_@P@
 	./test_@P@ @P@_seq.bin @P@_ref.bin
 
-san/%.o: %.c
+san/%.o: %.c $(NAMES_H)
 	@mkdir -p $(dir $@)
-	$(CC) $(SAN_FLAGS) -w $(INC) -c $< -o $@
+	$(CC) $(SAN_FLAGS) -w $(INC) $(NAMES) -c $< -o $@
 
 fuzz_@P@: fuzz_@P@.c @P@_qp.h $(SAN_OBJS)
 	$(CC) $(SAN_FLAGS) -Wall -Wextra -Werror -pedantic fuzz_@P@.c $(SAN_OBJS) -lm -o $@
@@ -444,6 +447,13 @@ set_target_properties(@P@_osqp PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C
                       POSITION_INDEPENDENT_CODE ON)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(@P@_osqp PRIVATE -O2 -w)
+endif()
+# OSQP's external symbols renamed @P@_* (force-included; the wrapper includes it itself)
+set(@U@_NAMES_H "${CMAKE_CURRENT_SOURCE_DIR}/osqp/@P@_osqp_names.h")
+if(MSVC)
+  target_compile_options(@P@_osqp PRIVATE "/FI${@U@_NAMES_H}")
+else()
+  target_compile_options(@P@_osqp PRIVATE -include "${@U@_NAMES_H}")
 endif()
 
 add_library(@P@ STATIC @P@_qp.c $<TARGET_OBJECTS:@P@_osqp>)
