@@ -42,6 +42,15 @@ run), ``peak_contact_locked_N`` (same, locked-and-tracking stage),
 latched), ``safety_entries``. Paper: relative error < 10 mm while approaching, contact
 forces < 300 N (limit 1000 N).
 
+Sequencer: by default the numpy FSM :class:`optctl.sequencer.SequencedController`
+around the compiled law. ``Docking002c(sequencer="casadi")`` — and the ``c`` backend
+(``optctl run seed002c-docking --backend c``) — instead run the whole controller as one
+CasADi function, :func:`optctl.laws.docking_sequencer.docking_controller_law` (the
+code-generatable FSM calling the same law), compiled to C or, with ``--backend c``, the
+generated embedded package in the loop. The ``casadi`` sequencer reproduces the numpy
+runs bit for bit (``tests/test_docking_sequencer_casadi.py``: the CI-length run, every
+logged signal identical).
+
 Durations: the locked-and-tracking stage lasts ``max(3, duration − 24) s`` (paper:
 34 s, from 51 s to 85 s, in the 58 s default); CI runs 30 s (6 s locked).
 """
@@ -53,6 +62,7 @@ from typing import Any
 
 import numpy as np
 
+from optctl.exceptions import ConfigError
 from optctl.laws.compliant import HybridImpedanceGains, hybrid_impedance_law
 from optctl.models.environment import load_environment_params
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
@@ -94,18 +104,35 @@ def sequencer_params(duration_s: float) -> SequencerParams:
     return SequencerParams(dt_s=DT, t_locked_s=float(max(3.0, duration_s - 24.0)), v_approach_m_s=0.03)
 
 
-def _setup(duration_s: float):
+SEQUENCERS = ("numpy", "casadi")
+
+
+def _setup(duration_s: float, sequencer: str = "numpy"):
+    """Plant and controller; ``sequencer`` "numpy" (SequencedController) or "casadi" (one CasadiLaw)."""
     ep = load_environment_params()
     X_s = np.array([0.0, 0.0, 1.540 + Z_START_M, 0.0, 0.0, 0.0])
     plant = DockingPlant(env_params=ep, X_init=X_s, dt_s=DT, mismatch=True, mismatch_seed=0)
-    law = hybrid_impedance_law(plant.design, DT, DT_OUTER, X_start=X_s).compiled()
-    ctl = SequencedController(law, sequencer_params(duration_s))
+    law = hybrid_impedance_law(plant.design, DT, DT_OUTER, X_start=X_s)
+    if sequencer == "numpy":
+        ctl = SequencedController(law.compiled(), sequencer_params(duration_s))
+    elif sequencer == "casadi":
+        from optctl.laws.docking_sequencer import docking_controller_law
+
+        ctl = docking_controller_law(law, sequencer_params(duration_s)).compiled()
+    else:
+        raise ConfigError(f"sequencer must be one of {SEQUENCERS}, got {sequencer!r}")
     return plant, ctl
+
+
+def _params(ctl, gains: HybridImpedanceGains) -> np.ndarray:
+    """The controller's parameter vector: the law gains (+ the sequencer thresholds of a CasadiLaw)."""
+    g = gains.vector()
+    return np.concatenate([g, ctl.default_params()[len(g):]])
 
 
 def _run(plant, ctl, duration_s: float, gains: HybridImpedanceGains, seed: int, progress=None):
     N = int(round(duration_s / DT))
-    return simulate(plant, ctl, np.zeros((N, 0)), seed=seed, params=gains.vector(), progress=progress)
+    return simulate(plant, ctl, np.zeros((N, 0)), seed=seed, params=_params(ctl, gains), progress=progress)
 
 
 def _summary(tr) -> dict[str, float]:
@@ -178,14 +205,22 @@ class Docking002c(Experiment):
     default_duration_s = 58.0  # locked and tracking for 34 s, as the paper (51 s -> 85 s)
     ci_duration_s = 30.0
 
+    def __init__(self, sequencer: str = "numpy") -> None:
+        if sequencer not in SEQUENCERS:
+            raise ConfigError(f"sequencer must be one of {SEQUENCERS}, got {sequencer!r}")
+        self.sequencer = sequencer
+
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
-        plant, ctl = _setup(duration_s)
+        from optctl.sim.loop import CONTROLLER_BACKEND
+
+        sequencer = "casadi" if CONTROLLER_BACKEND.get() == "c" else self.sequencer
+        plant, ctl = _setup(duration_s, sequencer)
         runs = []
         extra: dict[str, Any] = {
             "mismatch": plant.mismatch_report,
             "tuning": {"shared": TUNED_SHARED, "shared_procedure": SHARED_PROCEDURE, "k_FI": TUNED_K_FI,
                        "force_procedure": FORCE_PROCEDURE, "k_FP": K_FP},
-            "sequencer": {k: v for k, v in ctl.params.__dict__.items()},
+            "sequencer": {k: v for k, v in sequencer_params(duration_s).__dict__.items()},
         }
         for name, force in (("hybrid-impedance", True), ("position-only", False)):
             progress.start(name)

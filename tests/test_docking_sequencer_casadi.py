@@ -396,3 +396,48 @@ def test_generated_package_replays_a_short_trajectory(tmp_path):
     generate_package(tlaw, tmp_path, trajectory=(Y, R), use_cache=False)
     res = subprocess.run(["make", "-s", "-C", str(tmp_path), "test"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and "PASS" in res.stdout, res.stdout + res.stderr
+
+
+# ----------------------------------------------------------------------------- the docking experiment
+
+
+def test_docking_controller_law_layout_and_checks():
+    from optctl.laws.docking_sequencer import docking_controller_law
+
+    with pytest.raises(ConfigError):
+        docking_controller_law(sequencer_casadi_law(P))  # not a hybrid-impedance law
+    from optctl.codegen.targets import targets
+
+    assert {"docking_seq", "docking_hybrid"} <= set(targets())
+
+
+def test_seed002c_experiment_casadi_sequencer_and_c_backend_reproduce_the_numpy_run():
+    """The CI-length docking experiment (30 s, seed 0): the numpy SequencedController, the
+    one-function CasADi controller (compiled) and the generated C package in the loop
+    (``--backend c``) give the same series, metrics and transitions."""
+    from optctl.experiments.seed002c_docking import EXPERIMENT, Docking002c
+    from optctl.runner import Progress
+    from optctl.sim.loop import CONTROLLER_BACKEND
+
+    d = EXPERIMENT.ci_duration_s
+    ref = EXPERIMENT.run(d, 0, Progress(False))
+    cas = Docking002c("casadi").run(d, 0, Progress(False))
+    token = CONTROLLER_BACKEND.set("c")
+    try:
+        sil = EXPERIMENT.run(d, 0, Progress(False))
+    finally:
+        CONTROLLER_BACKEND.reset(token)
+    assert ref.run("hybrid-impedance").metrics["stages_completed"] == 7
+    for a, b, c in zip(ref.runs, cas.runs, sil.runs):
+        assert a.metrics == b.metrics
+        for k in a.series:
+            x = np.asarray(a.series[k], dtype=float)
+            assert np.array_equal(x, np.asarray(b.series[k], dtype=float)), k
+            scale = max(float(np.max(np.abs(x))), 1e-300)
+            assert np.max(np.abs(x - np.asarray(c.series[k], dtype=float))) <= 1e-9 * scale, k
+        assert ref.extra[f"transitions_{a.name}"] == cas.extra[f"transitions_{a.name}"] == \
+            sil.extra[f"transitions_{a.name}"]
+    assert {k: v for k, v in ref.extra.items() if k != "mismatch"} == \
+        {k: v for k, v in cas.extra.items() if k != "mismatch"}
+    with pytest.raises(ConfigError):
+        Docking002c("matlab")

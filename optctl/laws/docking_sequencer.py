@@ -111,8 +111,10 @@ __all__ = [
     "U_NAMES",
     "DIAG_NAMES",
     "sequencer_casadi_law",
+    "docking_controller_law",
     "params_vector",
     "scripted_docking_trajectory",
+    "docking_closed_loop_inputs",
     "CODEGEN_TARGETS",
 ]
 
@@ -387,8 +389,93 @@ def scripted_docking_trajectory(law: CasadiLaw, *, seconds: float | None = None,
     return np.array(Y), np.zeros((len(Y), 0))
 
 
+def docking_controller_law(law: CasadiLaw, params: SequencerParams | None = None, *,
+                           name: str = "docking_hybrid") -> CasadiLaw:
+    r"""The complete docking controller as one ``casadi.Function``: this FSM feeding a hybrid-impedance law.
+
+    The code-generatable counterpart of :class:`optctl.sequencer.SequencedController`
+    (same ``y``, ``u`` and ``diag[-2:]``), for
+    :func:`optctl.laws.compliant.hybrid_impedance_law` (``y`` 30 = legs, pressures,
+    force plate ``y[18:24]``, vision ``y[24:30]``; ``r`` 18 = ``[e_qd, F_d, a]``):
+
+    .. math::
+
+        (u^{seq}, x^{seq}_+, s^{seq}, d^{seq}) &= f_{seq}(x^{seq}, [y_{24:30}, y_{18:24}, y_{30}], -, p^{seq}) \\
+        (u^{law}, x^{law}_+, s^{law}, d^{law}) &= f_{law}(x^{law}, y_{0:30}, u^{seq}_{0:18}, p^{law}) \\
+        u &= [u^{law}, u^{seq}_{18}] \quad(\text{lock command})
+
+    built as an MX graph that *calls* the two SX functions, so the compiled step runs
+    the very arithmetic of the separately compiled law (bit-identical closed loops).
+
+    Layout: ``y = [law y (30), latched]``, ``r`` empty, ``u = [law u (6), lock_cmd]``,
+    ``x = [sequencer x (15), law x]``, ``p = [law p, sequencer p (17)]``, ``diag = law
+    diag + [stage_prev, reason, stages_completed, t_in_stage_s, stage, x_cmd_m]`` (the
+    last two as ``SequencedController``). Status: the law's; a sequencer *error*
+    (non-finite input, bad stage) wins by :func:`optctl.protocol.worst_status`; the
+    sequencer's HELD (SAFETY) is not merged (the stage is in ``diag``), so the law's
+    SATURATED stays visible.
+    """
+    if law.ny != 30 or law.nr != 18:
+        raise ConfigError(f"docking_controller_law needs a hybrid-impedance law (ny 30, nr 18), "
+                          f"got ny {law.ny}, nr {law.nr}")
+    prm = SequencerParams(dt_s=law.dt_s) if params is None else params
+    seq = sequencer_casadi_law(prm, law.dt_s)
+    nxs, nxl, npl = seq.nx, law.nx, law.np_
+    x = ca.MX.sym("x", nxs + nxl)
+    y = ca.MX.sym("y", law.ny + 1)
+    r = ca.MX.sym("r", 0)
+    p = ca.MX.sym("p", npl + seq.np_)
+    y_seq = ca.vertcat(y[24:30], y[18:24], y[law.ny])
+    us, xs, ss, ds = seq.function(x[:nxs], y_seq, ca.MX(0, 1), p[npl:])
+    ul, xl, sl, dl = law.function(x[nxs:], y[: law.ny], us[:18], p[:npl])
+    status = ca.if_else(ss < 0, ca.fmin(sl, ss), sl)
+    diag = ca.vertcat(dl, ds[1], ds[2], ds[3], ds[5], ds[0], ds[4])
+    f = ca.Function(name, [x, y, r, p], [ca.vertcat(ul, us[18]), ca.vertcat(xs, xl), status, diag],
+                    ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+
+    def init(y0: np.ndarray) -> np.ndarray:
+        y0 = np.asarray(y0, dtype=float)
+        ys0 = np.r_[y0[24:30], y0[18:24], y0[law.ny] if y0.size > law.ny else 0.0]
+        return np.concatenate([seq.initial_state(ys0), law.initial_state(y0[: law.ny])])
+
+    return CasadiLaw(
+        name, f, law.dt_s, np.concatenate([seq.initial_state(), law.initial_state()]),
+        np.concatenate([law.default_params(), seq.default_params()]), init=init,
+        y_names=(*law.y_names, "latched"), r_names=(), u_names=(*law.u_names, "lock_cmd"),
+        diag_names=(*law.diag_names, "stage_prev", "reason", "stages_completed", "t_in_stage_s", "stage",
+                    "x_cmd_m"),
+        p_names=(*law.p_names, *P_NAMES), x_names=(*X_NAMES, *law.x_names),
+    )
+
+
 def _target_law() -> CasadiLaw:
     return sequencer_casadi_law(SequencerParams())  # §IV-C defaults, 500 Hz as seed002c-docking
+
+
+def _docking_hybrid_target() -> CasadiLaw:
+    """The controller of ``experiments/seed002c_docking.py`` (``sequencer="casadi"``, default duration)."""
+    from optctl.experiments import seed002c_docking as D
+
+    return D._setup(D.EXPERIMENT.default_duration_s, "casadi")[1]
+
+
+def docking_closed_loop_inputs(law: CasadiLaw, *, seconds: float = 2.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs ``(Y, R)`` of the seed002c-docking closed loop (hybrid-impedance gains, ``law``
+    closing the loop in the CasADi VM / its compiled step, never the C backend): the
+    DockingPlant of the experiment, noise seed ``seed``, the first ``seconds``
+    (initialisation and retraction)."""
+    from optctl.experiments import seed002c_docking as D
+    from optctl.sim.loop import CONTROLLER_BACKEND, simulate
+
+    plant = D._setup(D.EXPERIMENT.ci_duration_s, "numpy")[0]
+    token = CONTROLLER_BACKEND.set("casadi")  # recording must not recurse into the C backend
+    try:
+        N = int(round(seconds / law.dt_s))
+        p = D._params(law, D.docking_gains(D.TUNED_SHARED, True))
+        tr = simulate(plant, law, np.zeros((N, 0)), seed=seed, params=p)
+    finally:
+        CONTROLLER_BACKEND.reset(token)
+    return tr.y, np.zeros((len(tr.y), 0))
 
 
 #: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
@@ -398,5 +485,11 @@ CODEGEN_TARGETS = {
         "as branch-free if_else, reference of the hybrid impedance law, 500 Hz",
         _target_law,
         scripted_docking_trajectory,
+    ),
+    "docking_hybrid": (
+        "seed-002c complete docking controller: task sequencer FSM + hybrid impedance law (500 Hz inner / "
+        "100 Hz outer) in one step, as run by seed002c-docking",
+        _docking_hybrid_target,
+        docking_closed_loop_inputs,
     ),
 }
