@@ -65,7 +65,8 @@ from optctl.models.hydraulics import CylinderParams, fluid_force, friction_force
 from optctl.mpc.qp import DEFAULT_OSQP_SETTINGS
 from optctl.protocol import Controller, Status, StepInfo
 
-__all__ = ["NMPCWeights", "cylinder_ode", "rk4_map", "HydraulicNMPC"]
+__all__ = ["NMPCWeights", "cylinder_ode", "rk4_map", "HydraulicNMPC", "CODEGEN_TARGETS", "nmpc_rti_target",
+           "nmpc_cylinder_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,10 @@ def rk4_map(f: ca.Function, dt_s: float, n_sub: int) -> ca.Function:
         k4 = f(xk + h * k3, u, d)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function("rk4", [x, u, d], [xk], ["x", "u", "Fd"], ["x_next"])
+
+
+#: qrqp iteration bound of the RTI law (see :func:`_rti_casadi_law`, ``max_iter``).
+RTI_QRQP_MAX_ITER = 50
 
 
 def _csc(sparsity: ca.Sparsity) -> sp.csc_matrix:
@@ -491,6 +496,14 @@ class HydraulicNMPC(Controller):
             code = -1
         return w, lam_new, code, int(stats.get("iter_count", -1)), np.nan
 
+    # ------------------------------------------------------------------ C law
+    def casadi_law(self, *, max_iter: int = RTI_QRQP_MAX_ITER, viol_tol: float = 1e-6,
+                   dual_warm: bool = True, restarts: int = 2, on_nonfinite: str = "centre",
+                   name: str | None = None):
+        """This RTI as one ``casadi.Function`` law (see :func:`_rti_casadi_law`)."""
+        return _rti_casadi_law(self, max_iter=max_iter, viol_tol=viol_tol, dual_warm=dual_warm, restarts=restarts,
+                               on_nonfinite=on_nonfinite, name=name)
+
     # ------------------------------------------------------------------ helpers
     def plan(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted states (N+1, 4) [SI] and valve commands (N,) in a controller state."""
@@ -503,3 +516,299 @@ class HydraulicNMPC(Controller):
         W = self.W
         return 0.5 * (W.q_x * (x[0] - r) ** 2 + W.q_v * (x[1] - vr) ** 2 + W.r_u * u**2
                       + W.r_du * (u - u_prev) ** 2)
+
+
+def _finite(v: ca.SX) -> ca.SX:
+    """1 if every element of ``v`` is finite (a NaN fails the comparison), else 0."""
+    out = ca.SX(1)
+    for e in ca.vertsplit(ca.vec(v)):
+        out = out * (ca.fabs(e) < ca.inf)
+    return out
+
+
+def _sanitise(v: ca.SX) -> ca.SX:
+    """Non-finite elements replaced by 0 so that the rest of the graph stays well posed."""
+    return ca.vertcat(*[ca.if_else(ca.fabs(e) < ca.inf, e, 0) for e in ca.vertsplit(v)])
+
+
+def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, viol_tol: float = 1e-6,
+                    dual_warm: bool = True, restarts: int = 2, on_nonfinite: str = "centre", name: str | None = None):
+    r"""The RTI step of a :class:`HydraulicNMPC` as one ``casadi.Function`` law.
+
+    The whole real-time iteration (Diehl, Bock & Schlöder, SIAM J. Control Optim. 43
+    (2005), Sec. 4; Gros et al., Int. J. Control 93 (2020), Alg. 1) is one graph
+    ``(x, y, r, p) -> (u, x_next, status, diag)`` with the state layout of
+    :class:`HydraulicNMPC` (``[w, lam, u_prev, valid, fails, k, rho]``):
+
+    1. *preparation* — the stored plan :math:`w` is shifted exactly as
+       :meth:`HydraulicNMPC.shift` (last node :math:`s_N^+ = S^{-1}\Phi(S s_N, u_{N-1}; F_d)`),
+       or, without a valid plan, the centred-valve simulation of the measured state
+       (:meth:`HydraulicNMPC._init_plan`); this is :math:`\bar w`;
+    2. *QP data* — the Gauss–Newton QP of ``nmpc.qp_fn`` (the same expressions, called
+       symbolically) at :math:`(\bar w, p)`, with the upper-triangular Hessian
+       completed to the symmetric :math:`H = H_u + H_u^\top - \mathrm{diag}(H_u)` and the
+       selection rows of :math:`A` passed as simple bounds,
+
+       .. math::
+
+           \min_{\Delta w}\ \tfrac12 \Delta w^\top H \Delta w + g^\top \Delta w
+           \quad\text{s.t.}\quad J_g \Delta w = -g(\bar w),\quad
+           w_{lb} - \bar w \le \Delta w \le w_{ub} - \bar w \ \text{(on } u_k, x_{L,k}),
+
+       solved by CasADi's active-set ``qrqp`` (``h``/``a`` values are graph inputs:
+       they change every step; the *sparsity* is the structural one of ``qp_fn``);
+       the initial guess is :math:`\Delta w = 0` and, with ``dual_warm``, the shifted
+       multipliers, which give qrqp the previous active set;
+    3. *feedback* — full step :math:`w^+ = \bar w + \Delta w`, multipliers replaced by
+       the QP's; accepted iff :math:`\Delta w`, :math:`H`, :math:`g`, :math:`A` are
+       finite and :math:`\max(\text{constraint violation}) \le` ``viol_tol`` (scaled
+       units: the nodes are :math:`S^{-1}x`); :math:`u = \mathrm{clip}(u_0^+, \pm u_{max})`.
+
+    Otherwise the fallback of :meth:`HydraulicNMPC._fallback` (status ``FALLBACK``):
+    the shifted plan's :math:`u_0` while a plan is valid and fewer than :math:`N`
+    consecutive failures occurred, else the centred valve :math:`u = 0` (holds the
+    piston) and the plan is dropped. A non-finite measurement or reference gives
+    status ``E_NONFINITE`` and, with ``on_nonfinite="centre"`` (default, the Python
+    class's policy), :math:`u = 0` with the plan dropped; with ``"hold"`` the previous
+    command :math:`u_{k-1}` is kept together with the plan.
+
+    ``fallback_function`` is the same graph with "no QP solution" (NaN), i.e. the
+    fallback branch: generated ``qrqp`` returns non-zero on failure (infeasible QP,
+    singular KKT, iteration bound) before the rest of the graph runs, and the C
+    package (or :meth:`optctl.mpc.linear.QPCasadiLaw.compiled`) then calls it.
+
+    Parameters
+    ----------
+    nmpc : HydraulicNMPC
+        ``solver="rti"``.
+    max_iter : int
+        qrqp iteration bound. Every qrqp iteration adds or drops one active
+        inequality; the QP has :math:`2N` boxed inequalities (:math:`u_k` and
+        :math:`x_{L,k}`), so a cold start that activates them all needs at most
+        :math:`2N` iterations (40 at N = 20), and a warm start from the shifted active
+        set far fewer. The default 50 bounds the worst case above that; a QP that
+        needs more is treated as failed (fallback), which bounds the C step time.
+    viol_tol : float
+        Acceptance bound on the QP constraint violation (scaled units).
+    dual_warm : bool
+        Start qrqp from the shifted multipliers (previous active set); ``False``:
+        from zero (the Python class's default for OSQP).
+    on_nonfinite : {"centre", "hold"}
+        Command on a non-finite input (see above).
+    name : str, optional
+        Law name (default ``"<nmpc.name>-casadi"``; also the C prefix).
+
+    Returns
+    -------
+    optctl.mpc.linear.QPCasadiLaw
+        With ``diag = [qp_iter (-1: not known inside the graph), nlp_cost, qp_status
+        (0 ok, -1 QP failed, -2 non-finite input), fallback_count, defect]``
+        (``nlp_cost`` and ``defect`` at the linearisation point, as in the Python
+        class) and the extra attributes ``qp_solver`` (the conic) and
+        ``qp_data_function`` (``(x, y, r, p) -> `` the conic's inputs, for diagnostics).
+    """
+    from optctl.mpc.linear import QPCasadiLaw
+
+    if nmpc.solver != "rti":
+        raise ConfigError(f"{nmpc.name}: casadi_law needs solver='rti', got {nmpc.solver!r}")
+    if on_nonfinite not in ("centre", "hold"):
+        raise ConfigError(f"{nmpc.name}: on_nonfinite must be 'centre' or 'hold', got {on_nonfinite!r}")
+    if int(max_iter) < 1:
+        raise ConfigError(f"{nmpc.name}: max_iter must be >= 1, got {max_iter}")
+    N, nw, ng, m, st = nmpc.N, nmpc.nw, nmpc.n_g, nmpc.m_qp, 5
+    nb = len(nmpc._bidx)
+    bidx = [int(i) for i in nmpc._bidx]
+    iu0 = nmpc._iu[0]
+    S = ca.DM(nmpc.sx)
+    sl = nmpc._sl
+    X = ca.SX.sym("x", nmpc.nx)
+    Y = ca.SX.sym("y", nmpc.ny)
+    R = ca.SX.sym("r", nmpc.nr)
+    Pp = ca.SX.sym("p", 0)
+    w_prev, lam_prev = X[sl["w"]], X[sl["lam"]]
+    u_prev, valid, fails, kk, rho = (X[sl[k]] for k in ("u_prev", "valid", "fails", "k", "rho"))
+    is_valid = valid > 0.5
+    finite_in = _finite(ca.vertcat(Y, R))
+    Ys, Rs = _sanitise(Y), _sanitise(R)
+    Fd = Ys[4]
+    # 1. preparation: shift (HydraulicNMPC.shift as a fixed permutation + the last node)
+    iw = np.arange(nw)
+    iws = iw.copy()
+    iws[: N * st - st] = iw[st : N * st]
+    iws[(N - 1) * st : (N - 1) * st + 4] = iw[N * st : N * st + 4]
+    iws[nmpc._iu[N - 1]] = iw[nmpc._iu[N - 1]]
+    xN = nmpc.Phi(w_prev[N * st : N * st + 4] * S, w_prev[nmpc._iu[N - 1]], Fd) / S
+    w_sh = ca.vertcat(w_prev[[int(i) for i in iws[: N * st]]], xN)
+    il = np.arange(m)
+    ils = il.copy()
+    ils[: ng - 4] = il[4:ng]
+    ils[ng : ng + nb // 2 - 1] = il[ng + 1 : ng + nb // 2]
+    ils[ng + nb // 2 : ng + nb - 1] = il[ng + nb // 2 + 1 : ng + nb]
+    lam_sh = lam_prev[[int(i) for i in ils]]
+    #    no plan: the centred-valve simulation of the measured state (_init_plan)
+    xk, parts = Ys[:4], []
+    for k in range(N):
+        parts += [xk / S, ca.SX(0)]
+        xk = nmpc.Phi(xk, 0.0, Fd)
+    w_init = ca.vertcat(*parts, xk / S)
+    wbar = ca.if_else(is_valid, w_sh, w_init)
+    lam0 = ca.if_else(is_valid, lam_sh, ca.DM.zeros(m)) if dual_warm else ca.DM.zeros(m)
+    refs = Rs if nmpc.preview else ca.repmat(Rs[0], N + 1, 1)
+    par = ca.vertcat(Ys[:4], refs, Fd, u_prev)
+    # 2. QP data: the expressions of qp_fn
+    Hu, g, A, lo, hi, cost = nmpc.qp_fn(wbar, par)
+    H = Hu + Hu.T - ca.diag(ca.diag(Hu))
+    Ag, lba, uba = A[:ng, :], lo[:ng], hi[:ng]
+    lbx_l, ubx_l = [ca.SX(-ca.inf)] * nw, [ca.SX(ca.inf)] * nw
+    lamx_l = [ca.SX(0)] * nw
+    for j, i in enumerate(bidx):
+        lbx_l[i], ubx_l[i], lamx_l[i] = lo[ng + j], hi[ng + j], lam0[ng + j]
+    lbx, ubx, lam_x0 = ca.vertcat(*lbx_l), ca.vertcat(*ubx_l), ca.vertcat(*lamx_l)
+    defect = ca.mmax(ca.fabs(lba))
+    fname = (name or f"{nmpc.name}-casadi").replace("-", "_")
+    qp_names = ["h", "g", "a", "lba", "uba", "lbx", "ubx"]
+    qp_data = [H, g, Ag, lba, uba, lbx, ubx]
+    pre = ca.Function(f"{fname}_pre", [X, Y, R, Pp], qp_data + [lam0[:ng], lam_x0, wbar, lam0, cost, defect])
+    # acceptance: finite data and solution, bounded constraint violation (scaled units)
+    d_s = [ca.SX.sym(nm, e.sparsity()) for nm, e in zip(qp_names, qp_data)]
+    z_s, la_s, lx_s = ca.SX.sym("dw", nw), ca.SX.sym("lam_a", ng), ca.SX.sym("lam_x", nw)
+    Hs_, gs_, As_, lbas_, ubas_, lbxs_, ubxs_ = d_s
+    Az = ca.mtimes(As_, z_s)
+    viol = ca.fmax(ca.fmax(ca.fmax(ca.mmax(lbas_ - Az), ca.mmax(Az - ubas_)),
+                           ca.fmax(ca.mmax(lbxs_ - z_s), ca.mmax(z_s - ubxs_))), 0)
+    ok = (_finite(ca.vertcat(*Hs_.nonzeros(), gs_, *As_.nonzeros(), lbas_, ubas_))
+          * _finite(ca.vertcat(z_s, la_s, lx_s)) * (viol <= viol_tol))
+    accept = ca.Function(f"{fname}_accept", d_s + [z_s, la_s, lx_s], [ok, viol])
+    opts = {"error_on_fail": False, "print_iter": False, "print_header": False, "print_info": False,
+            "max_iter": int(max_iter)}
+    qps = ca.conic(f"{fname}_qp", "qrqp", {"h": H.sparsity(), "a": Ag.sparsity()}, opts)
+    # qrqp can stop after a partial step ("Converged" with the most violated constraint
+    # already active): re-solve from its own point and active set, *only* when the
+    # acceptance test fails (a real branch: a restart from a converged point may cycle)
+    d_m = [ca.MX.sym(nm, e.sparsity()) for nm, e in zip(qp_names, qp_data)]
+    z_m, la_m, lx_m = ca.MX.sym("z", nw), ca.MX.sym("lam_a", ng), ca.MX.sym("lam_x", nw)
+    ins = d_m + [z_m, la_m, lx_m]
+    keep = ca.Function(f"{fname}_keep", ins, [z_m, la_m, lx_m])
+    s2 = qps(**dict(zip(qp_names, d_m)), x0=z_m, lam_a0=la_m, lam_x0=lx_m)
+    again = ca.Function(f"{fname}_resolve", ins, [s2["x"], s2["lam_a"], s2["lam_x"]])
+    restart = ca.Function.conditional(f"{fname}_restart", [keep], again)
+    # 3. feedback (SX): the pre-computed data and the QP solution enter through symbols
+    wb_s, l0_s, cost_s, def_s = ca.SX.sym("wbar", nw), ca.SX.sym("lam0", m), ca.SX.sym("cost"), ca.SX.sym("defect")
+    ok, _ = accept(*d_s, z_s, la_s, lx_s)
+    w_new = wb_s + z_s
+    lam_new = ca.vertcat(la_s, lx_s[bidx])
+    u_max = nmpc.u_max
+    u_opt = ca.fmin(ca.fmax(w_new[iu0], -u_max), u_max)
+    fails1 = fails + 1
+    use_plan = is_valid * (fails1 < N)
+    u_fb = ca.if_else(use_plan, ca.fmin(ca.fmax(wb_s[iu0], -u_max), u_max), 0.0)
+    x_ok = ca.vertcat(w_new, lam_new, u_opt, 1, 0, kk + 1, rho)
+    x_fb = ca.vertcat(ca.if_else(use_plan, wb_s, w_prev), ca.if_else(use_plan, l0_s, lam_prev), u_fb,
+                      use_plan, fails1, kk + 1, rho)
+    if on_nonfinite == "centre":
+        u_nf = ca.SX(0.0)
+        x_nf = ca.vertcat(w_prev, lam_prev, 0.0, 0.0, fails1, kk + 1, rho)
+    else:
+        u_nf = ca.fmin(ca.fmax(u_prev, -u_max), u_max)
+        x_nf = ca.vertcat(w_prev, lam_prev, u_nf, valid, fails1, kk + 1, rho)
+    u = ca.if_else(finite_in, ca.if_else(ok, u_opt, u_fb), u_nf)
+    x_next = ca.if_else(finite_in, ca.if_else(ok, x_ok, x_fb), x_nf)
+    status = ca.if_else(finite_in, ca.if_else(ok, float(Status.OK), float(Status.FALLBACK)),
+                        float(Status.E_NONFINITE))
+    diag = ca.if_else(finite_in,
+                      ca.vertcat(-1, cost_s, ca.if_else(ok, 0, -1), ca.if_else(ok, 0, fails1), def_s),
+                      ca.vertcat(-1, 0, -2, fails1, 0))
+    post = ca.Function(f"{fname}_post", [X, Y, R, Pp] + d_s + [wb_s, l0_s, cost_s, def_s, z_s, la_s, lx_s],
+                       [u, x_next, status, diag])
+    # the step graph (MX: the restart is a real branch, generated C runs it only when needed)
+    io = (["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+    Xm, Ym, Rm, Pm = (ca.MX.sym(nm, k) for nm, k in zip(io[0], (nmpc.nx, nmpc.ny, nmpc.nr, 0)))
+    po = pre(Xm, Ym, Rm, Pm)
+    dm, (la0_m, lx0_m, wb_m, l0_m, cost_m, def_m) = po[:7], po[7:]
+    sol = qps(**dict(zip(qp_names, dm)), x0=ca.DM.zeros(nw), lam_a0=la0_m, lam_x0=lx0_m)
+    zq, laq, lxq = sol["x"], sol["lam_a"], sol["lam_x"]
+    for _ in range(int(restarts)):
+        ok_q = accept(*dm, zq, laq, lxq)[0]
+        zq, laq, lxq = restart(1 - ok_q, *dm, zq, laq, lxq)
+    f = ca.Function(fname, [Xm, Ym, Rm, Pm], post(Xm, Ym, Rm, Pm, *dm, wb_m, l0_m, cost_m, def_m, zq, laq, lxq),
+                    *io)
+    nan = ca.DM.nan
+    f_fb = ca.Function(f"{fname}_fallback", [Xm, Ym, Rm, Pm],
+                       post(Xm, Ym, Rm, Pm, *dm, wb_m, l0_m, cost_m, def_m, nan(nw, 1), nan(ng, 1), nan(nw, 1)),
+                       *io)
+    data_fn = ca.Function(f"{fname}_qp_data", [X, Y, R, Pp], qp_data + [ca.DM.zeros(nw), lam0[:ng], lam_x0],
+                          io[0], qp_names + ["x0", "lam_a0", "lam_x0"])
+
+    def init(y0_: np.ndarray) -> np.ndarray:
+        return nmpc.initial_state(y0_)
+
+    x_names = ([f"w{i}" for i in range(nw)] + [f"lam{i}" for i in range(m)]
+               + ["u_prev", "valid", "fails", "k", "rho"])
+    law = QPCasadiLaw(name or f"{nmpc.name}-casadi", f, nmpc.dt_s, nmpc.initial_state(), np.zeros(0), init=init,
+                      fallback_function=f_fb, y_names=nmpc.y_names,
+                      r_names=tuple(f"xL_ref{k}" for k in range(nmpc.nr)), u_names=nmpc.u_names,
+                      diag_names=nmpc.diag_names, x_names=x_names)
+    law.codegen_expand = False  # keep the MX graph: the restart branch must stay a branch
+    law.qp_solver = qps
+    law.qp_data_function = data_fn
+    law.N = N
+    law.nmpc = nmpc
+    return law
+
+
+def nmpc_rti_target(N: int = 20, dt_s: float = 0.002, m_kg: float = 120.0):
+    """The codegen target ``nmpc_rti``: the RTI law of one zju6dof cylinder (``N = 20``,
+    500 Hz, preview reference, the bench's settings in :mod:`optctl.bench.mpc`)."""
+    from optctl.models.hydraulics import load_cylinder
+
+    nmpc = HydraulicNMPC(load_cylinder("zju6dof"), m_kg=m_kg, dt_s=dt_s, N=N, solver="rti", preview=True)
+    return nmpc.casadi_law(name="nmpc_rti")
+
+
+def nmpc_cylinder_trajectory(law, *, steps: int = 200, seed: int = 0, amp_m: float = 0.05, f_Hz: float = 0.6,
+                             step_m: float = 0.02, Fd_N: float = 1250.0) -> tuple[np.ndarray, np.ndarray]:
+    r"""Inputs ``(Y, R)`` an NMPC law (or :class:`HydraulicNMPC`) saw on the cylinder plant.
+
+    Plant (richer than the design model): the same cylinder with the pressure-dependent
+    bulk modulus (air release), RK4 with 10 sub-steps per sample, load ``Fd_N`` [N],
+    start at rest at mid-stroke 0.25 m with the equilibrium pressures (as
+    :func:`optctl.bench.mpc._cyl_loop`). Measured ``y = [x_L, v, P1, P2, F_d]`` with seeded
+    Gaussian noise (``seed``): 1 um, 1 mm/s, 20 kPa, 20 kPa, 5 N (1 sigma). Reference:
+    ``N + 1`` preview samples of
+    :math:`r(t) = 0.25 + a \sin(2\pi f t) + s\,[t \ge 0.2\,\mathrm{s}]` (the step
+    saturates the valve, so the QP's active set changes).
+
+    Returns
+    -------
+    Y : (steps, 5) ndarray
+    R : (steps, N + 1) ndarray
+    """
+    from optctl.models.hydraulics import equilibrium_pressures
+
+    nmpc = law if isinstance(law, HydraulicNMPC) else law.nmpc
+    dt = float(law.dt_s)
+    plant = rk4_map(cylinder_ode(nmpc.cyl, nmpc.m_kg, friction="viscous", air_release=True), dt, 10)
+    P1, P2 = equilibrium_pressures(Fd_N, nmpc.cyl)
+    x = np.array([0.25, 0.0, P1, P2])
+    rng = np.random.default_rng(seed)
+    sig = np.array([1e-6, 1e-3, 2e4, 2e4, 5.0])  # [m, m/s, Pa, Pa, N]
+    s = law.initial_state()
+    Y, R = np.empty((steps, 5)), np.empty((steps, nmpc.N + 1))
+    for k in range(steps):
+        t = (k + np.arange(nmpc.N + 1)) * dt
+        R[k] = 0.25 + amp_m * np.sin(2 * np.pi * f_Hz * t) + step_m * (t >= 0.2)
+        Y[k] = np.r_[x, Fd_N] + sig * rng.standard_normal(5)
+        u, s, _ = law.step(s, Y[k], R[k] if nmpc.preview else R[k, :1])
+        x = np.asarray(plant(x, float(u[0]), Fd_N)).ravel()
+    return Y, (R if nmpc.preview else R[:, :1])
+
+
+#: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
+CODEGEN_TARGETS = {
+    "nmpc_rti": (
+        "nonlinear MPC (RTI, Gauss-Newton, multiple shooting, N = 20, RK4) of one valve-controlled cylinder "
+        "(seed 001 model), one qrqp QP per step, shifted-plan fallback, 500 Hz",
+        nmpc_rti_target,
+        nmpc_cylinder_trajectory,
+    ),
+}
