@@ -7,6 +7,12 @@ generation module will suspend or slow down the moving of end-effector" when the
 target leaves the docking range or something obstructs it. Here that is an explicit
 eighth stage, SAFETY, entered from the two stages that move forward in x.
 
+Code generation: this numpy FSM is the reference; the same guards and ramps as one
+CasADi function (bit-identical on finite inputs, C target ``docking_seq``) are
+:func:`optctl.laws.docking_sequencer.sequencer_casadi_law`, and composed with the
+hybrid-impedance law (target ``docking_hybrid``)
+:func:`optctl.laws.docking_sequencer.docking_controller_law`.
+
 The FSM is a **pure step function** on a numeric state vector:
 
 .. code-block:: text

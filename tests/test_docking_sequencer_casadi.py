@@ -441,3 +441,41 @@ def test_seed002c_experiment_casadi_sequencer_and_c_backend_reproduce_the_numpy_
         {k: v for k, v in cas.extra.items() if k != "mismatch"}
     with pytest.raises(ConfigError):
         Docking002c("matlab")
+
+
+def test_jacobians_match_finite_differences_away_from_guards(law):
+    """Where the FSM is smooth (inside a stage, away from every threshold) the CasADi
+    Jacobians of (u, x_next) w.r.t. (x, y) equal central differences."""
+    import casadi as ca
+
+    f = law.function
+    xs, ys = ca.SX.sym("x", law.nx), ca.SX.sym("y", law.ny)
+    out = f(xs, ys, ca.SX(0, 1), law.default_params())
+    J = ca.Function("J", [xs, ys], [ca.jacobian(ca.vertcat(out[0], out[1]), ca.vertcat(xs, ys))])
+    g = ca.Function("g", [xs, ys], [ca.vertcat(out[0], out[1])])
+    plant, tw = to_approach(law)
+    run(tw, plant, 20)
+    pts = [(law.initial_state(np.r_[0.133, 0.001, -0.002, 0, 0, 0, np.zeros(7)]),
+            np.r_[0.133, 0.001, -0.002, 0.01, 0.0, 0.0, np.zeros(7)]),  # INIT: e_qd = e
+           (tw.x.copy(), y_of(plant.inp()))]  # APPROACH mid-ramp: x_cmd' = x_cmd - v h
+    x_s = tw.x.copy()
+    x_s[1], x_s[2] = Stage.SAFETY, Stage.APPROACH
+    y_s = y_of(plant.inp())
+    y_s[7] = 1100.0  # SAFETY above the force limit: backs off at v_approach
+    pts.append((x_s, y_s))
+    h = 1e-7
+    for x0, y0 in pts:
+        z0 = np.r_[x0, y0]
+        discrete = [X_NAMES.index(k) for k in ("stage", "resume_stage", "max_stage")]
+        cols = [i for i in range(z0.size) if i not in discrete]  # stage indices are not perturbed
+        Jn = np.zeros((law.nu + law.nx, z0.size))
+        for i in cols:
+            zp, zm = z0.copy(), z0.copy()
+            zp[i] += h
+            zm[i] -= h
+            Jn[:, i] = (np.asarray(g(zp[: law.nx], zp[law.nx :])).ravel()
+                        - np.asarray(g(zm[: law.nx], zm[law.nx :])).ravel()) / (2 * h)
+        Ja = np.asarray(J(x0, y0))
+        Ja[:, discrete] = 0.0
+        assert np.allclose(Ja, Jn, atol=1e-6), np.argwhere(~np.isclose(Ja, Jn, atol=1e-6))[:5]
+        assert np.abs(Ja).sum() > 0

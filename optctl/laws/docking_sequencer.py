@@ -16,6 +16,15 @@ and is generated to branch-free C (``optctl codegen docking_seq``). The arithmet
 the numpy FSM's, operation for operation (same operands, same order), so the two
 agree *bit for bit* on every finite input (``tests/test_docking_sequencer_casadi.py``).
 
+:func:`docking_controller_law` composes it with
+:func:`optctl.laws.compliant.hybrid_impedance_law` into the complete docking controller
+(one function, the counterpart of :class:`optctl.sequencer.SequencedController`) that
+``experiments/seed002c_docking.py`` runs with ``sequencer="casadi"`` or ``--backend c``.
+Code-generation targets (:data:`CODEGEN_TARGETS`): ``docking_seq`` (this FSM; C test
+data = :func:`scripted_docking_trajectory`, all seven stages and both SAFETY causes at
+500 Hz, 15 133 steps) and ``docking_hybrid`` (the complete controller; C test data =
+:func:`docking_closed_loop_inputs`, the first 2 s of the experiment's closed loop).
+
 Layout
 ------
 ``x`` (15): the numpy FSM state :data:`optctl.sequencer.STATE_NAMES` (8: ``t_s``,
