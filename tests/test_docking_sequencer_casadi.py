@@ -65,14 +65,14 @@ class Twin:
         assert np.array_equal(u, flat(out)), (u, flat(out))
         assert np.array_equal(self.x[8:14], out.e_qd) and self.x[14] == out.a[0]  # hold memory
         d = info.diag
-        assert d[0] == self.s[1] and d[1] == st_before and d[3] == stages_completed(self.s)
+        assert d[0] == self.s[1] and d[3] == st_before and d[2] == stages_completed(self.s)
         assert d[4] == self.s[4] and d[5] == self.s[3]
         if ev is None:
-            assert d[2] == 0.0
+            assert d[1] == 0.0
         else:
             self.events.append((ev.t_s, int(ev.src), int(ev.dst), int(ev.reason)))
-        if d[2] > 0:
-            self.law_events.append((float(self.x[0]), int(d[1]), int(d[0]), int(d[2])))
+        if d[1] > 0:
+            self.law_events.append((float(self.x[0]), int(d[3]), int(d[0]), int(d[1])))
         in_safety = st_before == Stage.SAFETY or int(self.s[1]) == Stage.SAFETY
         assert info.status == (Status.HELD if in_safety else Status.OK)
         assert self.events == self.law_events
@@ -407,8 +407,22 @@ def test_docking_controller_law_layout_and_checks():
     with pytest.raises(ConfigError):
         docking_controller_law(sequencer_casadi_law(P))  # not a hybrid-impedance law
     from optctl.codegen.targets import targets
+    from optctl.laws.docking_sequencer import docking_closed_loop_inputs
 
     assert {"docking_seq", "docking_hybrid"} <= set(targets())
+    ctl = targets()["docking_hybrid"][1]()
+    Y, _ = docking_closed_loop_inputs(ctl, seconds=1.2)  # INIT -> RETRACT at 1 s
+    seq = sequencer_casadi_law(SequencerParams(dt_s=ctl.dt_s))
+    assert ctl.nu == 7 and len(ctl.diag_names) == ctl.function.nnz_out(3) and ctl.x_names[:15] == X_NAMES
+    x, xs = ctl.initial_state(Y[0]), seq.initial_state(np.r_[Y[0, 24:30], Y[0, 18:24], Y[0, 30]])
+    p_seq = ctl.default_params()[-17:]
+    for y in Y:
+        u, x, info = ctl.step(x, y, R0)
+        us, xs, infos = seq.step(xs, np.r_[y[24:30], y[18:24], y[30]], R0, p_seq)
+        assert u[6] == us[18] and np.array_equal(x[:15], xs)
+        named = dict(zip(ctl.diag_names[-6:], info.diag[-6:]))
+        assert named == dict(zip(DIAG_NAMES, infos.diag))
+    assert x[1] == Stage.RETRACT
 
 
 def test_seed002c_experiment_casadi_sequencer_and_c_backend_reproduce_the_numpy_run():

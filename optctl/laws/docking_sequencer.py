@@ -53,10 +53,10 @@ The C setters accept any finite value; the invariants ``tol_out > tol_yz`` and
 ``F_resume < F_slow <= F_limit`` are the caller's (the FSM stays deterministic and
 finite without them).
 
-``diag`` (6): :data:`DIAG_NAMES` = ``stage`` (after the step), ``stage_prev`` (the
-stage the step ran in), ``reason`` (a :class:`~optctl.sequencer.Reason` code when the
-step made a transition, else 0), ``stages_completed`` (as
-:func:`optctl.sequencer.stages_completed`), ``x_cmd_m``, ``t_in_stage_s``. A
+``diag`` (6): :data:`DIAG_NAMES` = ``stage`` (after the step), ``reason`` (a
+:class:`~optctl.sequencer.Reason` code when the step made a transition, else 0),
+``stages_completed`` (as :func:`optctl.sequencer.stages_completed`), ``stage_prev``
+(the stage the step ran in), ``x_cmd_m``, ``t_in_stage_s``. A
 transition ``stage_prev -> stage`` happened at ``t_s`` of ``x_next`` iff ``reason > 0``.
 
 Guards (as :mod:`optctl.sequencer`; :math:`e` vision error, :math:`F_{yz} =
@@ -142,7 +142,7 @@ Y_NAMES: tuple[str, ...] = (
 U_NAMES: tuple[str, ...] = (
     *(f"e_qd_{a}" for a in _AX), *(f"F_d_{a}" for a in _AX), *(f"a_{a}" for a in _AX), "lock_cmd",
 )
-DIAG_NAMES: tuple[str, ...] = ("stage", "stage_prev", "reason", "stages_completed", "x_cmd_m", "t_in_stage_s")
+DIAG_NAMES: tuple[str, ...] = ("stage", "reason", "stages_completed", "stage_prev", "x_cmd_m", "t_in_stage_s")
 
 _NS = len(STATE_NAMES)
 _T, _ST, _RES, _TIN, _XC, _TD, _LK, _MAX = range(_NS)
@@ -291,7 +291,7 @@ def sequencer_casadi_law(params: SequencerParams | None = None, dt_s: float | No
     x_ok = ca.vertcat(x_fsm, e_qd, a_val)
     st_next = x_fsm[_ST]
     completed = ca.if_else(st_next == int(S.DONE), 7.0, ca.fmax(0.0, x_fsm[_MAX] - 1.0))
-    diag_ok = ca.vertcat(st_next, st, ca.if_else(moved, reason, 0.0), completed, x_cmd, x_fsm[_TIN])
+    diag_ok = ca.vertcat(st_next, ca.if_else(moved, reason, 0.0), completed, st, x_cmd, x_fsm[_TIN])
     status_ok = ca.if_else(ca.logic_or(is_[S.SAFETY], ca.logic_and(moved, new == int(S.SAFETY))),
                            int(Status.HELD), int(Status.OK))
 
@@ -438,7 +438,7 @@ def docking_controller_law(law: CasadiLaw, params: SequencerParams | None = None
     us, xs, ss, ds = seq.function(x[:nxs], y_seq, ca.MX(0, 1), p[npl:])
     ul, xl, sl, dl = law.function(x[nxs:], y[: law.ny], us[:18], p[:npl])
     status = ca.if_else(ss < 0, ca.fmin(sl, ss), sl)
-    diag = ca.vertcat(dl, ds[1], ds[2], ds[3], ds[5], ds[0], ds[4])
+    diag = ca.vertcat(dl, ds[3], ds[1], ds[2], ds[5], ds[0], ds[4])  # diag_names order below
     f = ca.Function(name, [x, y, r, p], [ca.vertcat(ul, us[18]), ca.vertcat(xs, xl), status, diag],
                     ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
 
