@@ -651,8 +651,12 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
         parts += [xk / S, ca.SX(0)]
         xk = nmpc.Phi(xk, 0.0, Fd)
     w_init = ca.vertcat(*parts, xk / S)
-    wbar = ca.if_else(is_valid, w_sh, w_init)
-    lam0 = ca.if_else(is_valid, lam_sh, ca.DM.zeros(m)) if dual_warm else ca.DM.zeros(m)
+    fname = (name or f"{nmpc.name}-casadi").replace("-", "_")
+    #    a real branch (MX conditional): the N-interval simulation only runs without a plan
+    prep_init = ca.Function(f"{fname}_prep_init", [X, Y], [w_init, ca.DM.zeros(m)])
+    prep_shift = ca.Function(f"{fname}_prep_shift", [X, Y], [w_sh, lam_sh if dual_warm else ca.DM.zeros(m)])
+    prep = ca.Function.conditional(f"{fname}_prep", [prep_init], prep_shift)
+    wbar, lam0 = ca.SX.sym("wbar", nw), ca.SX.sym("lam0", m)
     refs = Rs if nmpc.preview else ca.repmat(Rs[0], N + 1, 1)
     par = ca.vertcat(Ys[:4], refs, Fd, u_prev)
     # 2. QP data: the expressions of qp_fn
@@ -665,10 +669,9 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
         lbx_l[i], ubx_l[i], lamx_l[i] = lo[ng + j], hi[ng + j], lam0[ng + j]
     lbx, ubx, lam_x0 = ca.vertcat(*lbx_l), ca.vertcat(*ubx_l), ca.vertcat(*lamx_l)
     defect = ca.mmax(ca.fabs(lba))
-    fname = (name or f"{nmpc.name}-casadi").replace("-", "_")
     qp_names = ["h", "g", "a", "lba", "uba", "lbx", "ubx"]
     qp_data = [H, g, Ag, lba, uba, lbx, ubx]
-    pre = ca.Function(f"{fname}_pre", [X, Y, R, Pp], qp_data + [lam0[:ng], lam_x0, wbar, lam0, cost, defect])
+    pre = ca.Function(f"{fname}_pre", [X, Y, R, Pp, wbar, lam0], qp_data + [lam0[:ng], lam_x0, cost, defect])
     # acceptance: finite data and solution, bounded constraint violation (scaled units)
     d_s = [ca.SX.sym(nm, e.sparsity()) for nm, e in zip(qp_names, qp_data)]
     z_s, la_s, lx_s = ca.SX.sym("dw", nw), ca.SX.sym("lam_a", ng), ca.SX.sym("lam_x", nw)
@@ -723,8 +726,9 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
     # the step graph (MX: the restart is a real branch, generated C runs it only when needed)
     io = (["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
     Xm, Ym, Rm, Pm = (ca.MX.sym(nm, k) for nm, k in zip(io[0], (nmpc.nx, nmpc.ny, nmpc.nr, 0)))
-    po = pre(Xm, Ym, Rm, Pm)
-    dm, (la0_m, lx0_m, wb_m, l0_m, cost_m, def_m) = po[:7], po[7:]
+    wb_m, l0_m = prep(Xm[sl["valid"]] > 0.5, Xm, Ym)
+    po = pre(Xm, Ym, Rm, Pm, wb_m, l0_m)
+    dm, (la0_m, lx0_m, cost_m, def_m) = list(po[:7]), po[7:]
     sol = qps(**dict(zip(qp_names, dm)), x0=ca.DM.zeros(nw), lam_a0=la0_m, lam_x0=lx0_m)
     zq, laq, lxq = sol["x"], sol["lam_a"], sol["lam_x"]
     for _ in range(int(restarts)):
@@ -736,7 +740,7 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
     f_fb = ca.Function(f"{fname}_fallback", [Xm, Ym, Rm, Pm],
                        post(Xm, Ym, Rm, Pm, *dm, wb_m, l0_m, cost_m, def_m, nan(nw, 1), nan(ng, 1), nan(nw, 1)),
                        *io)
-    data_fn = ca.Function(f"{fname}_qp_data", [X, Y, R, Pp], qp_data + [ca.DM.zeros(nw), lam0[:ng], lam_x0],
+    data_fn = ca.Function(f"{fname}_qp_data", [Xm, Ym, Rm, Pm], dm + [ca.DM.zeros(nw), la0_m, lx0_m],
                           io[0], qp_names + ["x0", "lam_a0", "lam_x0"])
 
     def init(y0_: np.ndarray) -> np.ndarray:
