@@ -582,12 +582,21 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
     nmpc : HydraulicNMPC
         ``solver="rti"``.
     max_iter : int
-        qrqp iteration bound. Every qrqp iteration adds or drops one active
-        inequality; the QP has :math:`2N` boxed inequalities (:math:`u_k` and
-        :math:`x_{L,k}`), so a cold start that activates them all needs at most
-        :math:`2N` iterations (40 at N = 20), and a warm start from the shifted active
-        set far fewer. The default 50 bounds the worst case above that; a QP that
-        needs more is treated as failed (fallback), which bounds the C step time.
+        qrqp iteration bound per call. A qrqp iteration adds or drops one constraint of
+        the active set (plus occasional regularity flips). The QP has :math:`2N` boxed
+        inequalities (:math:`u_k`, :math:`x_{L,k}`); measured at N = 20
+        (:func:`nmpc_cylinder_trajectory`): a cold start that saturates the whole plan
+        takes 21 iterations, the warm start from the shifted active set median 1 and p99
+        9 on the valve-saturating 3 Hz sine, at most 28 when a 20 mm reference step
+        enters the preview. The default 50 leaves margin above all of these (so the VM
+        and generated C agree, see Notes) and bounds the time of one call (about
+        45 us per iteration in C on this machine); a QP that needs more is a failure
+        (fallback).
+    restarts : int
+        Re-solves allowed after a qrqp "success" that fails the acceptance test (qrqp
+        can stop after a partial step, measured on 1.6 % of the 3 Hz steps); each one
+        is a real branch (``casadi.Function.conditional``) from qrqp's own point and
+        active set, so it costs nothing when not needed.
     viol_tol : float
         Acceptance bound on the QP constraint violation (scaled units).
     dual_warm : bool
@@ -606,6 +615,17 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
         (``nlp_cost`` and ``defect`` at the linearisation point, as in the Python
         class) and the extra attributes ``qp_solver`` (the conic) and
         ``qp_data_function`` (``(x, y, r, p) -> `` the conic's inputs, for diagnostics).
+
+    Notes
+    -----
+    In the CasADi VM a failing qrqp call is data (``error_on_fail=False``) and the
+    acceptance test decides; in generated C it returns non-zero and the whole step is
+    the fallback. The two agree whenever no call hits ``max_iter`` or "no search
+    direction" (bit-identical on the recorded trajectories, see
+    ``tests/test_nmpc_casadi_law.py``); an infeasible QP fails the acceptance test in
+    the VM too. The graph is MX (``codegen_expand = False``) so that the restart and the
+    initial-plan simulation stay branches; the preparation, QP data and feedback are
+    SX functions inside it.
     """
     from optctl.mpc.linear import QPCasadiLaw
 
@@ -769,8 +789,8 @@ def nmpc_rti_target(N: int = 20, dt_s: float = 0.002, m_kg: float = 120.0):
     return nmpc.casadi_law(name="nmpc_rti")
 
 
-def nmpc_cylinder_trajectory(law, *, steps: int = 200, seed: int = 0, amp_m: float = 0.05, f_Hz: float = 0.6,
-                             step_m: float = 0.02, Fd_N: float = 1250.0) -> tuple[np.ndarray, np.ndarray]:
+def nmpc_cylinder_trajectory(law, *, steps: int = 200, seed: int = 0, amp_m: float = 0.1, f_Hz: float = 3.0,
+                             step_m: float = 0.0, Fd_N: float = 1250.0) -> tuple[np.ndarray, np.ndarray]:
     r"""Inputs ``(Y, R)`` an NMPC law (or :class:`HydraulicNMPC`) saw on the cylinder plant.
 
     Plant (richer than the design model): the same cylinder with the pressure-dependent
@@ -779,8 +799,12 @@ def nmpc_cylinder_trajectory(law, *, steps: int = 200, seed: int = 0, amp_m: flo
     :func:`optctl.bench.mpc._cyl_loop`). Measured ``y = [x_L, v, P1, P2, F_d]`` with seeded
     Gaussian noise (``seed``): 1 um, 1 mm/s, 20 kPa, 20 kPa, 5 N (1 sigma). Reference:
     ``N + 1`` preview samples of
-    :math:`r(t) = 0.25 + a \sin(2\pi f t) + s\,[t \ge 0.2\,\mathrm{s}]` (the step
-    saturates the valve, so the QP's active set changes).
+    :math:`r(t) = 0.25 + a \sin(2\pi f t) + s\,[t \ge 0.2\,\mathrm{s}]`. Default: the
+    valve-saturating 100 mm / 3 Hz sine of :mod:`optctl.bench.mpc` (the plan saturates
+    and unsaturates, so qrqp's active set changes: median 1, p99 9, max 21 iterations
+    over the 200 steps); ``a = 0.05, f = 0.6`` is the seed-001 heave (never saturates,
+    one qrqp iteration per step). A step ``s`` entering the preview horizon is the
+    hardest case (up to 28 iterations).
 
     Returns
     -------
