@@ -86,6 +86,13 @@ def test_generated_c_closed_loop_equals_casadi_vm(setup, fast):
     np.testing.assert_allclose(U1, U0, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(X1, X0, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(s1, s0, rtol=1e-9, atol=1e-9)
+    # the codegen target's seeded closed loop (sensor noise seed 0, valve-saturating 3 Hz sine)
+    from optctl.mpc.nonlinear import nmpc_cylinder_trajectory
+
+    Yv, Rv = nmpc_cylinder_trajectory(law, steps=100, seed=0)
+    Yc, Rc = nmpc_cylinder_trajectory(fast, steps=100, seed=0)
+    np.testing.assert_array_equal(Rc, Rv)
+    np.testing.assert_allclose(Yc, Yv, rtol=1e-9, atol=1e-12)
 
 
 def test_casadi_law_tracks_like_the_osqp_rti(setup):
