@@ -756,16 +756,12 @@ def _rti_casadi_law(nmpc: HydraulicNMPC, *, max_iter: int = RTI_QRQP_MAX_ITER, v
         zq, laq, lxq = restart(1 - ok_q, *dm, zq, laq, lxq)
     f = ca.Function(fname, [Xm, Ym, Rm, Pm], post(Xm, Ym, Rm, Pm, *dm, wb_m, l0_m, cost_m, def_m, zq, laq, lxq),
                     *io)
-    # fallback graph: no QP data needed (only the linearisation point's cost and defect
-    # for diag, the same expressions without the Jacobians), so its C core stays small
-    light = ca.Function(f"{fname}_diag", [X, Y, R, Pp, wbar],
-                        [nmpc.cost_fn(wbar, par), ca.mmax(ca.fabs(nmpc.defect_fn(wbar, par)))])
-    cost_fb, def_fb = light(Xm, Ym, Rm, Pm, wb_m)
-    d_zero = [ca.DM(e.sparsity(), 0.0) for e in qp_data]
+    # fallback graph: the same preparation and data functions (shared in the generated
+    # C, so the second core adds little code), no QP solve
     nan = ca.DM.nan
     f_fb = ca.Function(f"{fname}_fallback", [Xm, Ym, Rm, Pm],
-                       post(Xm, Ym, Rm, Pm, *d_zero, wb_m, l0_m, cost_fb, def_fb, nan(nw, 1), nan(ng, 1),
-                            nan(nw, 1)), *io)
+                       post(Xm, Ym, Rm, Pm, *dm, wb_m, l0_m, cost_m, def_m, nan(nw, 1), nan(ng, 1), nan(nw, 1)),
+                       *io)
     data_fn = ca.Function(f"{fname}_qp_data", [Xm, Ym, Rm, Pm], dm + [ca.DM.zeros(nw), la0_m, lx0_m],
                           io[0], qp_names + ["x0", "lam_a0", "lam_x0"])
 
