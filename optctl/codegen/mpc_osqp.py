@@ -103,6 +103,7 @@ __all__ = [
     "generate_mpc_qp",
     "EmbeddedQP",
     "platform_mpc",
+    "platform_mpc_kwargs",
     "use_embedded",
     "generate_qp_matrices",
     "alloc_qp_sequence",
@@ -137,23 +138,30 @@ def status_code(py_status: str) -> int:
     return {"solved": 0, "inaccurate": 2, "max_iter": 3}.get(py_status, -3)
 
 
+def platform_mpc_kwargs(N: int = 20, n: int = 6, dt_s: float = 0.002) -> tuple[dict, dict]:
+    """``(model, kwargs)``: the masked model and the :class:`~optctl.mpc.linear.LinearMPC`
+    arguments of :func:`platform_mpc` (for its cross-coupled / offset-free variants)."""
+    from optctl.mpc.linear import masked_actuator_model
+
+    mdl = masked_actuator_model(500.0, 30.0, dt_s, n=n)
+    C = mdl["C"]
+    kw = dict(
+        dt_s=dt_s, N=N, Q=1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n), R=1e-6 * np.eye(n), C=C, E=mdl["E"],
+        x_lb=[-0.22, -np.inf, -2e4] * n, x_ub=[0.22, np.inf, 2e4] * n, u_lb=-2e4, u_ub=2e4,
+        du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n,
+    )
+    return mdl, kw
+
+
 def platform_mpc(N: int = 20, n: int = 6, dt_s: float = 0.002):
     r"""The linear MPC of the 6-leg masked outer-loop model (:func:`optctl.mpc.linear.
     masked_actuator_model`, 500 kg per leg, inner gain 30 /s, 500 Hz), horizon ``N``:
     stroke ±0.22 m, force ±20 kN, rate ±2e6 N/s, stage weight ``1e6 q^2 + 1e2 v^2``,
     ``R = 1e-6``, scaled (0.01 m, 0.1 m/s, 1e4 N). Returns ``(mpc, model)``."""
-    from optctl.mpc.linear import LinearMPC, masked_actuator_model
+    from optctl.mpc.linear import LinearMPC
 
-    mdl = masked_actuator_model(500.0, 30.0, dt_s, n=n)
-    C = mdl["C"]
-    Q = 1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n)
-    mpc = LinearMPC(
-        mdl["A"], mdl["B"], dt_s=dt_s, N=N, Q=Q, R=1e-6 * np.eye(n), C=C, E=mdl["E"],
-        x_lb=[-0.22, -np.inf, -2e4] * n, x_ub=[0.22, np.inf, 2e4] * n, u_lb=-2e4, u_ub=2e4,
-        du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n,
-        name=f"mpc{N}",
-    )
-    return mpc, mdl
+    mdl, kw = platform_mpc_kwargs(N, n, dt_s)
+    return LinearMPC(mdl["A"], mdl["B"], name=f"mpc{N}", **kw), mdl
 
 
 def record_qp_sequence(mpc, mdl, steps: int = 200, seed: int = 0) -> dict[str, np.ndarray]:

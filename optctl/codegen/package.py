@@ -226,6 +226,12 @@ def record_trajectory(
     D = np.zeros((N, nd))
     S = np.zeros(N, dtype=int)
     f = law.function
+    if getattr(law, "codegen_core", None) is not None:
+        # a custom core (e.g. embedded OSQP) reproduces law.step, not law.function
+        def f(x_, y_, r_, p_):
+            u_, xn_, info_ = law.step(x_, y_, r_, p_)
+            return u_, xn_, float(info_.status), info_.diag
+
     for k in range(N):
         u, xn, st, dg = f(x, Y[k], R[k], p)
         U[k] = np.asarray(ca.densify(u)).reshape(-1)
@@ -250,8 +256,9 @@ def record_trajectory(
 # hashing and generation
 
 
-def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
-    f = law.function
+def _core_function(law: CasadiLaw, prefix: str, f: ca.Function | None = None,
+                   suffix: str = "core") -> ca.Function:
+    f = law.function if f is None else f
     if f.size2_out(2) * f.size1_out(2) != 1:
         raise CodegenError(f"law {law.name!r}: status output must be a scalar")
     for i in range(4):
@@ -263,17 +270,112 @@ def _core_function(law: CasadiLaw, prefix: str) -> ca.Function:
         # every step); its SX sub-functions become static C functions of the core
         xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
         ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
-        return ca.Function(f"{prefix}_core", xs, ys, *names)
+        return ca.Function(f"{prefix}_{suffix}", xs, ys, *names)
     try:
         # SX: one flat routine, no nested call; common subexpressions merged (the
         # same operations on the same operands, so results are bit-identical)
         xs = [ca.SX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
         ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
-        return ca.Function(f"{prefix}_core", xs, ys, *names, {"cse": True})
+        return ca.Function(f"{prefix}_{suffix}", xs, ys, *names, {"cse": True})
     except Exception:  # noqa: BLE001 - MX-only nodes (solvers, callbacks) stay MX
         xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
         ys = [ca.densify(ca.reshape(y, y.numel(), 1)) for y in f.call(xs)]
-        return ca.Function(f"{prefix}_core", xs, ys, *names)
+        return ca.Function(f"{prefix}_{suffix}", xs, ys, *names)
+
+
+def _fallback_of(law: CasadiLaw) -> ca.Function | None:
+    """The law's fallback step (``QPCasadiLaw.fallback_function``), if it has one."""
+    fb = getattr(law, "fallback_function", None)
+    return fb if isinstance(fb, ca.Function) else None
+
+
+def _strip_unused_stdio(src: str) -> str:
+    """CasADi's conic runtime (qrqp) includes ``<stdio.h>``/``<stdarg.h>`` for its
+    optional iteration printout, compiled only under ``CASADI_SNPRINTF`` (never
+    defined here). Drop the includes so the core needs no stdio; ``<stddef.h>``
+    still gives ``size_t``. A core that *uses* stdio is refused by the caller."""
+    if "<stdio.h>" not in src:
+        return src
+    src = src.replace("#include <stdio.h>\n", "#include <stddef.h>\n").replace("#include <stdarg.h>\n", "")
+    return src
+
+
+def _casadi_core(law: CasadiLaw, P: str, note: str):
+    """CasADi-generated core (and fallback core) of ``law``: ``(core_c, core_h, sizes, fb)``."""
+    core = _core_function(law, P)
+    fb = _fallback_of(law)
+    cores = [core] if fb is None else [core, _core_function(law, P, fb, "core_fb")]
+    sz_arg, sz_res, sz_iw, sz_w = (max(int(getattr(c, m)()) for c in cores)
+                                   for m in ("sz_arg", "sz_res", "sz_iw", "sz_w"))
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(
+            f"{P}_core",
+            {"with_header": True, "prefix": f"{P}_cs_", "casadi_int": "long long", "avoid_stack": True},
+        )
+        for c in cores:
+            cg.add(c)
+        cg.generate(tmp + os.sep)
+        core_c = _strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
+        core_h = (Path(tmp) / f"{P}_core.h").read_text()
+    if "malloc" in core_c or "stdio" in core_c or re.search(r"\bprintf\s*\(", core_c):
+        raise CodegenError(f"CasADi core of {law.name!r} uses the heap or stdio; not embeddable")
+    core_c = note + core_c
+    core_h = note + core_h
+    return core_c, core_h, (sz_arg, sz_res, sz_iw, sz_w), fb
+
+
+def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
+    """Makefile/CMake fragments for vendored solver sources (empty without)."""
+    if cc is None:
+        return {"VENDOR_MK": "VENDOR_OBJS =\nVENDOR_SAN_OBJS =\n", "VENDOR_CMAKE": "",
+                "VENDOR_CMAKE_OBJS": "", "VENDOR_FILES": ""}
+    srcs = list(cc["vendor_srcs"])
+    wrap = cc["vendor_wrapper"]
+    mk = (
+        "# vendored solver (OSQP embedded, every symbol renamed by osqp/" + P + "_osqp_names.h):\n"
+        "# its own flags; the solver wrapper " + wrap + " is strict like the rest\n"
+        "VENDOR_INC = -Iosqp -Iosqp/inc/public -Iosqp/inc/private\n"
+        "VENDOR_FLAGS = -std=c99 -O2 -w -fPIC $(VENDOR_INC) -include osqp/" + P + "_osqp_names.h\n"
+        "VENDOR_SRCS = " + " \\\n\t".join(srcs) + "\n"
+        "VENDOR_OBJS = $(VENDOR_SRCS:.c=.o) " + wrap[:-2] + ".o\n"
+        "VENDOR_SAN_OBJS = $(VENDOR_SRCS:.c=.san.o) " + wrap[:-2] + ".san.o\n"
+        "osqp/%.san.o: osqp/%.c\n\t$(CC) $(VENDOR_FLAGS) $(SAN) -c $< -o $@\n"
+        "osqp/%.o: osqp/%.c\n\t$(CC) $(VENDOR_FLAGS) -c $< -o $@\n"
+        + wrap[:-2] + ".o: " + wrap + "\n\t$(CC) $(CFLAGS) -fPIC $(VENDOR_INC) -c " + wrap + " -o $@\n"
+        + wrap[:-2] + ".san.o: " + wrap + "\n\t$(CC) $(CFLAGS) $(SAN) $(VENDOR_INC) -c " + wrap + " -o $@\n"
+    )
+    cm = (
+        "# vendored solver (OSQP embedded; own flags; symbols renamed by the force-included header)\n"
+        "add_library(" + P + "_vendor OBJECT\n" + "".join(f"  {f}\n" for f in srcs) + ")\n"
+        "target_include_directories(" + P + "_vendor PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/osqp "
+        "${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/public ${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/private)\n"
+        "set_target_properties(" + P + "_vendor PROPERTIES POSITION_INDEPENDENT_CODE ON)\n"
+        "if(CMAKE_C_COMPILER_ID MATCHES \"GNU|Clang\")\n"
+        "  target_compile_options(" + P + "_vendor PRIVATE -O2 -w -include \"${CMAKE_CURRENT_SOURCE_DIR}/osqp/" + P
+        + "_osqp_names.h\")\nendif()\n"
+        "add_library(" + P + "_qpw OBJECT " + wrap + ")\n"
+        "target_include_directories(" + P + "_qpw PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/osqp "
+        "${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/public ${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/private)\n"
+        "target_compile_options(" + P + "_qpw PRIVATE ${OPTCTL_WARN})\n"
+        "set_target_properties(" + P + "_qpw PROPERTIES POSITION_INDEPENDENT_CODE ON)\n"
+    )
+    man = {"srcs": srcs, "wrapper": wrap, "inc": ["osqp", "osqp/inc/public", "osqp/inc/private"],
+           "include": f"osqp/{P}_osqp_names.h"}
+    return {"_manifest": man, "VENDOR_MK": mk, "VENDOR_CMAKE": cm,
+            "VENDOR_CMAKE_OBJS": " $<TARGET_OBJECTS:" + P + "_vendor> $<TARGET_OBJECTS:" + P + "_qpw>",
+            "VENDOR_FILES": " ".join(srcs + [wrap])}
+
+
+def _extra_hash(law: CasadiLaw) -> str:
+    """Digest of what a custom core depends on beyond ``law.function``."""
+    parts = getattr(law, "codegen_hash_parts", None)
+    if parts is None:
+        return ""
+    h = hashlib.sha256()
+    for b in parts():
+        h.update(b)
+        h.update(b"\0")
+    return h.hexdigest()
 
 
 def _expand_tag(law: CasadiLaw) -> str:
@@ -291,6 +393,8 @@ def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> st
         law.name,
         repr(law.dt_s),
         law.function.serialize(),
+        _fallback_of(law).serialize() if _fallback_of(law) is not None else "",
+        _extra_hash(law),
         json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
         repr([int(s) for s in Status]) + repr([s.name for s in Status]),
         T.HEADER,
@@ -361,22 +465,19 @@ def package_files(
     """Render every file of the package (name -> text). Pure: no file system writes
     except a temporary folder for the CasADi code generator."""
     P, U = prefix, prefix.upper()
-    core = _core_function(law, P)
-    sz_arg, sz_res, sz_iw, sz_w = (int(v) for v in (core.sz_arg(), core.sz_res(), core.sz_iw(), core.sz_w()))
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(
-            f"{P}_core",
-            {"with_header": True, "prefix": f"{P}_cs_", "casadi_int": "long long", "avoid_stack": True},
-        )
-        cg.add(core)
-        cg.generate(tmp + os.sep)
-        core_c = (Path(tmp) / f"{P}_core.c").read_text()
-        core_h = (Path(tmp) / f"{P}_core.h").read_text()
-    if "malloc" in core_c or "stdio" in core_c:
-        raise CodegenError(f"CasADi core of {law.name!r} uses the heap or stdio; not embeddable")
     note = f"/* optctl codegen {GENERATOR_VERSION}: core of \"{law.name}\", source hash {src_hash}. */\n"
-    core_c = note + core_c
-    core_h = note + core_h
+    custom = getattr(law, "codegen_core", None)
+    vendor = _vendor_blocks(P, None)
+    extra_files: dict[str, str] = {}
+    fb = None
+    if custom is not None:  # a core written around a vendored solver (optctl.codegen.mpc_law)
+        cc = custom(P, note)
+        core_c, core_h = cc["core_c"], cc["core_h"]
+        sz_arg, sz_res, sz_iw, sz_w = cc["sizes"]
+        extra_files = dict(cc["files"])
+        vendor = _vendor_blocks(P, cc)
+    else:
+        core_c, core_h, (sz_arg, sz_res, sz_iw, sz_w), fb = _casadi_core(law, P, note)
     nx, ny, nr, nu, np_ = law.nx, law.ny, law.nr, law.nu, law.np_
     nd = law.function.nnz_out(3)
     names = _names(law)
@@ -422,6 +523,16 @@ def package_files(
         "P0": _c_array(law._p0),
         "PNAMES": pnames,
         "TDN": str(len(traj["status"])),
+        **{k: v for k, v in vendor.items() if not k.startswith("_")},
+        "TD_RTOL": repr(float(getattr(law, "codegen_tolerance", (1e-9, 0.0))[0])),
+        "TD_ATOL": repr(float(getattr(law, "codegen_tolerance", (1e-9, 0.0))[1])),
+        "FALLBACK_CALL": (
+            "" if fb is None else
+            "    if (rc != 0) {\n"
+            "        /* the QP of the core failed: the same step with \"no QP solution\" */\n"
+            f"        rc = {P}_core_fb(ws->arg, ws->res, ws->iw, ws->w, 0);\n"
+            "    }\n"
+        ),
     }
     files = {
         f"{P}.h": T.render(T.HEADER, vals),
@@ -459,6 +570,7 @@ def package_files(
             f"const double {P}_td_{key}_scale[{U}_ALLOC({U}_{dim})] = {{{_c_array(scale(traj[key]))}}};"
         )
     files[f"{P}_testdata.c"] = "\n".join(td) + "\n"
+    files.update(extra_files)
     manifest = {
         "generator": "optctl codegen",
         "generator_version": GENERATOR_VERSION,
@@ -476,6 +588,7 @@ def package_files(
         "ws_layout": _ws_layout(nx, ny, nu, np_, nd, (sz_arg, sz_res, sz_iw, sz_w)),
         "files": sorted(list(files) + [f"{P}.json"]),
         "test_steps": int(len(traj["status"])),
+        "vendor": vendor.get("_manifest", {}),
     }
     files[f"{P}.json"] = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
     return files
@@ -491,7 +604,10 @@ def _quick_key(law: CasadiLaw, prefix: str, trajectory_id: str) -> str:
     """
     h = hashlib.sha256()
     for part in (GENERATOR_VERSION, ca.__version__, prefix, law.name, repr(law.dt_s), trajectory_id,
-                 law.function.serialize(), json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
+                 law.function.serialize(),
+                 _fallback_of(law).serialize() if _fallback_of(law) is not None else "",
+                 _extra_hash(law),
+                 json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
                  T.HEADER + T.WRAPPER + T.TEST + T.FUZZ + T.BENCH + T.MAKEFILE + T.CMAKE + T.EXAMPLE + T.TESTDATA_H):
         h.update(part.encode() + b"\0")
     for a in (law._x0, law._p0):
@@ -504,6 +620,7 @@ def _copy_cached(cached: Path, P: str, out: Path) -> bool:
     if not mf.exists():
         return False
     for name in json.loads(mf.read_text())["files"]:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(cached / name, out / name)
     return True
 
@@ -568,7 +685,15 @@ def generate_package(
         if use_cache and index.exists() and _copy_cached(root / index.read_text().strip(), P, out):
             return out
     if callable(trajectory):
-        trajectory = trajectory(law)
+        from optctl.sim.loop import CONTROLLER_BACKEND
+
+        # record with the Python law: a maker that simulates must not re-enter code
+        # generation through the C backend (optctl run --backend c, nothing cached)
+        tok = CONTROLLER_BACKEND.set("casadi")
+        try:
+            trajectory = trajectory(law)
+        finally:
+            CONTROLLER_BACKEND.reset(tok)
     traj = record_trajectory(law, *trajectory)
     src_hash = package_hash(law, P, traj)
     name = f"{P}-{src_hash[:20]}"
@@ -578,12 +703,14 @@ def generate_package(
     else:
         files = package_files(law, P, traj, src_hash)
         for fname, text in files.items():
+            (out / fname).parent.mkdir(parents=True, exist_ok=True)
             (out / fname).write_text(text)
     if use_cache:
         root.mkdir(parents=True, exist_ok=True)
         if files is not None and not cached.exists():
             tmp = Path(tempfile.mkdtemp(prefix=f".{P}-", dir=root))
             for fname, text in files.items():
+                (tmp / fname).parent.mkdir(parents=True, exist_ok=True)
                 (tmp / fname).write_text(text)
             try:
                 os.replace(tmp, cached)  # atomic publish; a concurrent writer may have won

@@ -73,8 +73,13 @@ def build_shared(pkg_dir: str | os.PathLike) -> Path:
     if cc is None:
         raise CodegenError("the C backend needs a C compiler (set $CC or install gcc)")
     srcs = [d / f"{P}.c", d / f"{P}_core.c"]
+    vendor = manifest.get("vendor") or {}
+    vsrcs = [d / f for f in vendor.get("srcs", [])]
+    wrap = [d / vendor["wrapper"]] if vendor.get("wrapper") else []
+    inc = [f"-I{d / i}" for i in vendor.get("inc", [])]
     h = hashlib.sha256()
-    for f in (d / f"{P}.h", d / f"{P}_core.h", *srcs):
+    heads = sorted(d.glob("*.h")) + sorted((d / "osqp").rglob("*.h")) if vendor else [d / f"{P}.h", d / f"{P}_core.h"]
+    for f in (*heads, *srcs, *wrap, *vsrcs):
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     h.update((cc + " " + " ".join(SO_FLAGS)).encode())
     key = h.hexdigest()[:20]
@@ -84,7 +89,20 @@ def build_shared(pkg_dir: str | os.PathLike) -> Path:
     if so.exists():
         return so
     tmp_so = so.with_suffix(f".{os.getpid()}.tmp.so")
-    cmd = [cc, *SO_FLAGS, f"-I{d}", *map(str, srcs), "-o", str(tmp_so), "-lm"]
+    objs: list[str] = []
+    if vendor:  # vendored solver: its own flags (-w), symbols renamed by the forced header
+        obj_dir = out_dir / f"{P}_{key}_obj"
+        obj_dir.mkdir(parents=True, exist_ok=True)
+        for i, src in enumerate(vsrcs):
+            o = obj_dir / f"v{i}.o"
+            c = [cc, "-std=c99", "-O2", "-w", "-fPIC", *inc, "-include", str(d / vendor["include"]), "-c", str(src),
+                 "-o", str(o)]
+            proc = subprocess.run(c, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise CodegenError(f"building {P}'s vendored {src.name} failed:\n{proc.stderr[-2000:]}")
+            objs.append(str(o))
+        srcs = srcs + wrap
+    cmd = [cc, *SO_FLAGS, f"-I{d}", *inc, *map(str, srcs), *objs, "-o", str(tmp_so), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise CodegenError(f"building {P} for SIL failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")

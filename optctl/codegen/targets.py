@@ -209,6 +209,9 @@ def _team() -> None:
                     "2-D null-space solve, direction-preserving fallback, tracked null-space basis, 1 kHz",
                     alloc8, alloc8_traj))
 
+    from optctl.codegen.mpc_law import mpc_targets
+
+    entries += mpc_targets()
     for name, desc, factory, traj in entries:
         register(name, desc, factory, traj)
 

@@ -323,7 +323,7 @@ int @P@_step(@P@_ws *ws, const double *y, const double *r, double *u, @P@_info *
     ws->res[2] = &ws->status_core;
     ws->res[3] = ws->diag;
     rc = @P@_core(ws->arg, ws->res, ws->iw, ws->w, 0);
-    if (rc != 0) {
+@FALLBACK_CALL@    if (rc != 0) {
         return @P@_hold(ws, u, info, @U@_E_SOLVER);
     }
     if (!@P@_all_finite(ws->u_core, @U@_NU) || !@P@_all_finite(ws->x_next, @U@_NX)
@@ -485,7 +485,8 @@ TESTDATA_H = r"""/* @P@_testdata.h -- recorded Python trajectory of "@LAW@" (opt
 #include "@P@.h"
 
 #define @U@_TD_N @TDN@
-#define @U@_TD_RTOL 1e-9
+#define @U@_TD_RTOL @TD_RTOL@
+#define @U@_TD_ATOL @TD_ATOL@ /* absolute floor (0 for the analytic laws) */
 
 extern const double @P@_td_x0[@U@_ALLOC(@U@_NX)];
 extern const double @P@_td_p[@U@_ALLOC(@U@_NP)];
@@ -504,7 +505,7 @@ extern const double @P@_td_diag_scale[@U@_ALLOC(@U@_NDIAG)];
 
 TEST = r"""/* test_@P@.c -- replays the recorded Python trajectory of "@LAW@" through the
  * generated C and fails (exit 1) on any mismatch beyond @U@_TD_RTOL relative to
- * each channel's scale, or on a status difference; then checks the bad-input policy.
+ * each channel's scale (+ @U@_TD_ATOL absolute), or on a status difference; then checks the bad-input policy.
  */
 #include <math.h>
 #include <stdio.h>
@@ -517,7 +518,7 @@ static int n_fail = 0;
 
 static void check(const char *what, int k, int i, double got, double want, double scale)
 {
-    double tol = @U@_TD_RTOL * (scale > 0.0 ? scale : 1.0);
+    double tol = @U@_TD_RTOL * (scale > 0.0 ? scale : 1.0) + @U@_TD_ATOL;
     if (!(fabs(got - want) <= tol)) {
         if (n_fail < 20) {
             printf("MISMATCH %s step %d [%d]: C %.17g Python %.17g (tol %.3g)\n", what, k, i,
@@ -534,6 +535,7 @@ int main(void)
     @P@_params prm;
     @P@_info info;
     double u[@U@_ALLOC(@U@_NU)];
+    double u_last[@U@_ALLOC(@U@_NU)]; /* the C's last valid command: what a hold repeats */
     double x[@U@_ALLOC(@U@_NX)];
     double y[@U@_ALLOC(@U@_NY)];
     double r[@U@_ALLOC(@U@_NR)];
@@ -571,6 +573,9 @@ int main(void)
         }
     }
     printf("replayed %d steps, max |u_C - u_py| / scale = %.3g\n", @U@_TD_N, max_rel);
+    for (i = 0; i < @U@_NU; ++i) {
+        u_last[i] = u[i];
+    }
 
     /* bad-input policy: NaN / Inf measurement -> held finite command, E_NONFINITE */
     for (i = 0; i < @U@_NY; ++i) {
@@ -593,7 +598,7 @@ int main(void)
                 ++n_fail;
             }
             for (i = 0; i < @U@_NU; ++i) {
-                if (!isfinite(u[i]) || u[i] != @P@_td_u[(@U@_TD_N - 1) * @U@_NU + i]) {
+                if (!isfinite(u[i]) || u[i] != u_last[i]) {
                     printf("FAIL: non-finite y: u[%d] = %g is not the held command\n", i, u[i]);
                     ++n_fail;
                 }
@@ -883,7 +888,7 @@ FUZZ_N ?= 100000
 BENCH_N ?= 200000
 
 LIB = lib@P@.a
-OBJS = @P@.o @P@_core.o
+@VENDOR_MK@OBJS = @P@.o @P@_core.o $(VENDOR_OBJS)
 
 all: $(LIB) example
 
@@ -907,10 +912,10 @@ test: test_@P@
 
 shared: lib@P@.so
 
-lib@P@.so: @P@.c @P@_core.c @P@.h @P@_core.h
+lib@P@.so: @P@.c @P@_core.c @P@.h @P@_core.h $(VENDOR_OBJS)
 	$(CC) $(CFLAGS) -fPIC -c @P@.c -o @P@.pic.o
 	$(CC) $(CFLAGS) $(CORE_FLAGS) -fPIC -c @P@_core.c -o @P@_core.pic.o
-	$(CC) -shared @P@.pic.o @P@_core.pic.o $(LDLIBS) -o $@
+	$(CC) -shared @P@.pic.o @P@_core.pic.o $(VENDOR_OBJS) $(LDLIBS) -o $@
 
 fuzz_@P@: fuzz_@P@.c @P@_testdata.c @P@_testdata.h $(LIB)
 	$(CC) $(CFLAGS) fuzz_@P@.c @P@_testdata.c $(LIB) $(LDLIBS) -o $@
@@ -926,16 +931,16 @@ bench: bench_@P@
 
 SRCS = @P@.c @P@_core.c @P@_testdata.c
 
-sanitize: test_@P@.c fuzz_@P@.c $(SRCS) @P@.h @P@_core.h @P@_testdata.h
+sanitize: test_@P@.c fuzz_@P@.c $(SRCS) @P@.h @P@_core.h @P@_testdata.h $(VENDOR_SAN_OBJS)
 	$(CC) $(CFLAGS) $(SAN) -c @P@.c -o @P@.san.o
 	$(CC) $(CFLAGS) $(CORE_FLAGS) $(SAN) -c @P@_core.c -o @P@_core.san.o
-	$(CC) $(CFLAGS) $(SAN) test_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(LDLIBS) -o test_@P@_san
-	$(CC) $(CFLAGS) $(SAN) fuzz_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(LDLIBS) -o fuzz_@P@_san
+	$(CC) $(CFLAGS) $(SAN) test_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(VENDOR_SAN_OBJS) $(LDLIBS) -o test_@P@_san
+	$(CC) $(CFLAGS) $(SAN) fuzz_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(VENDOR_SAN_OBJS) $(LDLIBS) -o fuzz_@P@_san
 	./test_@P@_san
 	./fuzz_@P@_san $(FUZZ_N)
 
 clean:
-	rm -f *.o $(LIB) lib@P@.so example test_@P@ fuzz_@P@ bench_@P@ test_@P@_san fuzz_@P@_san
+	rm -f *.o $(LIB) lib@P@.so example test_@P@ fuzz_@P@ bench_@P@ test_@P@_san fuzz_@P@_san $(VENDOR_OBJS) $(VENDOR_SAN_OBJS)
 
 .PHONY: all test shared fuzz bench sanitize clean
 """
@@ -952,7 +957,7 @@ endif()
 set(CMAKE_C_FLAGS_RELEASE "-O2")
 set(OPTCTL_WARN -Wall -Wextra -Werror -pedantic)
 
-add_library(@P@ STATIC @P@.c @P@_core.c)
+@VENDOR_CMAKE@add_library(@P@ STATIC @P@.c @P@_core.c@VENDOR_CMAKE_OBJS@)
 target_include_directories(@P@ PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(@P@ PRIVATE ${OPTCTL_WARN})
 # The CasADi core has unused arguments by construction; nothing else is relaxed.

@@ -46,6 +46,7 @@ __all__ = [
     "platform_compliant_inputs",
     "planar_circle",
     "planar_closed_loop",
+    "masked_mpc_closed_loop",
 ]
 
 
@@ -200,3 +201,45 @@ def platform_compliant_inputs(law: CasadiLaw, kind: str, *, seconds: float = 0.4
         R = np.hstack([np.zeros((N, n)), np.tile([0, 0, 20.0, 0, 0, 0], (N, 1)), np.ones((N, n))])
         return Y, R
     raise ValueError(f"unknown compliant input kind {kind!r}")
+
+
+def masked_mpc_closed_loop(
+    law: Controller, model: dict, *, steps: int = 150, seed: int = 0, d_max: float = 3000.0,
+    internal_d: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""Inputs ``(Y, R)`` of a linear MPC law closing the loop on its own discrete model.
+
+    :math:`x_{k+1} = A x_k + B u_k + E d` with a constant seeded load
+    :math:`d \sim U(-d_{max}, d_{max})` [N] per leg and a seeded multi-sine position
+    reference (0.05–0.15 m, 0.5–3 Hz per output, 0.1 s fade-in; the same family as
+    :func:`optctl.codegen.mpc_osqp.record_qp_sequence`). ``y = [x, d]`` (a measured
+    disturbance, as from the seed-001 DOB) or ``y = x`` when ``internal_d`` (the
+    law estimates ``d`` itself). A previewing law (``law.nr`` a multiple of the
+    output count) gets the reference over its horizon.
+    """
+    A, B, E = (np.asarray(model[k], float) for k in ("A", "B", "E"))
+    C = np.asarray(model["C"], float)
+    rng = np.random.default_rng(seed)
+    n_out = C.shape[0]
+    amp = rng.uniform(0.05, 0.15, n_out)
+    fr = rng.uniform(0.5, 3.0, n_out)
+    ph = rng.uniform(0, 2 * np.pi, n_out)
+    d = rng.uniform(-d_max, d_max, E.shape[1])
+    n_stage = law.nr // n_out
+
+    def ref_at(t: np.ndarray) -> np.ndarray:
+        return amp * np.sin(2 * np.pi * fr * t[:, None] + ph) * np.minimum(1.0, t[:, None] / 0.1)
+
+    x = np.zeros(A.shape[0])
+    y0 = x if internal_d else np.r_[x, d]
+    s = law.initial_state(y0)
+    Y, R = [], []
+    for k in range(steps):
+        t = (k + np.arange(n_stage)) * law.dt_s
+        r = ref_at(t).ravel()
+        y = x.copy() if internal_d else np.r_[x, d]
+        Y.append(y)
+        R.append(r)
+        u, s, _ = law.step(s, y, r)
+        x = A @ x + B @ u + E @ d
+    return np.array(Y), np.array(R)

@@ -725,7 +725,8 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     :math:`\max(l - Az, Az - u) \le` ``viol_tol`` (scaled units), else the fallback of
     :meth:`LinearMPC._fallback` with status ``FALLBACK``. Non-finite inputs hold the
     previous input (``E_NONFINITE``). ``diag`` = ``[-1 (iterations unknown in the
-    graph), cost, qp_ok (0 / -1), fallback_count, violation]``.
+    graph), cost (-1 when no QP solution was used), qp_ok (0 / -1), fallback_count,
+    violation]``.
     """
     if mpc.linearise is not None or type(mpc)._stage_Q is not LinearMPC._stage_Q and mpc._stage_Q(
         mpc._ref_stages(np.zeros(mpc.nr))
@@ -843,7 +844,8 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     x_next = ca.if_else(finite_in, ca.if_else(ok, x_ok, x_fb), x_hold)
     status = ca.if_else(finite_in, ca.if_else(ok, float(Status.OK), float(Status.FALLBACK)),
                         float(Status.E_NONFINITE))
-    cost = 0.5 * ca.bilin(H, z, z) + ca.dot(q, z) + const
+    # -1 = "no QP cost" (fallback): diagnostics stay finite, as a generated C step needs
+    cost = ca.if_else(ok, 0.5 * ca.bilin(H, z, z) + ca.dot(q, z) + const, -1.0)
     diag = ca.vertcat(-1, cost, ca.if_else(ok, 0, -1), ca.if_else(ok, 0, fails + 1), viol)
     fname = (name or f"{mpc.name}-casadi").replace("-", "_")
     post = ca.Function(f"{fname}_post", [X, Y, R, Pp, z, lam], [u, x_next, status, diag])
@@ -858,9 +860,16 @@ def _casadi_law(mpc: LinearMPC, solver: str = "qrqp", solver_options: dict | Non
     def init(y0_: np.ndarray) -> np.ndarray:
         return mpc.initial_state(y0_)
 
-    return QPCasadiLaw(name or f"{mpc.name}-casadi", f, mpc.dt_s, x0, np.zeros(0), init=init,
-                       fallback_function=f_fb, u_names=mpc.u_names,
-                       diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count", "qp_violation"))
+    law = QPCasadiLaw(name or f"{mpc.name}-casadi", f, mpc.dt_s, x0, np.zeros(0), init=init,
+                      fallback_function=f_fb, u_names=mpc.u_names,
+                      diag_names=("qp_iter", "qp_cost", "qp_status", "fallback_count", "qp_violation"))
+    # the graph split at the QP, for solvers outside CasADi (embedded OSQP,
+    # optctl.codegen.mpc_law): pre -> QP data and warm start; post -> the rest
+    law.qp_pre = ca.Function(f"{fname}_pre", [X, Y, R, Pp], [q, lvec, uvec, z0, y0], io["name_in"],
+                             ["q", "l", "u", "z0", "y0"])
+    law.qp_post = post
+    law.qp_P, law.qp_A = Pu.tocsc(), qp._A_csc.tocsc()  # P upper triangle (OSQP's form), A
+    return law
 
 
 class QPCasadiLaw(CasadiLaw):

@@ -46,10 +46,11 @@ Two sources of :math:`\hat d`:
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from optctl.exceptions import ConfigError
-from optctl.mpc.linear import LinearMPC
+from optctl.mpc.linear import LinearMPC, QPCasadiLaw, _casadi_law
 from optctl.protocol import StepInfo
 
 __all__ = ["OffsetFreeMPC"]
@@ -127,3 +128,60 @@ class OffsetFreeMPC(LinearMPC):
         new[self._sl_d] = d_hat
         new[self._i_has] = 1.0 if ok else state[self._i_has]
         return u, new, StepInfo(info.status, np.r_[info.diag, d_hat])
+
+    def casadi_law(self, solver: str = "qrqp", solver_options: dict | None = None,
+                   viol_tol: float = 1e-5, name: str | None = None) -> QPCasadiLaw:
+        r"""This MPC as one ``casadi.Function`` law (:func:`optctl.mpc.linear._casadi_law`).
+
+        ``"measured"``: the linear MPC's law with ``y = [x_hat, d_hat]``.
+        ``"internal"``: the estimator of :meth:`estimate` is composed in front of
+        that law in the same graph (``y = x_hat``; state = the base law's state,
+        previous measurement, :math:`\hat d`, "has previous" flag; ``diag`` gains
+        :math:`\hat d`), for the main and the fallback function alike, so the
+        generated C runs the estimator and the QP in one step.
+        """
+        if self.estimator == "measured":
+            return _casadi_law(self, solver, solver_options, viol_tol, name)
+        if self.linearise is not None:
+            raise ConfigError(f"{self.name}: the CasADi law form needs a time-invariant model")
+        saved = (self.estimator, self.nx, self.ny)
+        try:  # the base law: this MPC with the estimate as a measurement
+            self.estimator, self.nx, self.ny = "measured", self._nbase, self._nx_model + self.nd
+            base = _casadi_law(self, solver, solver_options, viol_tol, name)
+        finally:
+            self.estimator, self.nx, self.ny = saved
+        nxm, nb = self._nx_model, self._nbase
+        X = ca.MX.sym("x", self.nx)
+        Y = ca.MX.sym("y", nxm)
+        R = ca.MX.sym("r", self.nr)
+        Pp = ca.MX.sym("p", 0)
+        x_prev, d_prev, has = X[self._sl_x], X[self._sl_d], X[self._i_has]
+        u_prev = X[self._sl["u_prev"]]
+        finite = 1
+        for i in range(nxm):
+            finite = finite * (ca.fabs(Y[i]) < ca.inf)
+        innov = Y - (ca.mtimes(ca.DM(self.A), x_prev) + ca.mtimes(ca.DM(self.B), u_prev)
+                     + ca.mtimes(ca.DM(self.E), d_prev) + ca.DM(self.c))
+        d_hat = ca.if_else(finite * (has > 0.5), d_prev + self.ell * ca.mtimes(ca.DM(self._Epinv), innov), d_prev)
+
+        def compose(fb: ca.Function, tag: str) -> ca.Function:
+            u, xb, st, dg = fb(X[:nb], ca.vertcat(Y, d_hat), R, Pp)
+            x_next = ca.vertcat(xb, ca.if_else(finite, Y, x_prev), d_hat, ca.if_else(finite, 1, has))
+            return ca.Function(f"{base.function.name()}{tag}", [X, Y, R, Pp], [u, x_next, st, ca.vertcat(dg, d_hat)],
+                               ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+
+        law = QPCasadiLaw(base.name, compose(base.function, ""), self.dt_s, self.initial_state(), np.zeros(0),
+                          init=lambda y0: self.initial_state(y0), fallback_function=compose(base.fallback_function, "_fb"),
+                          u_names=self.u_names, diag_names=self.diag_names)
+        # the graph split at the QP (optctl.codegen.mpc_law), estimator composed likewise
+        ya = ca.vertcat(Y, d_hat)
+        law.qp_pre = ca.Function(f"{base.qp_pre.name()}_of", [X, Y, R, Pp], base.qp_pre(X[:nb], ya, R, Pp),
+                                 ["x", "y", "r", "p"], base.qp_pre.name_out())
+        z = ca.MX.sym("z_qp", base.qp_P.shape[0])
+        lam = ca.MX.sym("lam_qp", base.qp_A.shape[0])
+        u, xb, st, dg = base.qp_post(X[:nb], ya, R, Pp, z, lam)
+        x_next = ca.vertcat(xb, ca.if_else(finite, Y, x_prev), d_hat, ca.if_else(finite, 1, has))
+        law.qp_post = ca.Function(f"{base.qp_post.name()}_of", [X, Y, R, Pp, z, lam],
+                                  [u, x_next, st, ca.vertcat(dg, d_hat)])
+        law.qp_P, law.qp_A = base.qp_P, base.qp_A
+        return law

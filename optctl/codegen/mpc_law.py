@@ -1,0 +1,390 @@
+r"""Complete MPC laws in embedded C: CasADi pre/post graph around an embedded OSQP solve.
+
+A :class:`optctl.mpc.linear.LinearMPC` step is three pieces (see
+:func:`optctl.mpc.linear._casadi_law`, which builds them from the same expressions
+as the Python MPC):
+
+.. math::
+
+    (q, l, u, z_0, y_0) = \mathrm{pre}(x_k, y_k, r_k, p), \qquad
+    (z, \lambda) = \arg\min_{l \le A z \le u} \tfrac12 z^\top P z + q^\top z
+    \;\text{(warm start } z_0, y_0), \\
+    (u_k, x_{k+1}, s_k, d_k) = \mathrm{post}(x_k, y_k, r_k, p, z, \lambda),
+
+``pre`` = input sanitising, steady-state targets, bounds (incl. the rate bound
+around the previous input) and the shifted warm start; ``post`` = acceptance test
+(finite and :math:`\max(l - Az, Az - u) \le 10^{-5}` in scaled units), the LQR
+fallback otherwise, the new plan and status. :class:`OSQPMPCLaw` runs this with the
+Python OSQP solver set up exactly as the embedded one (same ``P``, ``A``, the same
+first ``q`` for OSQP's cost scaling, :data:`optctl.codegen.mpc_osqp.EMBEDDED_SETTINGS`,
+fixed ``rho``), so it *is* the Python law the C is compared with;
+:meth:`OSQPMPCLaw.codegen_core` gives :mod:`optctl.codegen.package` a C core
+``<prefix>_core`` that calls the generated ``pre``, the OSQP embedded solver
+(:func:`optctl.codegen.mpc_osqp.generate_mpc_qp`, ``parameters='vectors'``: P and A
+are constant, so the KKT factor is computed at generation time) and ``post``. The
+package is then an ordinary optctl C package (same header/API/status enum, replay
+test, fuzz, bench, Makefile/CMake) with OSQP vendored in ``osqp/`` (own flags, every
+symbol prefixed).
+
+When OSQP returns an error status (< 0: non-finite data, infeasible, ...) ``post``
+is fed NaN, i.e. its "no QP solution" branch -- the fallback, the same as in
+the Python law. OSQP's iteration count replaces ``diag[0]`` (-1 in the CasADi graph).
+
+Deviation from the CasADi-core packages: OSQP's embedded workspace is a static
+global of the vendored sources (one solver instance per prefix, not re-entrant);
+everything else (law state, CasADi work arrays) is in the caller's workspace struct.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from optctl.exceptions import CodegenError, ConfigError
+from optctl.protocol import CasadiLaw, Status, StepInfo
+
+__all__ = ["OSQPMPCLaw", "osqp_mpc_law", "DEFAULT_RHO"]
+
+#: Embedded step size when none is given: the median of the adaptive rule's values
+#: along the recorded loop of the masked MPC (rho sweep in :mod:`optctl.codegen.mpc_osqp`).
+DEFAULT_RHO = 0.1
+#: OSQP status strings -> the embedded wrapper's codes (optctl.codegen.mpc_osqp.STATUS)
+_OSQP_CODE = {"solved": 0, "solved inaccurate": 2, "maximum iterations reached": 3}
+_BIG = 1e20  # the wrapper's input magnitude limit (E_RANGE above it)
+_INF = 1e30  # OSQP's "no bound"
+
+
+def _osqp_bounds(l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The graph writes "no bound" as :math:`\\mp 10^{20}`; OSQP's is :math:`\\mp 10^{30}`
+    (rows without bounds get OSQP's minimum step size, not a 1e20 "bound")."""
+    l = np.where(l <= -_BIG, -_INF, np.clip(l, -_INF, _INF))
+    u = np.where(u >= _BIG, _INF, np.clip(u, -_INF, _INF))
+    return l, u
+
+
+class OSQPMPCLaw(CasadiLaw):
+    r"""A linear MPC step as ``post(.., OSQP(pre(..)))`` (module docstring).
+
+    ``function`` is the same step with CasADi's ``qrqp`` in place of OSQP (used for
+    dimensions, names and hashing; within solver tolerance of this law); :meth:`step`
+    is the OSQP law that the generated C reproduces to rounding.
+
+    Parameters
+    ----------
+    base : QPCasadiLaw
+        From :meth:`optctl.mpc.linear.LinearMPC.casadi_law` (carries ``qp_pre``,
+        ``qp_post``, ``qp_P`` (upper triangle), ``qp_A``).
+    rho : float
+        OSQP's fixed step size (embedded mode has no adaptive rho).
+    settings : dict, optional
+        Overrides of :data:`optctl.codegen.mpc_osqp.EMBEDDED_SETTINGS`.
+    setup : (y, r) or (y, r, x), optional
+        Nominal measurement, reference (and law state, default ``initial_state(y)``)
+        whose QP sets OSQP's data scaling (default zeros; give the typical load -- the
+        cost scaling depends on ``|q|``).
+    """
+
+    def __init__(self, base: CasadiLaw, rho: float = DEFAULT_RHO, settings: dict | None = None,
+                 setup: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        from optctl.codegen.mpc_osqp import EMBEDDED_SETTINGS
+
+        for a in ("qp_pre", "qp_post", "qp_P", "qp_A"):
+            if not hasattr(base, a):
+                raise ConfigError(f"{base.name}: not a QP law split at the QP (missing {a}); "
+                                  "build it with LinearMPC.casadi_law()")
+        self.__dict__.update(base.__dict__)
+        self.pre, self.post = base.qp_pre, base.qp_post
+        self.P, self.A = base.qp_P, base.qp_A
+        self.n, self.m = int(self.P.shape[0]), int(self.A.shape[0])
+        self.rho = float(rho)
+        self.settings = dict(EMBEDDED_SETTINGS)
+        self.settings.update(settings or {})
+        self.settings["rho"] = self.rho
+        # OSQP scales the cost by q at setup and keeps that on updates: set up once (the C
+        # workspace too) with the QP of a nominal operating point ``setup = (y, r)`` from
+        # the reset state. It matters: the masked one-leg QP of a 1 kN load needs 105
+        # cold iterations when set up with its own q, 2210 when set up with q = 0.
+        setup = (np.zeros(self.ny), np.zeros(self.nr)) if setup is None else setup
+        y_s, r_s = np.asarray(setup[0], float).ravel(), np.asarray(setup[1], float).ravel()
+        x_s = self.initial_state(y_s) if len(setup) < 3 else np.asarray(setup[2], float).ravel()
+        q0, l0, u0, _, _ = (np.asarray(v, float).ravel() for v in self.pre(x_s, y_s, r_s, self._p0))
+        self.setup_qp = (q0, *_osqp_bounds(l0, u0))
+        self._solver = None
+        self._pre_c = self._post_c = None
+        # C replay tolerance (rtol x channel scale + atol): the same ADMM iterations in
+        # C and Python agree to ~1e-15 relative in u; the constraint-violation diagnostic
+        # is a cancellation (l - Az) and agrees to ~1e-13 absolute only
+        self.codegen_tolerance = (1e-9, 1e-10)
+
+    # -- the Python law ---------------------------------------------------------------
+    def _osqp(self):
+        if self._solver is None:
+            import osqp
+
+            s = osqp.OSQP()
+            q0, l0, u0 = self.setup_qp
+            s.setup(self.P, q0, self.A, l0, u0, **self.settings)
+            self._solver = s
+        return self._solver
+
+    def solve_qp(self, q, l, u, z0, y0) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """``(z, y, status, iters)`` as the embedded wrapper returns them (status codes of
+        :data:`optctl.codegen.mpc_osqp.STATUS`; NaN ``z, y`` on an error status)."""
+        nan = (np.full(self.n, np.nan), np.full(self.m, np.nan))
+        vecs = (q, l, u, z0, y0)
+        if any(np.isnan(v).any() for v in vecs) or not all(np.isfinite(v).all() for v in (q, z0, y0)):
+            return (*nan, -1, 0)
+        if (np.abs(q).max(initial=0) > _BIG or np.abs(z0).max(initial=0) > _BIG or np.abs(y0).max(initial=0) > _BIG
+                or (l > _BIG).any() or (u < -_BIG).any()
+                or ((np.abs(l) > _BIG) & (np.abs(l) < _INF)).any() or ((np.abs(u) > _BIG) & (np.abs(u) < _INF)).any()):
+            return (*nan, -2, 0)
+        l, u = _osqp_bounds(l, u)
+        if (l > u).any():
+            return (*nan, -5, 0)
+        s = self._osqp()
+        s.update(q=q, l=l, u=u)
+        s.warm_start(x=z0, y=y0)
+        r = s.solve(raise_error=False)
+        code = _OSQP_CODE.get(r.info.status, -3)
+        if code < 0 or not (np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.y))):
+            return (*nan, -3 if code >= -3 else code, int(r.info.iter))
+        return np.array(r.x, float), np.array(r.y, float), code, int(r.info.iter)
+
+    def step(self, state, y, ref, params=None):
+        x = np.asarray(state, float).ravel()
+        yy = np.asarray(y, float).ravel()
+        rr = np.asarray(ref, float).ravel()
+        p = self._p0 if params is None else np.asarray(params, float).ravel()
+        pre = self._pre_c or self.pre
+        post = self._post_c or self.post
+        q, l, u, z0, y0 = (np.asarray(v, float).ravel() for v in pre(x, yy, rr, p))
+        z, lam, code, iters = self.solve_qp(q, l, u, z0, y0)
+        uk, xn, st, dg = (np.asarray(v, float).ravel() for v in post(x, yy, rr, p, z, lam))
+        dg = dg.copy()
+        dg[0] = iters
+        status = int(st[0])
+        if status == Status.OK and code > 0:  # accepted, but OSQP stopped short of eps
+            status = int(Status.MAX_ITER)
+        return uk, xn, StepInfo(status, dg)
+
+    def compiled(self) -> "OSQPMPCLaw":
+        """The same law with ``pre`` and ``post`` as generated C (OSQP from Python)."""
+        from optctl.codegen.build import compile_function
+
+        law = OSQPMPCLaw.__new__(OSQPMPCLaw)
+        law.__dict__.update(self.__dict__)
+        law._pre_c = compile_function(self.pre)
+        law._post_c = compile_function(self.post)
+        return law
+
+    # -- code generation --------------------------------------------------------------
+    def codegen_hash_parts(self) -> list[bytes]:
+        """What the C depends on beyond ``function``: pre/post, P, A, setup QP, settings."""
+        parts = [self.pre.serialize().encode(), self.post.serialize().encode(), repr(sorted(self.settings.items())).encode()]
+        for M in (self.P, self.A):
+            parts += [M.indptr.tobytes(), M.indices.tobytes(), np.asarray(M.data, float).tobytes()]
+        parts += [np.ascontiguousarray(v).tobytes() for v in self.setup_qp]
+        return parts
+
+    def codegen_core(self, P: str, note: str) -> dict:
+        """C sources of the core for :func:`optctl.codegen.package.package_files`.
+
+        Returns ``{"core_c", "core_h", "sizes": (sz_arg, sz_res, sz_iw, sz_w),
+        "files": {relative path: text}, "vendor": {...}}``.
+        """
+        from optctl.codegen.mpc_osqp import generate_mpc_qp
+
+        n, m = self.n, self.m
+        a_pre, a_post = self.pre.mx_in(), self.post.mx_in()
+        pre = ca.Function(f"{P}_pre", a_pre, self.pre.call(a_pre), self.pre.name_in(), self.pre.name_out())
+        post = ca.Function(f"{P}_post", a_post, self.post.call(a_post))
+        try:
+            pre, post = pre.expand(), post.expand()
+        except Exception as exc:  # noqa: BLE001
+            raise CodegenError(f"{self.name}: pre/post graphs must be expandable to SX: {exc}") from exc
+        with tempfile.TemporaryDirectory() as tmp:
+            cg = ca.CodeGenerator(f"{P}_core", {"with_header": True, "prefix": f"{P}_cs_",
+                                                "casadi_int": "long long", "avoid_stack": True})
+            cg.add(pre)
+            cg.add(post)
+            cg.generate(tmp + os.sep)
+            from optctl.codegen.package import _strip_unused_stdio
+
+            gen_c = _strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
+            gen_h = (Path(tmp) / f"{P}_core.h").read_text()
+            # the OSQP solver of this QP: generated into a scratch folder, osqp/ and the
+            # wrapper <P>_qp.[ch] are taken over (its own Makefile/tests are not)
+            q0, l0, u0 = self.setup_qp
+            seq = {"q": q0[None], "l": l0[None], "u": u0[None], "x0": np.zeros((1, n)), "y0": np.zeros((1, m))}
+            shim = _MPCShim(self)
+            qdir = Path(tmp) / "qp"
+            generate_mpc_qp(shim, qdir, P, self.rho, seq, settings={k: v for k, v in self.settings.items() if k != "rho"})
+            files = {}
+            for f in sorted(qdir.rglob("*")):
+                rel = f.relative_to(qdir).as_posix()
+                if f.is_file() and (rel.startswith("osqp/") or rel in (f"{P}_qp.c", f"{P}_qp.h")):
+                    files[rel] = f.read_text()
+        vendor_srcs = sorted(r for r in files if r.startswith("osqp/") and r.endswith(".c"))
+        sz_arg = 4 + max(int(pre.sz_arg()), int(post.sz_arg()))
+        sz_res = 4 + max(int(pre.sz_res()), int(post.sz_res()))
+        sz_iw = max(int(pre.sz_iw()), int(post.sz_iw()))
+        w_fix = 3 * n + 4 * m  # q, l, u (n + 2m), z0, y0 (n + m), z, y (n + m)
+        sz_w = w_fix + max(int(pre.sz_w()), int(post.sz_w()))
+        U = P.upper()
+        composite = (_CORE_C.replace("@P@", P).replace("@U@", U).replace("@N@", str(n)).replace("@M@", str(m))
+                     .replace("@OK@", f"{float(Status.OK)!r}").replace("@MAXIT@", f"{float(Status.MAX_ITER)!r}"))
+        core_c = note + gen_c + composite
+        core_h = note + gen_h + _CORE_H.replace("@P@", P)
+        return {"core_c": core_c, "core_h": core_h, "sizes": (sz_arg, sz_res, sz_iw, sz_w), "files": files,
+                "vendor_srcs": vendor_srcs, "vendor_wrapper": f"{P}_qp.c"}
+
+
+class _MPCShim:
+    """What :func:`optctl.codegen.mpc_osqp.generate_mpc_qp` reads of an MPC."""
+
+    def __init__(self, law: OSQPMPCLaw) -> None:
+        self.name = law.name
+        self.linearise = None
+        self.qp = _QPShim(law)
+
+
+class _QPShim:
+    def __init__(self, law: OSQPMPCLaw) -> None:
+        self._P_csc, self._A_csc = law.P, law.A
+        self.q, self.l, self.u = law.setup_qp
+        self.n, self.m = law.n, law.m
+
+    def _sync_mats(self) -> None:
+        return None
+
+
+_CORE_H = """
+/* optctl: the complete step = pre -> OSQP embedded solve -> post (optctl.codegen.mpc_law) */
+int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+"""
+
+_CORE_C = r"""
+/* ---- optctl composite core: pre -> OSQP embedded solve -> post ------------------------
+ * arg[0..3] = x, y, r, p; res[0..3] = u, x_next, status, diag (as every optctl core).
+ * arg/res entries from 4 on and w hold the sub-calls' arguments and work (sizes in the
+ * package header). OSQP error status (< 0) -> post gets NaN: its fallback branch.
+ * diag[0] = OSQP iterations. No heap, no stdio; every loop bounded. */
+#include <math.h>
+#include "@P@_qp.h"
+
+int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  const casadi_real** a = arg + 4;
+  casadi_real** r = res + 4;
+  casadi_real *q = w, *l = q + @N@, *u = l + @M@, *z0 = u + @M@, *y0 = z0 + @N@;
+  casadi_real *z = y0 + @M@, *y = z + @N@, *wk = y + @M@;
+  int st, iters = 0, i;
+  (void)mem;
+  a[0] = arg[0]; a[1] = arg[1]; a[2] = arg[2]; a[3] = arg[3];
+  r[0] = q; r[1] = l; r[2] = u; r[3] = z0; r[4] = y0;
+  if (@P@_pre(a, r, iw, wk, 0)) return 1;
+  for (i = 0; i < @M@; ++i) {  /* the graph's "no bound" (1e20) -> OSQP's (1e30) */
+    if (l[i] <= -1e20) l[i] = -1e30;
+    if (u[i] >= 1e20) u[i] = 1e30;
+  }
+  st = @P@_qp_solve(q, l, u, z0, y0, z, y, &iters);
+  if (st < 0) {
+    for (i = 0; i < @N@; ++i) z[i] = NAN;
+    for (i = 0; i < @M@; ++i) y[i] = NAN;
+  }
+  a[4] = z; a[5] = y;
+  r[0] = res[0]; r[1] = res[1]; r[2] = res[2]; r[3] = res[3];
+  if (@P@_post(a, r, iw, wk, 0)) return 1;
+  if (res[3]) res[3][0] = (casadi_real)iters;
+  /* accepted, but OSQP stopped short of eps (inaccurate / iteration bound) */
+  if (st > 0 && res[2] && res[2][0] == @OK@) res[2][0] = @MAXIT@;
+  return 0;
+}
+"""
+
+
+def osqp_mpc_law(mpc, rho: float = DEFAULT_RHO, name: str | None = None, settings: dict | None = None,
+                 setup: tuple[np.ndarray, np.ndarray] | None = None) -> OSQPMPCLaw:
+    """The OSQP-embedded form of ``mpc``'s step.
+
+    Acceptance as :meth:`optctl.mpc.linear.LinearMPC.step`: any finite OSQP iterate of
+    a non-error status (solved, inaccurate, iteration bound), no separate violation
+    test (``viol_tol = inf``; OSQP's own residual test decides); ``MAX_ITER`` status
+    when OSQP stopped short of its tolerance."""
+    return OSQPMPCLaw(mpc.casadi_law(name=name, viol_tol=np.inf), rho, settings, setup)
+
+
+# ---------------------------------------------------------------------------------
+# registered targets (optctl codegen --list)
+
+
+def _leg_setup(n: int, nr: int):
+    """Nominal operating point for OSQP's scaling: 2 kN load per leg, zero reference."""
+    return np.r_[np.zeros(3 * n), np.full(n, 2000.0)], np.zeros(nr)
+
+
+def mpc_targets() -> list[tuple]:
+    """``(name, description, factory, trajectory)`` of the complete MPC laws."""
+    from optctl.codegen import trajectories as tj
+
+    def platform(n):
+        from optctl.codegen.mpc_osqp import platform_mpc
+
+        return platform_mpc(N=20, n=n)
+
+    def linear_qrqp():
+        mpc, _ = platform(1)
+        return mpc.casadi_law(name="mpc20_leg")
+
+    def linear_osqp(n, name):
+        def make():
+            mpc, _ = platform(n)
+            return osqp_mpc_law(mpc, name=name, setup=_leg_setup(n, mpc.nr))
+
+        return make
+
+    def masked(n, **kw):
+        return lambda law: tj.masked_mpc_closed_loop(law, platform(n)[1], steps=150, **kw)
+
+    def crosscoupled():
+        from optctl.mpc.crosscoupled import CrossCoupledMPC
+
+        from optctl.codegen.mpc_osqp import platform_mpc_kwargs
+        from optctl.models.stewart import load_platform
+
+        pf = load_platform("zju6dof")
+        q0 = np.asarray(pf.ik(pf.X0), float).ravel()  # [m] neutral leg lengths
+        mdl, kw = platform_mpc_kwargs(20, 6)
+        # W_sync = q_p q_n^2 / 4, the rule of experiments/compare_analytic_mpc.py (q_p = 1e6 /m^2)
+        cc = CrossCoupledMPC(mdl["A"], mdl["B"], W_sync=1e6 * float(np.mean(q0)) ** 2 / 4.0, q0_m=q0,
+                             T_update="nominal", name="ccmpc20", **kw)
+        return osqp_mpc_law(cc, name="ccmpc20", setup=_leg_setup(6, cc.nr))
+
+    def offset_free():
+        from optctl.mpc.offset_free import OffsetFreeMPC
+
+        from optctl.codegen.mpc_osqp import platform_mpc_kwargs
+
+        mdl, kw = platform_mpc_kwargs(20, 1)
+        of = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", ell=0.2, name="ofmpc20_leg", **kw)
+        x_s = of.initial_state(np.zeros(3))
+        x_s[of._sl_d] = 2000.0  # nominal estimate [N]: the QP scaling of a loaded leg
+        return osqp_mpc_law(of, name="ofmpc20_leg", setup=(np.zeros(3), np.zeros(of.nr), x_s))
+
+    return [
+        ("mpc20_leg", "complete linear MPC law of one leg (masked model, N = 20): targets, bounds, warm start, "
+         "QP by CasADi qrqp (exact active set), LQR fallback", linear_qrqp, masked(1)),
+        ("mpc20_leg_osqp", "the same one-leg MPC law with the QP by embedded OSQP (vectors mode, fixed rho)",
+         linear_osqp(1, "mpc20_leg_osqp"), masked(1)),
+        ("mpc20", "complete linear MPC law, 6 legs (masked model, N = 20), QP by embedded OSQP",
+         linear_osqp(6, "mpc20"), masked(6)),
+        ("ccmpc20", "cross-coupled (seed-000 synchronisation error in the cost, nominal T) linear MPC law, "
+         "6 legs, N = 20, embedded OSQP", crosscoupled, masked(6)),
+        ("ofmpc20_leg", "offset-free linear MPC law of one leg with its internal disturbance estimator, "
+         "N = 20, embedded OSQP", offset_free, masked(1, internal_d=True)),
+    ]

@@ -1,0 +1,103 @@
+"""Complete MPC laws as embedded C packages (optctl.codegen.mpc_law and the qrqp route):
+C replay and SIL equal the Python law, every symbol prefixed (OSQP's included), no
+heap/stdio, fallback on a failed QP, and the embedded-OSQP law agrees with the Python
+LinearMPC (adaptive OSQP) within solver tolerance."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("osqp")
+
+from optctl.codegen import package as pkg  # noqa: E402
+from optctl.codegen.mpc_law import OSQPMPCLaw  # noqa: E402
+from optctl.codegen.sil import CController  # noqa: E402
+from optctl.codegen.targets import targets, trajectory_for  # noqa: E402
+from optctl.protocol import Status  # noqa: E402
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("gcc") is None or shutil.which("make") is None or shutil.which("nm") is None,
+    reason="needs gcc, make and nm",
+)
+HEAP_STDIO = {"malloc", "calloc", "realloc", "free", "printf", "fprintf", "snprintf", "puts", "fopen", "stdout",
+              "stderr", "vsnprintf", "sprintf"}
+F_MAX = 2e4  # [N] force bound of optctl.codegen.mpc_osqp.platform_mpc
+
+
+def _make(d: Path, *goals: str, **var: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["make", "-s", "-C", str(d), *goals, *[f"{k}={v}" for k, v in var.items()]],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ccmpc20"])
+def test_mpc_law_package_replay_sil_symbols(tmp_path, name):
+    d = pkg.generate(name, tmp_path / name)
+    r = _make(d, "test")
+    assert r.returncode == 0 and "PASS" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    lib = str(d / f"lib{name}.a")
+    undef = set(subprocess.run(["nm", "-u", lib], capture_output=True, text=True).stdout.split())
+    assert not (undef & HEAP_STDIO), undef & HEAP_STDIO
+    defined = subprocess.run(["nm", "-g", "--defined-only", lib], capture_output=True, text=True).stdout
+    syms = [ln.split()[-1] for ln in defined.splitlines() if len(ln.split()) == 3]
+    bad = [s for s in syms if not s.startswith(f"{name}_")]
+    assert syms and not bad, bad[:10]
+    # SIL: the C package closes the loop on the model; the inputs it sees equal the Python run's
+    law = targets()[name][1]()
+    c = CController(d, law)
+    Y, R = trajectory_for(name)(law)
+    Yc, Rc = trajectory_for(name)(c)
+    scale = np.maximum(np.abs(Y).max(axis=0), 1e-12)
+    assert np.max(np.abs(Yc - Y) / scale) <= 1e-9
+    np.testing.assert_array_equal(Rc, R)
+
+
+def test_osqp_law_matches_python_linear_mpc_and_qrqp_law():
+    """Same QP, three solvers: the embedded-settings OSQP law (fixed rho), the Python
+    LinearMPC (adaptive rho, eps 1e-5) and the qrqp law (exact active set) along the
+    same inputs: commands within 1e-4 of the force range (measured 0.28 N and 0.3 N)."""
+    from optctl.codegen.mpc_osqp import platform_mpc
+
+    mpc, mdl = platform_mpc(N=20, n=1)
+    osqp_law = targets()["mpc20_leg_osqp"][1]()
+    qrqp_law = targets()["mpc20_leg"][1]()
+    assert isinstance(osqp_law, OSQPMPCLaw)
+    Y, R = trajectory_for("mpc20_leg_osqp")(osqp_law)
+    ctrls = [osqp_law, mpc, qrqp_law]
+    states = [c.initial_state(Y[0]) for c in ctrls]
+    U = [[] for _ in ctrls]
+    for y, r in zip(Y, R):
+        for i, c in enumerate(ctrls):
+            u, states[i], info = c.step(states[i], y, r)
+            assert info.status in (Status.OK, Status.MAX_ITER)
+            U[i].append(u)
+    U = np.array(U)
+    assert np.max(np.abs(U[0] - U[1])) <= 1e-4 * F_MAX
+    assert np.max(np.abs(U[0] - U[2])) <= 1e-4 * F_MAX
+
+
+def test_failed_qp_runs_the_fallback_in_c_as_in_python(tmp_path):
+    """An infeasible QP (beyond the hard stroke bound at speed): OSQP reports infeasible,
+    the post graph gets "no solution" and runs the LQR fallback -- C equal to Python."""
+    name = "mpc20_leg_osqp"
+    d = pkg.generate(name, tmp_path / name)
+    law = targets()[name][1]()
+    c = CController(d, law)
+    x_bad = np.array([0.25, 2.0, 0.0])  # 3 cm beyond the stroke, 2 m/s outward
+    y = np.r_[x_bad, 1000.0]
+    u_py, s_py, i_py = law.step(law.initial_state(y), y, np.zeros(1))
+    u_c, s_c, i_c = c.step(c.initial_state(y), y, np.zeros(1))
+    assert i_py.status == i_c.status == Status.FALLBACK
+    assert np.all(np.isfinite(u_c)) and abs(u_c[0]) <= F_MAX
+    np.testing.assert_allclose(u_c, u_py, rtol=1e-9, atol=1e-9 * F_MAX)
+
+
+def test_osqp_law_package_under_sanitizers(tmp_path):
+    d = pkg.generate("ofmpc20_leg", tmp_path / "of")
+    r = _make(d, "sanitize", FUZZ_N="3000")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
