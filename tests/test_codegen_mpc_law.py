@@ -34,7 +34,7 @@ def _make(d: Path, *goals: str, **var: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ccmpc20"])
+@pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ccmpc20", "mpc_alloc8"])
 def test_mpc_law_package_replay_sil_symbols(tmp_path, name):
     d = pkg.generate(name, tmp_path / name)
     r = _make(d, "test")

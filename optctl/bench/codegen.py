@@ -106,12 +106,16 @@ def bench_target(name: str, steps: int = 200_000, py_calls: int = 3000, workdir:
         r = rng.standard_normal(law.nr) * 1e-3
         f = law.function
         py_med, py_p99 = _time_calls(lambda: f(x, y, r, p), py_calls)
-        cf = compile_function(f)
-        cf_med, cf_p99 = _time_calls(lambda: cf.call_flat(x, y, r, p), py_calls)
+        try:
+            cf = compile_function(f, check_rc=False)
+            cf_med, cf_p99 = _time_calls(lambda: cf.call_flat(x, y, r, p), py_calls)
+        except Exception:  # noqa: BLE001 - e.g. a graph the ctypes path cannot build
+            cf_med = cf_p99 = float("nan")
         sil = CController(d, law)
         s = sil.initial_state()
         sil_med, sil_p99 = _time_calls(lambda: sil.step(s, y, r, p), py_calls)
-        sizes = _size([d / f"{name}.o", d / f"{name}_core.o"])
+        # the library's objects, vendored solver sources (osqp/) included
+        sizes = _size([d / f"{name}.o", d / f"{name}_core.o", *sorted(d.glob("*_qp.o")), *sorted(d.glob("osqp/**/*.o"))])
         return {
             "target": name,
             "dims": traj["dims"],

@@ -376,6 +376,14 @@ def mpc_targets() -> list[tuple]:
         x_s[of._sl_d] = 2000.0  # nominal estimate [N]: the QP scaling of a loaded leg
         return osqp_mpc_law(of, name="ofmpc20_leg", setup=(np.zeros(3), np.zeros(of.nr), x_s))
 
+    def alloc_aware():
+        mpc, _ = _alloc_mpc()
+        wg = np.array([0, 0, 700 * 9.81, 0, 0, 0])  # [N, N m] gravity wrench of the 700 kg table
+        return osqp_mpc_law(mpc, name="mpc_alloc8", setup=(np.r_[np.zeros(20), wg], np.zeros(mpc.nr)))
+
+    def alloc_traj(law):
+        return tj.masked_mpc_closed_loop(law, _alloc_mpc()[1], steps=150, d_max=2000.0)
+
     return [
         ("mpc20_leg", "complete linear MPC law of one leg (masked model, N = 20): targets, bounds, warm start, "
          "QP by CasADi qrqp (exact active set), LQR fallback", linear_qrqp, masked(1)),
@@ -387,4 +395,23 @@ def mpc_targets() -> list[tuple]:
          "6 legs, N = 20, embedded OSQP", crosscoupled, masked(6)),
         ("ofmpc20_leg", "offset-free linear MPC law of one leg with its internal disturbance estimator, "
          "N = 20, embedded OSQP", offset_free, masked(1, internal_d=True)),
+        ("mpc_alloc8", "allocation-aware linear MPC law, 8-actuator table (4 vertical, 2 x, 2 y legs), forces "
+         "and internal-force penalty in one QP, N = 15, embedded OSQP", alloc_aware, alloc_traj),
     ]
+
+
+def _alloc_mpc():
+    """The allocation-aware MPC of ``optctl bench mpc`` (8 legs: 4 vertical at the corners,
+    2 along x, 2 along y; 700 kg / 100 kg m^2; inner gain 30 /s; N = 15, preview):
+    ``(mpc, model)`` with ``model`` = A, B, E (wrench), C (pose)."""
+    from optctl.mpc.linear import AllocationAwareMPC
+
+    a = 0.8  # [m] joint radius
+    Rj = np.array([[a, a, 0], [-a, a, 0], [-a, -a, 0], [a, -a, 0], [0, a, 0], [0, -a, 0], [a, 0, 0], [-a, 0, 0]])
+    Uj = np.array([[0, 0, 1]] * 4 + [[1, 0, 0]] * 2 + [[0, 1, 0]] * 2, float)
+    J8 = np.hstack([Uj, np.cross(Rj, Uj)])
+    mpc = AllocationAwareMPC([700.0] * 3 + [100.0] * 3, J8, 30.0, dt_s=0.002, N=15, q_X=[1e6] * 3 + [1e5] * 3,
+                             q_Xdot=1e2, W_internal=1e-4, r_force=1e-8, f_lb=-2e4, f_ub=2e4, df_max=2e6,
+                             x_scale=[0.01] * 6 + [0.1] * 6 + [1e3] * 8, u_scale=[1e3] * 8, preview=True,
+                             name="mpc_alloc8")
+    return mpc, mpc.model
