@@ -12,6 +12,16 @@ heave sinusoid at 28 MPa supply with ``F_rd = 0``, three controllers:
 - ``cascade-qp``: the toolkit's force-based scheme: task-space computed-wrench PID ->
   QP allocation (DAQP, internal-force penalty, force bounds) -> seed-001 force
   inner loop per actuator (:class:`optctl.laws.shaking_table.CascadeQPController`).
+  Under ``--backend c`` it runs instead as the same controller in one
+  :class:`~optctl.protocol.CasadiLaw` step (:mod:`optctl.laws.cascade_qp_law`: the
+  controller's CasADi parts around the exact closed-form allocation QP of
+  :mod:`optctl.codegen.alloc_law`, codegen target ``cascade_qp8``), so the generated
+  C closes the loop; :attr:`ShakingTable.cascade_qp_form` selects this (default
+  ``"auto"``; the default-backend numbers are the Python controller's). The two forms
+  solve the same QP (forces within 2e-10 N on the recorded loops of
+  ``tests/test_cascade_qp_law.py``) except on unreachable demands (none here:
+  ``qp_fallback_fraction = 0``), where the fallbacks differ; the law form reports no
+  ``qp_solve_us_median`` (a graph cannot time itself: ``optctl bench codegen``).
 - ``mpc-alloc``: the allocation-aware MPC (issue 8, formulation 5): one OSQP QP plans
   the motion and the 8 actuator forces (J^T f dynamics, internal force priced in the
   cost, force bounds hard) -> the same seed-001 force inner loop
@@ -53,6 +63,12 @@ class ShakingTable(Experiment):
                    "internal-force PI loop vs cascade + QP allocation vs allocation-aware MPC (seed 002 b, Fig. 6)")
     default_duration_s = 6.0
     ci_duration_s = 3.0
+    #: How ``cascade-qp`` runs: ``"auto"`` = the one-step CasadiLaw form
+    #: (:func:`optctl.laws.cascade_qp_law.cascade_qp_law_from_controller`) under the
+    #: ``c`` backend (the generated C package closes the loop) and
+    #: :class:`CascadeQPController` (DAQP from Python) otherwise; ``"law"`` = always the
+    #: CasadiLaw form; ``"controller"`` = always the Python controller.
+    cascade_qp_form: str = "auto"
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         plant = make_plant()
@@ -62,6 +78,7 @@ class ShakingTable(Experiment):
         progress.done()
         law = build_hybrid_law(design, DT).compiled()
         E_ref = law.E_ref
+        cqp_law = self._cascade_qp_law(design)
         runs = []
         # the experiment's plant (mismatch seed 0), then the same tuned controllers on other
         # imperfection draws (robustness check; the gains are not retuned for them)
@@ -77,8 +94,8 @@ class ShakingTable(Experiment):
                     tr = simulate(pl, ctrl, r, seed=seed, fused=False, progress=progress.update)
                 elif name == "cascade-qp":
                     ctrl = CascadeQPController(design, DT)
-                    tr = simulate(pl, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
-                                  progress=progress.update)
+                    tr = simulate(pl, ctrl if cqp_law is None else cqp_law, r, seed=seed,
+                                  params=cascade_params(ctrl, g), fused=False, progress=progress.update)
                 else:
                     tr = simulate(pl, law, r, seed=seed, params=hybrid_gains_params(design.n, g),
                                   progress=progress.update)
@@ -92,14 +109,31 @@ class ShakingTable(Experiment):
                               "mismatch_seed": 0},
             "reference": {"axis": "z", "amplitude_m": HEAVE.A, "freq_hz": HEAVE.f, "F_rd_N": [0.0, 0.0]},
             "paper": {"peak_internal_MPa": [3.5, 0.4], "peak_thrust_MPa": [5.5, 4.4], "peak_tension_MPa": [0.8, 0.4]},
+            "cascade_qp_form": "python controller (DAQP)" if cqp_law is None
+            else "CasadiLaw cascade_qp8 (closed-form QP)",
         }
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def _cascade_qp_law(self, design):
+        """The CasadiLaw form of ``cascade-qp`` when :attr:`cascade_qp_form` asks for it, else None."""
+        from optctl.sim.loop import CONTROLLER_BACKEND
+
+        form = self.cascade_qp_form
+        if form not in ("auto", "law", "controller"):
+            raise ValueError(f"cascade_qp_form must be 'auto', 'law' or 'controller', got {form!r}")
+        if form == "controller" or (form == "auto" and CONTROLLER_BACKEND.get() != "c"):
+            return None
+        from optctl.laws.cascade_qp_law import cascade_qp_law_from_controller
+
+        # named as the registry target: the C package (and its test trajectory) is shared
+        return cascade_qp_law_from_controller(CascadeQPController(design, DT, compiled=False), "cascade_qp8")
 
     @staticmethod
     def _run(name, design, E_ref, tr, X_ref, series: bool = True) -> ControllerRun:
         metrics = table_metrics(design, E_ref, tr, X_ref)
-        if name.startswith("cascade-qp"):
+        if name.startswith("cascade-qp") and np.any(tr.diag[:, -2] != 0):  # the law form does not time its QP
             metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -2]))
+        if name.startswith("cascade-qp"):
             metrics["qp_fallback_fraction"] = float(np.mean(tr.diag[:, -3] != 0))
         if name.startswith("mpc-alloc"):  # diag [f_star, F_r, qp_status, qp_iter, qp_us, step_us, fk_res]
             metrics["qp_solve_us_median"] = float(np.median(tr.diag[:, -3]))

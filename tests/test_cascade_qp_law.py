@@ -197,5 +197,45 @@ def test_package_builds_and_replays(tmp_path):
     assert np.array_equal(c.law_state(s_h), c.law_state(s))
 
 
+def test_experiment_sil_closes_the_loop_with_the_generated_c(monkeypatch):
+    """``seed002b-shaking-table`` under ``--backend c``: ``cascade-qp`` becomes the
+    CasadiLaw form and ``simulate`` swaps in its C package; the closed loop (experiment
+    plant and reference, 0.4 s, noise seed 0, tuned-like gains) matches the Python
+    controller's. Under the default backend the experiment keeps the Python controller."""
+    import optctl.codegen.sil as sil
+    from optctl.experiments._seed002b_common import cascade_params
+    from optctl.experiments.seed002b_shaking_table import ShakingTable
+    from optctl.protocol import CasadiLaw
+    from optctl.sim.loop import CONTROLLER_BACKEND
+
+    plant, ctrl, _ = _setup()
+    exp = ShakingTable()
+    assert exp.cascade_qp_form == "auto" and exp._cascade_qp_law(plant.design) is None
+    _, _, r = reference(plant, 0.4)
+    p = cascade_params(ctrl, {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 62.5, "ki_force_per_s": 336.0})
+    made = []
+    real = sil.sil_controller
+
+    def spy(law_, *a, **kw):
+        made.append(real(law_, *a, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(sil, "sil_controller", spy)
+    tok = CONTROLLER_BACKEND.set("c")
+    try:
+        law = exp._cascade_qp_law(plant.design)
+        assert isinstance(law, CasadiLaw)
+        tr_c = simulate(plant, law, r, seed=0, params=p, fused=False)
+    finally:
+        CONTROLLER_BACKEND.reset(tok)
+    tr_py = simulate(plant, ctrl, r, seed=0, params=p, fused=False)
+    assert not tr_c.diverged and tr_c.n == tr_py.n == len(r)
+    assert np.array_equal(tr_c.status, tr_py.status)
+    assert np.abs(tr_c.u - tr_py.u).max() <= TOL_U
+    assert np.abs(tr_c.truth["X"] - tr_py.truth["X"]).max() <= 1e-9
+    assert len(made) == 1 and isinstance(made[0], sil.CController)  # the generated C closed the loop
+    assert made[0].prefix == "cascade_qp8"
+
+
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
