@@ -101,3 +101,26 @@ def test_osqp_law_package_under_sanitizers(tmp_path):
     r = _make(d, "sanitize", FUZZ_N="3000")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
+
+
+def test_mpc_force_cascade_as_one_c_law(tmp_path):
+    """compare-analytic-mpc's offset-free MPC cascade (Kalman + DOB estimators, linear
+    MPC, seed-001 force loop) as one law around embedded OSQP: on the realistic platform
+    (0.3 s, seed 0) it closes the loop like the Python MPCForceCascade (adaptive-rho
+    OSQP) within solver tolerance, and its C package replays the Python law exactly."""
+    from optctl.codegen.mpc_law import cascade_mpc_law
+    from optctl.experiments.compare_analytic_mpc import EXPERIMENT, KI_MPC, SCENARIOS, _preview
+    from optctl.sim.loop import simulate
+
+    casc = EXPERIMENT.mpc_controller("mpc-offset-free", KI_MPC, 20.0)
+    law = cascade_mpc_law(casc, name="mpc_cascade_of")
+    _, _, _, _, jref = EXPERIMENT.reference(SCENARIOS[0], 0.3)
+    ref = _preview(jref[:, :casc.n], casc.N)
+    plant = EXPERIMENT.plant(SCENARIOS[0])
+    tr_py = simulate(plant, casc, ref, seed=0)
+    tr = simulate(plant, law, ref, seed=0)
+    assert np.max(np.abs(tr.u - tr_py.u)) <= 1e-2  # [valve, normalised] measured 1.6e-3
+    assert np.max(np.abs(tr.y[:, : casc.n] - tr_py.y[:, : casc.n])) <= 2e-5  # [m] measured 5e-6
+    d = pkg.generate_package(law, tmp_path / "casc", "mpc_cascade_of", trajectory=(tr.y, ref))
+    r = _make(d, "test")
+    assert r.returncode == 0 and "PASS" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]

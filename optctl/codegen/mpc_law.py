@@ -49,7 +49,7 @@ import numpy as np
 from optctl.exceptions import CodegenError, ConfigError
 from optctl.protocol import CasadiLaw, Status, StepInfo
 
-__all__ = ["OSQPMPCLaw", "osqp_mpc_law", "DEFAULT_RHO"]
+__all__ = ["OSQPMPCLaw", "osqp_mpc_law", "cascade_mpc_law", "mpc_targets", "DEFAULT_RHO"]
 
 #: Embedded step size when none is given: the median of the adaptive rule's values
 #: along the recorded loop of the masked MPC (rho sweep in :mod:`optctl.codegen.mpc_osqp`).
@@ -415,3 +415,83 @@ def _alloc_mpc():
                              x_scale=[0.01] * 6 + [0.1] * 6 + [1e3] * 8, u_scale=[1e3] * 8, preview=True,
                              name="mpc_alloc8")
     return mpc, mpc.model
+
+
+def cascade_mpc_law(cascade, rho: float = DEFAULT_RHO, settings: dict | None = None,
+                    setup_y: np.ndarray | None = None, name: str | None = None) -> OSQPMPCLaw:
+    r"""An :class:`optctl.laws.mpc_cascade.MPCForceCascade` as one embedded-C law.
+
+    The cascade's estimators (Kalman velocity, DOB), the linear MPC and the seed-001
+    inner force loop, split at the QP:
+
+    .. math::
+
+        \mathrm{pre}(x, y, r) = \mathrm{pre}_{MPC}\big(x_{MPC},\,[x_{mpc}(y), d],\, r - q_n\big),
+        \qquad
+        (u, \dots) = \mathrm{inner}\big(y, \hat v, F^\star = \mathrm{post}_{MPC}(\dots, z, \lambda)\big),
+
+    with state ``[estimators (4n), MPC state]``, ``d`` the DOB estimate or the nominal
+    load, ``diag = [qp_iter, qp_ok, u_request (n), F* (n), Fd_hat (n)]`` and status the
+    MPC's, raised to ``SATURATED`` when a valve request exceeds ``u_max`` (as the
+    Python cascade). The Python form of the same step (:meth:`OSQPMPCLaw.step`) runs
+    OSQP with the embedded settings; it equals :class:`MPCForceCascade` (adaptive-rho
+    OSQP) within solver tolerance. ``setup_y``: the plant measurement whose QP sets
+    OSQP's scaling (default: the neutral pose with the nominal loads balanced).
+    """
+    from optctl.mpc.linear import QPCasadiLaw
+
+    mpc_law = cascade.mpc.casadi_law(name=f"{name or cascade.name}_mpc", viol_tol=np.inf)
+    n, ne, N = cascade.n, cascade._ne, cascade.N
+    nx = cascade.nx
+    X = ca.MX.sym("x", nx)
+    Y = ca.MX.sym("y", 3 * n)
+    R = ca.MX.sym("r", n * (N + 1))
+    Pp = ca.MX.sym("p", 0)
+    finite = 1
+    for v in (Y, R):
+        for i in range(v.numel()):
+            finite = finite * (ca.fabs(v[i]) < ca.inf)
+    x_mpc, Fd, v_hat, est_next = cascade.est(X[:ne], Y)
+    d = Fd if cascade.d_source == "dob" else ca.DM(cascade.d_nom)
+    qn = ca.DM(np.tile(cascade.qn, N + 1))
+    ym = ca.vertcat(x_mpc, d)
+    rr = R - qn
+    pre = ca.Function("cascade_pre", [X, Y, R, Pp], mpc_law.qp_pre(X[ne:], ym, rr, Pp), ["x", "y", "r", "p"],
+                      mpc_law.qp_pre.name_out())
+    z = ca.MX.sym("z_qp", mpc_law.qp_P.shape[0])
+    lam = ca.MX.sym("lam_qp", mpc_law.qp_A.shape[0])
+
+    def outputs(Fs, mpc_next, st, dg):
+        u, u_raw = cascade.inner(Y, v_hat, Fs)
+        sat = 0
+        for i in range(n):
+            sat = ca.fmax(sat, ca.fabs(u_raw[i]) > cascade.cyl.u_max)
+        st2 = ca.if_else(st < 0, st, ca.if_else(sat, ca.fmax(st, float(Status.SATURATED)), st))
+        u_hold = ca.DM.zeros(n)
+        ok = finite
+        return [ca.if_else(ok, u, u_hold), ca.if_else(ok, ca.vertcat(est_next, mpc_next), X),
+                ca.if_else(ok, st2, float(Status.E_NONFINITE)),
+                ca.if_else(ok, ca.vertcat(dg[0], dg[2], u_raw, Fs, Fd), ca.DM.zeros(2 + 3 * n))]
+
+    post = ca.Function("cascade_post", [X, Y, R, Pp, z, lam], outputs(*mpc_law.qp_post(X[ne:], ym, rr, Pp, z, lam)))
+    io_in, io_out = ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"]
+    f = ca.Function(f"{(name or cascade.name).replace('-', '_')}", [X, Y, R, Pp],
+                    outputs(*mpc_law.function(X[ne:], ym, rr, Pp)), io_in, io_out)
+    f_fb = ca.Function(f"{(name or cascade.name).replace('-', '_')}_fb", [X, Y, R, Pp],
+                       outputs(*mpc_law.fallback_function(X[ne:], ym, rr, Pp)), io_in, io_out)
+    base = QPCasadiLaw(name or cascade.name, f, cascade.dt_s, cascade.initial_state(None), np.zeros(0),
+                       init=cascade.initial_state, fallback_function=f_fb, u_names=cascade.u_names,
+                       diag_names=cascade.diag_names)
+    base.qp_pre, base.qp_post, base.qp_P, base.qp_A = pre, post, mpc_law.qp_P, mpc_law.qp_A
+    if setup_y is None:
+        cyl = cascade.cyl
+        F = cascade.d_nom  # [N] balanced static load: P1 A1 - P2 A2 = F with P2 = p_return
+        P2 = np.full(n, cyl.p_return_Pa)
+        P1 = (F + cyl.A2_m2 * P2) / cyl.A1_m2
+        setup_y = np.r_[cascade.qn, P1, P2]
+    setup_y = np.asarray(setup_y, float)
+    r0 = np.tile(setup_y[:n], N + 1)
+    if settings is None:  # the MPC's own tolerances and iteration budget
+        own = getattr(cascade.mpc.qp, "_settings", {})
+        settings = {k: own[k] for k in ("eps_abs", "eps_rel", "max_iter") if k in own}
+    return OSQPMPCLaw(base, rho, settings, setup=(setup_y, r0))
