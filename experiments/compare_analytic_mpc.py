@@ -400,9 +400,37 @@ class CompareAnalyticMPC(Experiment):
             law = controller or self.mpc_controller(name, KI_MPC, gains["cascade"]["ko_per_s"])
             ref = _preview(jref[:, :n], law.N)
             p = None
+            law = self._backend_form(law, ref)
         tr = simulate(plant, law, ref, seed=seed, params=p, progress=progress, time_controller=True)
         u_req = self._u_request(name, tr, ref, p)
         return tr, X, jref, u_req
+
+    @staticmethod
+    def _backend_form(law, ref):
+        """Under ``--backend c`` a linear-MPC cascade runs as its generated C package:
+        :func:`optctl.codegen.mpc_law.cascade_mpc_law` (estimators, MPC and force loop
+        around embedded OSQP with fixed rho; equal to the Python cascade within solver
+        tolerance, so the C-backend numbers differ from the Python ones at that level).
+        The per-leg NMPC stays in Python (its RTI law is the ``nmpc_rti`` target)."""
+        from optctl.laws.mpc_cascade import MPCForceCascade
+        from optctl.sim.loop import CONTROLLER_BACKEND
+
+        if CONTROLLER_BACKEND.get() != "c" or not isinstance(law, MPCForceCascade):
+            return law
+        from optctl.codegen.mpc_law import cascade_mpc_law
+        from optctl.codegen.package import sanitize_prefix
+        from optctl.codegen.sil import sil_controller
+        from optctl.sim.loop import simulate
+
+        one = cascade_mpc_law(law, name=sanitize_prefix(law.name))
+        # the package's replay data: the Python form on its own first 0.1 s (nominal plant)
+        tok = CONTROLLER_BACKEND.set("casadi")
+        try:
+            k = min(len(ref), int(round(0.1 / law.dt_s)))
+            tr = simulate(EXPERIMENT.plant(SCENARIOS[0]), one, ref[:k], seed=0)
+        finally:
+            CONTROLLER_BACKEND.reset(tok)
+        return sil_controller(one, trajectory=(tr.y, ref[:k]))
 
     def _u_request(self, name, tr, ref, p) -> np.ndarray:
         n = tr.u.shape[1]
