@@ -35,8 +35,26 @@ from optctl.experiments._seed002b_common import (
 from optctl.laws.shaking_table import CascadeQPController, home_null_basis
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim import simulate
+from optctl.sim.loop import CONTROLLER_BACKEND
 
 __all__ = ["EXPERIMENT", "ActuatorLoss", "CONTROLLERS"]
+
+
+def _c_form(ctrl, plant, r, w, params, seed):
+    """Under ``--backend c``: the controller as one CasadiLaw (closed-form QP,
+    :func:`optctl.laws.cascade_qp_law.cascade_qp_law_from_controller`) loaded as its
+    generated C package, whose replay data are the law's own first 0.2 s here."""
+    from optctl.codegen.package import sanitize_prefix
+    from optctl.codegen.sil import sil_controller
+    from optctl.laws.cascade_qp_law import cascade_qp_law_from_controller
+    law = cascade_qp_law_from_controller(ctrl, sanitize_prefix(f"cascade_qp8_{ctrl.name}"))
+    k = min(len(r), int(round(0.2 / DT)))
+    tok = CONTROLLER_BACKEND.set("casadi")
+    try:
+        tr = simulate(plant, law, r[:k], w=w[:k], seed=seed, params=params, fused=False)
+    finally:
+        CONTROLLER_BACKEND.reset(tok)
+    return sil_controller(law, trajectory=(tr.y, r[:k]))
 
 CONTROLLERS = {"cascade-qp-realloc": True, "cascade-qp-norealloc": False}
 
@@ -63,7 +81,10 @@ class ActuatorLoss(Experiment):
         for name, realloc in CONTROLLERS.items():
             progress.start(name)
             ctrl = CascadeQPController(design, DT, reallocate=realloc, name=name)
-            tr = simulate(plant, ctrl, r, w=w, seed=seed, params=cascade_params(ctrl, g), fused=False,
+            params = cascade_params(ctrl, g)
+            if CONTROLLER_BACKEND.get() == "c":
+                ctrl = _c_form(ctrl, plant, r, w, params, seed)
+            tr = simulate(plant, ctrl, r, w=w, seed=seed, params=params, fused=False,
                           progress=progress.update)
             progress.done()
             before = table_metrics(design, E_ref, tr, X_ref, RAMP_S, FAIL_T_S)
