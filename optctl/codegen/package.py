@@ -22,6 +22,16 @@ sanitised, unless given):
                             ``with_header``, every internal symbol prefixed
                             ``<prefix>_cs_``, ``avoid_stack``, no heap,
                             ``casadi_int = long long``).
+``<prefix>_core_fb``        only for a law with a QP in its graph
+                            (:class:`optctl.mpc.linear.QPCasadiLaw`): the same step
+                            with "no QP solution" (its fallback branch), called by
+                            the wrapper when the core returns non-zero (a generated
+                            ``qrqp`` that did not converge).
+``osqp/``, ``<prefix>_qp.*``  only for a law with a custom core
+                            (``law.codegen_core``, :mod:`optctl.codegen.mpc_law`):
+                            the vendored embedded OSQP (own flags, every symbol
+                            renamed ``<prefix>_*``) and its wrapper; the core is
+                            CasADi ``pre`` -> OSQP -> CasADi ``post``.
 ``<prefix>_testdata.c/.h``  a recorded Python trajectory (inputs, expected outputs,
                             per-channel scales), written with ``repr`` (exact).
 ``test_<prefix>.c``         replays it through the C; fails on a status difference
