@@ -259,3 +259,27 @@ def test_compiled_law_matches_and_handles_nan():
     y[8] = np.nan
     u, xn, info = fast.step(x, y, ref)
     assert info.status == Status.E_NONFINITE and np.all(np.isfinite(u)) and np.all(np.isfinite(xn))
+
+
+def test_pose_cascade_law_equals_joint_cascade_on_ik_reference():
+    """The complete pose-reference controller (IK inside the step) gives the joint-reference
+    cascade's commands when that one is fed the IK of the same pose trajectory."""
+    from optctl.laws.cascade import build_cascade_law, build_pose_cascade_law
+    from optctl.models.stewart import load_platform
+    from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+    pf = load_platform("zju6dof")
+    law_j, law_p = build_cascade_law(pf), build_pose_cascade_law(pf)
+    t = np.arange(60) * 0.002
+    X, Xd, Xdd = sine_pose_trajectory(pf.X0, [SineAxis(axis=2, amplitude=0.05, freq_hz=1.0),
+                                              SineAxis(axis=4, amplitude=0.02, freq_hz=2.0)], t, ramp_s=0.02)
+    Rj = joint_reference(pf, X, Xd, Xdd)
+    rng = np.random.default_rng(3)
+    q0 = np.asarray(pf.ik(pf.X0)).ravel()
+    xj, xp = law_j.initial_state(), law_p.initial_state()
+    for k in range(len(t)):
+        y = np.r_[q0 + 1e-3 * rng.standard_normal(6), 8e6 + 1e5 * rng.standard_normal(6), 2e6 + 1e5 * rng.standard_normal(6)]
+        uj, xj, ij = law_j.step(xj, y, Rj[k])
+        up, xp, ip = law_p.step(xp, y, np.r_[X[k], Xd[k], Xdd[k]])
+        np.testing.assert_allclose(up, uj, rtol=1e-12, atol=1e-14)
+        assert ip.status == ij.status

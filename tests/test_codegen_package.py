@@ -308,7 +308,7 @@ def test_nonfinite_reference_trajectory_rejected(cache, tmp_path):
 
 # A representative subset (one per law family) keeps this file under a minute; every
 # registered target is replayed and fuzzed by `optctl bench codegen --fuzz`.
-TEAM = [n for n in ("cascade6", "sync_cascade6", "dob6", "kalman6", "ajs3", "cc_se2") if n in targets()]
+TEAM = [n for n in ("cascade6", "cascade_ik6", "sync_cascade6", "dob6", "kalman6", "ajs3", "cc_se2") if n in targets()]
 
 
 @pytest.mark.parametrize("name", TEAM)

@@ -119,6 +119,15 @@ def _team() -> None:
     entries.append(("cascade6", "seed-001 cascade for 6 legs: velocity filter + DOB + sliding outer "
                     "loop + force inner loop, joint reference, 500 Hz", cascade6, joint_loop))
 
+    def cascade_ik6():
+        from optctl.laws.cascade import build_pose_cascade_law
+
+        return build_pose_cascade_law(_platform(), name="cascade_ik6")
+
+    entries.append(("cascade_ik6", "complete 6-actuator controller: pose reference -> inverse kinematics "
+                    "(q_d, J Xd, J Xdd + dJ Xd), velocity filter, DOB, sliding outer loop, force inner loop, "
+                    "500 Hz", cascade_ik6, pose_loop))
+
     def sync_cascade6():
         from optctl.laws.synchronous import build_sync_cascade_law
 

@@ -106,6 +106,7 @@ __all__ = [
     "CASCADE_PARAMS",
     "build_cascade_law_n",
     "build_cascade_law",
+    "build_pose_cascade_law",
     "build_outer_force_law",
 ]
 
@@ -430,3 +431,41 @@ def build_outer_force_law(n: int, dt_s: float = 0.002, *, outer: OuterLoop | str
         return y0[2 * n :] - c_d0 * y0[n : 2 * n]  # Fd_hat(0) = Fp(0)
 
     return CasadiLaw(name, fn, dt_s, np.zeros(n), p0, init=init if dob else None)
+
+
+def build_pose_cascade_law(platform, name: str = "cascade_ik", **kw) -> CasadiLaw:
+    r"""The complete 6-actuator controller: pose reference -> inverse kinematics -> the
+    seed-001 cascade (velocity estimator, DOB, sliding outer loop, force inner loop).
+
+    ``r = [X_d (6), Xd_d (6), Xdd_d (6)]`` (pose, pose rate, pose acceleration; m, rad)
+    is mapped to the joint reference of :func:`build_cascade_law` by the platform's
+    inverse kinematics :math:`q_d = \mathrm{ik}(X_d)` and its derivatives,
+
+    .. math::
+
+        \dot q_d = J(X_d)\,\dot X_d, \qquad
+        \ddot q_d = J(X_d)\,\ddot X_d + \big(\partial_X (J \dot X_d)\big)\dot X_d,
+
+    (:math:`J = \partial q / \partial X`, exact by CasADi's AD;
+    :func:`optctl.sim.reference.joint_reference_function`), all in the same step
+    function. Keywords go to :func:`build_cascade_law`.
+    """
+    from optctl.sim.reference import joint_reference_function
+
+    inner = build_cascade_law(platform, **kw)
+    f = inner.function
+    X, Xd, Xdd = (ca.SX.sym(s, 6) for s in ("X_d", "Xd_d", "Xdd_d"))
+    q, qd, qdd = joint_reference_function(platform)(X, Xd, Xdd)  # the simulator's own map
+    x = ca.SX.sym("x", f.size1_in(0))
+    y = ca.SX.sym("y", f.size1_in(1))
+    p = ca.SX.sym("p", f.size1_in(3))
+    r = ca.vertcat(X, Xd, Xdd)
+    out = f(x, y, ca.vertcat(q, qd, qdd), p)
+    g = ca.Function(name, [x, y, r, p], list(out), ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+    r_names = tuple(f"{s}{i}" for s in ("X_d", "Xd_d", "Xdd_d") for i in range(6))
+    law = CasadiLaw(name, g, inner.dt_s, inner._x0, inner._p0, init=inner._init,
+                    y_names=inner.y_names, r_names=r_names, u_names=inner.u_names, diag_names=inner.diag_names,
+                    p_names=getattr(inner, "p_names", ()), x_names=getattr(inner, "x_names", ()))
+    if hasattr(inner, "param_names"):
+        law.param_names = inner.param_names
+    return law
