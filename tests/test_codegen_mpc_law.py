@@ -124,3 +124,23 @@ def test_mpc_force_cascade_as_one_c_law(tmp_path):
     d = pkg.generate_package(law, tmp_path / "casc", "mpc_cascade_of", trajectory=(tr.y, ref))
     r = _make(d, "test")
     assert r.returncode == 0 and "PASS" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+
+
+def test_osqp_law_package_reproducible_and_cmake(tmp_path):
+    """Byte-identical regeneration (no cache) and the CMake build + ctest replay."""
+    import filecmp
+
+    name = "ofmpc20_leg"
+    tr = trajectory_for(name)(targets()[name][1]())
+    a = pkg.generate_package(targets()[name][1](), tmp_path / "a", name, trajectory=tr, use_cache=False)
+    b = pkg.generate_package(targets()[name][1](), tmp_path / "b", name, trajectory=tr, use_cache=False)
+    files = [p.relative_to(a) for p in sorted(a.rglob("*")) if p.is_file()]
+    assert any(str(f).startswith("osqp/") for f in files)
+    assert all(filecmp.cmp(a / f, b / f, shallow=False) for f in files)
+    if shutil.which("cmake") is None:
+        pytest.skip("no cmake")
+    for cmd in (["cmake", "-S", str(a), "-B", str(a / "build"), "-DCMAKE_BUILD_TYPE=Release"],
+                ["cmake", "--build", str(a / "build")],
+                ["ctest", "--test-dir", str(a / "build"), "-R", f"test_{name}"]):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
