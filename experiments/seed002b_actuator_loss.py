@@ -99,7 +99,7 @@ class ActuatorLoss(Experiment):
                 "peak_internal_after_MPa": after.get("peak_internal_MPa", float("nan")),
                 "peak_failed_force_after_N": float(np.abs(tr.truth["Fp"][tr.t_s >= FAIL_T_S + 0.1, FAIL_LEG]).max())
                 if tr.n * DT > FAIL_T_S + 0.1 else float("nan"),
-                "qp_solve_us_median": float(np.median(tr.diag[:, -2])),
+                "qp_solve_us_median": float(np.median(tr.diag[:, -2])) if np.any(tr.diag[:, -2] != 0) else float("nan"),
                 "qp_fallback_fraction": float(np.mean(tr.diag[:, -3] != 0)),
             }
             series = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n],
