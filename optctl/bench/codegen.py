@@ -122,6 +122,7 @@ def bench_target(name: str, steps: int = 200_000, py_calls: int = 3000, workdir:
             "c_steps": c["n"],
             "c_median_ns": c["median_ns"],
             "c_p99_ns": c["p99_ns"],
+            "c_p99_warm_ns": c.get("p99_warm_ns", float("nan")),
             "c_max_ns": c["max_ns"],
             "c_batch_mean_ns": c["batch_mean_ns"],
             "timer_overhead_ns": c["timer_overhead_ns"],
@@ -149,8 +150,11 @@ def fuzz_target(name: str, steps: int = 100_000) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         d = generate(name, Path(tmp) / name)
         t0 = time.perf_counter()
-        r = subprocess.run(["make", "-s", "-C", str(d), "sanitize", f"FUZZ_N={steps}"],
-                           capture_output=True, text=True)
+        # an instrumented -O2 build of a MB-size core (nmpc_rti: 1.3 MB) takes longer than the
+        # fuzz and ~10 GB: build such a core at -O0 (the wrapper and the rest stay as they are)
+        big = (d / f"{name}_core.c").stat().st_size > 1_000_000
+        r = subprocess.run(["make", "-s", "-C", str(d), "sanitize", f"FUZZ_N={steps}",
+                            *(["SAN_CORE_OPT=-O0"] if big else [])], capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"sanitize failed for {name}:\n{r.stdout[-1500:]}\n{r.stderr[-1500:]}")
         out = json.loads(r.stdout.strip().splitlines()[-1])
@@ -408,7 +412,7 @@ def main(argv: list[str] | None = None) -> int:
             a.json.write_text(json.dumps(rows, indent=1) + "\n")
         return 0 if all(isinstance(r.get("error", 0), int) for r in rows) else 1
     rows = []
-    hdr = (f"{'target':24s} {'C med':>8s} {'C p99':>8s} {'C mean':>8s} {'casadi py':>10s} "
+    hdr = (f"{'target':24s} {'C med':>8s} {'C p99':>8s} {'p99 warm':>9s} {'C mean':>8s} {'casadi py':>10s} "
            f"{'ctypes':>8s} {'SIL':>8s} {'ws [B]':>8s} {'text [B]':>9s} {'gen [s]':>8s} {'cached':>7s}")
     print(hdr)
     print("-" * len(hdr))
@@ -421,11 +425,13 @@ def main(argv: list[str] | None = None) -> int:
             continue
         rows.append(row)
         us = lambda v: f"{v / 1000:.3f}"  # noqa: E731
-        print(f"{n:24s} {us(row['c_median_ns']):>8s} {us(row['c_p99_ns']):>8s} {us(row['c_batch_mean_ns']):>8s} "
+        print(f"{n:24s} {us(row['c_median_ns']):>8s} {us(row['c_p99_ns']):>8s} {us(row['c_p99_warm_ns']):>9s} "
+              f"{us(row['c_batch_mean_ns']):>8s} "
               f"{us(row['casadi_py_median_ns']):>10s} {us(row['compiled_ctypes_median_ns']):>8s} "
               f"{us(row['sil_step_median_ns']):>8s} {row['sizeof_ws_bytes']:>8d} {row['code_text_bytes']:>9d} "
               f"{row['generate_s']:>8.2f} {row['generate_cached_s']:>7.3f}")
-    print("times in microseconds; C timed in C over", steps, "steps (clock_gettime, overhead subtracted)")
+    print("times in microseconds; C timed in C over", steps, "steps (clock_gettime, overhead subtracted);")
+    print("p99 warm: without the first step of each pass over the recorded trajectory (a cold start)")
     if a.json is not None:
         a.json.write_text(json.dumps(rows, indent=1) + "\n")
     return 0 if all("error" not in r for r in rows) else 1

@@ -625,6 +625,23 @@ def _quick_key(law: CasadiLaw, prefix: str, trajectory_id: str) -> str:
     return h.hexdigest()
 
 
+def _source_digest(fn: Callable) -> str:
+    """Digest of the source files a trajectory maker lives in (its module and
+    :mod:`optctl.codegen.trajectories`), so that editing a maker invalidates the quick
+    index instead of reusing a package recorded with the old inputs."""
+    import inspect
+
+    from optctl.codegen import trajectories
+
+    h = hashlib.sha256()
+    for obj in (fn, trajectories):
+        try:
+            h.update(Path(inspect.getsourcefile(obj) or "").read_bytes())
+        except (TypeError, OSError):
+            h.update(repr(obj).encode())
+    return h.hexdigest()[:16]
+
+
 def _copy_cached(cached: Path, P: str, out: Path) -> bool:
     mf = cached / f"{P}.json"
     if not mf.exists():
@@ -691,6 +708,7 @@ def generate_package(
         else:
             trajectory, trajectory_id = synthetic_trajectory, trajectory_id or "synthetic:200:0"
     if callable(trajectory) and trajectory_id is not None:
+        trajectory_id = trajectory_id + ":" + _source_digest(trajectory)
         index = root / "index" / _quick_key(law, P, trajectory_id)
         if use_cache and index.exists() and _copy_cached(root / index.read_text().strip(), P, out):
             return out

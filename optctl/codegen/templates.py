@@ -801,6 +801,7 @@ BENCH = r"""/* bench_@P@.c -- times @P@_step in C along the recorded trajectory:
 #define @U@_BENCH_MAX 2000000L
 
 static double s_t[@U@_BENCH_MAX];
+static double s_w[@U@_BENCH_MAX]; /* steps after the first of each pass (warm) */
 
 static double now_ns(void)
 {
@@ -823,6 +824,7 @@ int main(int argc, char **argv)
     double u[@U@_ALLOC(@U@_NU)];
     long n = argc > 1 ? atol(argv[1]) : 100000L;
     long k;
+    long n_w = 0;
     double t0;
     double overhead;
     double batch;
@@ -847,6 +849,9 @@ int main(int argc, char **argv)
         t0 = now_ns();
         @P@_step(&ws, &@P@_td_y[row * @U@_NY], &@P@_td_r[row * @U@_NR], u, &info);
         s_t[k] = now_ns() - t0;
+        if (row != 0 || @U@_TD_N == 1) {
+            s_w[n_w++] = s_t[k];
+        }
         sink += u[0];
     }
     t0 = now_ns();
@@ -860,10 +865,14 @@ int main(int argc, char **argv)
     }
     batch = (now_ns() - t0) / (double)n;
     qsort(s_t, (size_t)n, sizeof(double), cmp);
+    qsort(s_w, (size_t)n_w, sizeof(double), cmp);
+    /* each pass over the recorded trajectory restarts from its initial state (a cold
+     * start, e.g. an MPC without a plan): p99_warm_ns leaves those steps out */
     printf("{\"prefix\": \"@P@\", \"n\": %ld, \"median_ns\": %.1f, \"p99_ns\": %.1f, "
-           "\"max_ns\": %.1f, \"timer_overhead_ns\": %.1f, \"batch_mean_ns\": %.1f, "
+           "\"p99_warm_ns\": %.1f, \"max_ns\": %.1f, \"timer_overhead_ns\": %.1f, \"batch_mean_ns\": %.1f, "
            "\"sizeof_ws\": %lu, \"sink_finite\": %d}\n",
-           n, s_t[n / 2] - overhead, s_t[(long)(0.99 * (double)n)] - overhead, s_t[n - 1],
+           n, s_t[n / 2] - overhead, s_t[(long)(0.99 * (double)n)] - overhead,
+           s_w[(long)(0.99 * (double)n_w)] - overhead, s_t[n - 1],
            overhead, batch, (unsigned long)sizeof(ws), sink == sink);
     return 0;
 }
@@ -883,6 +892,9 @@ CFLAGS ?= -std=c99 $(OPT) $(WARN)
 # The CasADi core has unused arguments by construction; nothing else is relaxed.
 CORE_FLAGS = -Wno-unused-parameter
 SAN = -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g
+# e.g. SAN_CORE_OPT=-O0 for a very large core (an instrumented -O2 build of a MB-size
+# core can take longer than the fuzz itself)
+SAN_CORE_OPT ?=
 LDLIBS = -lm
 FUZZ_N ?= 100000
 BENCH_N ?= 200000
@@ -933,7 +945,7 @@ SRCS = @P@.c @P@_core.c @P@_testdata.c
 
 sanitize: test_@P@.c fuzz_@P@.c $(SRCS) @P@.h @P@_core.h @P@_testdata.h $(VENDOR_SAN_OBJS)
 	$(CC) $(CFLAGS) $(SAN) -c @P@.c -o @P@.san.o
-	$(CC) $(CFLAGS) $(CORE_FLAGS) $(SAN) -c @P@_core.c -o @P@_core.san.o
+	$(CC) $(CFLAGS) $(CORE_FLAGS) $(SAN) $(SAN_CORE_OPT) -c @P@_core.c -o @P@_core.san.o
 	$(CC) $(CFLAGS) $(SAN) test_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(VENDOR_SAN_OBJS) $(LDLIBS) -o test_@P@_san
 	$(CC) $(CFLAGS) $(SAN) fuzz_@P@.c @P@_testdata.c @P@.san.o @P@_core.san.o $(VENDOR_SAN_OBJS) $(LDLIBS) -o fuzz_@P@_san
 	./test_@P@_san
