@@ -80,20 +80,8 @@ class Twin:
         return out, ev
 
 
-class Scripted:
-    """tests/test_sequencer.py's kinematic plant: relative x follows the command (lag)."""
-
-    def __init__(self, x0=0.133, y=0.0, z=0.0):
-        self.e = np.array([x0, y, z, 0, 0, 0], dtype=float)
-        self.F = np.zeros(6)
-        self.latched = False
-
-    def inp(self):
-        return SeqInput(self.e.copy(), self.F.copy(), self.latched)
-
-    def follow(self, out, tau=0.05, dt=0.01):
-        self.e[0] += dt / tau * (out.e_qd[0] - self.e[0])
-        self.latched = out.lock_cmd > 0.5 and self.e[0] < 0.001
+# the kinematic plant of tests/test_sequencer.py (relative x follows the command with a lag)
+from test_sequencer import Scripted  # noqa: E402
 
 
 def run(tw, plant, n, stop_done=True):
