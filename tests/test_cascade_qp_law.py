@@ -171,7 +171,9 @@ def test_package_builds_and_replays(tmp_path):
     a NaN measurement gives the held (last valid) command and E_NONFINITE."""
     out = tmp_path / "cqp8"
     cli = [sys.executable, "-m", "optctl.cli", "codegen", "cascade_qp8", "--out", str(out)]
-    r = subprocess.run(cli, capture_output=True, text=True, timeout=300)
+    # cwd outside the checkout: ``python -m`` puts the cwd first on sys.path, and the source
+    # tree's optctl/ lacks the package-dir mapped optctl.models / optctl.estimators
+    r = subprocess.run(cli, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     mk = subprocess.run(["make", "-C", str(out), "test"], capture_output=True, text=True, timeout=300)
     assert mk.returncode == 0 and "PASS" in mk.stdout, mk.stdout + mk.stderr
