@@ -16,7 +16,7 @@ around the previous input) and the shifted warm start; ``post`` = acceptance tes
 (finite and :math:`\max(l - Az, Az - u) \le 10^{-5}` in scaled units), the LQR
 fallback otherwise, the new plan and status. :class:`OSQPMPCLaw` runs this with the
 Python OSQP solver set up exactly as the embedded one (same ``P``, ``A``, the same
-first ``q`` for OSQP's cost scaling, :data:`optctl.codegen.mpc_osqp.EMBEDDED_SETTINGS`,
+setup QP, a nominal operating point, for OSQP's data scaling, :data:`optctl.codegen.mpc_osqp.EMBEDDED_SETTINGS`,
 fixed ``rho``), so it *is* the Python law the C is compared with;
 :meth:`OSQPMPCLaw.codegen_core` gives :mod:`optctl.codegen.package` a C core
 ``<prefix>_core`` that calls the generated ``pre``, the OSQP embedded solver
@@ -69,7 +69,8 @@ def _osqp_bounds(l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class OSQPMPCLaw(CasadiLaw):
-    r"""A linear MPC step as ``post(.., OSQP(pre(..)))`` (module docstring).
+    r"""A step split at its QP, ``post(.., OSQP(pre(..)))`` (module docstring): a linear
+    MPC (:func:`osqp_mpc_law`) or a whole MPC force cascade (:func:`cascade_mpc_law`).
 
     ``function`` is the same step with CasADi's ``qrqp`` in place of OSQP (used for
     dimensions, names and hashing; within solver tolerance of this law); :meth:`step`
