@@ -13,8 +13,9 @@ as the Python MPC):
 
 ``pre`` = input sanitising, steady-state targets, bounds (incl. the rate bound
 around the previous input) and the shifted warm start; ``post`` = acceptance test
-(finite and :math:`\max(l - Az, Az - u) \le 10^{-5}` in scaled units), the LQR
-fallback otherwise, the new plan and status. :class:`OSQPMPCLaw` runs this with the
+(here: any finite iterate of a non-error OSQP status, as
+:meth:`optctl.mpc.linear.LinearMPC.step`; the qrqp form also bounds the violation),
+the LQR fallback otherwise, the new plan and status. :class:`OSQPMPCLaw` runs this with the
 Python OSQP solver set up exactly as the embedded one (same ``P``, ``A``, the same
 setup QP, a nominal operating point, for OSQP's data scaling, :data:`optctl.codegen.mpc_osqp.EMBEDDED_SETTINGS`,
 fixed ``rho``), so it *is* the Python law the C is compared with;
