@@ -61,7 +61,8 @@ def test_mpc_law_package_replay_sil_symbols(tmp_path, name):
 def test_osqp_law_matches_python_linear_mpc_and_qrqp_law():
     """Same QP, three solvers: the embedded-settings OSQP law (fixed rho), the Python
     LinearMPC (adaptive rho, eps 1e-5) and the qrqp law (exact active set) along the
-    same inputs: commands within 1e-4 of the force range (measured 0.28 N and 0.3 N)."""
+    same inputs: commands within 1e-4 of the force range (measured: 0.28 N from LinearMPC,
+    0.006 N from the qrqp law)."""
     from optctl.codegen.mpc_osqp import platform_mpc
 
     mpc, mdl = platform_mpc(N=20, n=1)
