@@ -156,7 +156,8 @@ __all__ = [
 #: backend call alone, median -- daqp 10 us, quadprog 27 us, osqp native 50 us,
 #: qpsolvers:daqp 20 us, qpsolvers:quadprog 37 us, qpsolvers:osqp 650 us, enum
 #: (numpy) 100 us; the closed-form pinv 8 us; :func:`null_space_qp_function` compiled
-#: to C 36 us. :meth:`QPAllocator.solve` adds ~45 us of numpy bookkeeping.
+#: to C 36 us. :meth:`QPAllocator.solve` adds ~45 us of numpy bookkeeping (plus the
+#: 8x6 SVD rank test of every call, 43 us measured with the 2 cores busy).
 DEFAULT_BACKEND = "daqp"
 
 
@@ -207,6 +208,19 @@ def force_bounds(
 
 
 # ------------------------------------------------------------------ null-space basis
+def _rank(sv: np.ndarray, tol: float = 1e-9) -> int:
+    """Numerical rank from descending singular values: count of ``s_i > tol * s_1``."""
+    if sv.size == 0 or not sv[0] > 0:
+        return 0
+    return int(np.count_nonzero(sv > tol * sv[0]))
+
+
+#: Scale applied before the one-sum finiteness test of :meth:`QPAllocator.solve`:
+#: a finite input up to 1.8e308 times this stays finite when summed (no overflow),
+#: while NaN and inf still propagate.
+_SUM_SCALE = 2.0**-64
+
+
 def _check_J(J: np.ndarray) -> np.ndarray:
     J = np.asarray(J, dtype=float)
     if J.ndim != 2 or J.shape[0] <= J.shape[1]:
@@ -867,9 +881,9 @@ class AllocationResult:
     active : numpy.ndarray
         Per actuator: -1 at lower bound, +1 at upper bound, 0 free (tol 1e-9 scale).
     controllable : bool
-        ``J^T`` restricted to the healthy actuators has full rank ``k`` (the SVD
-        rank test runs when an actuator is failed and in the fallback; a successful
-        solve with every actuator healthy reports ``True``).
+        ``J^T`` restricted to the healthy actuators has full rank ``k`` (SVD rank
+        test, :math:`\sigma_k > 10^{-9}\sigma_1`, every call).  A singular or
+        rank-deficient ``J`` is allocated by the fallback (``Status.FALLBACK``).
     solve_time_s : float
         Wall time of the backend call(s) [s].
     message : str
@@ -1201,7 +1215,11 @@ class QPAllocator:
     Notes
     -----
     :meth:`solve` never raises on numerical trouble: it returns an
-    :class:`AllocationResult` with a status.  Mutable *configuration* (failed
+    :class:`AllocationResult` with a status.  A singular or rank-deficient ``J``
+    (any ``rho``) gives ``Status.FALLBACK`` with ``controllable = False``; a finite
+    demand the box cannot reach (up to ``F = 1e308``) gives ``Status.FALLBACK`` (the
+    saturated least-squares force); only a non-finite input gives
+    ``Status.E_NONFINITE`` (hold).  Mutable *configuration* (failed
     actuators, bounds) is set by :meth:`set_failed` / :meth:`set_bounds`; the
     per-step memory (``f_prev``) is passed in explicitly.  The only hidden state
     is the OSQP workspace (warm start) and DAQP's warm-start active set hint.
@@ -1271,10 +1289,13 @@ class QPAllocator:
         """``J^T`` restricted to the healthy actuators has rank ``k``."""
         h = self.healthy if healthy is None else np.asarray(healthy, bool)
         Jh = np.asarray(J, float)[h]
-        if Jh.shape[0] < self.k:
+        if Jh.shape[0] < self.k or not np.isfinite(Jh).all():
             return False
-        s = np.linalg.svd(Jh, compute_uv=False)
-        return bool(s[-1] > tol * max(s[0], 1e-300))
+        try:
+            s = np.linalg.svd(Jh, compute_uv=False)
+        except np.linalg.LinAlgError:
+            return False
+        return _rank(s, tol) == self.k
 
     # ---------------------------------------------------------------- the problem
     def box(self, f_prev_N: np.ndarray | None = None, healthy: np.ndarray | None = None):
@@ -1292,7 +1313,16 @@ class QPAllocator:
             ub[~h] = 0.0
         return lb, ub
 
-    def _objective(self, J, E, f_ref, Fr_ref):
+    @staticmethod
+    def _svd(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Thin SVD ``(U, s)`` of ``J``; a (rare) LAPACK non-convergence gives ``s = 0``."""
+        try:
+            U, sv, _ = np.linalg.svd(J, full_matrices=False)
+        except np.linalg.LinAlgError:
+            return np.zeros_like(J), np.zeros(J.shape[1])
+        return U, sv
+
+    def _objective(self, J, E, f_ref, Fr_ref, svd=None):
         """Scaled P, q of 1/2||W(x - x_ref)||^2 + rho||E^T x - Fr_ref/s||^2."""
         s = self.scale_N
         if f_ref is None:
@@ -1303,9 +1333,12 @@ class QPAllocator:
             if E is None:
                 if Fr_ref is not None:
                     raise ConfigError("Fr_ref needs the basis E")
-                # 2 rho P_N with P_N = I - J (J^T J)^{-1} J^T (basis-free ||E^T x||^2)
-                JJ = J @ np.linalg.solve(J.T @ J, J.T)
-                P = self._W2_rho - (2 * self.rho) * JJ
+                # 2 rho P_N with P_N = I - U_r U_r^T (basis-free ||E^T x||^2), U_r the
+                # left singular vectors of the numerical rank r of J: the projector onto
+                # null(J^T) also for a singular / rank-deficient J (never raises)
+                U, sv = self._svd(J) if svd is None else svd
+                Ur = U[:, : _rank(sv)]
+                P = self._W2_rho - (2 * self.rho) * (Ur @ Ur.T)
             else:
                 E = np.asarray(E, float).reshape(self.n, -1)
                 P = self._W2 + (2 * self.rho) * (E @ E.T)
@@ -1378,25 +1411,33 @@ class QPAllocator:
         F = np.asarray(F, float).reshape(-1)
         if J.shape != (n, k) or F.shape != (k,):
             raise ConfigError(f"solve: J must be {n}x{k} and F length {k}, got {J.shape}, {F.shape}")
-        # one sum per input: NaN/inf propagate, so this is a cheap finiteness test
-        total = float(J.sum()) + float(F.sum())
+        # one sum per input: NaN/inf propagate, so this is a cheap finiteness test; the
+        # entries are scaled first so that a large *finite* input cannot overflow the sum
+        total = float((J * _SUM_SCALE).sum()) + float((F * _SUM_SCALE).sum())
         for a in (E, f_ref_N, Fr_ref_N, f_prev_N):
             if a is not None:
-                total += float(np.asarray(a, float).sum())
+                total += float((np.asarray(a, float) * _SUM_SCALE).sum())
         if not math.isfinite(total):
             lb, ub = self.box(None, h)
             ok_prev = f_prev_N is not None and np.isfinite(f_prev_N).all()
             hold = np.clip(f_prev_N, lb, ub) if ok_prev else np.zeros(n)
             return self._result(hold, Status.E_NONFINITE, "hold", 0, J, F, None, h, t0, "non-finite input", None, False, False)
-        P, q = self._objective(J, E, f_ref_N, Fr_ref_N)
+        # rank of J: a singular / rank-deficient Jacobian cannot reach every wrench;
+        # it is reported (controllable = False) and allocated by the fallback
+        svd = self._svd(J)
+        ctrl = _rank(svd[1]) == k and (h.all() or self.controllable(J, h))
+        P, q = self._objective(J, E, f_ref_N, Fr_ref_N, svd)
         lb_N, ub_N = self.box(f_prev_N, h)
         lb, ub = lb_N / s, ub_N / s
         b = F / s
-        # the rank test costs an SVD: only needed when an actuator is out
-        ctrl = True if h.all() else self.controllable(J, h)
+        # |J^T x|_j <= sum_i |J_ij| max(|lb_i|, |ub_i|): a demand beyond this bound (plus
+        # the acceptance slack) is infeasible for every backend, so none is asked
+        Jabs = np.abs(J)
+        reach = Jabs.T @ (np.maximum(np.abs(lb), np.abs(ub)) + self.eq_tol) + self.eq_tol
+        reachable = bool(np.all(np.abs(b) <= reach))
         x0 = None if f_prev_N is None else np.minimum(np.maximum(np.asarray(f_prev_N, float) / s, lb), ub)
         msg = ""
-        if ctrl:
+        if ctrl and reachable:
             out = self._backend.solve(_QPData(P, q, J.T, b, lb, ub, x0, self._active_prev))
             msg = out.message
             x = out.x
@@ -1410,16 +1451,27 @@ class QPAllocator:
                     self._active_prev = act
                     return self._result(x * s, Status.OK, self._backend.name, out.iterations, J, F, E, h, t0, msg, act)
                 msg += f"; rejected (eq {eq_err:.1e}, box {box_err:.1e})"
+        elif not ctrl:
+            msg = "J (healthy actuators) does not span the task space (rank < k)"
         else:
-            msg = "healthy actuators do not span the task space (rank < k)"
-        # ---- fallback: saturated least squares within the box (bounded iterations)
+            msg = "demand beyond the reachable wrench bound (infeasible)"
+        # ---- fallback: saturated least squares within the box (bounded iterations).
+        # A demand far beyond reach (|b| > 1e12 (1 + max reach)) is shrunk along its
+        # direction first, so no product in the solve can overflow: that far out the
+        # minimiser is set by the direction of b (the linear term of the residual),
+        # the quadratic term of J^T x being <= 1e-12 of it.
+        cap = 1e12 * (1.0 + float(reach.max()))
+        bmax = float(np.abs(b).max())
+        bf = b * (cap / bmax) if bmax > cap else b
         JS = J * self.S**2
         H = JS @ J.T + self.fallback_reg * P
-        g = -(JS @ b) + self.fallback_reg * q
+        g = -(JS @ bf) + self.fallback_reg * q
         x, it, conv = box_qp(H, g, lb, ub, x0)
+        if not math.isfinite(float(x.sum())):  # cannot happen on finite data; never return NaN
+            x = np.minimum(np.maximum(np.zeros(n) if x0 is None else x0, lb), ub)
+            conv = False
         act = self._active(x, lb, ub)
         self._active_prev = None
-        ctrl = self.controllable(J, h)
         msg += f"; fallback box_qp {'converged' if conv else 'iteration limit'} in {it}"
         return self._result(x * s, Status.FALLBACK, "box_qp", it, J, F, E, h, t0, msg, act, ctrl)
 
