@@ -72,6 +72,7 @@ def platform_rates(
     xp,
     u_legs,
     w_total,
+    faults=None,
 ) -> tuple[ca.SX, dict[str, ca.SX]]:
     r"""State derivative of the platform + legs and the signals it is built from.
 
@@ -79,6 +80,14 @@ def platform_rates(
     per leg the pressure rates, fluid force, friction and spool dynamics of
     :mod:`optctl.models.hydraulics`; the legs push the Newton–Euler body with
     :math:`F_i = F_{p,i} - F_{f,i}`, plus the external wrench ``w_total``.
+
+    ``faults`` (optional, ``1 + 2n`` symbols) makes plant
+    faults inputs of the physics (:mod:`optctl.sim.faults`): ``[supply_scale,
+    spool_free (n), bypass_Ct (n)]`` — the supply pressure is ``supply_scale *
+    p_supply_Pa`` on every metering land; a leg with ``spool_free = 0`` has a jammed
+    spool (its rates are zero, the opening stays where it is); ``bypass_Ct``
+    [m^3/(s Pa)] adds a cross-port leak (piston-seal blow-by, an open bypass) to the
+    internal leakage. ``faults = None`` builds exactly the fault-free equations.
 
     Returns
     -------
@@ -92,13 +101,18 @@ def platform_rates(
     qmin = platform.params.q_min_m
     Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
     for i, c in enumerate(cylinders):
+        cf = c
+        if faults is not None:
+            cf = c.with_(p_supply_Pa=c.p_supply_Pa * faults[0], Ct_m3_per_s_Pa=c.Ct_m3_per_s_Pa + faults[1 + n + i])
         op = hy.spool_opening(xv[i])
-        a, b = hy.pressure_rates(q[i] - qmin, qd[i], P1[i], P2[i], op, c, air_release=True)
+        a, b = hy.pressure_rates(q[i] - qmin, qd[i], P1[i], P2[i], op, cf, air_release=True)
         dP1.append(a)
         dP2.append(b)
         Fp.append(hy.fluid_force(P1[i], P2[i], c))
         Ff.append(hy.friction_force(qd[i], c))
         e, f = hy.valve_rates(xv[i], vv[i], u_legs[i] + float(u_bias[i]), c)
+        if faults is not None:
+            e, f = faults[1 + i] * e, faults[1 + i] * f
         dxv.append(e)
         dvv.append(f)
     Fp_v, Ff_v = ca.vertcat(*Fp), ca.vertcat(*Ff)
@@ -144,19 +158,30 @@ def build_plant_functions(
     dt_s: float,
     n_sub: int,
     name: str = "hpp",
+    fault_inputs: bool = False,
 ) -> tuple[ca.Function, ca.Function]:
     """The plant's period map ``(x, u, w) -> x_next`` and output map ``x -> y_true``.
 
     Output map rows: ``q, qd, qdd, P1, P2, Fp, Fleg, xv`` (each n), then pose X (6),
     twist t (6) and platform acceleration (origin linear, angular; base frame) (6).
+
+    With ``fault_inputs`` the period map is ``(x, u, w, f) -> x_next`` with the
+    plant-fault vector ``f`` (``1 + 2n``, held over the period; see
+    :func:`platform_rates` and :mod:`optctl.sim.faults`); ``f = [1, 1...1, 0...0]``
+    is the healthy plant. Without it (default) nothing changes.
     """
     n = platform.n
     nx = 13 + 4 * n
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", n)
     w = ca.SX.sym("w", 6)
-    xdot, sig = platform_rates(platform, cylinders, u_bias, x, u, w)
-    ode = ca.Function(f"{name}_ode", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"], {"cse": True})
+    if fault_inputs:
+        fz = ca.SX.sym("f", 1 + 2 * n)
+        xdot, sig = platform_rates(platform, cylinders, u_bias, x, u, w, faults=fz)
+        ode = ca.Function(f"{name}_ode", [x, u, w, fz], [xdot], ["x", "u", "w", "f"], ["xdot"], {"cse": True})
+    else:
+        xdot, sig = platform_rates(platform, cylinders, u_bias, x, u, w)
+        ode = ca.Function(f"{name}_ode", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"], {"cse": True})
     step = rk4_period_function(ode, dt_s, n_sub, name)
     s, sdot, qd = x[:13], sig["sdot"], sig["qd"]
     qdd = ca.jtimes(qd, s, sdot)
