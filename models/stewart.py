@@ -54,6 +54,7 @@ and a status (never a silent wrong answer).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,6 +207,9 @@ class PlatformParams:
     g_m_s2: float
     sensors: dict[str, float]
     source: str
+    # the validated ``{section: {key: value}}`` these params were built from (None when
+    # built by hand): lets a plant re-derive its body in memory (never from the file)
+    sections: dict[str, dict[str, Any]] | None = None
 
     @property
     def n(self) -> int:
@@ -275,6 +279,7 @@ def platform_params_from_sections(sec: dict[str, dict[str, Any]], source: str) -
         g_m_s2=sec["body"]["g_m_s2"],
         sensors=dict(sec["sensors"]),
         source=source,
+        sections=copy.deepcopy({k: dict(v) for k, v in sec.items()}),
     )
 
 

@@ -32,7 +32,7 @@ drawn from ``mismatch_seed`` and recorded in :attr:`HydraulicPlatformPlant.misma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import casadi as ca
@@ -40,10 +40,13 @@ import numpy as np
 
 from optctl.codegen.build import compile_function
 from optctl.models import hydraulics as hy
-from optctl.models.stewart import Platform, load_platform, quat_to_rot
+from optctl.exceptions import ConfigError
+from optctl.models.config import validate
+from optctl.models.stewart import PLATFORM_SCHEMA, Platform, composite_body, load_platform, quat_to_rot
 from optctl.sim.loop import Plant
 
-__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions", "platform_rates", "rk4_period_function"]
+__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions", "platform_rates", "rk4_period_function",
+           "true_platform"]
 
 
 @dataclass(frozen=True)
@@ -257,16 +260,9 @@ class HydraulicPlatformPlant(Plant):
         self.n_sub = int(round(n_sub))
         spec = MismatchSpec() if mismatch is True else (mismatch or None)
         rng = np.random.default_rng(mismatch_seed)
-        src = design.params.source
-        overrides: dict[str, object] = {}
-        base_payload = _file_body(src)["m_payload_kg"]
-        pay = base_payload if payload_kg is None else float(payload_kg)
-        if spec is not None:
-            pay *= spec.payload_scale
-        overrides["body__m_payload_kg"] = pay
-        if payload_com_m is not None:
-            overrides["body__c_payload_m"] = [float(v) for v in payload_com_m]
-        self.true_platform = load_platform(src, **overrides)
+        self.true_platform, pay = true_platform(
+            design, payload_kg, payload_com_m, 1.0 if spec is None else spec.payload_scale
+        )
         n = design.n
         if joint_error_m > 0:
             from dataclasses import replace as _replace
@@ -509,8 +505,51 @@ class HydraulicPlatformPlant(Plant):
         return None
 
 
-def _file_body(source: str) -> dict:
-    import tomllib
+def true_platform(
+    design: Platform,
+    payload_kg: float | None = None,
+    payload_com_m: Sequence[float] | None = None,
+    payload_scale: float = 1.0,
+) -> tuple[Platform, float]:
+    """The plant's rigid body: the design object with its payload replaced, in memory.
 
-    with open(source, "rb") as fh:
-        return tomllib.load(fh)["body"]
+    Derived from ``design`` itself (its joints, stroke, cylinder and the validated
+    ``[body]`` section it was built from, ``design.params.sections``), never by
+    re-reading a file: overrides made in memory are kept and a platform built in
+    memory works. The payload mass is ``payload_kg`` (default: the design's) times
+    ``payload_scale``; ``payload_com_m`` (platform frame) replaces the payload COM.
+
+    Returns
+    -------
+    platform : Platform
+        ``design`` itself when nothing changes, else a new model.
+    payload_kg : float
+        The true payload mass [kg].
+
+    Raises
+    ------
+    ConfigError
+        The payload must change but ``design`` was built from bare
+        :class:`~optctl.models.stewart.PlatformParams` without its sections.
+    """
+    P = design.params
+    sec = P.sections
+    if sec is None:
+        if payload_kg is None and payload_com_m is None and payload_scale == 1.0:
+            return design, float("nan")
+        raise ConfigError(
+            f"{P.source}: the plant must change the payload but the design platform was built from "
+            "PlatformParams without its sections: build it with optctl.Rig(...).platform() or "
+            "load_platform(...), or use mismatch=MismatchSpec(payload_scale=1.0) and no payload_kg/payload_com_m"
+        )
+    body = dict(sec["body"])
+    base = float(body["m_payload_kg"]) if payload_kg is None else float(payload_kg)
+    body["m_payload_kg"] = base * float(payload_scale)
+    if payload_com_m is not None:
+        body["c_payload_m"] = [float(v) for v in payload_com_m]
+    body = validate({"body": body}, {"body": PLATFORM_SCHEMA["body"]}, f"{P.source} (plant payload)")["body"]
+    if body == sec["body"]:
+        return design, body["m_payload_kg"]
+    m, c, I = composite_body(body, P.b)
+    tp = replace(P, m_kg=m, c_m=c, I_c_kgm2=I, sections={**sec, "body": body})
+    return Platform(tp, design.cylinder), body["m_payload_kg"]
