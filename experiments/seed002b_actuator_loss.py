@@ -65,6 +65,7 @@ class ActuatorLoss(Experiment):
                    "cascade-qp with vs without QP reallocation")
     default_duration_s = 6.0
     ci_duration_s = 4.0
+    min_duration_s = FAIL_T_S + 0.3  # the after-failure metrics start 0.1 s after the failure
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         plant = make_plant(failing=True)

@@ -208,6 +208,7 @@ class AJSLineExperiment(Experiment):
     )
     default_duration_s = 1.0  # motion 0.86 s + 0.14 s settling
     ci_duration_s = 0.5
+    min_duration_s = 0.2  # metrics cover the whole run: >= 100 samples at 2 ms
     controllers = ("ajs", "tracking")
 
     def __init__(

@@ -160,6 +160,7 @@ class CCCircleExperiment(Experiment):
     )
     default_duration_s = 0.95  # one revolution (0.854 s) + settling
     ci_duration_s = 0.4
+    min_duration_s = 0.2  # metrics cover the whole run: >= 100 samples at 2 ms
     controllers = ("cc-se1", "cc-se2", "apd")
 
     def __init__(

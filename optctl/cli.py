@@ -3,46 +3,148 @@
 Subcommands::
 
     optctl list                                  experiments, one per line: name, description
-    optctl run NAME [--out DIR] [--duration S] [--seed N] [--backend casadi|c] [--quiet]
+    optctl run NAME [--out DIR] [--duration S] [--seed N] [--backend casadi|c]
+                    [--rig FILE] [--retune] [--force] [--quiet] [--no-plots] [--debug]
+    optctl rig check FILE [--speed-m-s V]        what an engineer checks before running a rig
     optctl bench NAME [ARGS...] | --list         benchmark scripts (timing goals live there)
-    optctl codegen NAME --out DIR | --list       embedded C packages
+    optctl codegen NAME --out DIR [--rig FILE] [--gains FILE.json] [--force] | --list
+                                                 embedded C packages
 
-Exit codes: 0 success, 1 a run or benchmark failed, 2 usage error (unknown name,
-bad option).
+``NAME`` of ``run`` and ``codegen`` may also be ``module:factory``: ``module`` is
+imported (from ``sys.path``, e.g. ``PYTHONPATH``) and ``factory()`` called; for
+``run`` it returns an :class:`optctl.runner.Experiment`, for ``codegen`` a target as
+:mod:`optctl.codegen.targets` registers them (a :class:`~optctl.codegen.targets.Target`
+or a tuple ``(description, law_factory[, trajectory_maker])``) or a
+:class:`~optctl.protocol.CasadiLaw`. Installed packages add experiments through the
+entry-point group ``optctl.experiments``.
+
+Every option is validated before any work (an error is one line stating the accepted
+range, exit 2): ``--duration`` finite within the experiment's
+``[min_duration_s, max_duration_s]``, ``--seed`` an integer in ``[0, 2**32)``, ``--out``
+a folder that can be created (not a file, not a folder holding another run unless
+``--force``), ``--rig`` a valid rig file that fits the experiment, ``--gains`` a JSON
+object of finite numbers. A run folder is published atomically (complete or absent,
+see :mod:`optctl.runner`).
+
+Exit codes: 0 success; 1 a run, benchmark or rig check failed, or an internal error
+(one line; the traceback with ``--debug`` or ``OPTCTL_DEBUG=1``); 2 usage error
+(unknown name, bad option or file); 130 interrupted (Ctrl-C; no partial run folder).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
+import json
+import math
+import os
+import signal
 import sys
+import traceback
 from pathlib import Path
+from typing import Any, NoReturn
 
-from optctl.exceptions import OptctlError
+from optctl.exceptions import CodegenError, ConfigError, ExperimentError, OptctlError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "load_gains", "MAX_SPEED_M_S"]
+
+#: Largest platform speed ``optctl rig check --speed-m-s`` accepts [m/s].
+MAX_SPEED_M_S = 10.0
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        msg = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {msg} (see {self.prog} --help)\n")
+
+
+def _finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return v
+
+
+def _duration(text: str) -> float:
+    v = _finite_float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 s, got {text}")
+    return v
+
+
+def _seed(text: str) -> int:
+    from optctl.runner import SEED_LIMIT
+
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer in [0, 2**32) = 0 .. {SEED_LIMIT - 1}, got {text!r}") from None
+    if not 0 <= v < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32) = 0 .. {SEED_LIMIT - 1}, got {text}")
+    return v
+
+
+def _speed(text: str) -> float:
+    v = _finite_float(text)
+    if not 0 < v <= MAX_SPEED_M_S:
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_SPEED_M_S:g}] m/s, got {text}")
+    return v
+
+
+def _add_debug(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--debug", action="store_true",
+                   help="print the traceback of an internal error (also OPTCTL_DEBUG=1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="optctl",
         description="Optimisation-based control of hydraulic parallel manipulators: "
-        "run the scripted experiments, benchmarks and C code generation.",
+        "run the scripted experiments, check a rig, benchmarks and C code generation.",
     )
-    sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     sub.add_parser("list", help="list experiments (name, then a short description)",
                    description="Print one experiment per line: its name, then a short description.")
     r = sub.add_parser("run", help="run an experiment", description="Run an experiment, print the "
-                       "comparison table and write metrics.json, timeseries.npz, PNG plots and report.md.")
-    r.add_argument("name", help="experiment name (see `optctl list`)")
+                       "comparison table and write metrics.json, timeseries.npz, settings.json, PNG plots, "
+                       "report.md and manifest.json into a run folder published atomically.")
+    r.add_argument("name", help="experiment name (see `optctl list`) or module:factory")
     r.add_argument("--out", type=Path, default=None, help="output folder (default: runs/NAME)")
-    r.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the experiment's)")
-    r.add_argument("--seed", type=int, default=0, help="random seed of noise and disturbances (default 0)")
+    r.add_argument("--duration", type=_duration, default=None,
+                   help="simulated time [s] (default: the experiment's; at least its min_duration_s, "
+                   "at most 3600 s)")
+    r.add_argument("--seed", type=_seed, default=0,
+                   help="random seed of noise and disturbances, 0 <= N < 2**32 (default 0)")
+    r.add_argument("--rig", type=Path, default=None, metavar="FILE",
+                   help="run on this rig (TOML) instead of the built-in one; see `optctl rig check`")
+    r.add_argument("--retune", action="store_true", help="re-run the tuning procedure (ignore cached gains)")
+    r.add_argument("--force", action="store_true", help="replace an --out folder holding a previous run")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("--backend", choices=("casadi", "c"), default="casadi",
                    help="run the CasADi laws as CasADi functions (default; fused compiled loop) or as "
                    "their generated embedded C packages (software in the loop)")
+    _add_debug(r)
+    g = sub.add_parser("rig", help="rig files: check one",
+                       description="Work with rig description files (TOML).")
+    gsub = g.add_subparsers(dest="rig_cmd", metavar="ACTION", parser_class=_Parser)
+    gsub.required = True
+    gc = gsub.add_parser("check", help="print a rig's check report",
+                         description="Load a rig file and print what to check before running it: leg "
+                         "lengths and stroke margins, static loads, hydraulic natural frequencies, workspace "
+                         "conditioning, valve flow needed vs rated. Exit 0 if the rig can work, 1 if not, "
+                         "2 for a bad file.")
+    gc.add_argument("file", type=Path, help="rig TOML file")
+    gc.add_argument("--speed-m-s", type=_speed, default=None, metavar="V",
+                    help=f"platform speed [m/s] for the valve-flow check, 0 < V <= {MAX_SPEED_M_S:g}")
+    _add_debug(gc)
     b = sub.add_parser("bench", help="run a benchmark script", description="Run a benchmark "
                        "(timings are reported, never asserted).")
     b.add_argument("name", nargs="?", help="benchmark name (see --list)")
@@ -50,9 +152,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("args", nargs=argparse.REMAINDER, help="arguments passed to the benchmark")
     c = sub.add_parser("codegen", help="generate an embedded C package",
                        description="Generate a self-contained C99 package for a law, estimator, allocator or MPC.")
-    c.add_argument("name", nargs="?", help="target name (see --list)")
+    c.add_argument("name", nargs="?", help="target name (see --list) or module:factory")
     c.add_argument("--out", type=Path, default=None, help="output folder")
+    c.add_argument("--rig", type=Path, default=None, metavar="FILE", help="generate for this rig (TOML)")
+    c.add_argument("--gains", type=Path, default=None, metavar="FILE.json",
+                   help="law parameters: a JSON object {name: number or list of numbers}")
+    c.add_argument("--force", action="store_true", help="replace an --out folder holding a generated package")
     c.add_argument("--list", action="store_true", help="list generatable targets")
+    _add_debug(c)
     return p
 
 
@@ -64,18 +171,37 @@ def _cmd_list() -> int:
     return 0
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from optctl.runner import get_experiment, run_experiment
+def _load_rig(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from optctl.rig import Rig
 
-    get_experiment(args.name)  # usage error before any work
-    out = args.out if args.out is not None else Path("runs") / args.name
+    return Rig.from_toml(path)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from optctl.runner import check_output_dir, resolve_experiment, run_experiment, validate_run_options
+
+    exp = resolve_experiment(args.name)  # usage errors before any work
+    rig = _load_rig(args.rig)
+    validate_run_options(exp, args.duration, args.seed, args.backend, rig, args.retune)
+    out = args.out if args.out is not None else Path("runs") / exp.name
+    check_output_dir(out, args.force)
     res = run_experiment(
-        args.name, out, duration_s=args.duration, seed=args.seed, progress=not args.quiet,
-        plot=not args.no_plots, backend=args.backend,
+        exp, out, duration_s=args.duration, seed=args.seed, progress=not args.quiet,
+        plot=not args.no_plots, backend=args.backend, rig=rig, retune=args.retune, force=args.force,
     )
     print(res.table())
-    print(f"\nwrote {out}/metrics.json, timeseries.npz, report.md" + ("" if args.no_plots else " and plots"))
+    print(f"\nwrote {out}/: metrics.json, timeseries.npz, report.md, manifest.json"
+          + ("" if args.no_plots else " and plots"))
     return 0
+
+
+def _cmd_rig(args: argparse.Namespace) -> int:
+    rig = _load_rig(args.file)
+    chk = rig.check() if args.speed_m_s is None else rig.check(speed_m_s=args.speed_m_s)
+    print(str(chk))
+    return 0 if chk.ok else 1
 
 
 def _cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -92,42 +218,218 @@ def _cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     return int(bm[args.name].main(list(args.args)) or 0)
 
 
+def _finite_numbers(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, (int, float)):
+        return math.isfinite(v)
+    if isinstance(v, list):
+        return bool(v) and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a)
+                               for a in v)
+    return False
+
+
+def load_gains(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read ``--gains FILE.json``: a JSON object ``{name: finite number or list of them}``.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file (and the key) when it cannot be read, is not JSON,
+        not an object, or holds a non-finite or non-numeric value.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise ConfigError(f"--gains {p}: is a folder; give a JSON file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"--gains {p}: not UTF-8 text; give a JSON file") from None
+    except OSError as exc:
+        raise ConfigError(f"--gains {p}: cannot read it ({exc.strerror})") from None
+
+    def no_constants(name: str) -> float:
+        raise ValueError(f"{name} is not a finite number")
+
+    try:
+        obj = json.loads(text, parse_constant=no_constants)
+    except ValueError as exc:
+        raise ConfigError(f"--gains {p}: not valid JSON ({' '.join(str(exc).split())})") from None
+    if not isinstance(obj, dict) or not obj:
+        raise ConfigError(f"--gains {p}: must be a non-empty JSON object {{\"name\": number, ...}}")
+    for k, v in obj.items():
+        if not _finite_numbers(v):
+            raise ConfigError(f"--gains {p}: key {k!r} must be a finite number or a list of them, got {v!r}")
+    return obj
+
+
+def _is_package_dir(path: Path) -> bool:
+    """``path`` holds a package written by ``optctl codegen`` (a manifest JSON listing its files)."""
+    for mf in path.glob("*.json"):
+        try:
+            files = json.loads(mf.read_text()).get("files")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if isinstance(files, list) and files and (path / "Makefile").is_file():
+            return True
+    return False
+
+
+def _codegen_custom(spec: str, out: Path, rig: Any, gains: dict | None) -> Path:
+    """Generate the package of a ``module:factory`` codegen target into ``out``."""
+    from optctl.codegen import package
+    from optctl.protocol import CasadiLaw
+    from optctl.runner import load_factory
+
+    factory = load_factory(spec)
+    kw = {}
+    if rig is not None:
+        try:
+            takes_rig = "rig" in inspect.signature(factory).parameters
+        except (TypeError, ValueError):
+            takes_rig = False
+        if not takes_rig:
+            raise ConfigError(f"codegen target {spec} does not take --rig (its factory has no 'rig' argument)")
+        kw["rig"] = rig
+    try:
+        target = factory(**kw) if callable(factory) and not isinstance(factory, CasadiLaw) else factory
+        traj = None
+        if isinstance(target, CasadiLaw):
+            law = target
+        elif isinstance(target, tuple) and len(target) in (2, 3) and callable(target[1]):
+            law = target[1]()
+            traj = target[2] if len(target) == 3 else None
+        else:
+            raise CodegenError(
+                f"{spec}() returned a {type(target).__name__}; it must return a CasadiLaw or a codegen "
+                "target (description, law_factory[, trajectory_maker]) as optctl.codegen.targets registers"
+            )
+    except OptctlError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - user code: one line
+        raise CodegenError(f"{spec}() raised {type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+    if not isinstance(law, CasadiLaw):
+        raise CodegenError(f"the law factory of {spec} returned a {type(law).__name__}, not a CasadiLaw")
+    if gains:
+        law = _with_gains(law, gains, spec)
+    if traj is None:
+        traj, tid = package.synthetic_trajectory, "synthetic:200:0"
+    else:
+        tid = f"user:{spec}"
+    return package.generate_package(law, out, trajectory=traj, trajectory_id=tid)
+
+
+def _with_gains(law: Any, gains: dict, where: str) -> Any:
+    if not hasattr(law, "with_params"):
+        raise ConfigError(f"--gains: the law of {where} has no with_params(); it takes no gains")
+    try:
+        return law.with_params(**gains)
+    except OptctlError:
+        raise
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ConfigError(f"--gains: {' '.join(str(exc).split())}") from None
+
+
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from optctl.codegen import package
+    from optctl.runner import check_output_dir, clean_stale_siblings, publish_folder
 
     if args.list:
         for name, desc in package.list_targets():
             print(f"{name}  {desc}")
         return 0
     if not args.name or args.out is None:
-        print("optctl codegen: give NAME and --out DIR (or --list)", file=sys.stderr)
+        print("optctl codegen: error: give NAME and --out DIR (or --list)", file=sys.stderr)
         return 2
-    names = [n for n, _ in package.list_targets()]
-    if args.name not in names:
-        print(f"optctl codegen: unknown target {args.name!r}; known: {', '.join(names)}", file=sys.stderr)
-        return 2
-    path = package.generate(args.name, args.out)
-    print(f"wrote {path}")
+    custom = ":" in args.name
+    if not custom:
+        names = [n for n, _ in package.list_targets()]
+        if args.name not in names:
+            print(f"optctl codegen: error: unknown target {args.name!r}; known: {', '.join(names)} "
+                  "(or module:factory for your own)", file=sys.stderr)
+            return 2
+    out = check_output_dir(args.out, args.force, is_ours=_is_package_dir, what="a generated package")
+    gains = load_gains(args.gains) if args.gains is not None else None
+    rig = _load_rig(args.rig)
+    kw: dict[str, Any] = {}
+    if not custom:
+        if rig is not None:
+            kw["rig"] = rig
+        if gains is not None:
+            kw["gains"] = gains
+        if kw:
+            params = inspect.signature(package.generate).parameters
+            missing = [k for k in kw if k not in params]
+            if missing:
+                raise ConfigError(f"optctl codegen of this version does not take --{missing[0]} yet")
+    import tempfile
+
+    from optctl.fsutil import TMP_MARK
+
+    clean_stale_siblings(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}{TMP_MARK}{os.getpid()}.", dir=out.parent))
+    try:
+        if custom:
+            _codegen_custom(args.name, tmp, rig, gains)
+        else:
+            package.generate(args.name, tmp, **kw)
+        publish_folder(tmp, out, force=args.force)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"wrote {out}")
     return 0
+
+
+def _debug(args: argparse.Namespace | None) -> bool:
+    return bool(getattr(args, "debug", False)) or os.environ.get("OPTCTL_DEBUG", "") not in ("", "0")
+
+
+def _sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    cmd = args.cmd + (f" {args.rig_cmd}" if args.cmd == "rig" else "")
+    old_term = None
+    try:
+        old_term = signal.signal(signal.SIGTERM, _sigterm)  # terminate = interrupt: clean up
+    except ValueError:  # not the main thread
+        pass
     try:
         if args.cmd == "list":
             return _cmd_list()
         if args.cmd == "run":
             return _cmd_run(args)
+        if args.cmd == "rig":
+            return _cmd_rig(args)
         if args.cmd == "bench":
             return _cmd_bench(args, parser)
         if args.cmd == "codegen":
             return _cmd_codegen(args)
     except OptctlError as exc:
-        from optctl.exceptions import ConfigError, ExperimentError
-
-        print(f"optctl {args.cmd}: error: {exc}", file=sys.stderr)
+        if _debug(args):
+            traceback.print_exc()
+        print(f"optctl {cmd}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2 if isinstance(exc, (ExperimentError, ConfigError)) else 1
+    except KeyboardInterrupt:
+        print(f"optctl {cmd}: interrupted (nothing written)", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the one place that turns a bug into one line
+        if _debug(args):
+            traceback.print_exc()
+        hint = "" if _debug(args) else " (rerun with --debug or OPTCTL_DEBUG=1 for the traceback)"
+        print(f"optctl {cmd}: internal error: {type(exc).__name__}: {' '.join(str(exc).split())}{hint}",
+              file=sys.stderr)
+        return 1
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     return 2
 
 
