@@ -174,7 +174,7 @@ def reference(plant: HydraulicPlatformPlant, duration_s: float,
     return t, X_true_ref, r
 
 
-_BASIS_CACHE: dict[tuple[int, int], ca.Function] = {}
+_BASIS_CACHE: dict[tuple, ca.Function] = {}
 
 
 def internal_force_MPa(design: Platform, E_ref: np.ndarray, X: np.ndarray, Fp_N: np.ndarray) -> np.ndarray:
@@ -185,7 +185,9 @@ def internal_force_MPa(design: Platform, E_ref: np.ndarray, X: np.ndarray, Fp_N:
     the same basis).
     """
     N, n = Fp_N.shape
-    key = (id(design), N)
+    # content key (never id(): a freed design's address is reused): the geometry's
+    # Jacobian graph, the anchor basis and the length
+    key = (design.jacobian.serialize(), np.asarray(E_ref, dtype=float).tobytes(), E_ref.shape, N)
     if key not in _BASIS_CACHE:
         Xs = ca.MX.sym("X", 6)
         J = design.jacobian(Xs)[0]

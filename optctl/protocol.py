@@ -23,7 +23,9 @@ command is a safe hold value).
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Sequence
@@ -31,7 +33,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from optctl.exceptions import ConfigError
+from optctl.exceptions import ConfigError, OptctlError
 
 __all__ = ["Status", "StepInfo", "Controller", "CasadiLaw", "worst_status"]
 
@@ -95,6 +97,12 @@ class Controller(ABC):
     diag_names: Sequence[str] = ()
     p_names: Sequence[str] = ()  # parameter names (generated C: parameter ids)
     x_names: Sequence[str] = ()  # state names
+    #: How the law runs: ``True`` when its step *is* one ``casadi.Function``
+    #: (``self.function``) that the simulator may fuse with the plant into one compiled
+    #: loop (:mod:`optctl.sim.fused`); ``False`` when :meth:`step` must be called
+    #: (Python composites, external solvers such as embedded OSQP). The simulator never
+    #: replaces a law's step by anything else.
+    fusable: bool = False
 
     @abstractmethod
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
@@ -136,7 +144,21 @@ class CasadiLaw(Controller):
         Default parameters.
     init : callable, optional
         ``init(y0) -> x0`` building the initial state from a first measurement.
+
+    Notes
+    -----
+    ``fusable`` is ``True`` here: the step is ``function``. A subclass that overrides
+    :meth:`step` (e.g. to run an external QP solver between two CasADi graphs) is
+    declared not fusable automatically unless it sets ``fusable`` itself, so the
+    simulator can never run ``function`` in place of the subclass's own step.
     """
+
+    fusable = True
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "step" in cls.__dict__ and "fusable" not in cls.__dict__:
+            cls.fusable = False
 
     def __init__(
         self,
@@ -191,14 +213,87 @@ class CasadiLaw(Controller):
     def default_params(self) -> np.ndarray:
         return self._p0.copy()
 
+    #: Hold values remembered per produced state (see :meth:`step`): at most this many.
+    HOLD_MEMORY = 256
+
     def step(self, state, y, ref, params=None):
+        """One period of ``function`` under the generated-C wrapper's bad-input policy.
+
+        The policy is the one of every generated C package (``<prefix>.h``, "BAD-INPUT
+        POLICY"), so the Python law and its C agree step by step:
+
+        * any NaN/Inf in ``y``, ``ref``, ``params`` or ``state``: the function is not
+          run, the state is returned unchanged, ``u`` is the *hold value*, ``diag`` is
+          zero and ``info.status`` is ``Status.E_NONFINITE``;
+        * a non-finite result (``u``, ``x_next``, ``status`` or ``diag``; e.g. overflow
+          from a huge but finite measurement) or a status outside ``[-127, 127]``: the
+          same hold, ``Status.E_NONFINITE``;
+        * the function failing (a compiled core returning non-zero, a CasADi
+          evaluation error): the same hold, ``Status.E_SOLVER``;
+        * otherwise the law's own outputs, whatever status it reports (its own
+          negative statuses included: its command is the law's safe value).
+
+        The state is therefore never made non-finite, and the law recovers by itself
+        at the first step whose inputs give a finite result again (from the last
+        valid state).  The hold value is the command of the last valid step, i.e. the
+        ``u`` returned together with ``state`` when this law produced it; zeros for a
+        state the law did not produce (:meth:`initial_state`, as the C's hold value
+        after ``init``/``reset``).  The step stays a function of its arguments: that
+        command is looked up by the *content* of ``state`` (the last
+        :attr:`HOLD_MEMORY` produced states are remembered, never by ``id``), so
+        replaying the same states gives the same holds.
+
+        Raises
+        ------
+        ConfigError
+            If an argument has the wrong size (a caller bug, not bad data).
+        """
         p = self._p0 if params is None else params
-        u, xn, st, dg = self._call(state, y, ref, p)
-        return (
-            np.asarray(u, dtype=float).reshape(-1),
-            np.asarray(xn, dtype=float).reshape(-1),
-            StepInfo(int(np.asarray(st).reshape(-1)[0]), np.asarray(dg, dtype=float).reshape(-1)),
-        )
+        x = np.asarray(state, dtype=float).reshape(-1)
+        yv = np.asarray(y, dtype=float).reshape(-1)
+        rv = np.asarray(ref, dtype=float).reshape(-1)
+        pv = np.asarray(p, dtype=float).reshape(-1)
+        for label, v, size in (("state", x, self.nx), ("y", yv, self.ny), ("ref", rv, self.nr), ("params", pv, self.np_)):
+            if v.size != size:
+                raise ConfigError(f"law {self.name!r}: {label} must have {size} entries, got {v.size}")
+        if not (np.isfinite(x).all() and np.isfinite(yv).all() and np.isfinite(rv).all() and np.isfinite(pv).all()):
+            return self._hold(x, Status.E_NONFINITE)
+        try:
+            u, xn, st, dg = self._call(x, yv, rv, pv)
+        except (RuntimeError, OptctlError):  # a failing solver is data, never a crash
+            return self._hold(x, Status.E_SOLVER)
+        u = np.asarray(u, dtype=float).reshape(-1)
+        xn = np.asarray(xn, dtype=float).reshape(-1)
+        st = float(np.asarray(st, dtype=float).reshape(-1)[0])
+        dg = np.asarray(dg, dtype=float).reshape(-1)
+        if not (np.isfinite(u).all() and np.isfinite(xn).all() and np.isfinite(dg).all()
+                and math.isfinite(st) and -127.0 <= st <= 127.0):
+            return self._hold(x, Status.E_NONFINITE)
+        self._remember(xn, u)
+        return u, xn, StepInfo(int(st), dg)
+
+    def _hold_memory(self) -> "OrderedDict[bytes, np.ndarray]":
+        mem = self.__dict__.get("_u_hold_by_state")
+        if mem is None:
+            mem = self.__dict__["_u_hold_by_state"] = OrderedDict()
+        return mem
+
+    def _remember(self, x_next: np.ndarray, u: np.ndarray) -> None:
+        """Record ``u`` as the hold value of the produced state ``x_next`` (by content)."""
+        mem = self._hold_memory()
+        key = np.ascontiguousarray(x_next).tobytes()
+        mem[key] = u.copy()
+        mem.move_to_end(key)
+        while len(mem) > self.HOLD_MEMORY:
+            mem.popitem(last=False)
+
+    def _hold(self, x: np.ndarray, status: Status):
+        """The held step: state unchanged, the last valid command, zero diagnostics."""
+        mem = self._hold_memory()
+        key = np.ascontiguousarray(x).tobytes()
+        u = mem.get(key)
+        u = np.zeros(self.nu) if u is None else u.copy()
+        return u, x.copy(), StepInfo(int(status), np.zeros(self.function.size1_out(3)))
 
     def compiled(self) -> "CasadiLaw":
         """The same law with its step running as compiled C (cached build)."""

@@ -92,6 +92,10 @@ class OSQPMPCLaw(CasadiLaw):
         cost scaling depends on ``|q|``).
     """
 
+    #: its step runs OSQP between ``pre`` and ``post``: the simulator calls :meth:`step`
+    #: and never fuses ``function`` (the qrqp stand-in) in its place
+    fusable = False
+
     def __init__(self, base: CasadiLaw, rho: float = DEFAULT_RHO, settings: dict | None = None,
                  setup: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         from optctl.codegen.mpc_osqp import EMBEDDED_SETTINGS

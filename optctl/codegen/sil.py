@@ -1,7 +1,8 @@
 r"""Software-in-the-loop: a generated C package as a step-protocol :class:`Controller`.
 
 :class:`CController` compiles a package's library (``<prefix>.c`` + core) into a
-shared object (cached by the SHA-256 of its sources, compiler and flags), loads it
+shared object (cached by the SHA-256 of its sources, compiler identity and flags;
+checksum-verified before every load), loads it
 through ctypes and runs ``<prefix>_step`` — the very code an embedded target runs,
 including the wrapper's bad-input policy — behind the usual
 
@@ -34,15 +35,25 @@ import ctypes
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from optctl.codegen.build import cache_dir, find_compiler
+from optctl.codegen.cache import (
+    cache_subdir,
+    check_library,
+    compiler_identity,
+    find_compiler,
+    private_build_dir,
+    publish_file,
+    verified,
+)
 from optctl.exceptions import CodegenError, ConfigError
 from optctl.protocol import CasadiLaw, Controller, StepInfo
+from optctl.runtime import register_controller_backend
 
 __all__ = ["CController", "build_shared", "sil_controller", "controller_for_backend"]
 
@@ -60,13 +71,19 @@ _CTYPES = {
 def build_shared(pkg_dir: str | os.PathLike) -> Path:
     """Compile the library of the package in ``pkg_dir`` into a cached shared object.
 
+    The build runs in a private temporary folder (the vendored objects too), the
+    library is published only once it loads and exports ``<prefix>_step``, with a
+    checksum sidecar that :class:`CController` verifies before loading it
+    (:mod:`optctl.codegen.cache`).
+
     Returns
     -------
     pathlib.Path
         ``$OPTCTL_CACHE_DIR/sil/lib<prefix>_<key>.so``; ``key`` hashes the sources,
-        the compiler and :data:`SO_FLAGS`, so an unchanged package is never rebuilt.
+        the compiler's identity and :data:`SO_FLAGS`, so an unchanged package is
+        never rebuilt.
     """
-    d = Path(pkg_dir)
+    d = Path(pkg_dir).resolve()
     manifest = json.loads(_read(d, next(iter(sorted(d.glob("*.json"))), None)))
     P = manifest["prefix"]
     cc = find_compiler()
@@ -81,32 +98,32 @@ def build_shared(pkg_dir: str | os.PathLike) -> Path:
     heads = sorted(d.glob("*.h")) + sorted((d / "osqp").rglob("*.h")) if vendor else [d / f"{P}.h", d / f"{P}_core.h"]
     for f in (*heads, *srcs, *wrap, *vsrcs):
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-    h.update((cc + " " + " ".join(SO_FLAGS)).encode())
+    h.update((compiler_identity(cc) + " " + " ".join(SO_FLAGS)).encode())
     key = h.hexdigest()[:20]
-    out_dir = cache_dir() / "sil"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = cache_subdir("sil")
     so = out_dir / f"lib{P}_{key}.so"
-    if so.exists():
+    if verified(so, f"SIL library of {P}"):
         return so
-    tmp_so = so.with_suffix(f".{os.getpid()}.tmp.so")
-    objs: list[str] = []
-    if vendor:  # vendored solver: its own flags (-w), symbols renamed by the forced header
-        obj_dir = out_dir / f"{P}_{key}_obj"
-        obj_dir.mkdir(parents=True, exist_ok=True)
-        for i, src in enumerate(vsrcs):
-            o = obj_dir / f"v{i}.o"
-            c = [cc, "-std=c99", "-O2", "-w", "-fPIC", *inc, "-include", str(d / vendor["include"]), "-c", str(src),
-                 "-o", str(o)]
-            proc = subprocess.run(c, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise CodegenError(f"building {P}'s vendored {src.name} failed:\n{proc.stderr[-2000:]}")
-            objs.append(str(o))
-        srcs = srcs + wrap
-    cmd = [cc, *SO_FLAGS, f"-I{d}", *inc, *map(str, srcs), *objs, "-o", str(tmp_so), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise CodegenError(f"building {P} for SIL failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
-    os.replace(tmp_so, so)
+    cc = shutil.which(cc) or cc
+    with private_build_dir(out_dir, f"lib{P}_{key}") as tmp:
+        objs: list[str] = []
+        if vendor:  # vendored solver: its own flags (-w), symbols renamed by the forced header
+            for i, src in enumerate(vsrcs):
+                o = tmp / f"v{i}.o"
+                c = [cc, "-std=c99", "-O2", "-w", "-fPIC", *inc, "-include", str(d / vendor["include"]), "-c",
+                     str(src), "-o", str(o)]
+                proc = subprocess.run(c, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    raise CodegenError(f"building {P}'s vendored {src.name} failed:\n{proc.stderr[-2000:]}")
+                objs.append(str(o))
+            srcs = srcs + wrap
+        tmp_so = tmp / so.name
+        cmd = [cc, *SO_FLAGS, f"-I{d}", *inc, *map(str, srcs), *objs, "-o", str(tmp_so), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CodegenError(f"building {P} for SIL failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+        check_library(tmp_so, (f"{P}_step", f"{P}_init", f"{P}_ws_size"), f"building {P} for SIL")
+        publish_file(tmp_so, so)
     return so
 
 
@@ -259,3 +276,12 @@ def controller_for_backend(law: CasadiLaw, backend: str = "python") -> Controlle
     if backend == "c":
         return sil_controller(law)
     raise ConfigError(f"unknown backend {backend!r}; use 'python', 'compiled' or 'c'")
+
+
+def _c_backend(controller: Controller) -> Controller:
+    """The ``"c"`` controller backend of :mod:`optctl.runtime`: a CasADi law runs as its
+    generated C package; every other controller as it is."""
+    return sil_controller(controller) if isinstance(controller, CasadiLaw) else controller
+
+
+register_controller_backend("c", _c_backend)

@@ -15,11 +15,20 @@ run stops at the same sample with the same message.
 A plant supports fusion by providing ``fused_period(law) -> casadi.Function`` with
 inputs ``(xp, s, c, yprev, r, eps, w, p)`` and outputs
 ``(xp_next, s_next, c_next, y_ctrl, u, status, diag, truth_vec)``, plus
-``truth_from_vector``, ``check_vector`` and ``raw_noise_dim``.
+``truth_from_vector``, ``check_vector`` and ``raw_noise_dim``. Only a law that declares
+its step to be its CasADi function (:attr:`optctl.protocol.Controller.fusable`) is
+fused; any other law runs its own ``step`` in the Python loop.
+
+The compiled chunk functions are kept in memory keyed by *content*: the SHA-256 of
+the serialized period function (plant maps, sensor model and the law's graph
+together), the chunk length and the delay. A law or plant built later, even at the
+address of a garbage-collected one, only reuses a compiled loop that computes
+exactly the same thing.
 """
 
 from __future__ import annotations
 
+import hashlib
 from typing import Callable
 
 import casadi as ca
@@ -27,23 +36,37 @@ import numpy as np
 
 from optctl.codegen.build import compile_function
 from optctl.protocol import CasadiLaw
+from optctl.sim.trace import Trace
 
-__all__ = ["simulate_fused", "supports_fusion"]
+__all__ = ["simulate_fused", "supports_fusion", "period_digest"]
 
 _CHUNK_CACHE: dict[tuple, object] = {}
+_CHUNK_CACHE_SIZE = 32  # compiled loops kept loaded (least recently used dropped)
 
 
 def supports_fusion(plant, controller) -> bool:
-    return isinstance(controller, CasadiLaw) and hasattr(plant, "fused_period")
+    """Whether :func:`simulate_fused` can run ``controller`` on ``plant``: the law
+    declares itself fusable and the plant provides a fused period map."""
+    return (isinstance(controller, CasadiLaw) and bool(getattr(controller, "fusable", False))
+            and hasattr(plant, "fused_period"))
+
+
+def period_digest(per: ca.Function) -> str:
+    """Content digest of a period function (SHA-256 of its serialization)."""
+    return hashlib.sha256(per.serialize().encode()).hexdigest()
 
 
 def _chunk_function(plant, law: CasadiLaw, chunk: int, delay: int):
-    key = (id(plant), id(law.function), chunk, delay)
-    if key not in _CHUNK_CACHE:
-        per = plant.fused_period(law, delay)
+    per = plant.fused_period(law, delay)
+    key = (period_digest(per), int(chunk), int(delay))
+    f = _CHUNK_CACHE.pop(key, None)
+    if f is None:
         acc = per.mapaccum(f"{per.name()}_x{chunk}", chunk, 4)
-        _CHUNK_CACHE[key] = compile_function(acc)
-    return _CHUNK_CACHE[key]
+        f = compile_function(acc)
+    _CHUNK_CACHE[key] = f  # (re)inserted last: dicts keep insertion order
+    while len(_CHUNK_CACHE) > _CHUNK_CACHE_SIZE:
+        del _CHUNK_CACHE[next(iter(_CHUNK_CACHE))]  # least recently used
+    return f
 
 
 def simulate_fused(
@@ -60,8 +83,8 @@ def simulate_fused(
     chunk: int = 250,
 ):
     """Same contract as :func:`optctl.sim.loop.simulate`, one compiled call per chunk."""
-    from optctl.sim.loop import Trace
-
+    if not supports_fusion(plant, law):
+        raise ValueError(f"{law.name}: not a fusable law on plant {type(plant).__name__} (see supports_fusion)")
     rng = np.random.default_rng(seed)
     ref = np.atleast_2d(np.asarray(ref, dtype=float))
     N = ref.shape[0]

@@ -17,23 +17,18 @@ by ``plant.check`` stops that run, marks it diverged and says when and what.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from contextvars import ContextVar
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from optctl.protocol import Controller
+from optctl.runtime import BACKENDS, CONTROLLER_BACKEND, controller_for_run
+from optctl.sim.fused import simulate_fused, supports_fusion
+from optctl.sim.trace import Trace
 
+# CONTROLLER_BACKEND and BACKENDS live in optctl.runtime (the switch every layer may
+# read); they stay importable from here for existing callers.
 __all__ = ["Plant", "Trace", "simulate", "CONTROLLER_BACKEND", "BACKENDS"]
-
-BACKENDS = ("casadi", "c")
-#: How :func:`simulate` runs a :class:`~optctl.protocol.CasadiLaw` controller:
-#: ``"casadi"`` — its CasADi function (fused with the plant into compiled C when the
-#: plant allows); ``"c"`` — the generated embedded C package (software in the loop,
-#: :mod:`optctl.codegen.sil`). Set by ``optctl run --backend``; other controllers
-#: (QP, MPC, composites) are unaffected.
-CONTROLLER_BACKEND: ContextVar[str] = ContextVar("optctl_controller_backend", default="casadi")
 
 
 class Plant(ABC):
@@ -80,26 +75,6 @@ class Plant(ABC):
         return None
 
 
-@dataclass
-class Trace:
-    """Logged closed-loop signals; every array has time along axis 0."""
-
-    t_s: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    ref: np.ndarray
-    status: np.ndarray
-    diag: np.ndarray
-    truth: dict[str, np.ndarray] = field(default_factory=dict)
-    diverged: bool = False
-    message: str = ""
-    step_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # controller compute time
-
-    @property
-    def n(self) -> int:
-        return len(self.t_s)
-
-
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -133,8 +108,16 @@ def simulate(
         Record the wall time of every controller step (``Trace.step_s``).
     fused : bool, optional
         Run plant, sensors and law as one compiled loop (:mod:`optctl.sim.fused`);
-        default: whenever the law is a ``CasadiLaw`` and the plant supports it, and
-        controller timing is off. Results are the same either way.
+        default: whenever the law declares its step to be its CasADi function
+        (:attr:`~optctl.protocol.Controller.fusable`), the plant supports it and
+        controller timing is off. Results are the same either way. A law that is not
+        fusable (e.g. an embedded-OSQP MPC law) always runs its own ``step``.
+
+    Notes
+    -----
+    The controller backend in force (:mod:`optctl.runtime`, ``optctl run --backend``)
+    may replace a CasADi law by its generated C package; nothing else ever replaces a
+    law's step.
 
     Returns
     -------
@@ -143,25 +126,22 @@ def simulate(
     """
     import time
 
-    from optctl.sim.fused import simulate_fused, supports_fusion
-
     if abs(controller.dt_s - plant.dt_s) > 1e-12:
         raise ValueError(
             f"controller {controller.name} runs at {controller.dt_s} s but the plant at {plant.dt_s} s"
         )
-    from optctl.protocol import CasadiLaw
-
-    if CONTROLLER_BACKEND.get() == "c" and isinstance(controller, CasadiLaw):
-        from optctl.codegen.sil import sil_controller
-
-        controller = sil_controller(controller)
-        fused = False
+    run = controller_for_run(controller)
+    if run is not controller:
+        controller, fused = run, False  # the backend's form runs its own step
     can_fuse = supports_fusion(plant, controller) and not time_controller
     if fused is None:
         fused = can_fuse
     if fused:
         if not can_fuse:
-            raise ValueError(f"plant {type(plant).__name__} cannot fuse controller {controller.name}")
+            why = ("its step is not its CasADi function (fusable = False)"
+                   if not getattr(controller, "fusable", False) else "the plant has no fused period map"
+                   if not hasattr(plant, "fused_period") else "controller timing is on")
+            raise ValueError(f"plant {type(plant).__name__} cannot fuse controller {controller.name}: {why}")
         return simulate_fused(
             plant, controller, ref, w=w, seed=seed, params=params, delay_samples=delay_samples,
             x0=x0, progress=progress,

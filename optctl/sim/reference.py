@@ -13,6 +13,7 @@ exactly), mapped over all samples at once.
 
 from __future__ import annotations
 
+import hashlib
 from typing import Sequence
 
 import casadi as ca
@@ -22,19 +23,28 @@ from optctl.models.stewart import Platform
 
 __all__ = ["SineAxis", "sine_pose_trajectory", "joint_reference", "joint_reference_function"]
 
-_CACHE: dict[int, ca.Function] = {}
+_CACHE: dict[str, ca.Function] = {}
+_CACHE_SIZE = 16
 
 
 def joint_reference_function(platform: Platform) -> ca.Function:
-    """``(X, Xd, Xdd) -> (q, qd, qdd)`` for ``platform`` (built once per platform)."""
-    key = id(platform)
-    if key not in _CACHE:
+    """``(X, Xd, Xdd) -> (q, qd, qdd)`` for ``platform``.
+
+    Built once per platform *geometry*: the cache key is the SHA-256 of the serialized
+    inverse kinematics ``platform.ik`` (the only thing the map depends on), never the
+    object's identity, so a platform built later at a freed address gets its own map.
+    """
+    key = hashlib.sha256(platform.ik.serialize().encode()).hexdigest()
+    f = _CACHE.get(key)
+    if f is None:
         X, Xd, Xdd = ca.SX.sym("X", 6), ca.SX.sym("Xd", 6), ca.SX.sym("Xdd", 6)
         q = platform.ik(X)
         qd = ca.jtimes(q, X, Xd)
         qdd = ca.jtimes(q, X, Xdd) + ca.jtimes(qd, X, Xd)
-        _CACHE[key] = ca.Function("joint_ref", [X, Xd, Xdd], [q, qd, qdd])
-    return _CACHE[key]
+        f = _CACHE[key] = ca.Function("joint_ref", [X, Xd, Xdd], [q, qd, qdd])
+        while len(_CACHE) > _CACHE_SIZE:
+            del _CACHE[next(iter(_CACHE))]
+    return f
 
 
 def joint_reference(platform: Platform, X: np.ndarray, Xd: np.ndarray, Xdd: np.ndarray) -> np.ndarray:
