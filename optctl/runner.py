@@ -495,7 +495,7 @@ def validate_run_options(
         A rig given to an experiment that takes none (``exp.rig_legs is None``), or a
         rig whose number of legs differs from ``exp.rig_legs``.
     """
-    from optctl.sim.loop import BACKENDS
+    from optctl.runtime import BACKENDS
 
     dur = _validate_duration(exp, duration_s)
     seed = _validate_seed(seed)
@@ -837,7 +837,7 @@ def run_experiment(
         Called with the result before it is written.
     backend : {"casadi", "c"}
         How CasADi laws run in every closed loop of the experiment (``"c"``: the
-        generated embedded C; see :data:`optctl.sim.loop.CONTROLLER_BACKEND`).
+        generated embedded C; see :mod:`optctl.runtime`).
     rig : optctl.Rig or path, optional
         Run on this rig instead of the built-in one (only experiments with
         ``rig_legs``; the rig must have that many legs). A path is loaded with
@@ -853,11 +853,13 @@ def run_experiment(
         Before any work, for any invalid option (see :func:`validate_run_options`,
         :func:`check_output_dir`).
     """
-    from optctl.sim.loop import CONTROLLER_BACKEND
+    from optctl.runtime import CONTROLLER_BACKEND
 
     exp = resolve_experiment(exp_or_name)
     rig = _load_rig(rig)
     dur, seed = validate_run_options(exp, duration_s, seed, backend, rig, retune)
+    if backend == "c":
+        import optctl.codegen.sil  # noqa: F401  (registers the "c" controller backend, optctl.runtime)
     if out_dir is not None:
         check_output_dir(out_dir, force)
     token = CONTROLLER_BACKEND.set(backend)
