@@ -70,7 +70,8 @@ Discrete implementation choices (documented deviations from the continuous paper
   :math:`m\,(\ldots)` on top of :math:`\hat F_d`); with the 12 kg rod/piston mass of
   ``zju6dof`` it cannot overcome the inner loop's velocity-dependent force errors and
   the platform drifts to an end stop, so the experiments tune :math:`m` (from the
-  leg's share of the moving mass). ``m_kg`` is a run-time parameter.
+  leg's share of the moving mass, which is also :func:`build_cascade_law`'s default,
+  :func:`default_design_mass_kg`). ``m_kg`` is a run-time parameter.
 - **Bad inputs**: any non-finite measurement, reference, parameter or state gives
   :math:`u = 0` (valve centred: the legs hold), the state unchanged and status
   ``E_NONFINITE``; the test is :math:`|x| < \infty` (false for NaN and inf).
@@ -106,6 +107,7 @@ __all__ = [
     "CASCADE_PARAMS",
     "build_cascade_law_n",
     "build_cascade_law",
+    "default_design_mass_kg",
     "build_pose_cascade_law",
     "build_outer_force_law",
 ]
@@ -380,17 +382,26 @@ def build_cascade_law_n(
     return law
 
 
+def default_design_mass_kg(platform) -> float:
+    """Default design mass of the cascade's piston model [kg]: the leg's share of the
+    moving mass, ``platform.params.m_rod_kg + platform.params.m_kg / platform.n``."""
+    return float(platform.params.m_rod_kg + platform.params.m_kg / platform.n)
+
+
 def build_cascade_law(platform, cylinder: CylinderParams | None = None, outer: OuterLoop | str = "sliding",
                       dob: bool = True, **kw) -> CasadiLaw:
     """The cascade law for every leg of ``platform`` (a :class:`optctl.models.stewart.Platform`).
 
     ``cylinder`` defaults to ``platform.cylinder``; :math:`q_0` is the fully retracted
-    leg length ``platform.params.q_min_m``; the design mass defaults to the rod/piston
-    mass ``platform.params.m_rod_kg`` (the paper's :math:`m`). Other keywords go to
-    :func:`build_cascade_law_n`.
+    leg length ``platform.params.q_min_m``. The design mass ``m_kg`` defaults to the
+    leg's share of the moving mass, ``m_rod_kg + m_kg / n`` of the platform (where the
+    seed experiments start their tuning), not the paper's piston mass: with the piston
+    mass the default-gain law drifts to an end stop (module docstring, "Design mass";
+    ``tests/test_rig.py`` holds neutral on a non-built-in rig with the default).
+    Other keywords go to :func:`build_cascade_law_n`.
     """
     cyl = platform.cylinder if cylinder is None else cylinder
-    kw.setdefault("m_kg", float(platform.params.m_rod_kg))
+    kw.setdefault("m_kg", default_design_mass_kg(platform))
     return build_cascade_law_n(platform.n, cyl, platform.params.q_min_m, outer=outer, dob=dob, **kw)
 
 
