@@ -1,14 +1,21 @@
 """Generate C from a ``casadi.Function``, compile it once, load it through ctypes.
 
-The build is cached by the SHA-256 of the generated source, the compiler and its
-flags, so a second run (or a second process) loads the shared object without
-recompiling. :class:`CompiledFunction` calls the generated entry point directly with
-preallocated buffers: the per-call overhead is a few microseconds, far below a
+The build is cached by the SHA-256 of the generated source, the compiler's identity
+(resolved path and ``--version``) and its flags, so a second run (or a second
+process) loads the shared object without recompiling. The source is written to a
+private temporary folder and compiled there; the library is published only once it
+loads and exports the function, with a checksum sidecar that is verified before every
+load (:mod:`optctl.codegen.cache`): a corrupt cached object is rebuilt, with a
+one-line warning, instead of crashing the process.
+
+:class:`CompiledFunction` calls the generated entry point directly with preallocated
+buffers: the per-call overhead is a few microseconds, far below a
 ``casadi.Function`` call from Python, which matters when a closed-loop simulation
 calls the plant 10^4 times. Without a C compiler the CasADi virtual machine is used
 instead, with a warning.
 
-The cache folder is ``$OPTCTL_CACHE_DIR`` or ``~/.cache/optctl``.
+The cache folder is ``$OPTCTL_CACHE_DIR`` or ``~/.cache/optctl``
+(:func:`optctl.codegen.cache.cache_dir`, with a private fallback).
 """
 
 from __future__ import annotations
@@ -27,6 +34,15 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
+from optctl.codegen.cache import (
+    cache_dir,
+    check_library,
+    compiler_identity,
+    find_compiler,
+    private_build_dir,
+    publish_file,
+    verified,
+)
 from optctl.exceptions import CodegenError
 
 __all__ = ["CompiledFunction", "compile_function", "find_compiler", "cache_dir", "BuildInfo"]
@@ -34,21 +50,12 @@ __all__ = ["CompiledFunction", "compile_function", "find_compiler", "cache_dir",
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 
 
-def find_compiler() -> str | None:
-    """The C compiler to use: ``$CC`` if set, else the first of gcc, cc, clang."""
-    cc = os.environ.get("CC")
-    if cc and shutil.which(cc):
-        return cc
-    for name in ("gcc", "cc", "clang"):
-        if shutil.which(name):
-            return name
-    return None
-
-
-def cache_dir() -> Path:
-    d = Path(os.environ.get("OPTCTL_CACHE_DIR", Path.home() / ".cache" / "optctl"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+def _build_key(src: str, cc: str, flags: Sequence[str]) -> str:
+    """Cache key of a compiled function: its generated source, the compiler's identity
+    (not only its name), the flags and the CasADi version."""
+    return hashlib.sha256(
+        (src + "\0" + compiler_identity(cc) + "\0" + " ".join(flags) + "\0" + ca.__version__).encode()
+    ).hexdigest()[:20]
 
 
 def _dense(f: ca.Function) -> ca.Function:
@@ -201,23 +208,24 @@ def compile_function(
         src_path = Path(cg.generate(tmp + os.sep))
         src = src_path.read_text()
     flags = tuple(CFLAGS) + tuple(extra_flags)
-    key = hashlib.sha256(
-        (src + "\0" + cc + "\0" + " ".join(flags) + "\0" + ca.__version__).encode()
-    ).hexdigest()[:20]
+    key = _build_key(src, cc, flags)
     d = cache_dir()
-    so = d / f"{name}_{key}.so"
-    cached = so.exists()
+    stem = f"{name}_{key}"
+    so = d / f"{stem}.so"
+    cached = verified(so, f"compiled {name}")
     if not cached:
-        c_file = d / f"{name}_{key}.c"
-        c_file.write_text(src)
-        tmp_so = so.with_suffix(f".{os.getpid()}.tmp.so")
-        cmd = [cc, *flags, str(c_file), "-o", str(tmp_so), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise CodegenError(
-                f"compiling {name} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}"
-            )
-        os.replace(tmp_so, so)  # atomic: concurrent processes never load a half file
+        # never a shared path: the source and the object live in a private folder
+        # until the object is known to be complete, then one rename publishes it
+        with private_build_dir(d, stem) as tmp:
+            (tmp / f"{stem}.c").write_text(src)
+            cmd = [shutil.which(cc) or cc, *flags, f"{stem}.c", "-o", f"{stem}.so", "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+            if proc.returncode != 0:
+                raise CodegenError(
+                    f"compiling {name} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}"
+                )
+            check_library(tmp / f"{stem}.so", (name, f"{name}_work"), f"compiling {name}")
+            publish_file(tmp / f"{stem}.so", so)
     info = BuildInfo(so, cached, time.perf_counter() - t0, "c")
     if verbose:
         print(info)

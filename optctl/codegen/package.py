@@ -50,11 +50,15 @@ Reproducibility and caching: nothing depends on the clock or the machine; the
 *source hash* written into every file is the SHA-256 of the law's serialized
 ``casadi.Function``, its defaults and names, the prefix, the test trajectory, the
 generator and CasADi versions. The package is built once into
-``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` and copied from there on the next
-request. For registry targets an index keyed by the law alone (serialized function,
-defaults, names, prefix, trajectory-maker name, generator) points at that folder,
-so a repeated ``generate(name)`` neither simulates nor records: it builds the law
-object and copies files.
+``$OPTCTL_CACHE_DIR/packages/<prefix>-<hash>`` (published by one rename, with a
+checksum list :data:`CHECKSUMS`) and copied from there on the next request, each
+file checked against its checksum; an edited or truncated entry is regenerated
+with a one-line warning. The output folder itself is written as a temporary
+sibling and renamed into place (complete or absent, never partial). For registry
+targets an index keyed by the law alone (serialized function, defaults, names,
+prefix, trajectory-maker name, generator) points at that folder, so a repeated
+``generate(name)`` neither simulates nor records: it builds the law object and
+copies files.
 
 The test trajectory comes, in order of preference, from the ``trajectory``
 argument, the target registry (:mod:`optctl.codegen.targets`) or a seeded
@@ -80,13 +84,15 @@ import casadi as ca
 import numpy as np
 
 from optctl.codegen import templates as T
-from optctl.codegen.build import cache_dir
+from optctl.codegen.cache import STALE_TMP_S, cache_subdir, warn_cache
+from optctl.fsutil import TMP_MARK, atomic_replace_dir, atomic_write_text, clean_stale_tmp, sha256_bytes
 from optctl.exceptions import CodegenError
 from optctl.protocol import CasadiLaw, Status
 
 __all__ = [
     "GENERATOR_VERSION",
     "E_ARG",
+    "CHECKSUMS",
     "generate_package",
     "package_files",
     "package_hash",
@@ -642,14 +648,168 @@ def _source_digest(fn: Callable) -> str:
     return h.hexdigest()[:16]
 
 
+#: Checksum list inside every cached package folder (``sha256sum`` format, one line
+#: per file of the manifest); not part of the package, never copied out.
+CHECKSUMS = ".optctl-sha256"
+
+
+def _checksum_text(files: dict[str, bytes]) -> str:
+    return "".join(f"{sha256_bytes(files[n])}  {n}\n" for n in sorted(files))
+
+
+def _safe_relpath(name: str) -> bool:
+    parts = Path(name).parts
+    return bool(parts) and not Path(name).is_absolute() and ".." not in parts
+
+
+def _discard_cached(cached: Path) -> None:
+    """Remove a cached package folder: renamed aside first (one atomic step, so no
+    reader finds it half deleted), then deleted."""
+    aside = cached.with_name(f"{cached.name}{TMP_MARK}{os.getpid()}.{os.urandom(4).hex()}.discard")
+    try:
+        os.rename(cached, aside)
+    except OSError:
+        return
+    shutil.rmtree(aside, ignore_errors=True)
+
+
 def _copy_cached(cached: Path, P: str, out: Path) -> bool:
-    mf = cached / f"{P}.json"
-    if not mf.exists():
+    """Copy the cached package ``cached`` into ``out`` if it is intact.
+
+    Every file is read once, checked against the folder's :data:`CHECKSUMS` and only
+    then written; the manifest's file list must equal the checksummed one. A missing
+    folder gives ``False``; a folder that fails (edited, truncated, files missing, or
+    written by an older optctl without checksums) is removed from the cache — with one
+    warning line unless it merely predates the checksums — and ``False`` returned, so
+    the caller regenerates the package. ``out`` may hold part of the copy then.
+    """
+    if not cached.is_dir():
         return False
-    for name in json.loads(mf.read_text())["files"]:
-        (out / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(cached / name, out / name)
+    try:
+        sums = (cached / CHECKSUMS).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        _discard_cached(cached)  # an older optctl's entry: unverifiable, rebuilt silently
+        return False
+    except (OSError, UnicodeDecodeError):
+        sums = ""
+    want = {}
+    for line in sums.splitlines():
+        digest, _, name = line.partition("  ")
+        want[name] = digest
+    try:
+        mf = (cached / f"{P}.json").read_bytes()
+        if sha256_bytes(mf) != want.get(f"{P}.json"):
+            raise ValueError(f"{P}.json")
+        names = json.loads(mf)["files"]
+        if sorted(names) != sorted(want) or not all(_safe_relpath(n) for n in names):
+            raise ValueError("file list differs from the manifest")
+        for name in names:
+            b = mf if name == f"{P}.json" else (cached / name).read_bytes()
+            if sha256_bytes(b) != want[name]:
+                raise ValueError(name)
+            (out / name).parent.mkdir(parents=True, exist_ok=True)
+            (out / name).write_bytes(b)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        warn_cache(f"optctl cache: cached package {cached} fails its checksums ({type(e).__name__}: {e}); "
+                   "regenerating it")
+        _discard_cached(cached)
+        return False
     return True
+
+
+def _publish_cached(root: Path, name: str, files: dict[str, bytes]) -> None:
+    """Put ``files`` (with their checksums) into the cache as ``root/name``, built in a
+    private folder and renamed into place; a concurrent writer that won is kept."""
+    cached = root / name
+    if cached.is_dir() and (cached / CHECKSUMS).exists():
+        return
+    tmp = Path(tempfile.mkdtemp(prefix=f"{name}{TMP_MARK}{os.getpid()}.", dir=root))
+    try:
+        for fname, b in files.items():
+            (tmp / fname).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / fname).write_bytes(b)
+        (tmp / CHECKSUMS).write_text(_checksum_text(files), encoding="utf-8")
+        try:
+            os.rename(tmp, cached)  # atomic publish of the complete folder
+        except OSError:
+            if cached.is_dir() and not (cached / CHECKSUMS).exists():
+                _discard_cached(cached)  # an unverifiable leftover: replace it
+                os.rename(tmp, cached)
+            else:
+                raise
+    except OSError:
+        pass  # a concurrent writer won, or the cache is read-only: the package is out already
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _inside(a: Path, b: Path) -> bool:
+    """``True`` when ``a`` is ``b`` or lies inside it."""
+    try:
+        a.relative_to(b)
+        return True
+    except ValueError:
+        return False
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _stage_out(out: Path) -> Path:
+    """A private sibling ``.<name>.tmp.<pid>.<rand>`` of ``out`` to write the package
+    into; temporary siblings of ``out`` older than an hour (a killed run) are removed."""
+    parent = out.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    clean_stale_tmp(parent, STALE_TMP_S, dirs=True, prefix=f".{out.name}{TMP_MARK}")
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}{TMP_MARK}{os.getpid()}.", dir=parent))
+    mask = os.umask(0o022)
+    os.umask(mask)
+    os.chmod(stage, 0o777 & ~mask)  # mkdtemp's 0o700 would become out's mode
+    return stage
+
+
+def _publish_out(stage: Path, out: Path) -> None:
+    """Make the complete package in ``stage`` the folder ``out`` in one rename.
+
+    Files of an existing ``out`` that the package does not write are kept (hard
+    links, or copies, into the stage before the swap). Only when ``out`` holds the
+    working directory (``--out .``), which cannot be swapped, are the files moved in
+    one by one (each atomically)."""
+    if out.exists() and not out.is_dir():
+        raise CodegenError(f"output path {out} is a file; give a folder")
+    if out.is_dir() and _inside(Path.cwd().resolve(), out):
+        for f in sorted(stage.rglob("*")):
+            if f.is_file():
+                dst = out / f.relative_to(stage)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(f, dst)
+        shutil.rmtree(stage, ignore_errors=True)
+        return
+    if out.is_dir():
+        ours = {p.name for p in stage.iterdir()}
+        for p in out.iterdir():
+            if p.name in ours:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.copytree(p, stage / p.name, symlinks=True, copy_function=_link_or_copy)
+            elif p.is_symlink():
+                os.symlink(os.readlink(p), stage / p.name)
+            else:
+                _link_or_copy(str(p), str(stage / p.name))
+    atomic_replace_dir(stage, out)
+
+
+def _read_index(index: Path, P: str) -> str | None:
+    try:
+        name = index.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        return None
+    return name if re.fullmatch(re.escape(P) + r"-[0-9a-f]{20}", name) else None
 
 
 def generate_package(
@@ -673,7 +833,9 @@ def generate_package(
         fallback that must run only when needed).
     out_dir : path
         Folder to write (created; existing generated files are overwritten, other
-        files are left alone).
+        files are left alone). The package is written into a temporary sibling
+        folder and renamed into place, so an interruption (``kill -9``, Ctrl-C, an
+        error) at any moment leaves ``out_dir`` complete — old or new — or absent.
     prefix : str, optional
         C prefix of every symbol and file; default ``sanitize_prefix(law.name)``.
     trajectory : (Y, R) or callable, optional
@@ -696,8 +858,10 @@ def generate_package(
         raise CodegenError(f"generate_package needs a CasadiLaw, got {type(law).__name__}")
     P = sanitize_prefix(law.name) if prefix is None else sanitize_prefix(prefix)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    root = cache_dir() / "packages"
+    if out.exists() and not out.is_dir():
+        raise CodegenError(f"output path {out} is a file; give a folder")
+    dest = out.resolve()
+    root = cache_subdir("packages") if use_cache else None
     index = None
     if trajectory is None:
         from optctl.codegen.targets import trajectory_for
@@ -707,11 +871,19 @@ def generate_package(
             trajectory, trajectory_id = maker, trajectory_id or f"registry:{law.name}"
         else:
             trajectory, trajectory_id = synthetic_trajectory, trajectory_id or "synthetic:200:0"
-    if callable(trajectory) and trajectory_id is not None:
+    if callable(trajectory) and trajectory_id is not None and root is not None:
         trajectory_id = trajectory_id + ":" + _source_digest(trajectory)
-        index = root / "index" / _quick_key(law, P, trajectory_id)
-        if use_cache and index.exists() and _copy_cached(root / index.read_text().strip(), P, out):
-            return out
+        index = cache_subdir("packages", "index") / _quick_key(law, P, trajectory_id)
+        hit = _read_index(index, P)
+        if hit is not None:
+            stage = _stage_out(dest)
+            try:
+                if _copy_cached(root / hit, P, stage):
+                    _publish_out(stage, dest)
+                    return out
+            finally:
+                if stage.exists():
+                    shutil.rmtree(stage, ignore_errors=True)
     if callable(trajectory):
         from optctl.sim.loop import CONTROLLER_BACKEND
 
@@ -725,30 +897,30 @@ def generate_package(
     traj = record_trajectory(law, *trajectory)
     src_hash = package_hash(law, P, traj)
     name = f"{P}-{src_hash[:20]}"
-    cached = root / name
-    if use_cache and _copy_cached(cached, P, out):
-        files = None
-    else:
-        files = package_files(law, P, traj, src_hash)
-        for fname, text in files.items():
-            (out / fname).parent.mkdir(parents=True, exist_ok=True)
-            (out / fname).write_text(text)
-    if use_cache:
-        root.mkdir(parents=True, exist_ok=True)
-        if files is not None and not cached.exists():
-            tmp = Path(tempfile.mkdtemp(prefix=f".{P}-", dir=root))
-            for fname, text in files.items():
-                (tmp / fname).parent.mkdir(parents=True, exist_ok=True)
-                (tmp / fname).write_text(text)
-            try:
-                os.replace(tmp, cached)  # atomic publish; a concurrent writer may have won
-            except OSError:
-                shutil.rmtree(tmp, ignore_errors=True)
+    files: dict[str, bytes] | None = None
+    # the package is written into a private sibling of out and renamed into place:
+    # an interruption at any moment leaves out complete (old or new) or absent
+    stage = _stage_out(dest)
+    try:
+        if root is None or not _copy_cached(root / name, P, stage):
+            shutil.rmtree(stage)  # drop a partial copy of a corrupt entry
+            stage.mkdir(mode=0o777)
+            files = {f: t.encode("utf-8") for f, t in package_files(law, P, traj, src_hash).items()}
+            for fname, b in files.items():
+                (stage / fname).parent.mkdir(parents=True, exist_ok=True)
+                (stage / fname).write_bytes(b)
+        _publish_out(stage, dest)
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+    if root is not None:
+        if files is not None:
+            _publish_cached(root, name, files)
         if index is not None:
-            index.parent.mkdir(parents=True, exist_ok=True)
-            tmp_i = index.with_suffix(f".{os.getpid()}.tmp")
-            tmp_i.write_text(name + "\n")
-            os.replace(tmp_i, index)
+            try:
+                atomic_write_text(index, name + "\n")
+            except OSError:
+                pass  # a read-only cache only costs the quick look-up next time
     return out
 
 
@@ -790,27 +962,78 @@ def list_targets() -> list[tuple[str, str]]:
     return sorted(rows)
 
 
-def generate(name: str, out_dir: str | os.PathLike) -> Path:
+def generate(name: str, out_dir: str | os.PathLike, rig=None, gains: dict[str, float] | None = None) -> Path:
     """Build target ``name`` and generate its package into ``out_dir``.
+
+    Parameters
+    ----------
+    name : str
+        Target name (``optctl codegen --list``).
+    out_dir : path
+        Package folder.
+    rig : Rig, str or path, optional
+        Build the law for this rig (an :class:`optctl.rig.Rig`, a built-in rig name or
+        a ``.toml`` rig file) and record the replay trajectory on its simulated plant.
+        Only targets registered with ``rig_legs`` accept one
+        (:func:`optctl.codegen.targets.rig_legs`).
+    gains : dict, optional
+        ``{parameter name: value}`` set as the law's default parameters (names of
+        ``law.param_names``, as saved by the experiments' tuning).
+
+    The package cache key includes the rig's content hash and the gains.
 
     Raises
     ------
     CodegenError
-        If ``name`` is not a known target (the message lists them).
+        If ``name`` is not a known target (the message lists them), or it is tied to
+        one rig by nature / needs another number of legs than ``rig`` has.
+    ConfigError
+        A bad rig file or an unknown gain name.
     """
-    from optctl.codegen.targets import targets, trajectory_for
+    from optctl.codegen.targets import TIED_TO, rig_legs, targets, trajectory_for
 
     qp = _qp_targets()
     if name in qp:
+        if rig is not None or gains:
+            raise CodegenError(f"codegen target {name!r} is a fixed QP benchmark: it takes no rig and no gains")
         return qp[name][1](out_dir)
     reg = targets()
     if name not in reg:
         raise CodegenError(f"unknown codegen target {name!r}; known: {', '.join(n for n, _ in list_targets())}")
     _, factory = reg[name]
-    law = factory()
     maker: Callable | None = trajectory_for(name)
+    tid_extra = ""
+    if rig is not None:
+        from optctl.rig import Rig
+
+        rig = Rig.coerce(rig)
+        need = rig_legs(name)
+        if need is None:
+            ok_names = ", ".join(sorted(rig_legs()))
+            own, why = TIED_TO.get(name, (None, None))
+            tied = f"tied to the {own} rig by nature ({why})" if own else "tied to its own rig"
+            raise CodegenError(f"codegen target {name!r} is {tied} and does not accept a rig "
+                               f"(rig {rig.name!r} has {rig.n_legs} legs); targets that do: {ok_names}")
+        if need != rig.n_legs:
+            raise CodegenError(f"codegen target {name!r} needs a {need}-leg rig; rig {rig.name!r} has {rig.n_legs} legs")
+        law = factory(rig)
+        if maker is not None:
+            inner, rig_ = maker, rig
+
+            def maker(law, _inner=inner, _rig=rig_):  # noqa: F811 - the rig's trajectory
+                return _inner(law, _rig)
+
+            maker.__module__ = getattr(inner, "__module__", maker.__module__)
+        tid_extra += f":rig={rig.content_hash}"
+    else:
+        law = factory()
+    if gains:
+        from optctl.rig import apply_gains
+
+        law = apply_gains(law, gains, what=f"codegen target {name!r}")
+        tid_extra += ":gains=" + json.dumps({k: float(v) for k, v in sorted(gains.items())}, sort_keys=True)
     if maker is None:
         maker, tid = synthetic_trajectory, "synthetic:200:0"
     else:
         tid = f"registry:{name}"
-    return generate_package(law, out_dir, prefix=name, trajectory=maker, trajectory_id=tid)
+    return generate_package(law, out_dir, prefix=name, trajectory=maker, trajectory_id=tid + tid_extra)
