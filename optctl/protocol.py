@@ -253,10 +253,12 @@ class CasadiLaw(Controller):
         yv = np.asarray(y, dtype=float).reshape(-1)
         rv = np.asarray(ref, dtype=float).reshape(-1)
         pv = np.asarray(p, dtype=float).reshape(-1)
-        for label, v, size in (("state", x, self.nx), ("y", yv, self.ny), ("ref", rv, self.nr), ("params", pv, self.np_)):
-            if v.size != size:
-                raise ConfigError(f"law {self.name!r}: {label} must have {size} entries, got {v.size}")
-        if not (np.isfinite(x).all() and np.isfinite(yv).all() and np.isfinite(rv).all() and np.isfinite(pv).all()):
+        if x.size != self.nx or yv.size != self.ny or rv.size != self.nr or pv.size != self.np_:
+            raise ConfigError(
+                f"law {self.name!r}: state, y, ref, params must have {self.nx}, {self.ny}, {self.nr}, "
+                f"{self.np_} entries, got {x.size}, {yv.size}, {rv.size}, {pv.size}"
+            )
+        if not np.isfinite(np.concatenate((x, yv, rv, pv))).all():
             return self._hold(x, Status.E_NONFINITE)
         try:
             u, xn, st, dg = self._call(x, yv, rv, pv)
@@ -266,8 +268,7 @@ class CasadiLaw(Controller):
         xn = np.asarray(xn, dtype=float).reshape(-1)
         st = float(np.asarray(st, dtype=float).reshape(-1)[0])
         dg = np.asarray(dg, dtype=float).reshape(-1)
-        if not (np.isfinite(u).all() and np.isfinite(xn).all() and np.isfinite(dg).all()
-                and math.isfinite(st) and -127.0 <= st <= 127.0):
+        if not (math.isfinite(st) and -127.0 <= st <= 127.0 and np.isfinite(np.concatenate((u, xn, dg))).all()):
             return self._hold(x, Status.E_NONFINITE)
         self._remember(xn, u)
         return u, xn, StepInfo(int(st), dg)

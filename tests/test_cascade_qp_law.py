@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from optctl.experiments._seed002b_common import DT, FAIL_LEG, make_plant, reference
-from optctl.laws.cascade_qp_law import cascade_qp_law_from_controller, cascade_qp_trajectory
+from optctl.experiments._codegen_targets import cascade_qp_trajectory
+from optctl.laws.cascade_qp_law import cascade_qp_law_from_controller
 from optctl.laws.shaking_table import CascadeQPController
 from optctl.protocol import Status
 from optctl.sim.loop import simulate
@@ -153,7 +154,7 @@ def test_nonfinite_input_holds_command():
     Y, R = cascade_qp_trajectory(law, 0.1, 0, exercise=False)
     x = law.initial_state(Y[0])
     for k in range(len(Y) - 1):
-        _, x, _ = law.step(x, Y[k], R[k])
+        u_last, x, _ = law.step(x, Y[k], R[k])
     for bad_y, bad_r in ((np.nan, None), (None, np.inf)):
         y, r = Y[-1].copy(), R[-1].copy()
         if bad_y is not None:
@@ -161,8 +162,8 @@ def test_nonfinite_input_holds_command():
         else:
             r[2] = bad_r
         u, xn, info = law.step(x, y, r)
-        assert info.status == Status.E_NONFINITE
-        assert np.all(u == 0.0) and np.array_equal(xn, x) and np.all(np.isfinite(info.diag))
+        assert info.status == Status.E_NONFINITE  # the C wrapper's policy: last valid command held
+        assert np.array_equal(u, u_last) and np.array_equal(xn, x) and np.all(info.diag == 0.0)
 
 
 def test_package_builds_and_replays(tmp_path):

@@ -126,9 +126,10 @@ def test_casadi_law_tracks_like_the_osqp_rti(setup):
 
 
 def test_nonfinite_input_gives_finite_command_and_status(setup):
-    """(3) NaN/Inf measurement or reference: E_NONFINITE, finite command. Default policy
-    = the Python class's: centred valve (u = 0, holds the piston) and the plan dropped;
-    ``on_nonfinite="hold"`` keeps the previous command and the plan."""
+    """(3) NaN/Inf measurement or reference: E_NONFINITE, finite command. The Python
+    class centres the valve (u = 0) and drops the plan; ``CasadiLaw.step`` applies the
+    generated C's policy (input checked before the graph runs: last command and state
+    held), so the graph's own guard (``on_nonfinite``) is seen through the raw function."""
     nmpc, law, plant, x0 = setup
     _, _, _, s = _loop(law, plant, x0, heave, 20)
     assert s[nmpc._sl["valid"]] == 1.0 and s[nmpc._sl["u_prev"]] != 0.0
@@ -138,10 +139,14 @@ def test_nonfinite_input_gives_finite_command_and_status(setup):
         u, sn, info = law.step(s, y, rr)
         u_py, sn_py, info_py = nmpc.step(s, y, rr)
         assert info.status == info_py.status == Status.E_NONFINITE
-        assert np.all(np.isfinite(u)) and u[0] == u_py[0] == 0.0
-        np.testing.assert_array_equal(sn, sn_py)
-        u, sn, info = hold.step(s, y, rr)
-        assert info.status == Status.E_NONFINITE and u[0] == s[nmpc._sl["u_prev"]]
+        assert np.all(np.isfinite(u)) and u[0] == s[nmpc._sl["u_prev"]] and u_py[0] == 0.0
+        np.testing.assert_array_equal(sn, s)
+        # the graph's default guard (the Python class's policy) behind the C-policy step
+        u_g, sn_g, st_g, _ = (np.asarray(a, float).reshape(-1) for a in law.function(s, y, rr, law.default_params()))
+        assert st_g[0] == Status.E_NONFINITE and u_g[0] == 0.0
+        np.testing.assert_array_equal(sn_g, sn_py)
+        u, sn, st_h, _ = (np.asarray(a, float).reshape(-1) for a in hold.function(s, y, rr, hold.default_params()))
+        assert st_h[0] == Status.E_NONFINITE and u[0] == s[nmpc._sl["u_prev"]]
         assert sn[nmpc._sl["valid"]] == 1.0 and np.all(np.isfinite(sn))
 
 
