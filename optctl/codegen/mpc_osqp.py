@@ -93,7 +93,17 @@ from pathlib import Path
 import numpy as np
 
 from optctl.codegen import mpc_osqp_templates as T
-from optctl.codegen.build import cache_dir, find_compiler
+from optctl.codegen.cache import (
+    cache_subdir,
+    check_library,
+    compiler_identity,
+    find_compiler,
+    private_build_dir,
+    publish_file,
+    publish_text,
+    read_verified_text,
+    verified,
+)
 from optctl.exceptions import CodegenError
 
 __all__ = [
@@ -577,9 +587,10 @@ def osqp_global_symbols(osqp_dir, prefix: str) -> list[str]:
 
     The sources are compiled once (``-std=c99 -O0 -w``, the package include path) in a
     temporary folder and listed with ``nm -g --defined-only``. The list is cached under
-    ``$OPTCTL_CACHE_DIR/osqp_names/`` by the SHA-256 of the compiler name, the flags and
-    every ``.c``/``.h`` file of ``osqp_dir``, so regenerating the same package does not
-    recompile. Raises :class:`CodegenError` without a C compiler or ``nm``."""
+    ``$OPTCTL_CACHE_DIR/osqp_names/`` by the SHA-256 of the compiler's identity, the
+    flags and every ``.c``/``.h`` file of ``osqp_dir`` (checksum-verified before use),
+    so regenerating the same package does not recompile. Raises :class:`CodegenError`
+    without a C compiler or ``nm``."""
     import tempfile
 
     d = Path(osqp_dir).resolve()
@@ -587,13 +598,14 @@ def osqp_global_symbols(osqp_dir, prefix: str) -> list[str]:
     cc = find_compiler()
     if cc is None or shutil.which("nm") is None:
         raise CodegenError("renaming OSQP's symbols needs a C compiler and nm at generation time")
-    h = hashlib.sha256("\0".join((cc, *_NAMES_FLAGS, prefix)).encode())
+    h = hashlib.sha256("\0".join((compiler_identity(cc), *_NAMES_FLAGS, prefix)).encode())
     for f in sorted(d.rglob("*.[ch]")):
         if f.name != names_h:
             h.update(str(f.relative_to(d)).encode() + b"\0" + f.read_bytes())
-    cached = cache_dir() / "osqp_names" / f"{h.hexdigest()[:24]}.txt"
-    if cached.exists():
-        return cached.read_text().split()
+    cached = cache_subdir("osqp_names") / f"{h.hexdigest()[:24]}.txt"
+    text = read_verified_text(cached, "OSQP symbol list")
+    if text is not None:
+        return text.split()
     srcs = sorted((d / "src").glob("*.c")) + sorted(d.glob(f"{prefix}_workspace.c"))
     inc = [f"-I{d}", f"-I{d / 'inc' / 'public'}", f"-I{d / 'inc' / 'private'}"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -606,10 +618,7 @@ def osqp_global_symbols(osqp_dir, prefix: str) -> list[str]:
     bad = [x for x in names if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", x)]
     if bad:
         raise CodegenError(f"OSQP symbols that are not C identifiers: {bad[:5]}")
-    cached.parent.mkdir(parents=True, exist_ok=True)
-    tmp_c = cached.with_suffix(f".{os.getpid()}.tmp")
-    tmp_c.write_text("".join(x + "\n" for x in names))
-    os.replace(tmp_c, cached)
+    publish_text(cached, "".join(x + "\n" for x in names))
     return names
 
 
@@ -874,25 +883,29 @@ def fuzz_mpc_target(n_legs: int = 1, cases: int = 100_000, seed: int = 1, N: int
 
 
 class EmbeddedQP:
-    """The generated solver loaded through ctypes (built with ``make shared``, cached
-    by the hash of the package sources)."""
+    """The generated solver loaded through ctypes (built with ``make shared CC=<cc>``,
+    cached by the hash of the package sources and the compiler's identity; the cached
+    library is published only once it exports ``<prefix>_qp_solve`` and is
+    checksum-verified before every load)."""
 
     def __init__(self, pkg_dir, prefix: str) -> None:
         d = Path(pkg_dir)
-        if find_compiler() is None:
+        cc = find_compiler()
+        if cc is None:
             raise CodegenError("needs a C compiler")
-        h = hashlib.sha256()
+        h = hashlib.sha256(compiler_identity(cc).encode() + b"\0")
         for f in sorted([*d.glob("*.c"), *d.glob("*.h"), d / "Makefile", *(d / "osqp").rglob("*.[ch]")]):
             h.update(f.name.encode() + f.read_bytes())
-        so = cache_dir() / "osqp_embedded" / f"lib{prefix}_{h.hexdigest()[:20]}.so"
-        if not so.exists():
-            r = subprocess.run(["make", "-s", "-C", str(d), "shared"], capture_output=True, text=True)
+        cdir = cache_subdir("osqp_embedded")
+        so = cdir / f"lib{prefix}_{h.hexdigest()[:20]}.so"
+        if not verified(so, f"embedded OSQP library of {prefix}"):
+            r = subprocess.run(["make", "-s", "-C", str(d), "shared", f"CC={cc}"], capture_output=True, text=True)
             if r.returncode != 0:
                 raise CodegenError(f"building {prefix} failed:\n{r.stderr[-2000:]}")
-            so.parent.mkdir(parents=True, exist_ok=True)
-            tmp = so.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(d / f"lib{prefix}.so", tmp)
-            os.replace(tmp, so)
+            with private_build_dir(cdir, so.stem) as tmp:
+                shutil.copyfile(d / f"lib{prefix}.so", tmp / so.name)
+                check_library(tmp / so.name, (f"{prefix}_qp_solve",), f"building {prefix}")
+                publish_file(tmp / so.name, so)
         self._lib = ctypes.CDLL(str(so))
         self._solve = getattr(self._lib, f"{prefix}_qp_solve")
         dp = ctypes.POINTER(ctypes.c_double)
