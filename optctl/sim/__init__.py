@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from optctl.sim.faults import Fault, FaultyPlant
 from optctl.sim.loop import Plant, Trace, simulate
 
-__all__ = ["Plant", "Trace", "simulate"]
+__all__ = ["Plant", "Trace", "simulate", "Fault", "FaultyPlant"]
