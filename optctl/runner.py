@@ -379,7 +379,8 @@ def registry() -> dict[str, Experiment]:
     name wins over an entry point of the same name (with a warning); a broken entry
     point is skipped with a warning.
     """
-    import optctl.experiments as pkg
+    # plugin discovery by name (the experiments sit above the runner: never a static import)
+    pkg = importlib.import_module("optctl.experiments")
 
     found: dict[str, Experiment] = {}
     for mod in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):

@@ -395,7 +395,7 @@ def test_docking_controller_law_layout_and_checks():
     with pytest.raises(ConfigError):
         docking_controller_law(sequencer_casadi_law(P))  # not a hybrid-impedance law
     from optctl.codegen.targets import targets
-    from optctl.laws.docking_sequencer import docking_closed_loop_inputs
+    from optctl.experiments._codegen_targets import docking_closed_loop_inputs
 
     assert {"docking_seq", "docking_hybrid"} <= set(targets())
     ctl = targets()["docking_hybrid"][1]()
@@ -418,6 +418,7 @@ def test_seed002c_experiment_casadi_sequencer_and_c_backend_reproduce_the_numpy_
     one-function CasADi controller (compiled) and the generated C package in the loop
     (``--backend c``) give the same series, metrics and transitions."""
     from optctl.experiments.seed002c_docking import EXPERIMENT, Docking002c
+    import optctl.codegen.sil  # noqa: F401  (provides the "c" controller backend)
     from optctl.runner import Progress
     from optctl.sim.loop import CONTROLLER_BACKEND
 

@@ -66,9 +66,9 @@ ALLOC_DT_S = 1e-3  # [s] 1 kHz shaking-table allocation rate (seed 002(b))
 
 
 def home_jacobian(seed: int = 0) -> np.ndarray:
-    """8x6 Jacobian of the HPM-2AR-like table of :mod:`optctl.bench.alloc` at the home pose
+    """8x6 Jacobian of the HPM-2AR-like table of :mod:`optctl.models.alloc_geometry` at the home pose
     (geometry perturbed by 5 mm, ``seed``)."""
-    from optctl.bench.alloc import leg_jacobian, shaking_table_geometry
+    from optctl.models.alloc_geometry import leg_jacobian, shaking_table_geometry
 
     p_m, b_m = shaking_table_geometry(perturb_m=0.005, seed=seed)
     return leg_jacobian(np.zeros(6), p_m, b_m)
@@ -499,15 +499,15 @@ def alloc_trajectory(
 ) -> tuple[np.ndarray, np.ndarray]:
     r"""Inputs ``(Y, R)`` of the allocation law along a shaking-table trajectory.
 
-    Poses from :func:`optctl.bench.alloc.pose_trajectory` (1 kHz), Jacobians of the
+    Poses from :func:`optctl.models.alloc_geometry.pose_trajectory` (1 kHz), Jacobians of the
     perturbed HPM-2AR-like geometry, bounds ±36.4 kN (28 MPa x 0.0013 m²). Wrenches
-    alternate between the tight feasible ones of :func:`optctl.bench.alloc.tight_wrenches`
+    alternate between the tight feasible ones of :func:`optctl.models.alloc_geometry.tight_wrenches`
     (``f`` at 95 % of the bounds: many active bounds) and the gravity/inertia demand of
-    :func:`optctl.bench.alloc.wrench_trajectory` (``alternate=False``: the tight ones
+    :func:`optctl.models.alloc_geometry.wrench_trajectory` (``alternate=False``: the tight ones
     only, a smooth demand); every ``infeasible_every``-th sample
     the demand is scaled by 3 (unreachable: exercises the ``FALLBACK`` branch).
     """
-    from optctl.bench.alloc import (
+    from optctl.models.alloc_geometry import (
         leg_jacobian,
         pose_trajectory,
         shaking_table_geometry,

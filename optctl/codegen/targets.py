@@ -30,9 +30,12 @@ import numpy as np
 
 from optctl.protocol import CasadiLaw
 
-__all__ = ["Target", "targets", "register", "trajectory_for", "DISCOVERY_PACKAGES"]
+__all__ = ["Target", "targets", "register", "trajectory_for", "DISCOVERY_PACKAGES", "DISCOVERY_MODULES"]
 
 DISCOVERY_PACKAGES = ("optctl.laws", "optctl.estimators", "optctl.mpc")
+#: Modules above this layer whose ``CODEGEN_TARGETS`` are registered too, imported by
+#: name (plugin discovery, never a static import): targets bound to an experiment.
+DISCOVERY_MODULES = ("optctl.experiments._codegen_targets",)
 
 TrajectoryMaker = Callable[[CasadiLaw], tuple[np.ndarray, np.ndarray]]
 
@@ -241,6 +244,14 @@ def _discover() -> None:
                 continue
             for name, entry in sorted(getattr(mod, "CODEGEN_TARGETS", {}).items()):
                 register(name, entry[0], entry[1], entry[2] if len(entry) > 2 else None)
+    for mod_name in DISCOVERY_MODULES:
+        try:
+            mod = importlib.import_module(mod_name)
+        except Exception as exc:  # noqa: BLE001
+            warnings.warn(f"codegen targets: skipping {mod_name}: {exc}", RuntimeWarning)
+            continue
+        for name, entry in sorted(getattr(mod, "CODEGEN_TARGETS", {}).items()):
+            register(name, entry[0], entry[1], entry[2] if len(entry) > 2 else None)
 
 
 def _ensure() -> None:

@@ -73,6 +73,7 @@ from optctl.protocol import CasadiLaw, Status
 
 __all__ = [
     "AJS_PARAM_NAMES",
+    "TRACKING_PARAM_NAMES",
     "JOINT_REF_NAMES",
     "build_ajs_law",
     "build_joint_law",
@@ -83,6 +84,9 @@ __all__ = [
 ]
 
 AJS_PARAM_NAMES = ("Lambda_1_s", "K_r_Nms", "beta_1_s", "K_eps_Nm", "wc_v_rad_s", "wc_a_rad_s")
+#: Parameters of the Slotine-Li tracking law (:mod:`optctl.laws.slotine_li`), built by
+#: the shared :func:`build_joint_law` here (defined here so the import is one way).
+TRACKING_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "wc_v_rad_s", "wc_a_rad_s")
 JOINT_REF_NAMES = tuple(f"{s}{i + 1}" for s in ("qd", "qd_dot", "qd_ddot") for i in range(3))
 L_RING = S_RING.T @ S_RING  # ring Laplacian, L e = eps_i - eps_{i-1}
 
@@ -187,8 +191,6 @@ def build_joint_law(
         names = AJS_PARAM_NAMES
         p0 = {"Lambda_1_s": 20.0, "K_r_Nms": 5.0, "beta_1_s": 5.0, "K_eps_Nm": 20.0}
     elif kind == "tracking":
-        from optctl.laws.slotine_li import TRACKING_PARAM_NAMES
-
         names = TRACKING_PARAM_NAMES
         p0 = {"Lambda_1_s": 20.0, "K_D_Nms": 5.0}
     else:  # pragma: no cover - internal

@@ -52,6 +52,10 @@ E (n m, column-major), f_prev (n), Fpd_prev (n), dFpd (n)]``; parameters
 F_r (m) N, qp_status, qp_time_us (= 0), fk_res_m]``. The MX graph is kept for code
 generation (``codegen_expand = False``) so the allocator's fallback and re-anchoring
 branches run only when needed.
+
+Code generation: the target ``cascade_qp8`` and its closed-loop test data on the
+seed-002(b) experiment's plant are registered by the experiments layer
+(``experiments/_codegen_targets.py``); a law never imports an experiment.
 """
 
 from __future__ import annotations
@@ -64,8 +68,7 @@ from optctl.laws.shaking_table import CASCADE_QP_PARAMS, CascadeQPController, re
 from optctl.models.stewart import Platform
 from optctl.protocol import CasadiLaw, Status
 
-__all__ = ["build_cascade_qp_law", "cascade_qp_law_from_controller", "cascade_qp_trajectory",
-           "CASCADE_QP_DT_S"]
+__all__ = ["build_cascade_qp_law", "cascade_qp_law_from_controller", "CASCADE_QP_DT_S"]
 
 CASCADE_QP_DT_S = 0.002  # [s] 500 Hz, as in experiments/seed002b_shaking_table.py
 _NO_RATE_LIMIT_N = 1e12  # alloc_law's "no rate limit" value of df_max_N
@@ -178,61 +181,3 @@ def build_cascade_qp_law(
     ctrl = CascadeQPController(platform, dt_s, reallocate=reallocate, rho=rho, df_max_N=df_max_N,
                                fk_iters=fk_iters, compiled=False, name=name, int_max=int_max, **gains)
     return cascade_qp_law_from_controller(ctrl, name)
-
-
-def cascade_qp_trajectory(
-    law,
-    seconds: float = 0.4,
-    seed: int = 0,
-    *,
-    exercise: bool = True,
-    pulse: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    r"""Inputs ``(Y, R)`` of ``law`` closing the loop on the seed-002(b) experiment's plant.
-
-    :func:`optctl.experiments._seed002b_common.make_plant` (mismatch seed 0: valve
-    null bias, flow-gain and bandwidth spread, 2 mm joint error) with its 60 mm / 2 Hz
-    heave reference (1 s fade-in), sensor-noise seed ``seed``, ``seconds`` long (0.4 s
-    = 200 steps at 500 Hz), through :func:`optctl.sim.loop.simulate` (not fused).
-
-    ``exercise=False`` is the experiment's reference exactly (``F_rd = 0``, all
-    legs healthy: no force bound becomes active). ``exercise=True`` (the C test's
-    trajectory) adds, at fractions of the run: from 3/8 a demanded internal force
-    ``F_rd = (100, 100) kN`` (drives legs onto their ±36 kN bounds), from 3/4 the
-    health flag of :data:`~optctl.experiments._seed002b_common.FAIL_LEG` dropped (its
-    bounds become 0: reallocation over 7 legs) and, with ``pulse``, at 7/8 a
-    3-sample 100 m/s² heave-acceleration pulse in the reference (an unreachable
-    wrench demand: the allocator's ``FALLBACK`` branch).
-    """
-    from optctl.experiments._seed002b_common import FAIL_LEG, make_plant, reference
-    from optctl.sim.loop import simulate
-
-    plant = make_plant()
-    _, _, r = reference(plant, seconds)
-    if exercise:
-        N, n = r.shape[0], plant.design.n
-        lay = reference_layout(n)
-        r = r.copy()
-        r[3 * N // 8:, lay["F_rd"]] = [100e3, 100e3]  # [N]
-        r[3 * N // 4:, lay["healthy"].start + FAIL_LEG] = 0.0
-        if pulse:
-            r[7 * N // 8:7 * N // 8 + 3, lay["Xdd_d"].start + 2] += 100.0  # [m/s^2]
-    tr = simulate(plant, law, r, seed=seed, fused=False)
-    return tr.y, tr.ref
-
-
-def _target() -> CasadiLaw:
-    from optctl.models.stewart import load_platform
-
-    return build_cascade_qp_law(load_platform("shaking_table"), CASCADE_QP_DT_S, name="cascade_qp8")
-
-
-#: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
-CODEGEN_TARGETS = {
-    "cascade_qp8": (
-        "seed-002b cascade on the 8-actuator shaking table in one step: FK + computed-wrench PID -> "
-        "exact closed-form bounded allocation QP (alloc8) -> seed-001 force inner loop per leg, 500 Hz",
-        _target,
-        cascade_qp_trajectory,
-    ),
-}

@@ -22,8 +22,10 @@ agree *bit for bit* on every finite input (``tests/test_docking_sequencer_casadi
 ``experiments/seed002c_docking.py`` runs with ``sequencer="casadi"`` or ``--backend c``.
 Code-generation targets (:data:`CODEGEN_TARGETS`): ``docking_seq`` (this FSM; C test
 data = :func:`scripted_docking_trajectory`, all seven stages and both SAFETY causes at
-500 Hz, 15 133 steps) and ``docking_hybrid`` (the complete controller; C test data =
-:func:`docking_closed_loop_inputs`, the first 2 s of the experiment's closed loop).
+500 Hz, 15 133 steps). The complete controller's target ``docking_hybrid`` (the
+experiment's law and gains, C test data = the first 2 s of the experiment's closed
+loop) is registered by the experiments layer (``experiments/_codegen_targets.py``): a
+law never imports an experiment.
 
 Layout
 ------
@@ -123,7 +125,6 @@ __all__ = [
     "docking_controller_law",
     "params_vector",
     "scripted_docking_trajectory",
-    "docking_closed_loop_inputs",
     "CODEGEN_TARGETS",
 ]
 
@@ -461,32 +462,6 @@ def _target_law() -> CasadiLaw:
     return sequencer_casadi_law(SequencerParams())  # §IV-C defaults, 500 Hz as seed002c-docking
 
 
-def _docking_hybrid_target() -> CasadiLaw:
-    """The controller of ``experiments/seed002c_docking.py`` (``sequencer="casadi"``, default duration)."""
-    from optctl.experiments import seed002c_docking as D
-
-    return D._setup(D.EXPERIMENT.default_duration_s, "casadi")[1]
-
-
-def docking_closed_loop_inputs(law: CasadiLaw, *, seconds: float = 2.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Inputs ``(Y, R)`` of the seed002c-docking closed loop (hybrid-impedance gains, ``law``
-    closing the loop in the CasADi VM / its compiled step, never the C backend): the
-    DockingPlant of the experiment, noise seed ``seed``, the first ``seconds``
-    (initialisation and retraction)."""
-    from optctl.experiments import seed002c_docking as D
-    from optctl.sim.loop import CONTROLLER_BACKEND, simulate
-
-    plant = D._setup(D.EXPERIMENT.ci_duration_s, "numpy")[0]
-    token = CONTROLLER_BACKEND.set("casadi")  # recording must not recurse into the C backend
-    try:
-        N = int(round(seconds / law.dt_s))
-        p = D._params(law, D.docking_gains(D.TUNED_SHARED, True))
-        tr = simulate(plant, law, np.zeros((N, 0)), seed=seed, params=p)
-    finally:
-        CONTROLLER_BACKEND.reset(token)
-    return tr.y, np.zeros((len(tr.y), 0))
-
-
 #: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
 CODEGEN_TARGETS = {
     "docking_seq": (
@@ -494,11 +469,5 @@ CODEGEN_TARGETS = {
         "as branch-free if_else, reference of the hybrid impedance law, 500 Hz",
         _target_law,
         scripted_docking_trajectory,
-    ),
-    "docking_hybrid": (
-        "seed-002c complete docking controller: task sequencer FSM + hybrid impedance law (500 Hz inner / "
-        "100 Hz outer) in one step, as run by seed002c-docking",
-        _docking_hybrid_target,
-        docking_closed_loop_inputs,
     ),
 }

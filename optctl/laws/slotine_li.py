@@ -18,12 +18,11 @@ and caveat as :func:`optctl.laws.ajs.build_ajs_law`).
 
 from __future__ import annotations
 
+from optctl.laws.ajs import TRACKING_PARAM_NAMES, build_joint_law
 from optctl.models.planar3rrr import Planar3RRR
 from optctl.protocol import CasadiLaw
 
 __all__ = ["TRACKING_PARAM_NAMES", "build_tracking_law"]
-
-TRACKING_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "wc_v_rad_s", "wc_a_rad_s")
 
 
 def build_tracking_law(
@@ -38,6 +37,4 @@ def build_tracking_law(
 
     Signature as :func:`optctl.laws.ajs.build_ajs_law`; ``p = [Lambda, K_D, wc_v, wc_a]``.
     """
-    from optctl.laws.ajs import build_joint_law
-
     return build_joint_law(model, "tracking", dt_s=dt_s, gains=gains, velocity=velocity, q_jerk=q_jerk)
