@@ -220,9 +220,9 @@ class OSQPMPCLaw(CasadiLaw):
             cg.add(pre)
             cg.add(post)
             cg.generate(tmp + os.sep)
-            from optctl.codegen.package import _strip_unused_stdio
+            from optctl.codegen.csource import strip_unused_stdio
 
-            gen_c = _strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
+            gen_c = strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
             gen_h = (Path(tmp) / f"{P}_core.h").read_text()
             # the OSQP solver of this QP: generated into a scratch folder, osqp/ and the
             # wrapper <P>_qp.[ch] are taken over (its own Makefile/tests are not)

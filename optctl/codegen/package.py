@@ -85,6 +85,7 @@ import numpy as np
 
 from optctl.codegen import templates as T
 from optctl.codegen.cache import STALE_TMP_S, cache_subdir, warn_cache
+from optctl.codegen.csource import sanitize_prefix, strip_unused_stdio
 from optctl.fsutil import TMP_MARK, atomic_replace_dir, atomic_write_text, clean_stale_tmp, sha256_bytes
 from optctl.exceptions import CodegenError
 from optctl.protocol import CasadiLaw, Status
@@ -117,17 +118,6 @@ _STATUS_TEXT = {
     "E_SOLVER": "error: core/solver failed, command held",
     "E_ARG": "error: bad argument, command held",
 }
-
-
-def sanitize_prefix(name: str) -> str:
-    """A valid lower-case C identifier prefix from ``name`` (``"PID-3 axes"`` -> ``pid_3_axes``)."""
-    p = re.sub(r"[^0-9a-zA-Z_]+", "_", name).strip("_").lower()
-    p = re.sub(r"_+", "_", p)
-    if not p:
-        raise CodegenError(f"cannot make a C prefix from {name!r}; pass prefix=")
-    if p[0].isdigit():
-        p = "c_" + p
-    return p
 
 
 def _c_ident(name: str, fallback: str) -> str:
@@ -305,15 +295,7 @@ def _fallback_of(law: CasadiLaw) -> ca.Function | None:
     return fb if isinstance(fb, ca.Function) else None
 
 
-def _strip_unused_stdio(src: str) -> str:
-    """CasADi's conic runtime (qrqp) includes ``<stdio.h>``/``<stdarg.h>`` for its
-    optional iteration printout, compiled only under ``CASADI_SNPRINTF`` (never
-    defined here). Drop the includes so the core needs no stdio; ``<stddef.h>``
-    still gives ``size_t``. A core that *uses* stdio is refused by the caller."""
-    if "<stdio.h>" not in src:
-        return src
-    src = src.replace("#include <stdio.h>\n", "#include <stddef.h>\n").replace("#include <stdarg.h>\n", "")
-    return src
+_strip_unused_stdio = strip_unused_stdio  # the old private name
 
 
 def _casadi_core(law: CasadiLaw, P: str, note: str):

@@ -59,7 +59,7 @@ def register(
     trajectory: TrajectoryMaker | None = None,
 ) -> None:
     """Add (or replace) target ``name``; ``name`` must be a valid C prefix."""
-    from optctl.codegen.package import sanitize_prefix
+    from optctl.codegen.csource import sanitize_prefix
     from optctl.exceptions import ConfigError
 
     if sanitize_prefix(name) != name:
