@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, default=None, help="output folder")
     c.add_argument("--rig", type=Path, default=None, metavar="FILE", help="generate for this rig (TOML)")
     c.add_argument("--gains", type=Path, default=None, metavar="FILE.json",
-                   help="law parameters: a JSON object {name: number or list of numbers}")
+                   help="law parameters: a JSON object {parameter name: finite number}")
     c.add_argument("--force", action="store_true", help="replace an --out folder holding a generated package")
     c.add_argument("--list", action="store_true", help="list generatable targets")
     _add_debug(c)
@@ -218,19 +218,12 @@ def _cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     return int(bm[args.name].main(list(args.args)) or 0)
 
 
-def _finite_numbers(v: Any) -> bool:
-    if isinstance(v, bool):
-        return False
-    if isinstance(v, (int, float)):
-        return math.isfinite(v)
-    if isinstance(v, list):
-        return bool(v) and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a)
-                               for a in v)
-    return False
+def _finite_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def load_gains(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read ``--gains FILE.json``: a JSON object ``{name: finite number or list of them}``.
+    """Read ``--gains FILE.json``: a JSON object ``{parameter name: finite number}``.
 
     Raises
     ------
@@ -258,8 +251,8 @@ def load_gains(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(obj, dict) or not obj:
         raise ConfigError(f"--gains {p}: must be a non-empty JSON object {{\"name\": number, ...}}")
     for k, v in obj.items():
-        if not _finite_numbers(v):
-            raise ConfigError(f"--gains {p}: key {k!r} must be a finite number or a list of them, got {v!r}")
+        if not _finite_number(v):
+            raise ConfigError(f"--gains {p}: key {k!r} must be a finite number, got {json.dumps(v)}")
     return obj
 
 
@@ -320,14 +313,27 @@ def _codegen_custom(spec: str, out: Path, rig: Any, gains: dict | None) -> Path:
 
 
 def _with_gains(law: Any, gains: dict, where: str) -> Any:
-    if not hasattr(law, "with_params"):
-        raise ConfigError(f"--gains: the law of {where} has no with_params(); it takes no gains")
-    try:
-        return law.with_params(**gains)
-    except OptctlError:
-        raise
-    except (TypeError, ValueError, KeyError) as exc:
-        raise ConfigError(f"--gains: {' '.join(str(exc).split())}") from None
+    from optctl.rig import apply_gains
+
+    return apply_gains(law, gains, what=f"--gains for {where}")
+
+
+def _check_target_rig(name: str, rig: Any) -> None:
+    """Refuse, before any work, a rig the codegen target ``name`` cannot take."""
+    from optctl.codegen import targets as tg
+
+    if not hasattr(tg, "rig_legs"):
+        return
+    reg = tg.targets()
+    if name not in reg:  # the fixed QP benchmarks
+        raise ConfigError(f"codegen target {name} is a fixed QP benchmark and takes no --rig")
+    need = tg.rig_legs(name)
+    if need is None:
+        takes = ", ".join(sorted(tg.rig_legs())) or "none"
+        raise ConfigError(f"codegen target {name} is tied to its own rig and takes no --rig; targets that do: {takes}")
+    if need != rig.n_legs:
+        raise ConfigError(f"codegen target {name} needs a {need}-leg rig; rig {rig.name!r} ({rig.source}) "
+                          f"has {rig.n_legs} legs")
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
@@ -362,6 +368,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
             missing = [k for k in kw if k not in params]
             if missing:
                 raise ConfigError(f"optctl codegen of this version does not take --{missing[0]} yet")
+        if rig is not None:
+            _check_target_rig(args.name, rig)
     import tempfile
 
     from optctl.fsutil import TMP_MARK
