@@ -296,6 +296,45 @@ class CasadiLaw(Controller):
         u = np.zeros(self.nu) if u is None else u.copy()
         return u, x.copy(), StepInfo(int(status), np.zeros(self.function.size1_out(3)))
 
+    def with_params(self, **values: float) -> "CasadiLaw":
+        """The same law with some of its default parameters replaced, by name.
+
+        Parameters
+        ----------
+        **values : float
+            ``name=value`` for names of :attr:`p_names` (the names the saved gains
+            and the generated C use), e.g. ``law.with_params(kp_per_s=40.0)``.
+
+        Returns
+        -------
+        CasadiLaw
+            A new law of the same class: same function, state and names, with
+            :meth:`default_params` changed at those entries; ``self`` is unchanged.
+
+        Raises
+        ------
+        ConfigError
+            For a name that is not a parameter of this law (the message lists the
+            known names), an ambiguous (repeated) name or a non-finite value.
+        """
+        names = tuple(self.p_names)
+        p = self._p0.copy()
+        for key, value in values.items():
+            hits = [i for i, n in enumerate(names) if n == key]
+            if not hits:
+                raise ConfigError(f"law {self.name!r}: no parameter {key!r}; its parameters: {', '.join(names) or 'none'}")
+            if len(hits) > 1:
+                raise ConfigError(f"law {self.name!r}: parameter name {key!r} is repeated in p_names; set it by index")
+            v = float(value)
+            if not np.isfinite(v):
+                raise ConfigError(f"law {self.name!r}: parameter {key} = {value!r} must be finite")
+            p[hits[0]] = v
+        law = type(self).__new__(type(self))
+        law.__dict__.update(self.__dict__)
+        law.__dict__.pop("_u_hold_by_state", None)  # per-law memory of held commands
+        law._p0 = p
+        return law
+
     def compiled(self) -> "CasadiLaw":
         """The same law with its step running as compiled C (cached build)."""
         from optctl.codegen.build import compile_function
