@@ -198,12 +198,30 @@ class CasadiLaw(Controller):
         self.r_names = tuple(r_names)
         self.u_names = tuple(u_names)
         self.diag_names = tuple(diag_names)
-        self.p_names = tuple(p_names) or tuple(f"p{i}" for i in range(self.np_))
+        self._p_names = tuple(p_names)  # () = none given: see the p_names property
         self.x_names = tuple(x_names) or tuple(f"x{i}" for i in range(self.nx))
         for label, names, size in (("p_names", self.p_names, self.np_), ("x_names", self.x_names, self.nx)):
             if len(names) != size:
                 raise ConfigError(f"law {name!r}: {label} has {len(names)} names for {size} entries")
         self._call = function  # replaced by a compiled callable in compiled()
+
+    @property
+    def p_names(self) -> tuple[str, ...]:
+        """Parameter names: as given to the constructor (or assigned), else the builder's
+        ``param_names`` (the law factories of :mod:`optctl.laws` attach them after
+        construction), else ``p0, p1, ...``. The generated C names its parameter ids
+        after these (``<PREFIX>_P_<NAME>``)."""
+        given = self.__dict__.get("_p_names", ())
+        if given:
+            return given
+        builder = tuple(getattr(self, "param_names", None) or ())
+        if len(builder) == self.np_:
+            return builder
+        return tuple(f"p{i}" for i in range(self.np_))
+
+    @p_names.setter
+    def p_names(self, names: Sequence[str]) -> None:
+        self._p_names = tuple(names)
 
     def initial_state(self, y0: np.ndarray | None = None) -> np.ndarray:
         if self._init is not None and y0 is not None:
