@@ -121,7 +121,7 @@ def apply_gains(law, gains: Mapping[str, float] | None, *, what: str = "law"):
     if unknown:
         raise ConfigError(f"{what}: unknown gain {unknown[0]!r}; parameter names: {list(names)}")
     with_params = getattr(law, "with_params", None)
-    if callable(with_params):
+    if callable(with_params) and set(gains) <= set(getattr(law, "p_names", ())):
         return with_params(**{k: float(v) for k, v in gains.items()})
     new = copy.copy(law)
     p = np.array(law.default_params(), dtype=float)

@@ -195,3 +195,50 @@ def test_default_gain_cascade_holds_neutral_on_new_rig():
     assert not tr.diverged and len(tr.t_s) == N
     err = np.abs(tr.truth["q"] - q0).max()
     assert err < 0.5 * 0.175, f"max leg error {err * 1e3:.1f} mm"
+
+
+# -- codegen for a rig ----------------------------------------------------------------
+def test_codegen_rig_mismatch_errors(tmp_path):
+    from optctl.codegen.package import generate
+    from optctl.codegen.targets import rig_legs
+    from optctl.exceptions import CodegenError
+
+    assert {"cascade6", "cascade_ik6", "sync_cascade6"} <= set(rig_legs())
+    lab6, lab8 = Rig.from_toml(RIGS / "lab6.toml"), Rig.from_toml(RIGS / "lab8.toml")
+    with pytest.raises(CodegenError, match=r"'alloc8' is tied to the shaking_table rig.*6 legs"):
+        generate("alloc8", tmp_path / "a", rig=lab6)
+    with pytest.raises(CodegenError, match=r"'cascade_ik6' needs a 6-leg rig; rig 'lab8' has 8 legs"):
+        generate("cascade_ik6", tmp_path / "b", rig=lab8)
+    with pytest.raises(ConfigError, match="unknown gain 'nope'"):
+        generate("cascade6", tmp_path / "c", rig=lab6, gains={"nope": 1.0})
+    assert not any(tmp_path.iterdir())  # refused before writing anything
+
+
+def test_codegen_builds_for_the_rig(tmp_path, monkeypatch):
+    """The law is built for the rig with the gains as defaults, the replay trajectory is
+    recorded on the rig's plant, and the cache key names the rig's content and gains."""
+    import optctl.codegen.package as pkg
+    from optctl.codegen import trajectories as tj
+
+    seen = {}
+
+    def fake_generate_package(law, out_dir, prefix=None, *, trajectory=None, trajectory_id=None, **kw):
+        seen.update(law=law, trajectory=trajectory, tid=trajectory_id)
+        return out_dir
+
+    monkeypatch.setattr(pkg, "generate_package", fake_generate_package)
+    lab6 = Rig.from_toml(RIGS / "lab6.toml")
+    pkg.generate("cascade6", tmp_path, rig=lab6, gains={"ki_per_s": 55.0})
+    law = seen["law"]
+    assert law.default_params()[law.param_names.index("ki_per_s")] == 55.0
+    assert law.default_params()[law.param_names.index("m_kg")] == pytest.approx(10.0 + 392.0 / 6)
+    assert lab6.content_hash in seen["tid"] and '"ki_per_s": 55.0' in seen["tid"]
+    pkg.generate("cascade6", tmp_path, rig=lab6.with_(body__m_payload_kg=80.0))
+    assert lab6.content_hash not in seen["tid"] and "gains" not in seen["tid"]
+    # the recorded loop runs on lab6: the first measured leg lengths are lab6's neutral
+    Y, R = tj.platform_closed_loop(law, seconds=0.02, seed=0, rig=lab6)
+    q0 = lab6.platform().lengths(lab6.X0)
+    np.testing.assert_allclose(Y[0, :6], q0, atol=1e-3)
+    np.testing.assert_allclose(R[0, :6], q0, atol=1e-9)
+    assert tj._plant(law.dt_s, lab6).design.params.m_kg == pytest.approx(392.0)
+    assert tj._plant(law.dt_s).design.params.m_kg == pytest.approx(722.0)  # default: zju6dof

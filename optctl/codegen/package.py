@@ -1005,7 +1005,7 @@ def generate(name: str, out_dir: str | os.PathLike, rig=None, gains: dict[str, f
             def maker(law, _inner=inner, _rig=rig_):  # noqa: F811 - the rig's trajectory
                 return _inner(law, _rig)
 
-            maker.__module__ = getattr(inner, "__module__", maker.__module__)
+            tid_extra += f":maker={_source_digest(inner)}"
         tid_extra += f":rig={rig.content_hash}"
     else:
         law = factory()

@@ -17,6 +17,18 @@ any module of ``optctl.laws``, ``optctl.estimators`` or ``optctl.mpc``::
 
 which is discovered automatically (a module that fails to import is skipped with a
 warning so one broken law never hides the others).
+
+Targets for any rig
+-------------------
+A target that is not tied to one rig by nature registers with ``rig_legs=n``: its
+factory is then ``factory(rig=None)`` and its maker ``trajectory(law, rig=None)``
+(``rig`` an :class:`optctl.rig.Rig` with ``n`` legs; ``None`` = the built-in
+``zju6dof``), so ``optctl codegen NAME --rig FILE`` builds the law for that rig and
+records its replay trajectory on that rig's simulated plant
+(:func:`optctl.codegen.package.generate`). :func:`rig_legs` tells which targets
+accept a rig (today: ``pid6``, ``cascade6``, ``cascade_ik6``, ``sync_cascade6``,
+``dob6``, ``diff_lpf6``, ``kalman6``); :data:`TIED_TO` names the rig of the others
+that are known to be tied to one.
 """
 
 from __future__ import annotations
@@ -30,7 +42,7 @@ import numpy as np
 
 from optctl.protocol import CasadiLaw
 
-__all__ = ["Target", "targets", "register", "trajectory_for", "DISCOVERY_PACKAGES", "DISCOVERY_MODULES"]
+__all__ = ["Target", "targets", "register", "trajectory_for", "rig_legs", "TIED_TO", "DISCOVERY_PACKAGES", "DISCOVERY_MODULES"]
 
 DISCOVERY_PACKAGES = ("optctl.laws", "optctl.estimators", "optctl.mpc")
 #: Modules above this layer whose ``CODEGEN_TARGETS`` are registered too, imported by
@@ -49,7 +61,24 @@ class Target(NamedTuple):
 
 _REGISTRY: dict[str, Target] = {}
 _TRAJ: dict[str, TrajectoryMaker] = {}
+_RIG_LEGS: dict[str, int] = {}
 _DISCOVERED = False
+
+#: Targets tied to one rig by nature: name -> (rig, why), for the error message.
+TIED_TO: dict[str, tuple[str, str]] = {
+    "alloc8": ("shaking_table", "8-actuator allocation of the HPM-2AR table"),
+    "cascade_qp8": ("shaking_table", "8-actuator shaking-table cascade with its allocation QP"),
+    "mpc_alloc8": ("shaking_table", "allocation-aware MPC of the 8-actuator table"),
+    "shaking_table_hybrid": ("shaking_table", "8-actuator internal-force law"),
+    "parallel_force": ("zju6dof", "seed-002a test rig with a 7th actuator and load cells"),
+    "hybrid_impedance": ("zju6dof", "seed-002c docking rig (force plate, vision)"),
+    "docking_sequencer": ("zju6dof", "seed-002c docking sequence"),
+    "ajs3": ("planar3rrr", "planar 3-RRR robot"),
+    "tracking3": ("planar3rrr", "planar 3-RRR robot"),
+    "cc_se2": ("planar3rrr", "planar 3-RRR robot"),
+    "cc_se1": ("planar3rrr", "planar 3-RRR robot"),
+    "apd3": ("planar3rrr", "planar 3-RRR robot"),
+}
 
 
 def register(
@@ -57,8 +86,13 @@ def register(
     description: str,
     factory: Callable[[], CasadiLaw],
     trajectory: TrajectoryMaker | None = None,
+    *,
+    rig_legs: int | None = None,
 ) -> None:
-    """Add (or replace) target ``name``; ``name`` must be a valid C prefix."""
+    """Add (or replace) target ``name``; ``name`` must be a valid C prefix.
+
+    ``rig_legs=n`` declares that the target accepts any ``n``-leg rig: ``factory(rig)``
+    and ``trajectory(law, rig)`` then take it (see the module docstring)."""
     from optctl.codegen.csource import sanitize_prefix
     from optctl.exceptions import ConfigError
 
@@ -67,6 +101,10 @@ def register(
     _REGISTRY[name] = Target(description, factory)
     if trajectory is not None:
         _TRAJ[name] = trajectory
+    if rig_legs is not None:
+        _RIG_LEGS[name] = int(rig_legs)
+    else:
+        _RIG_LEGS.pop(name, None)
 
 
 def _builtin() -> None:
@@ -87,10 +125,16 @@ def _builtin() -> None:
     )
 
 
-def _platform():
+def _platform(rig=None):
+    if rig is not None:
+        return rig.platform()
     from optctl.models.stewart import load_platform
 
     return load_platform("zju6dof")
+
+
+def _dt(rig=None) -> float:
+    return 0.002 if rig is None else float(rig.dt_s)
 
 
 def _team() -> None:
@@ -98,71 +142,72 @@ def _team() -> None:
     build is skipped with a warning, never hides the others)."""
     from optctl.codegen import trajectories as tj
 
-    def joint_loop(law):
-        return tj.platform_closed_loop(law, seconds=0.4, seed=0)
+    def joint_loop(law, rig=None):
+        return tj.platform_closed_loop(law, seconds=0.4, seed=0, rig=rig)
 
-    def pose_loop(law):
-        return tj.platform_closed_loop(law, seconds=0.4, seed=0, pose=True)
+    def pose_loop(law, rig=None):
+        return tj.platform_closed_loop(law, seconds=0.4, seed=0, pose=True, rig=rig)
 
     entries = []
 
-    def pid6():
+    def pid6(rig=None):
         from optctl.laws.pid import joint_pid_law
 
-        return joint_pid_law(6, 0.002)
+        return joint_pid_law(6, _dt(rig))
 
     entries.append(("pid6", "joint-space PID with anti-windup, 6 legs, y=[q,P1,P2], 500 Hz "
                     "(optctl.laws.pid, default gains)", pid6, joint_loop))
 
-    def cascade6():
+    def cascade6(rig=None):
         from optctl.laws.cascade import build_cascade_law
 
-        return build_cascade_law(_platform(), outer="sliding", dob=True)
+        return build_cascade_law(_platform(rig), outer="sliding", dob=True, dt_s=_dt(rig))
 
     entries.append(("cascade6", "seed-001 cascade for 6 legs: velocity filter + DOB + sliding outer "
                     "loop + force inner loop, joint reference, 500 Hz", cascade6, joint_loop))
 
-    def cascade_ik6():
+    def cascade_ik6(rig=None):
         from optctl.laws.cascade import build_pose_cascade_law
 
-        return build_pose_cascade_law(_platform(), name="cascade_ik6")
+        return build_pose_cascade_law(_platform(rig), name="cascade_ik6", dt_s=_dt(rig))
 
     entries.append(("cascade_ik6", "complete 6-actuator controller: pose reference -> inverse kinematics "
                     "(q_d, J Xd, J Xdd + dJ Xd), velocity filter, DOB, sliding outer loop, force inner loop, "
                     "500 Hz", cascade_ik6, pose_loop))
 
-    def sync_cascade6():
+    def sync_cascade6(rig=None):
         from optctl.laws.synchronous import build_sync_cascade_law
 
-        return build_sync_cascade_law(_platform())
+        return build_sync_cascade_law(_platform(rig), dt_s=_dt(rig))
 
     entries.append(("sync_cascade6", "complete 6-actuator controller: pose reference -> IK/FK, "
                     "synchronous (seed 000) outer loop, force inner loop for all six legs, 500 Hz",
                     sync_cascade6, pose_loop))
 
-    def dob6():
+    def dob6(rig=None):
         from optctl.estimators.dob import build_dob_law
 
-        return build_dob_law(6, 0.002, m_kg=float(_platform().params.m_rod_kg))
+        return build_dob_law(6, _dt(rig), m_kg=float(_platform(rig).params.m_rod_kg))
 
     entries.append(("dob6", "disturbance observer (seed 001) for 6 legs, y=[v,Fp]", dob6,
-                    lambda law: tj.platform_estimator_inputs(law, "v_Fp")))
+                    lambda law, rig=None: tj.platform_estimator_inputs(law, "v_Fp", rig=rig)))
 
-    def diff6():
+    def diff6(rig=None):
         from optctl.estimators.differentiator import build_differentiator_law
 
-        return build_differentiator_law(6, 0.002)
+        return build_differentiator_law(6, _dt(rig))
 
     entries.append(("diff_lpf6", "difference + low-pass velocity/acceleration estimator, 6 legs",
-                    diff6, lambda law: tj.platform_estimator_inputs(law, "q")))
+                    diff6, lambda law, rig=None: tj.platform_estimator_inputs(law, "q", rig=rig)))
 
-    def kalman6():
+    def kalman6(rig=None):
         from optctl.estimators.kalman import build_kalman_law
 
-        return build_kalman_law(6, 0.002)
+        return build_kalman_law(6, _dt(rig))
 
     entries.append(("kalman6", "constant-acceleration Kalman filter per leg (covariance in the state), "
-                    "6 legs", kalman6, lambda law: tj.platform_estimator_inputs(law, "q")))
+                    "6 legs", kalman6, lambda law, rig=None: tj.platform_estimator_inputs(law, "q", rig=rig)))
+    any_rig = {"pid6", "cascade6", "cascade_ik6", "sync_cascade6", "dob6", "diff_lpf6", "kalman6"}
 
     def parallel_force():
         from optctl.laws.compliant import parallel_force_law
@@ -225,7 +270,7 @@ def _team() -> None:
 
     entries += mpc_targets()
     for name, desc, factory, traj in entries:
-        register(name, desc, factory, traj)
+        register(name, desc, factory, traj, rig_legs=6 if name in any_rig else None)
 
 
 def _discover() -> None:
@@ -267,6 +312,13 @@ def targets() -> dict[str, Target]:
     """Every generatable target by name: ``{name: (description, factory)}``."""
     _ensure()
     return dict(_REGISTRY)
+
+
+def rig_legs(name: str | None = None):
+    """Leg count of the rigs target ``name`` accepts (``None``: tied to its own rig);
+    without ``name`` the whole ``{name: n_legs}`` map of rig-aware targets."""
+    _ensure()
+    return dict(_RIG_LEGS) if name is None else _RIG_LEGS.get(name)
 
 
 def trajectory_for(name: str) -> TrajectoryMaker | None:

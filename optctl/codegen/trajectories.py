@@ -28,6 +28,12 @@ loop and compares the C outputs with the Python law's. The inputs come from here
   task reference ``[p, p', p'', theta, theta']`` (8) or the active-joint reference
   ``[q_d, q_d', q_d'']`` (9) by inverse kinematics.
 
+The platform makers take ``rig`` (an :class:`optctl.rig.Rig`; ``None`` = the built-in
+``zju6dof``): the loop then closes on that rig's simulated plant
+(``rig.plant(mismatch=True, mismatch_seed=0)``) at its control period, and the heave
+amplitude is ``min(50 mm, 0.25 x rig.heave_range_m())`` so every rig gets a feasible
+reference (the built-in rig's is exactly the 50 mm above).
+
 Every run is deterministic (seeded) and short; the plant's compiled step is cached by
 :mod:`optctl.codegen.build`.
 """
@@ -50,23 +56,40 @@ __all__ = [
 ]
 
 
-def _pose_reference(plant, n_steps: int):
+def _pose_reference(plant, n_steps: int, rig=None):
     from optctl.sim.reference import SineAxis, sine_pose_trajectory
 
     t = np.arange(n_steps) * plant.dt_s
-    axes = [SineAxis(axis=2, amplitude=0.050, freq_hz=0.5), SineAxis(axis=3, amplitude=0.02, freq_hz=1.0)]
+    heave = 0.050 if rig is None else min(0.050, 0.25 * rig.heave_range_m())
+    axes = [SineAxis(axis=2, amplitude=heave, freq_hz=0.5), SineAxis(axis=3, amplitude=0.02, freq_hz=1.0)]
     return sine_pose_trajectory(plant.design.X0, axes, t, ramp_s=0.1)
 
 
+_RIGS: dict[str, object] = {}  # content hash -> Rig (the caches below are keyed by content)
+
+
+def _rig_key(rig) -> str:
+    if rig is None:
+        return ""
+    _RIGS.setdefault(rig.content_hash, rig)
+    return rig.content_hash
+
+
 @lru_cache(maxsize=4)
-def _plant(dt_s: float):
+def _plant_of(dt_s: float, rig_key: str):
     from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 
+    if rig_key:
+        return _RIGS[rig_key].plant(dt_s=dt_s, mismatch=True, mismatch_seed=0)
     return HydraulicPlatformPlant("zju6dof", dt_s=dt_s, mismatch=True, mismatch_seed=0)
 
 
+def _plant(dt_s: float, rig=None):
+    return _plant_of(float(dt_s), _rig_key(rig))
+
+
 def platform_closed_loop(
-    law: Controller, *, seconds: float = 0.4, seed: int = 0, pose: bool = False
+    law: Controller, *, seconds: float = 0.4, seed: int = 0, pose: bool = False, rig=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Inputs ``(Y, R)`` the law saw closing the loop on the 6-DOF platform.
 
@@ -77,38 +100,42 @@ def platform_closed_loop(
         provided) and a joint (``pose=False``) or pose (``pose=True``) reference.
     seconds : float
         Duration [s]; the run stops earlier if the plant leaves its envelope.
+    rig : Rig, optional
+        Close the loop on this rig's simulated plant (default: ``zju6dof``).
     """
     from optctl.sim.loop import simulate
     from optctl.sim.reference import joint_reference
 
-    plant = _plant(float(law.dt_s))
+    plant = _plant(float(law.dt_s), rig)
     N = int(round(seconds / plant.dt_s))
-    X, Xd, Xdd = _pose_reference(plant, N)
+    X, Xd, Xdd = _pose_reference(plant, N, rig)
     ref = np.hstack([X, Xd, Xdd]) if pose else joint_reference(plant.design, X, Xd, Xdd)
     tr = simulate(plant, law, ref, seed=seed)
     return tr.y, tr.ref
 
 
 @lru_cache(maxsize=4)
-def _pid_run(dt_s: float, seconds: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _pid_run(dt_s: float, seconds: float, seed: int, rig_key: str = "") -> tuple[np.ndarray, np.ndarray]:
     from optctl.laws.pid import joint_pid_law
 
-    law = joint_pid_law(6, dt_s)
-    Y, _ = platform_closed_loop(law, seconds=seconds, seed=seed)
+    rig = _RIGS[rig_key] if rig_key else None
+    law = joint_pid_law(6 if rig is None else rig.n_legs, dt_s)
+    Y, _ = platform_closed_loop(law, seconds=seconds, seed=seed, rig=rig)
     return Y, np.zeros((len(Y), 0))
 
 
 def platform_estimator_inputs(
-    law: CasadiLaw, kind: str, *, seconds: float = 0.4, seed: int = 0
+    law: CasadiLaw, kind: str, *, seconds: float = 0.4, seed: int = 0, rig=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Estimator inputs from the PID closed loop: ``kind`` ``"q"`` or ``"v_Fp"``."""
-    Y, R = _pid_run(float(law.dt_s), float(seconds), int(seed))
-    n = 6
+    """Estimator inputs from the PID closed loop: ``kind`` ``"q"`` or ``"v_Fp"``
+    (on ``rig``'s plant when given)."""
+    Y, R = _pid_run(float(law.dt_s), float(seconds), int(seed), _rig_key(rig))
+    n = 6 if rig is None else rig.n_legs
     q = Y[:, :n]
     if kind == "q":
         return q.copy(), R
     if kind == "v_Fp":
-        cyl = _plant(float(law.dt_s)).design.cylinder
+        cyl = _plant(float(law.dt_s), rig).design.cylinder
         v = np.vstack([np.zeros((1, n)), np.diff(q, axis=0) / law.dt_s])
         Fp = cyl.A1_m2 * Y[:, n : 2 * n] - cyl.A2_m2 * Y[:, 2 * n : 3 * n]
         return np.hstack([v, Fp]), R
