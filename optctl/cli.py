@@ -44,7 +44,7 @@ import traceback
 from pathlib import Path
 from typing import Any, NoReturn
 
-from optctl.exceptions import CodegenError, ConfigError, ExperimentError, OptctlError
+from optctl.exceptions import ConfigError, ExperimentError, OptctlError
 
 __all__ = ["main", "build_parser", "load_gains", "MAX_SPEED_M_S"]
 
@@ -57,6 +57,8 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         msg = " ".join(message.split())
+        if msg.endswith("expected one argument"):
+            msg += " (a value starting with '-' is written --option=VALUE)"
         self.exit(2, f"{self.prog}: error: {msg} (see {self.prog} --help)\n")
 
 
@@ -293,16 +295,16 @@ def _codegen_custom(spec: str, out: Path, rig: Any, gains: dict | None) -> Path:
             law = target[1]()
             traj = target[2] if len(target) == 3 else None
         else:
-            raise CodegenError(
+            raise ConfigError(
                 f"{spec}() returned a {type(target).__name__}; it must return a CasadiLaw or a codegen "
                 "target (description, law_factory[, trajectory_maker]) as optctl.codegen.targets registers"
             )
     except OptctlError:
         raise
     except Exception as exc:  # noqa: BLE001 - user code: one line
-        raise CodegenError(f"{spec}() raised {type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+        raise ConfigError(f"{spec}() raised {type(exc).__name__}: {' '.join(str(exc).split())}") from exc
     if not isinstance(law, CasadiLaw):
-        raise CodegenError(f"the law factory of {spec} returned a {type(law).__name__}, not a CasadiLaw")
+        raise ConfigError(f"the law factory of {spec} returned a {type(law).__name__}, not a CasadiLaw")
     if gains:
         law = _with_gains(law, gains, spec)
     if traj is None:
