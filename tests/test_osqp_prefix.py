@@ -71,11 +71,11 @@ def test_every_library_symbol_is_prefixed(pkgs):
     syms = {}
     for p, (_, _, d) in P.items():
         s = _defined(d / f"lib{p}.a")
-        assert len(s) > 150, len(s)  # the whole OSQP solver is in the archive
+        assert len(s) > 100, len(s)  # the whole OSQP solver is in the archive (its data: static const)
         bad = sorted(x for x in s if not x.startswith(p + "_"))
         assert bad == [], bad[:10]
         for name in ("osqp_solve", "osqp_update_data_vec", "QDLDL_factor", "csc_Axpy", "OSQP_STATUS_MESSAGE",
-                     "solver", "qp_solve"):
+                     "osqp_bind", "qp_solve"):
             assert f"{p}_{name}" in s, name
         syms[p] = s
         # the header renames exactly OSQP's unprefixed globals, sorted, with no duplicates
@@ -133,6 +133,8 @@ MAIN2 = r"""/* one program, two OSQP-based packages: solves alternately, writes 
 #define MB MPC10_LEG_B_M
 
 static double da[2 * NA + 3 * MA], db[2 * NB + 3 * MB], za[NA], ya[MA], zb[NB], yb[MB];
+static mpc20_leg_a_qp_ws wsa; /* each package's solver memory */
+static mpc10_leg_b_qp_ws wsb;
 
 static FILE *open_seq(const char *path, int n, int m, int *steps)
 {
@@ -165,9 +167,9 @@ int main(int argc, char **argv)
             || fread(db, sizeof(double), 2 * NB + 3 * MB, fb) != 2 * NB + 3 * MB) {
             return 2;
         }
-        sta = mpc20_leg_a_qp_solve(da, da + NA, da + NA + MA, da + NA + 2 * MA, da + 2 * NA + 2 * MA,
+        sta = mpc20_leg_a_qp_solve(&wsa, da, da + NA, da + NA + MA, da + NA + 2 * MA, da + 2 * NA + 2 * MA,
                                    za, ya, &ita);
-        stb = mpc10_leg_b_qp_solve(db, db + NB, db + NB + MB, db + NB + 2 * MB, db + 2 * NB + 2 * MB,
+        stb = mpc10_leg_b_qp_solve(&wsb, db, db + NB, db + NB + MB, db + NB + 2 * MB, db + 2 * NB + 2 * MB,
                                    zb, yb, &itb);
         rec[0] = sta;
         rec[1] = ita;

@@ -31,15 +31,20 @@ When OSQP returns an error status (< 0: non-finite data, infeasible, ...) ``post
 is fed NaN, i.e. its "no QP solution" branch -- the fallback, the same as in
 the Python law. OSQP's iteration count replaces ``diag[0]`` (-1 in the CasADi graph).
 
-Deviation from the CasADi-core packages: OSQP's embedded workspace is a static
-global of the vendored sources (one solver instance per prefix, not re-entrant);
-everything else (law state, CasADi work arrays) is in the caller's workspace struct.
+Re-entrant like the CasADi-core packages: the vendored OSQP's workspace is rewritten
+(:func:`optctl.codegen.mpc_osqp._reentrant_workspace`) so that every mutable value of
+the solver is a slice of the package workspace's work array ``w`` (after ``pre``'s and
+``post``'s arguments); ``P``, ``A``, the KKT factor, scaling and settings are static
+const. No writable static data remains (``nm``: no ``b/B/d/D`` symbol in the library):
+two workspaces in two threads are independent, checked by the threaded replay of every
+package's ``make test``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -237,12 +242,18 @@ class OSQPMPCLaw(CasadiLaw):
                 if f.is_file() and (rel.startswith("osqp/") or rel in (f"{P}_qp.c", f"{P}_qp.h")):
                     files[rel] = f.read_text()
         vendor_srcs = sorted(r for r in files if r.startswith("osqp/") and r.endswith(".c"))
+        U = P.upper()
+        sz_qp = re.search(rf"#define {U}_QP_SZ_W (\d+)", files[f"{P}_qp.h"])
+        if sz_qp is None:
+            raise CodegenError(f"{self.name}: the OSQP wrapper header has no {U}_QP_SZ_W")
+        sz_qp = int(sz_qp.group(1))
         sz_arg = 4 + max(int(pre.sz_arg()), int(post.sz_arg()))
         sz_res = 4 + max(int(pre.sz_res()), int(post.sz_res()))
         sz_iw = max(int(pre.sz_iw()), int(post.sz_iw()))
         w_fix = 3 * n + 4 * m  # q, l, u (n + 2m), z0, y0 (n + m), z, y (n + m)
-        sz_w = w_fix + max(int(pre.sz_w()), int(post.sz_w()))
-        U = P.upper()
+        # then the OSQP solver's memory (<P>_qp_ws: iterates, scaled data, KKT scratch), then
+        # pre's/post's work: everything mutable of the step is in the caller's workspace
+        sz_w = w_fix + sz_qp + max(int(pre.sz_w()), int(post.sz_w()))
         composite = (_CORE_C.replace("@P@", P).replace("@U@", U).replace("@N@", str(n)).replace("@M@", str(m))
                      .replace("@OK@", f"{float(Status.OK)!r}").replace("@MAXIT@", f"{float(Status.MAX_ITER)!r}"))
         core_c = note + gen_c + composite
@@ -279,7 +290,9 @@ _CORE_C = r"""
 /* ---- optctl composite core: pre -> OSQP embedded solve -> post ------------------------
  * arg[0..3] = x, y, r, p; res[0..3] = u, x_next, status, diag (as every optctl core).
  * arg/res entries from 4 on and w hold the sub-calls' arguments and work (sizes in the
- * package header). OSQP error status (< 0) -> post gets NaN: its fallback branch.
+ * package header), w also the OSQP solver's memory (@P@_qp_ws, @U@_QP_SZ_W doubles): no
+ * state outside the caller's workspace. OSQP error status (< 0) -> post gets NaN: its
+ * fallback branch.
  * diag[0] = OSQP iterations. No heap, no stdio; every loop bounded. */
 #include <math.h>
 #include "@P@_qp.h"
@@ -288,7 +301,7 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
   const casadi_real** a = arg + 4;
   casadi_real** r = res + 4;
   casadi_real *q = w, *l = q + @N@, *u = l + @M@, *z0 = u + @M@, *y0 = z0 + @N@;
-  casadi_real *z = y0 + @M@, *y = z + @N@, *wk = y + @M@;
+  casadi_real *z = y0 + @M@, *y = z + @N@, *qpw = y + @M@, *wk = qpw + @U@_QP_SZ_W;
   int st, iters = 0, i;
   (void)mem;
   a[0] = arg[0]; a[1] = arg[1]; a[2] = arg[2]; a[3] = arg[3];
@@ -298,7 +311,7 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
     if (l[i] <= -1e20) l[i] = -1e30;
     if (u[i] >= 1e20) u[i] = 1e30;
   }
-  st = @P@_qp_solve(q, l, u, z0, y0, z, y, &iters);
+  st = @P@_qp_solve_w(qpw, q, l, u, z0, y0, z, y, &iters);  /* OSQP's memory: in w too */
   if (st < 0) {
     for (i = 0; i < @N@; ++i) z[i] = NAN;
     for (i = 0; i < @M@; ++i) y[i] = NAN;

@@ -33,9 +33,12 @@ Python overhead. The 50 µs goal is not reached with sparse OSQP at this accurac
 Package layout (``generate_mpc_qp(mpc, out_dir, prefix, rho, seq)``)::
 
     <prefix>_qp.h / .c   wrapper: status enum + status_str, NaN/range/bound checks, warm
-                         start, bounded iterations (strict C99, -Wall -Wextra -Werror -pedantic)
-    osqp/                OSQP 1.x embedded sources (vendored, own flags), workspace
-                         ``<prefix>_workspace.c`` with the factorised KKT system,
+                         start, bounded iterations, caller-owned memory ``<prefix>_qp_ws``
+                         (strict C99, -Wall -Wextra -Werror -pedantic)
+    osqp/                OSQP 1.x embedded sources (vendored; edited where they warned, so
+                         they build under the same strict flags: :data:`_VENDOR_EDITS`),
+                         the re-entrant workspace ``<prefix>_workspace.c`` (constant KKT
+                         factor and data; :func:`_reentrant_workspace`),
                          ``<prefix>_osqp_names.h`` renaming OSQP's symbols (below)
     main.c               example: one solve of the first recorded QP, printed
     test_<prefix>.c      C replay test (``make test``, ctest)
@@ -73,11 +76,18 @@ OSQP's API directly must include it first as well. Undefined references (libc:
 needs a C compiler and GNU/LLVM ``nm``. Checked by ``tests/test_osqp_prefix.py``
 (two packages, ``nm``, one program linking both whole archives).
 
-Deviation from the CasADi-core packages (:mod:`optctl.codegen.package`): OSQP's
-embedded workspace is a static global of the generated ``osqp/`` sources (one
-solver instance per prefix, not re-entrant; the caller owns only the wrapper's
-input/output buffers). The generated workspace carries no timestamp (OSQP's
-header line is removed) so regeneration is byte-identical.
+Memory (vectors mode): OSQP generates its embedded workspace as file-scope statics
+(one solver per prefix). :func:`_reentrant_workspace` rewrites it: what OSQP never
+writes after generation (``P``, ``A``, the KKT factor, rho, scaling, settings) stays
+``static const``; every mutable array (iterates, scaled ``q, l, u``, KKT solve
+scratch, solution) is a slice of the caller's ``<prefix>_qp_ws`` (``<PREFIX>_QP_SZ_W``
+doubles, with the wrapper's clamped bounds), and OSQP's structures are rebuilt around
+it on the stack of each call (about 1.3 kB). No writable static data remains (``nm``:
+no ``b/B/d/D`` symbol), so separate memories solve concurrently (re-entrant, one per
+thread or RTOS task); the law packages put it into their workspace's ``w``. 'matrices'
+mode (:func:`generate_qp_matrices`, a bench artifact) keeps OSQP's static workspace,
+as its header says. The generated workspace carries no timestamp (OSQP's header line
+is removed) so regeneration is byte-identical.
 """
 
 from __future__ import annotations
@@ -223,6 +233,16 @@ def embedded_rho(seq: dict[str, np.ndarray]) -> float:
     return float(np.median(r)) if r.size else 0.1
 
 
+_REENTRANT_NOTE = """every mutable value of the solver (iterates, scaled q, l, u, the KKT
+ * solve scratch, the solution, clamped bounds) is in the caller's @P@_qp_ws: one per
+ * concurrent solve (e.g. per thread or RTOS task), no initialisation needed, never shared.
+ * P, A, the KKT factor, the scaling and the settings are static const; the library has
+ * no writable static data, so it is re-entrant (OSQP's structures are rebuilt around
+ * ws on the stack of each call, about 1.3 kB)."""
+_STATIC_NOTE = """'matrices' mode keeps OSQP's generated workspace as static data (the
+ * matrices and KKT factor change every call): one solver instance per prefix, NOT
+ * re-entrant; @P@_qp_ws holds only the clamped bounds."""
+
 _WRAPPER_H = r"""/* @P@_qp.h -- embedded OSQP solver of the MPC QP "@NAME@" (optctl codegen).
  *   min 1/2 z'Pz + q'z  s.t.  l <= A z <= u,   n = @U@_N variables, m = @U@_M rows.
  * P and A are fixed (factorised at generation time, OSQP embedded mode 1); q, l, u
@@ -243,7 +263,8 @@ _WRAPPER_H = r"""/* @P@_qp.h -- embedded OSQP solver of the MPC QP "@NAME@" (opt
  * z, y = the warm start if that is finite, else zeros: outputs are always finite.
  * Bounds l_i <= -1e30 and u_i >= 1e30 (incl. -Inf / +Inf) mean "no bound" (clamped to
  * OSQP's infinity 1e30). No heap, no stdio (printing disabled), no recursion, every loop
- * bounded; the OSQP workspace is static (one instance per prefix, not re-entrant).
+ * bounded.
+ * MEMORY: @REENTRANT@
  */
 #ifndef @U@_QP_H
 #define @U@_QP_H
@@ -253,6 +274,11 @@ _WRAPPER_H = r"""/* @P@_qp.h -- embedded OSQP solver of the MPC QP "@NAME@" (opt
 #define @U@_BIG 1e20   /* input magnitude limit (see STATUS) */
 #define @U@_NPX @NPX@  /* values of P (upper triangle, CSC order); 0 = P fixed */
 #define @U@_NAX @NAX@  /* values of A (CSC order); 0 = A fixed */
+#define @U@_QP_SZ_W @SZW@  /* doubles of caller memory per solver instance */
+/* Caller-owned solver memory (see MEMORY); needs no initialisation. */
+typedef struct {
+    double w[@U@_QP_SZ_W];
+} @P@_qp_ws;
 enum @P@_qp_status {
     @U@_QP_OK = 0,
     @U@_QP_INACCURATE = 2,
@@ -263,17 +289,20 @@ enum @P@_qp_status {
     @U@_QP_E_NULL = -4,
     @U@_QP_E_BOUNDS = -5
 };
-/* Solve; z[N], y[M] out (must not alias the inputs); iters may be NULL. */
-int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
-                 const double *y_warm, double *z, double *y, int *iters);
+/* Solve with the memory *ws; z[N], y[M] out (must not alias the inputs); iters may be NULL. */
+int @P@_qp_solve(@P@_qp_ws *ws, const double *q, const double *l, const double *u,
+                 const double *z_warm, const double *y_warm, double *z, double *y, int *iters);
+/* The same with the memory as a plain array w[@U@_QP_SZ_W] (e.g. a slice of a larger work array). */
+int @P@_qp_solve_w(double *w, const double *q, const double *l, const double *u,
+                   const double *z_warm, const double *y_warm, double *z, double *y, int *iters);
 /* Name of a status code (static string). */
 const char *@P@_qp_status_str(int status);
 #if @U@_NPX > 0
 /* 'matrices' mode: new values of P and A (same sparsity), then @P@_qp_solve; the KKT
  * matrix is refactorised (QDLDL numeric factorisation, no heap). */
-int @P@_qp_solve_mat(const double *Px, const double *Ax, const double *q, const double *l,
-                     const double *u, const double *z_warm, const double *y_warm, double *z,
-                     double *y, int *iters);
+int @P@_qp_solve_mat(@P@_qp_ws *ws, const double *Px, const double *Ax, const double *q,
+                     const double *l, const double *u, const double *z_warm, const double *y_warm,
+                     double *z, double *y, int *iters);
 #endif
 #endif
 """
@@ -288,8 +317,8 @@ _WRAPPER_C = r"""/* @P@_qp.c -- wrapper of the OSQP embedded solver (see @P@_qp.
 
 #define @U@_INF 1e30
 
-static OSQPFloat @P@_bl[@U@_M];
-static OSQPFloat @P@_bu[@U@_M];
+/* w = [OSQP's mutable arrays (@U@_OSQP_SZ_W) | bl (M) | bu (M): the clamped bounds] */
+typedef char @P@_qp_sz_w_ok[@U@_QP_SZ_W == @U@_OSQP_SZ_W + 2 * @U@_M ? 1 : -1];
 
 /* 1 if every v[i] is finite and |v[i]| <= BIG; 0 if some NaN/Inf; -1 if some too large */
 static int @P@_check(const double *v, int n)
@@ -345,18 +374,27 @@ const char *@P@_qp_status_str(int status)
     }
 }
 
-int @P@_qp_solve(const double *q, const double *l, const double *u, const double *z_warm,
-                 const double *y_warm, double *z, double *y, int *iters)
+int @P@_qp_solve(@P@_qp_ws *ws, const double *q, const double *l, const double *u,
+                 const double *z_warm, const double *y_warm, double *z, double *y, int *iters)
+{
+    return @P@_qp_solve_w(ws != 0 ? ws->w : 0, q, l, u, z_warm, y_warm, z, y, iters);
+}
+
+int @P@_qp_solve_w(double *w, const double *q, const double *l, const double *u,
+                   const double *z_warm, const double *y_warm, double *z, double *y, int *iters)
 {
     int i, c, range = 0;
     OSQPInt st;
+    @P@_osqp_frame frame; /* OSQP's structures for this solve, around w */
+    OSQPSolver *solver;
+    double *bl, *bu;
     if (iters != 0) {
         *iters = 0;
     }
     if (z == 0 || y == 0) {
         return @U@_QP_E_NULL;
     }
-    if (q == 0 || l == 0 || u == 0 || z_warm == 0 || y_warm == 0) {
+    if (w == 0 || q == 0 || l == 0 || u == 0 || z_warm == 0 || y_warm == 0) {
         for (i = 0; i < @U@_N; ++i) {
             z[i] = 0.0;
         }
@@ -392,29 +430,31 @@ int @P@_qp_solve(const double *q, const double *l, const double *u, const double
     if (range) {
         return @P@_fallback(@U@_QP_E_RANGE, z_warm, y_warm, z, y);
     }
+    bl = w + @U@_OSQP_SZ_W;
+    bu = bl + @U@_M;
     for (i = 0; i < @U@_M; ++i) {
         if (l[i] > u[i]) {
             return @P@_fallback(@U@_QP_E_BOUNDS, z_warm, y_warm, z, y);
         }
-        @P@_bl[i] = l[i] < -@U@_INF ? -@U@_INF : l[i];
-        @P@_bu[i] = u[i] > @U@_INF ? @U@_INF : u[i];
+        bl[i] = l[i] < -@U@_INF ? -@U@_INF : l[i];
+        bu[i] = u[i] > @U@_INF ? @U@_INF : u[i];
     }
-    if (osqp_update_data_vec(&@P@_solver, q, @P@_bl, @P@_bu) != 0
-        || osqp_warm_start(&@P@_solver, z_warm, y_warm) != 0) {
+    solver = @P@_osqp_bind(&frame, w);
+    if (osqp_update_data_vec(solver, q, bl, bu) != 0 || osqp_warm_start(solver, z_warm, y_warm) != 0) {
         return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
     }
-    osqp_solve(&@P@_solver);
-    st = @P@_solver.info->status_val;
+    osqp_solve(solver);
+    st = solver->info->status_val;
     if (iters != 0) {
-        *iters = (int)@P@_solver.info->iter;
+        *iters = (int)solver->info->iter;
     }
     if ((st == OSQP_SOLVED || st == OSQP_MAX_ITER_REACHED || st == OSQP_SOLVED_INACCURATE)
-        && @P@_finite(@P@_solver.solution->x, @U@_N) && @P@_finite(@P@_solver.solution->y, @U@_M)) {
+        && @P@_finite(solver->solution->x, @U@_N) && @P@_finite(solver->solution->y, @U@_M)) {
         for (i = 0; i < @U@_N; ++i) {
-            z[i] = @P@_solver.solution->x[i];
+            z[i] = solver->solution->x[i];
         }
         for (i = 0; i < @U@_M; ++i) {
-            y[i] = @P@_solver.solution->y[i];
+            y[i] = solver->solution->y[i];
         }
         return st == OSQP_SOLVED ? @U@_QP_OK : (st == OSQP_SOLVED_INACCURATE ? @U@_QP_INACCURATE
                                                                             : @U@_QP_MAX_ITER);
@@ -422,23 +462,24 @@ int @P@_qp_solve(const double *q, const double *l, const double *u, const double
     return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
 }
 #if @U@_NPX > 0
-int @P@_qp_solve_mat(const double *Px, const double *Ax, const double *q, const double *l,
-                     const double *u, const double *z_warm, const double *y_warm, double *z,
-                     double *y, int *iters)
+int @P@_qp_solve_mat(@P@_qp_ws *ws, const double *Px, const double *Ax, const double *q,
+                     const double *l, const double *u, const double *z_warm, const double *y_warm,
+                     double *z, double *y, int *iters)
 {
+    @P@_osqp_frame frame;
     if (iters != 0) {
         *iters = 0;
     }
-    if (Px == 0 || Ax == 0 || z == 0 || y == 0 || z_warm == 0 || y_warm == 0) {
+    if (ws == 0 || Px == 0 || Ax == 0 || z == 0 || y == 0 || z_warm == 0 || y_warm == 0) {
         return @U@_QP_E_NULL;
     }
     if (!@P@_finite(Px, @U@_NPX) || !@P@_finite(Ax, @U@_NAX)) {
         return @P@_fallback(@U@_QP_E_NONFINITE, z_warm, y_warm, z, y);
     }
-    if (osqp_update_data_mat(&@P@_solver, Px, 0, @U@_NPX, Ax, 0, @U@_NAX) != 0) {
+    if (osqp_update_data_mat(@P@_osqp_bind(&frame, ws->w), Px, 0, @U@_NPX, Ax, 0, @U@_NAX) != 0) {
         return @P@_fallback(@U@_QP_E_SOLVER, z_warm, y_warm, z, y);
     }
-    return @P@_qp_solve(q, l, u, z_warm, y_warm, z, y, iters);
+    return @P@_qp_solve(ws, q, l, u, z_warm, y_warm, z, y, iters);
 }
 #endif
 """
@@ -475,6 +516,7 @@ int main(int argc, char **argv)
     long rec, k;
     double *data, *t, *iters;
     static double z[@U@_N], y[@U@_M];
+    static @P@_qp_ws ws;
     double sum_it = 0.0;
     int it = 0, st, n_bad = 0;
     if (f == NULL || fread(hdr, sizeof(int), 3, f) != 3 || hdr[1] != @U@_N || hdr[2] != @U@_M) {
@@ -495,10 +537,10 @@ int main(int argc, char **argv)
         const double *r = data + (k % hdr[0]) * rec + @U@_NPX + @U@_NAX;
         double t0 = now_ns();
 #if @U@_NPX > 0
-        st = @P@_qp_solve_mat(r - @U@_NPX - @U@_NAX, r - @U@_NAX, r, r + @U@_N, r + @U@_N + @U@_M,
+        st = @P@_qp_solve_mat(&ws, r - @U@_NPX - @U@_NAX, r - @U@_NAX, r, r + @U@_N, r + @U@_N + @U@_M,
                               r + @U@_N + 2 * @U@_M, r + 2 * @U@_N + 2 * @U@_M, z, y, &it);
 #else
-        st = @P@_qp_solve(r, r + @U@_N, r + @U@_N + @U@_M, r + @U@_N + 2 * @U@_M,
+        st = @P@_qp_solve(&ws, r, r + @U@_N, r + @U@_N + @U@_M, r + @U@_N + 2 * @U@_M,
                           r + 2 * @U@_N + 2 * @U@_M, z, y, &it);
 #endif
         t[k] = now_ns() - t0;
@@ -525,7 +567,9 @@ _MAKEFILE = r"""# Makefile -- OSQP embedded MPC QP "@P@" (optctl codegen).
 #   make bench   C timing over @P@_seq.bin
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic
-OSQP_FLAGS = -std=c99 -O2 -w
+# 'matrices' mode (a bench artifact) compiles OSQP's own generated static workspace,
+# whose CSC initialisers leave out the 'owned' field (-Wmissing-field-initializers)
+OSQP_FLAGS = -std=c99 -O2 -Wall -Wextra -Werror -pedantic -Wno-missing-field-initializers
 INC = -Iosqp -Iosqp/inc/public -Iosqp/inc/private
 # OSQP's external symbols renamed @P@_* (the wrapper includes the header itself)
 NAMES_H = osqp/@P@_osqp_names.h
@@ -634,15 +678,258 @@ _NAMES_H = """/* @P@_osqp_names.h -- renames the external symbols of the vendore
 """
 
 
-def _finish_osqp_dir(osqp_dir: Path, prefix: str) -> None:
-    """Post-process OSQP's generated folder: drop its timestamps (reproducible output)
-    and write ``<prefix>_osqp_names.h`` (:func:`osqp_global_symbols`)."""
+# ---------------------------------------------------------------------------------
+# the vendored sources: warnings fixed, no writable static data, re-entrant workspace
+
+#: Edits of the vendored OSQP 1.x sources, each ``(file, old, new)`` with its reason in
+#: the inserted comment. They make the sources compile warning-free under the package's
+#: strict flags (``-std=c99 -Wall -Wextra -Werror -pedantic``) and leave no writable
+#: static data (OSQP's message tables become ``const char [][80]``: read-only, no
+#: relocations). Behaviour is unchanged (the parentheses spell out C's precedence).
+_VENDOR_EDITS = (
+    ("src/auxil.c",
+     "  if (from_setup &&\n      settings->adaptive_rho < 0 ||\n",
+     "  /* optctl: parentheses spell out C's precedence (-Wparentheses); meaning unchanged */\n"
+     "  if ((from_setup &&\n      settings->adaptive_rho < 0) ||\n"),
+    ("src/auxil.c", "const char *OSQP_STATUS_MESSAGE[] = {",
+     "/* optctl: a char table, not pointers: read-only data, no writable static */\n"
+     "const char OSQP_STATUS_MESSAGE[][80] = {"),
+    ("src/error.c", "const char *OSQP_ERROR_MESSAGE[] = {",
+     "/* optctl: a char table, not pointers: read-only data, no writable static */\n"
+     "const char OSQP_ERROR_MESSAGE[][80] = {"),
+    ("inc/public/osqp_api_constants.h", "extern const char * OSQP_STATUS_MESSAGE[];",
+     "extern const char OSQP_STATUS_MESSAGE[][80]; /* optctl: read-only char table */"),
+    ("inc/public/osqp_api_constants.h", "extern const char * OSQP_ERROR_MESSAGE[];",
+     "extern const char OSQP_ERROR_MESSAGE[][80]; /* optctl: read-only char table */"),
+    ("src/error.c",
+     "  if (error_code != OSQP_NO_ERROR)\n    c_print(\"ERROR in %s: %s\\n\", function_name, "
+     "OSQP_ERROR_MESSAGE[error_code-1]);\n",
+     "  /* optctl: printing is disabled (c_print is empty): braces and (void) avoid\n"
+     "   * -Wempty-body and -Wunused-parameter */\n  (void)function_name;\n"
+     "  if (error_code != OSQP_NO_ERROR) {\n    c_print(\"ERROR in %s: %s\\n\", function_name, "
+     "OSQP_ERROR_MESSAGE[error_code-1]);\n  }\n"),
+    ("src/error.c",
+     "  if (error_code != OSQP_NO_ERROR)\n    c_print(\"ERROR in %s (%s:%\" OSQP_INT_FMT \"): %s\\n\", "
+     "function_name, filename, line_number, OSQP_ERROR_MESSAGE[error_code-1]);\n",
+     "  /* optctl: printing is disabled (c_print is empty): braces and (void) avoid\n"
+     "   * -Wempty-body and -Wunused-parameter */\n  (void)function_name;\n  (void)filename;\n"
+     "  (void)line_number;\n  if (error_code != OSQP_NO_ERROR) {\n"
+     "    c_print(\"ERROR in %s (%s:%\" OSQP_INT_FMT \"): %s\\n\", "
+     "function_name, filename, line_number, OSQP_ERROR_MESSAGE[error_code-1]);\n  }\n"),
+    ("src/csc_utils.c", "static void prea_int_vec_copy(",
+     "#ifndef OSQP_EMBEDDED_MODE /* optctl: used only by non-embedded code (-Wunused-function) */\n"
+     "static void prea_int_vec_copy("),
+    ("src/csc_utils.c", "  for (i = 0; i < n; i++)  b[i] = a[i];\n}\n",
+     "  for (i = 0; i < n; i++)  b[i] = a[i];\n}\n#endif /* optctl */\n"),
+    ("src/csc_utils.c",
+     "static void int_vec_set_scalar(OSQPInt* a, OSQPInt sc, OSQPInt n) {\n  OSQPInt i;\n"
+     "  for (i = 0; i < n; i++) a[i] = sc;\n}\n",
+     "#ifndef OSQP_EMBEDDED_MODE /* optctl: used only by non-embedded code (-Wunused-function) */\n"
+     "static void int_vec_set_scalar(OSQPInt* a, OSQPInt sc, OSQPInt n) {\n  OSQPInt i;\n"
+     "  for (i = 0; i < n; i++) a[i] = sc;\n}\n#endif /* optctl */\n"),
+    ("src/kkt.c", "//add an offset to every term in the upper nxn block.",
+     "#ifndef OSQP_EMBEDDED_MODE /* optctl: the shifts are used only by non-embedded code "
+     "(-Wunused-function) */\n//add an offset to every term in the upper nxn block."),
+    ("src/kkt.c", "  }\n}\n\n#ifndef OSQP_EMBEDDED_MODE\n", "  }\n}\n#endif /* optctl */\n\n#ifndef OSQP_EMBEDDED_MODE\n"),
+)
+
+
+def _edit_vendored(osqp_dir: Path) -> None:
+    """Apply :data:`_VENDOR_EDITS` to a freshly generated ``osqp/`` folder (each edit
+    must match exactly once: another OSQP version is refused with the file to check)."""
+    for rel, old, new in _VENDOR_EDITS:
+        f = osqp_dir / rel
+        text = f.read_text()
+        if text.count(old) != 1:
+            raise CodegenError(f"vendored OSQP: {rel} does not contain the expected code once "
+                               f"({old.splitlines()[0].strip()!r}); optctl's edits are for OSQP 1.x "
+                               "(pip install 'osqp>=1,<2')")
+        f.write_text(text.replace(old, new))
+    for rel, table in (("src/auxil.c", "OSQP_STATUS_MESSAGE"), ("src/error.c", "OSQP_ERROR_MESSAGE")):
+        body = (osqp_dir / rel).read_text().split(f"{table}[][80] = {{", 1)[1].split("};", 1)[0]
+        body = re.sub(r"/\*.*?\*/|//[^\n]*", "", body, flags=re.S)
+        longest = max((len(s.encode().decode("unicode_escape")) for s in re.findall(r'"((?:[^"\\]|\\.)*)"', body)),
+                      default=0)
+        if longest >= 80:
+            raise CodegenError(f"vendored OSQP: a {table} entry has {longest} characters (table width 80)")
+
+
+#: OSQP workspace arrays whose generated values every solve of the wrapper overwrites
+#: (``osqp_update_data_vec`` writes q, l, u; ``osqp_warm_start`` x, y, z): they go to the
+#: caller's memory with the uninitialised ones
+_OVERWRITTEN = ("data_q_val", "data_l_val", "data_u_val", "work_x_val", "work_y_val", "work_z_val")
+#: structure types a solve writes even where they hold no pointer (``info``)
+_WRITTEN_TYPES = ("OSQPInfo",)
+_WS_DEF = re.compile(r"(?P<type>[A-Za-z_]\w*)\s+(?P<name>[A-Za-z_]\w*)\s*(?:\[(?P<len>\d+)\])?\s*"
+                     r"(?:=\s*\{(?P<init>[^{}]*)\})?\s*;")
+_WS_REF = re.compile(r"^(?P<cast>\([A-Za-z_]\w*\s*\*\)\s*)?(?P<amp>&)?(?P<name>[A-Za-z_]\w*)(?P<off>\s*\+\s*\d+)?$")
+
+
+def _split_items(init: str) -> list[str]:
+    items, cur, in_str = [], "", False
+    for ch in init:
+        in_str = not in_str if ch == '"' else in_str
+        if ch == "," and not in_str:
+            items.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+    return items + ([cur.strip()] if cur.strip() else [])
+
+
+def _reentrant_workspace(src: str, prefix: str) -> tuple[str, str, int]:
+    r"""Rewrite the workspace OSQP generates (embedded mode 1, ``<prefix>_workspace.c``:
+    static arrays and structures, one solver) into a re-entrant form.
+
+    Arrays OSQP never writes after generation (``P``, ``A``, the KKT factor, rho, the
+    scaling, settings) become ``static const`` (read-only, no relocations). Every
+    mutable array (uninitialised ones and :data:`_OVERWRITTEN`) becomes a slice of the
+    caller's memory ``w`` (doubles; offsets in file order). Every structure holding a
+    pointer, and OSQP's ``info``, becomes a member of ``<prefix>_osqp_frame``, filled by
+    the generated ``OSQPSolver *<prefix>_osqp_bind(<prefix>_osqp_frame *f, double *w)``
+    from OSQP's own initialisers with each reference redirected (``&x`` -> ``&f->x``,
+    mutable array -> ``w + offset``, constant array -> its cast). The caller keeps ``f``
+    on its stack for one solve: OSQP's per-solve state (the l/u vector swap of
+    ``osqp_update_data_vec``, info) starts from OSQP's initial values every call, and
+    every value a solve reads is written by that solve first (checked by the packages'
+    replay tests, C = Python to rounding). Returns ``(workspace_c, workspace_h,
+    doubles of w)``. Raises :class:`CodegenError` on anything it does not recognise."""
+    body = re.sub(r"/\*.*?\*/", "", src, flags=re.S)
+    body = re.sub(r"^\s*#include[^\n]*\n", "", body, flags=re.M)
+    defs, pos = [], 0
+    for m in _WS_DEF.finditer(body):
+        if body[pos:m.start()].strip():
+            raise CodegenError(f"unexpected text in OSQP's workspace: {body[pos:m.start()].strip()[:80]!r}")
+        pos = m.end()
+        defs.append(dict(m.groupdict()))
+    if body[pos:].strip() or not defs:
+        raise CodegenError(f"unexpected text in OSQP's workspace: {body[pos:].strip()[:80]!r}")
+    by = {d["name"]: d for d in defs}
+    pre = prefix + "_"
+    off, mutable = 0, {}
+    for d in defs:
+        if not d["name"].startswith(pre):
+            raise CodegenError(f"OSQP workspace symbol {d['name']} lacks the prefix {pre}")
+        d["short"] = d["name"][len(pre):]
+        d["items"] = None if d["init"] is None else _split_items(d["init"])
+        if d["len"] is not None and (d["init"] is None or d["short"] in _OVERWRITTEN):
+            if d["type"] != "OSQPFloat":
+                raise CodegenError(f"OSQP workspace array {d['name']} ({d['type']}) is mutable but not OSQPFloat")
+            mutable[d["name"]] = off
+            off += int(d["len"])
+        elif d["len"] is None and d["items"] is None:
+            raise CodegenError(f"OSQP workspace structure {d['name']} has no initialiser")
+    inst = [d["name"] for d in defs if d["len"] is None and (
+        d["type"] in _WRITTEN_TYPES or any((m := _WS_REF.match(x)) and m["name"] in by for x in d["items"]))]
+    root = f"{pre}solver"
+    if root not in inst:
+        raise CodegenError(f"OSQP workspace defines no {root}")
+
+    def ref(item: str) -> str:
+        m = _WS_REF.match(item)
+        if not m or m["name"] not in by:
+            return item  # a literal, an enum constant, a function of OSQP (&solve_linsys_qdldl)
+        d, cast, o = by[m["name"]], m["cast"] or "", (m["off"] or "").replace(" ", "")
+        if d["name"] in mutable:
+            return f"w + {mutable[d['name']]}{o}"
+        if d["name"] in inst:
+            return f"{cast}{m['amp'] or ''}f->{d['short']}{o}"
+        if d["len"] is not None:  # a constant array: OSQP's structures hold non-const pointers
+            return f"{cast or '(' + d['type'] + ' *)'}{d['name']}{o}"
+        return f"{cast or '(' + d['type'] + ' *)'}&{d['name']}{o}"
+
+    def items(d: dict) -> list[str]:
+        it = list(d["items"])
+        if d["type"] == "OSQPCscMatrix" and len(it) == 7:
+            it.append("0")  # owned = 0: static data, never freed (OSQP's codegen omits the field)
+        return it
+
+    U = prefix.upper()
+    c = [f"/* {prefix}_workspace.c -- OSQP's embedded workspace, re-entrant form (optctl codegen).",
+         " * From the workspace OSQP generated (embedded mode 1) for this QP: what OSQP never writes",
+         " * after generation (P, A, the KKT factor L, D^-1 and permutation, rho, scaling, settings)",
+         " * is static const; every mutable array (iterates, scaled q/l/u, KKT solve scratch, the",
+         f" * solution) is a slice of the caller's memory w[{U}_OSQP_SZ_W]; the structures pointing at",
+         f" * them live in the caller's {prefix}_osqp_frame, filled by {prefix}_osqp_bind. No",
+         " * writable static data: solves with separate memory are independent (re-entrant).",
+         " */",
+         '#include "types.h"', '#include "algebra_impl.h"', '#include "qdldl_interface.h"',
+         f'#include "{prefix}_workspace.h"', "",
+         "/* the caller's memory is double, the mutable OSQP arrays are OSQPFloat */",
+         f"typedef char {prefix}_osqp_float_is_double[sizeof(OSQPFloat) == sizeof(double) ? 1 : -1];", ""]
+    for d in defs:
+        if d["name"] in mutable or d["name"] in inst:
+            continue
+        dim = f"[{d['len']}]" if d["len"] is not None else ""
+        c.append(f"static const {d['type']} {d['name']}{dim} = {{\n  " + ",\n  ".join(map(ref, items(d))) + "\n};")
+    c += ["", f"OSQPSolver *{prefix}_osqp_bind({prefix}_osqp_frame *f, double *w)", "{"]
+    for d in defs:
+        if d["name"] in inst:
+            c.append(f"  f->{d['short']} = ({d['type']}){{\n    " + ",\n    ".join(map(ref, items(d))) + "\n  };")
+    c += [f"  return &f->{root[len(pre):]};", "}", ""]
+    h = [f"/* {prefix}_workspace.h -- OSQP's embedded workspace, re-entrant form (optctl codegen):",
+         f" * {prefix}_osqp_bind fills OSQP's structures in *f around the caller's memory",
+         f" * w[{U}_OSQP_SZ_W] and the constant data; the solver it returns is valid while *f and w",
+         " * are. Private to the package (needs OSQP's internal headers). */",
+         f"#ifndef {U}_WORKSPACE_H", f"#define {U}_WORKSPACE_H", "",
+         '#include "types.h"', '#include "algebra_impl.h"', '#include "qdldl_interface.h"', "",
+         f"#define {U}_OSQP_SZ_W {off} /* doubles of mutable OSQP memory per instance */", "",
+         "typedef struct {"]
+    h += [f"  {d['type']} {d['short']};" for d in defs if d["name"] in inst]
+    h += [f"}} {prefix}_osqp_frame;", "", f"OSQPSolver *{prefix}_osqp_bind({prefix}_osqp_frame *f, double *w);",
+          "", f"#endif /* {U}_WORKSPACE_H */", ""]
+    return "\n".join(c), "\n".join(h), off
+
+
+_STATIC_BIND_H = """
+/* optctl: 'matrices' mode keeps OSQP's static workspace (one instance per prefix, not
+ * re-entrant); the bind below hands it out so the wrapper is the same in both modes. */
+#define @U@_OSQP_SZ_W 0
+typedef struct {
+  int unused;
+} @P@_osqp_frame;
+OSQPSolver *@P@_osqp_bind(@P@_osqp_frame *f, double *w);
+"""
+
+_STATIC_BIND_C = """
+#include "@P@_workspace.h"
+
+OSQPSolver *@P@_osqp_bind(@P@_osqp_frame *f, double *w)
+{
+  (void)f;
+  (void)w;
+  return &@P@_solver;
+}
+"""
+
+
+def _finish_osqp_dir(osqp_dir: Path, prefix: str, reentrant: bool = True) -> int:
+    """Post-process OSQP's generated folder: drop its timestamps (reproducible output),
+    apply :data:`_VENDOR_EDITS`, rewrite the workspace re-entrant
+    (:func:`_reentrant_workspace`; ``reentrant=False``, 'matrices' mode: OSQP's static
+    workspace behind the same ``<prefix>_osqp_bind``) and write
+    ``<prefix>_osqp_names.h`` (:func:`osqp_global_symbols`). Returns the doubles of
+    caller memory the OSQP workspace needs (0 for the static one)."""
     for f in [*sorted(osqp_dir.glob(f"{prefix}_workspace.*")), osqp_dir / "osqp_configure.h"]:
         f.write_text(_OSQP_STAMP.sub(" * Generated by OSQP (optctl codegen).\n", f.read_text()))
+    _edit_vendored(osqp_dir)
+    ws_c, ws_h = osqp_dir / f"{prefix}_workspace.c", osqp_dir / f"{prefix}_workspace.h"
+    vals = {"P": prefix, "U": prefix.upper()}
+    if reentrant:
+        c_text, h_text, sz_w = _reentrant_workspace(ws_c.read_text(), prefix)
+        ws_c.write_text(c_text)
+        ws_h.write_text(h_text)
+    else:
+        sz_w = 0
+        h_text = ws_h.read_text()
+        i = h_text.rindex("#endif")
+        ws_h.write_text(h_text[:i] + _render(_STATIC_BIND_H, vals) + "\n" + h_text[i:])
+        ws_c.write_text(ws_c.read_text() + _render(_STATIC_BIND_C, vals))
     names = osqp_global_symbols(osqp_dir, prefix)
     defines = "".join(f"#define {x} {prefix}_{x}\n" for x in names)
     (osqp_dir / f"{prefix}_osqp_names.h").write_text(
         _render(_NAMES_H, {"P": prefix, "U": prefix.upper(), "COUNT": str(len(names)), "DEFINES": defines}))
+    return sz_w
 
 
 def _render(t: str, vals: dict[str, str]) -> str:
@@ -683,12 +970,13 @@ def generate_mpc_qp(mpc, out_dir, prefix: str, rho: float, seq: dict[str, np.nda
               include_codegen_src=True, compile=False)
     for extra in ("emosqp.c", "setup.py", "bindings.cpp", "Makefile", "CMakeLists.txt"):
         (tmp / extra).unlink(missing_ok=True)
-    _finish_osqp_dir(tmp, prefix)
+    sz_osqp = _finish_osqp_dir(tmp, prefix)
     srcs = [f"osqp/src/{f.name}" for f in sorted((tmp / "src").glob("*.c"))] + [f"osqp/{prefix}_workspace.c"]
     ex_q, ex_l, ex_u = (qp.q, qp.l, qp.u) if seq is None else (seq["q"][0], seq["l"][0], seq["u"][0])
     vals = {"P": prefix, "U": prefix.upper(), "NAME": mpc.name, "NV": str(qp.n), "MC": str(qp.m),
             "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "EPS_REL": repr(st["eps_rel"]),
-            "MAXIT": str(int(st["max_iter"])), "NPX": "0", "NAX": "0",
+            "MAXIT": str(int(st["max_iter"])), "NPX": "0", "NAX": "0", "SZW": str(sz_osqp + 2 * qp.m),
+            "REENTRANT": _REENTRANT_NOTE.replace("@P@", prefix),
             "OSQP_SRCS_MK": " \\\n\t".join(srcs), "OSQP_SRCS_CMAKE": "".join(f"    {f}\n" for f in srcs),
             "EX_Q": _c_array(ex_q), "EX_L": _c_array(ex_l), "EX_U": _c_array(ex_u)}
     for name, tpl in ((f"{prefix}_qp.h", _WRAPPER_H), (f"{prefix}_qp.c", _WRAPPER_C), (f"bench_{prefix}.c", _BENCH_C),
@@ -763,11 +1051,11 @@ def generate_qp_matrices(P_csc, A_csc, seq: dict[str, np.ndarray], out_dir, pref
               include_codegen_src=True, compile=False)
     for extra in ("emosqp.c", "setup.py", "bindings.cpp", "Makefile", "CMakeLists.txt"):
         (tmp / extra).unlink(missing_ok=True)
-    _finish_osqp_dir(tmp, prefix)
+    _finish_osqp_dir(tmp, prefix, reentrant=False)
     n, m = P_csc.shape[0], A_csc.shape[0]
     vals = {"P": prefix, "U": prefix.upper(), "NAME": name, "NV": str(n), "MC": str(m),
             "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "MAXIT": str(int(st["max_iter"])),
-            "NPX": str(P_csc.nnz), "NAX": str(A_csc.nnz)}
+            "NPX": str(P_csc.nnz), "NAX": str(A_csc.nnz), "SZW": str(2 * m), "REENTRANT": _STATIC_NOTE}
     (out / f"{prefix}_qp.h").write_text(_render(_WRAPPER_H, vals))
     (out / f"{prefix}_qp.c").write_text(_render(_WRAPPER_C, vals))
     (out / f"bench_{prefix}.c").write_text(_render(_BENCH_C, vals))
@@ -909,9 +1197,14 @@ class EmbeddedQP:
         self._lib = ctypes.CDLL(str(so))
         self._solve = getattr(self._lib, f"{prefix}_qp_solve")
         dp = ctypes.POINTER(ctypes.c_double)
-        self._solve.argtypes = [dp, dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
+        self._solve.argtypes = [dp, dp, dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
         self._solve.restype = ctypes.c_int
         self.so_path = so
+        # this object's own solver memory (<prefix>_qp_ws): instances are independent
+        m = re.search(rf"#define {prefix.upper()}_QP_SZ_W (\d+)", (d / f"{prefix}_qp.h").read_text())
+        if m is None:
+            raise CodegenError(f"{d / (prefix + '_qp.h')} has no {prefix.upper()}_QP_SZ_W; regenerate the package")
+        self._mem = np.zeros(int(m.group(1)))
 
     def solve(self, q, l, u, z0, y0):
         """``(z, y, status, iters)`` of one embedded solve."""
@@ -920,8 +1213,8 @@ class EmbeddedQP:
         z = np.zeros(a[0].size)
         y = np.zeros(a[1].size)
         it = ctypes.c_int(0)
-        st = self._solve(*[v.ctypes.data_as(dp) for v in a], z.ctypes.data_as(dp), y.ctypes.data_as(dp),
-                         ctypes.byref(it))
+        st = self._solve(self._mem.ctypes.data_as(dp), *[v.ctypes.data_as(dp) for v in a], z.ctypes.data_as(dp),
+                         y.ctypes.data_as(dp), ctypes.byref(it))
         return z, y, int(st), int(it.value)
 
 

@@ -38,6 +38,7 @@ TEST_C = r"""/* test_@P@.c -- replays the QP sequence of the Python MPC (recorde
 
 static double q[@U@_N], l[@U@_M], u[@U@_M], zw[@U@_N], yw[@U@_M];
 static double zr[@U@_N], yr[@U@_M], z[@U@_N], y[@U@_M];
+static @P@_qp_ws ws; /* the solver's memory */
 
 static int read_hdr(FILE *f, int *steps)
 {
@@ -74,7 +75,7 @@ int main(int argc, char **argv)
             printf("test_@P@: FAIL short read at step %d\n", k);
             return 1;
         }
-        st = @P@_qp_solve(q, l, u, zw, yw, z, y, &it);
+        st = @P@_qp_solve(&ws, q, l, u, zw, yw, z, y, &it);
         for (i = 0; i < @U@_N; ++i) {
             double d = fabs(z[i] - zr[i]);
             dz = d > dz || d != d ? d : dz;
@@ -141,6 +142,7 @@ static double data[MAX_STEPS][REC];
 static double q[@U@_N], l[@U@_M], u[@U@_M], zw[@U@_N], yw[@U@_M], z[@U@_N], y[@U@_M];
 static double zk[MAX_STEPS][@U@_N];
 static int stk[MAX_STEPS];
+static @P@_qp_ws ws; /* the solver's memory */
 static unsigned long long rs = 88172645463325252ULL;
 
 static unsigned long long rnd(void)
@@ -195,7 +197,7 @@ int main(int argc, char **argv)
     /* reference: a clean replay of every recorded step */
     for (k = 0; k < steps; ++k) {
         const double *r = data[k];
-        stk[k] = @P@_qp_solve(r, r + @U@_N, r + @U@_N + @U@_M, r + @U@_N + 2 * @U@_M,
+        stk[k] = @P@_qp_solve(&ws, r, r + @U@_N, r + @U@_N + @U@_M, r + @U@_N + 2 * @U@_M,
                               r + 2 * @U@_N + 2 * @U@_M, zk[k], y, &it);
     }
     rs ^= seed * 0x9E3779B97F4A7C15ULL;
@@ -295,7 +297,7 @@ int main(int argc, char **argv)
             break;
         }
         ++count[mode];
-        st = @P@_qp_solve(q, l, u, zw, yw, z, y, &it);
+        st = @P@_qp_solve(&ws, q, l, u, zw, yw, z, y, &it);
         chain = (mode == 8 || rnd() % 4 != 0) ? chain + 1 : 0;
         if (st < 0) { ++n_neg; } else if (st == 0) { ++n_ok; } else { ++n_pos; }
         if (!finite_all(z, @U@_N) || !finite_all(y, @U@_M) || it < 0 || it > @U@_MAX_ITER
@@ -346,8 +348,9 @@ static const double u[@U@_M] = {@EX_U@};
 int main(void)
 {
     static double z_warm[@U@_N], y_warm[@U@_M], z[@U@_N], y[@U@_M];
+    static @P@_qp_ws ws; /* the solver's memory: one per concurrent solve */
     int iters = 0, i;
-    int st = @P@_qp_solve(q, l, u, z_warm, y_warm, z, y, &iters);
+    int st = @P@_qp_solve(&ws, q, l, u, z_warm, y_warm, z, y, &iters);
     printf("@P@: status %d (%s), %d iterations, z[0..%d] =", st, @P@_qp_status_str(st), iters,
            @U@_N < 4 ? @U@_N - 1 : 3);
     for (i = 0; i < @U@_N && i < 4; ++i) {
@@ -367,7 +370,9 @@ MAKEFILE = r"""# Makefile -- OSQP embedded MPC QP "@P@" (optctl codegen).
 #   make bench     C timing over @P@_seq.bin
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic
-OSQP_FLAGS = -std=c99 -O2 -w
+# the vendored OSQP builds under the same strict warnings (optctl edits its sources where
+# they warned: optctl.codegen.mpc_osqp._VENDOR_EDITS)
+OSQP_FLAGS = -std=c99 -O2 -Wall -Wextra -Werror -pedantic
 SAN_FLAGS = -std=c99 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=all
 FUZZ_N ?= 100000
 FUZZ_SEED ?= 1
@@ -401,7 +406,7 @@ test: test_@P@
 
 san/%.o: %.c $(NAMES_H)
 	@mkdir -p $(dir $@)
-	$(CC) $(SAN_FLAGS) -w $(INC) $(NAMES) -c $< -o $@
+	$(CC) $(SAN_FLAGS) -Wall -Wextra -Werror -pedantic $(INC) $(NAMES) -c $< -o $@
 
 fuzz_@P@: fuzz_@P@.c @P@_qp.h $(SAN_OBJS)
 	$(CC) $(SAN_FLAGS) -Wall -Wextra -Werror -pedantic fuzz_@P@.c $(SAN_OBJS) -lm -o $@
@@ -440,13 +445,13 @@ set(OSQP_SRCS
 set(OSQP_INC ${CMAKE_CURRENT_SOURCE_DIR}/osqp ${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/public
              ${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/private)
 
-# vendored OSQP (embedded mode, generated workspace): its own flags
+# vendored OSQP (embedded mode, re-entrant generated workspace): strict warnings as well
 add_library(@P@_osqp OBJECT ${OSQP_SRCS})
 target_include_directories(@P@_osqp PRIVATE ${OSQP_INC})
 set_target_properties(@P@_osqp PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
                       POSITION_INDEPENDENT_CODE ON)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
-  target_compile_options(@P@_osqp PRIVATE -O2 -w)
+  target_compile_options(@P@_osqp PRIVATE -O2 -Wall -Wextra -Werror -pedantic)
 endif()
 # OSQP's external symbols renamed @P@_* (force-included; the wrapper includes it itself)
 set(@U@_NAMES_H "${CMAKE_CURRENT_SOURCE_DIR}/osqp/@P@_osqp_names.h")

@@ -331,9 +331,10 @@ def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
     wrap = cc["vendor_wrapper"]
     mk = (
         "# vendored solver (OSQP embedded, every symbol renamed by osqp/" + P + "_osqp_names.h):\n"
-        "# its own flags; the solver wrapper " + wrap + " is strict like the rest\n"
+        "# strict warnings like the rest (optctl edits OSQP's sources where they warned:\n"
+        "# optctl.codegen.mpc_osqp._VENDOR_EDITS), -fPIC for the shared library\n"
         "VENDOR_INC = -Iosqp -Iosqp/inc/public -Iosqp/inc/private\n"
-        "VENDOR_FLAGS = -std=c99 -O2 -w -fPIC $(VENDOR_INC) -include osqp/" + P + "_osqp_names.h\n"
+        "VENDOR_FLAGS = -std=c99 $(OPT) $(WARN) -fPIC $(VENDOR_INC) -include osqp/" + P + "_osqp_names.h\n"
         "VENDOR_SRCS = " + " \\\n\t".join(srcs) + "\n"
         "VENDOR_OBJS = $(VENDOR_SRCS:.c=.o) " + wrap[:-2] + ".o\n"
         "VENDOR_SAN_OBJS = $(VENDOR_SRCS:.c=.san.o) " + wrap[:-2] + ".san.o\n"
@@ -343,13 +344,13 @@ def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
         + wrap[:-2] + ".san.o: " + wrap + "\n\t$(CC) $(CFLAGS) $(SAN) $(VENDOR_INC) -c " + wrap + " -o $@\n"
     )
     cm = (
-        "# vendored solver (OSQP embedded; own flags; symbols renamed by the force-included header)\n"
+        "# vendored solver (OSQP embedded, strict warnings; symbols renamed by the force-included header)\n"
         "add_library(" + P + "_vendor OBJECT\n" + "".join(f"  {f}\n" for f in srcs) + ")\n"
         "target_include_directories(" + P + "_vendor PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/osqp "
         "${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/public ${CMAKE_CURRENT_SOURCE_DIR}/osqp/inc/private)\n"
         "set_target_properties(" + P + "_vendor PROPERTIES POSITION_INDEPENDENT_CODE ON)\n"
         "if(CMAKE_C_COMPILER_ID MATCHES \"GNU|Clang\")\n"
-        "  target_compile_options(" + P + "_vendor PRIVATE -O2 -w -include \"${CMAKE_CURRENT_SOURCE_DIR}/osqp/" + P
+        "  target_compile_options(" + P + "_vendor PRIVATE -O2 ${OPTCTL_WARN} -include \"${CMAKE_CURRENT_SOURCE_DIR}/osqp/" + P
         + "_osqp_names.h\")\nendif()\n"
         "add_library(" + P + "_qpw OBJECT " + wrap + ")\n"
         "target_include_directories(" + P + "_qpw PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/osqp "
@@ -398,6 +399,7 @@ def package_hash(law: CasadiLaw, prefix: str, traj: dict[str, np.ndarray]) -> st
         T.HEADER,
         T.WRAPPER,
         T.TEST,
+        T.TEST_THREADS,
         T.FUZZ,
         T.BENCH,
         T.MAKEFILE,
@@ -492,7 +494,8 @@ def package_files(
             ids = _unique_idents(names[key], n, stem)
             body = ",\n".join(f"    {U}_{stem}_{s} = {i}" for i, s in enumerate(ids))
             index_enums += f"\n/* indices into {key} */\nenum {{\n{body}\n}};\n"
-    pnames = ", ".join(f'"{(names["p"][i] if len(names["p"]) == np_ else f"p{i}")}"' for i in range(np_)) or '"?"'
+    pname_list = [names["p"][i] if len(names["p"]) == np_ else f"p{i}" for i in range(np_)]
+    pnames = ", ".join(f'"{x}"' for x in pname_list) or '"?"'
     vals = {
         "P": P,
         "U": U,
@@ -520,6 +523,7 @@ def package_files(
         "X0": _c_array(law._x0),
         "P0": _c_array(law._p0),
         "PNAMES": pnames,
+        "PNAME_LEN": str(1 + max([len(x.encode()) for x in pname_list] + [1])),
         "TDN": str(len(traj["status"])),
         **{k: v for k, v in vendor.items() if not k.startswith("_")},
         "TD_RTOL": repr(float(getattr(law, "codegen_tolerance", (1e-9, 0.0))[0])),
@@ -539,6 +543,7 @@ def package_files(
         f"{P}_core.h": core_h,
         f"{P}_testdata.h": T.render(T.TESTDATA_H, vals),
         f"test_{P}.c": T.render(T.TEST, vals),
+        f"test_threads_{P}.c": T.render(T.TEST_THREADS, vals),
         f"fuzz_{P}.c": T.render(T.FUZZ, vals),
         f"bench_{P}.c": T.render(T.BENCH, vals),
         "main.c": T.render(T.EXAMPLE, vals),
@@ -606,7 +611,7 @@ def _quick_key(law: CasadiLaw, prefix: str, trajectory_id: str) -> str:
                  _fallback_of(law).serialize() if _fallback_of(law) is not None else "",
                  _extra_hash(law),
                  json.dumps(_names(law), sort_keys=True) + _expand_tag(law),
-                 T.HEADER + T.WRAPPER + T.TEST + T.FUZZ + T.BENCH + T.MAKEFILE + T.CMAKE + T.EXAMPLE + T.TESTDATA_H):
+                 T.HEADER + T.WRAPPER + T.TEST + T.TEST_THREADS + T.FUZZ + T.BENCH + T.MAKEFILE + T.CMAKE + T.EXAMPLE + T.TESTDATA_H):
         h.update(part.encode() + b"\0")
     for a in (law._x0, law._p0):
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
