@@ -439,13 +439,6 @@ class Rig:
         kw.setdefault("dt_s", self.dt_s)
         return self._build(joint_pid_law, kw, "pid_law", n=self.n_legs)
 
-    # -- code generation -------------------------------------------------------------
-    def codegen(self, target: str, out_dir: str | Path, *, gains: Mapping[str, float] | None = None) -> Path:
-        """Generate C package ``target`` for this rig (:func:`optctl.codegen.package.generate`)."""
-        from optctl.codegen.package import generate
-
-        return generate(target, out_dir, rig=self, gains=gains)
-
     # -- check -----------------------------------------------------------------------
     def check(self, speed_m_s: float | None = None, *, n_samples: int = 400, seed: int = 0) -> RigCheck:
         r"""What an engineer wants to see before anything runs (``optctl rig check``).
