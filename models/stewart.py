@@ -48,8 +48,14 @@ COM velocity in the base frame, angular velocity in the body frame) with
 :math:`I_b \dot\omega_b + \omega_b \times I_b \omega_b = R^T \tau_c` — no Euler-angle
 singularity, no 6×6 solve, ~10x cheaper than the Lagrangian form per evaluation.
 
-Forward kinematics: damped Newton–Raphson on the IK residual with an iteration cap
-and a status (never a silent wrong answer).
+Forward kinematics: damped Newton–Raphson (Levenberg–Marquardt, best iterate kept)
+on the IK residual with an iteration cap and a status (never a silent wrong answer):
+``FK_OK`` means the residual is below tolerance, the angles are in the principal
+range, the platform is above the base and not flipped, the legs are in the assembly
+mode of the neutral pose (same sign of :math:`\det J`) and the pose lies inside the
+rig's declared ``[workspace]`` box (default derived from the stroke, see
+:data:`PLATFORM_SCHEMA`); another solution of the same lengths is ``FK_OTHER_MODE``,
+one outside the box ``FK_OUTSIDE``.
 """
 
 from __future__ import annotations
@@ -80,11 +86,16 @@ __all__ = [
     "FK_OK",
     "FK_MAX_ITER",
     "FK_SINGULAR",
+    "FK_OTHER_MODE",
+    "FK_OUTSIDE",
 ]
 
 FK_OK = 0
-FK_MAX_ITER = 3
-FK_SINGULAR = -1
+FK_MAX_ITER = 3  # iteration cap hit; X is the best iterate
+FK_SINGULAR = -1  # non-finite input or iterate
+FK_OTHER_MODE = -2  # lengths matched by a pose of another branch: mirrored below the base,
+#                     flipped, or another assembly mode (sign of det J differs from neutral)
+FK_OUTSIDE = -4  # lengths matched in the neutral assembly mode, but outside the workspace
 
 _GEOMETRY = {
     "R0_m": Field(positive=True, optional=True),
@@ -116,10 +127,27 @@ _SENSORS = {
     "f_lpf_Hz": Field(positive=True),
     "acc_noise_m_s2": Field(nonneg=True, optional=True, default=0.02),
 }
+#: Declared workspace: a pose box around the neutral pose ``[0, 0, h0, 0, 0, 0]``
+#: (``|x| <= x_max_m``, ``z_min_m <= z <= z_max_m``, ``|phi| <= roll_max_rad`` ...).
+#: Every key is optional; a missing one is derived from the stroke: the largest
+#: excursion along that pose axis alone that keeps every leg inside
+#: ``[q_min_m, q_min_m + stroke_m]``, times 1.5 (combined motions reach a little
+#: further than single-axis ones), angles capped at 1.4 rad.  Forward kinematics
+#: reports a solution outside this box as ``FK_OUTSIDE``.
+_WORKSPACE = {
+    "x_max_m": Field(positive=True, optional=True),
+    "y_max_m": Field(positive=True, optional=True),
+    "z_min_m": Field(optional=True),
+    "z_max_m": Field(optional=True),
+    "roll_max_rad": Field(positive=True, optional=True),
+    "pitch_max_rad": Field(positive=True, optional=True),
+    "yaw_max_rad": Field(positive=True, optional=True),
+}
 PLATFORM_SCHEMA: dict[str, dict[str, Field]] = {
     "geometry": _GEOMETRY,
     "body": _BODY,
     "sensors": _SENSORS,
+    "workspace": _WORKSPACE,
     **CYLINDER_SCHEMA,
 }
 
@@ -163,6 +191,27 @@ def rot_to_euler_zyx(R):
     theta = -ca.asin(ca.fmin(ca.fmax(R[2, 0], -1.0), 1.0))
     psi = ca.atan2(R[1, 0], R[0, 0])
     return ca.vertcat(phi, theta, psi)
+
+
+def _rot_np(phi: float, theta: float, psi: float) -> np.ndarray:
+    """:func:`rotation_zyx` for floats, in numpy."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array([
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ])
+
+
+def _euler_np(R: np.ndarray) -> np.ndarray:
+    """:func:`rot_to_euler_zyx` for a numeric ``R``: the principal-range angles."""
+    return np.array([
+        math.atan2(R[2, 1], R[2, 2]),
+        -math.asin(min(max(R[2, 0], -1.0), 1.0)),
+        math.atan2(R[1, 0], R[0, 0]),
+    ])
 
 
 def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -210,6 +259,8 @@ class PlatformParams:
     # the validated ``{section: {key: value}}`` these params were built from (None when
     # built by hand): lets a plant re-derive its body in memory (never from the file)
     sections: dict[str, dict[str, Any]] | None = None
+    # the ``[workspace]`` keys as given (None = derived from the stroke, see _WORKSPACE)
+    workspace: dict[str, float | None] | None = None
 
     @property
     def n(self) -> int:
@@ -280,6 +331,7 @@ def platform_params_from_sections(sec: dict[str, dict[str, Any]], source: str) -
         sensors=dict(sec["sensors"]),
         source=source,
         sections=copy.deepcopy({k: dict(v) for k, v in sec.items()}),
+        workspace=dict(sec.get("workspace") or {}),
     )
 
 
@@ -326,12 +378,86 @@ class Platform:
                 f"{params.source}: [geometry] q_min_m: neutral leg lengths {np.round(q0, 4)} m "
                 f"lie outside the stroke [{lo:.4f}, {hi:.4f}] m"
             )
-        sv = np.linalg.svd(self.jacobian_num(self.X0), compute_uv=False)
+        J0 = self.jacobian_num(self.X0)
+        sv = np.linalg.svd(J0, compute_uv=False)
         if sv[-1] / sv[0] < 1e-3:
             raise ConfigError(
                 f"{params.source}: [geometry]: the geometry is singular at the neutral pose "
                 f"(Jacobian condition number {sv[0] / max(sv[-1], 1e-300):.3g})"
             )
+        # assembly mode of the neutral pose: sign of det(J) (n = 6), or of the
+        # product of the singular values' orientation of the leading 6x6 block
+        self._mode_sign = float(np.sign(np.linalg.det(J0[:6] if self.n == 6 else J0.T @ J0)))
+        self.workspace_lo, self.workspace_hi = self._workspace_box(params.workspace or {})
+
+    def _workspace_box(self, ws: dict[str, float | None]) -> tuple[np.ndarray, np.ndarray]:
+        """Pose box ``(lo, hi)`` of the declared workspace (missing keys from the stroke)."""
+        P = self.params
+        lo_q, hi_q = P.q_min_m, P.q_min_m + P.stroke_m
+
+        def reach(axis: int, sign: float, limit: float) -> float:
+            # largest t in [0, limit] with every leg inside the stroke at X0 + t e_axis
+            def inside(t: float) -> bool:
+                X = self.X0.copy()
+                X[axis] += sign * t
+                q = self.lengths(X)
+                return bool(np.all((q >= lo_q) & (q <= hi_q)))
+
+            a, b = 0.0, limit
+            if inside(b):
+                return b
+            for _ in range(40):
+                m = 0.5 * (a + b)
+                a, b = (m, b) if inside(m) else (a, m)
+            return a
+
+        big = 4.0 * (P.stroke_m + P.h0_m)
+        ext = [1.5 * max(reach(i, s, big if i < 3 else 1.4), 1e-6) for i in range(6) for s in (-1.0, 1.0)]
+        ext = [min(e, 1.4) if i >= 6 else e for i, e in enumerate(ext)]
+
+        def get(key: str, default: float) -> float:
+            v = ws.get(key)
+            return float(default if v is None else v)
+
+        h0 = P.h0_m
+        x_max = get("x_max_m", max(ext[0], ext[1]))
+        y_max = get("y_max_m", max(ext[2], ext[3]))
+        z_lo = get("z_min_m", h0 - ext[4])
+        z_hi = get("z_max_m", h0 + ext[5])
+        angs = [get(k, max(ext[2 * i], ext[2 * i + 1])) for i, k in
+                ((3, "roll_max_rad"), (4, "pitch_max_rad"), (5, "yaw_max_rad"))]
+        if not z_lo < h0 < z_hi:
+            raise ConfigError(
+                f"{P.source}: [workspace] z_min_m, z_max_m: need z_min_m < h0_m = {h0} < z_max_m, "
+                f"got {z_lo}, {z_hi}"
+            )
+        if angs[1] >= math.pi / 2:
+            raise ConfigError(f"{P.source}: [workspace] pitch_max_rad: must be < pi/2 (Euler singularity), got {angs[1]}")
+        lo = np.array([-x_max, -y_max, z_lo, -angs[0], -angs[1], -angs[2]])
+        hi = np.array([x_max, y_max, z_hi, angs[0], angs[1], angs[2]])
+        return lo, hi
+
+    def fk_classify(self, X: np.ndarray) -> tuple[np.ndarray, int]:
+        """Wrap a pose's angles to the principal range and classify its branch.
+
+        Returns ``(X_wrapped, status)``: ``FK_OK`` (above the base, not flipped, the
+        neutral pose's assembly mode, inside the workspace box), ``FK_OTHER_MODE`` or
+        ``FK_OUTSIDE``.  ``X_wrapped`` is the same physical pose with
+        :math:`\phi, \psi \in (-\pi, \pi]`, :math:`\theta \in [-\pi/2, \pi/2]`.
+        """
+        X = np.asarray(X, dtype=float).reshape(6).copy()
+        R = _rot_np(*X[3:])
+        X[3:] = _euler_np(R)
+        joints_z = X[2] + (R @ self.params.b.T)[2]
+        if R[2, 2] <= 0.0 or np.any(joints_z <= float(self.params.a[:, 2].min())):
+            return X, FK_OTHER_MODE  # flipped, or (mirrored) below the base joints
+        J = self.jacobian_num(X)
+        sign = float(np.sign(np.linalg.det(J[:6] if self.n == 6 else J.T @ J)))
+        if self.n == 6 and sign != self._mode_sign:
+            return X, FK_OTHER_MODE
+        if np.any(X < self.workspace_lo) or np.any(X > self.workspace_hi):
+            return X, FK_OUTSIDE
+        return X, FK_OK
 
     # -- construction ----------------------------------------------------------------
     def _build(self) -> None:
@@ -441,44 +567,84 @@ class Platform:
         tol_m: float = 1e-12,
         max_iter: int = 50,
         mu: float = 1e-9,
+        retry_neutral: bool = True,
     ) -> tuple[np.ndarray, int, int]:
-        """Forward kinematics by damped Newton–Raphson.
+        """Forward kinematics by damped Newton–Raphson (Levenberg–Marquardt).
+
+        A step that increases the residual is rejected (the best iterate is kept) and
+        retried with ten times the damping; an accepted step lowers the damping back
+        toward ``mu``.  A converged pose is then checked (:meth:`fk_classify`).  If
+        the attempt does not end ``FK_OK`` and the guess was not the neutral pose,
+        the solve is repeated once from the neutral pose (its answer is returned if
+        it is ``FK_OK``; otherwise the first attempt's).
 
         Parameters
         ----------
         q : (n,) leg lengths [m]
         X_guess : (6,) initial pose (neutral pose if omitted)
         tol_m : residual tolerance on the leg lengths [m]
-        max_iter : iteration cap
-        mu : Levenberg damping (grows when a step does not reduce the residual)
+        max_iter : iteration cap (per attempt)
+        mu : Levenberg damping floor
+        retry_neutral : repeat a failed attempt once from the neutral pose
 
         Returns
         -------
-        X : (6,) pose
-        status : ``FK_OK`` (converged), ``FK_MAX_ITER`` (cap hit; X is the best
-            iterate) or ``FK_SINGULAR`` (non-finite iterate or input)
-        iters : iterations used
+        X : (6,) pose, angles in the principal range
+        status : ``FK_OK`` (residual <= ``tol_m`` and :meth:`fk_classify` OK: above
+            the base, not flipped, the neutral assembly mode, inside the workspace);
+            ``FK_MAX_ITER`` (cap hit; X is the best iterate); ``FK_SINGULAR``
+            (non-finite input or iterate); ``FK_OTHER_MODE`` (the lengths are matched
+            by a mirrored, flipped or other-assembly-mode pose); ``FK_OUTSIDE``
+            (matched in the neutral mode but outside the declared workspace)
+        iters : iterations used (both attempts)
         """
         q = np.asarray(q, dtype=float).reshape(-1)
-        X = self.X0.copy() if X_guess is None else np.array(X_guess, dtype=float).reshape(6)
-        if q.shape != (self.n,) or not np.all(np.isfinite(q)) or not np.all(np.isfinite(X)):
-            return X, FK_SINGULAR, 0
-        res_prev = math.inf
+        X = self.X0.copy() if X_guess is None else np.array(X_guess, dtype=float).reshape(-1)
+        if X.shape != (6,) or q.shape != (self.n,) or not np.all(np.isfinite(q)) or not np.all(np.isfinite(X)):
+            return (X if X.shape == (6,) else self.X0.copy()), FK_SINGULAR, 0
+        Xa, st, it = self._fk_solve(q, X, tol_m, max_iter, mu)
+        if retry_neutral and st != FK_OK and not np.array_equal(X, self.X0):
+            Xb, st_b, it_b = self._fk_solve(q, self.X0.copy(), tol_m, max_iter, mu)
+            it += it_b
+            if st_b == FK_OK:
+                return Xb, st_b, it
+        return Xa, st, it
+
+    def _fk_solve(self, q, X, tol_m, max_iter, mu_min):
+        """One Levenberg–Marquardt attempt from ``X``: ``(X, status, iterations)``."""
+        mu = mu_min
+        X_best, res_best = X, math.inf
         for it in range(1, max_iter + 1):
             Xn, res = self._fk_step(X, q, mu)
             res = float(res)
             if not math.isfinite(res):
-                return X, FK_SINGULAR, it
+                return self._fk_wrap(X_best), FK_SINGULAR, it
             if res <= tol_m:
-                return X, FK_OK, it
-            if res > res_prev:
+                Xw, st = self.fk_classify(X)
+                return Xw, st, it
+            if res < res_best:  # accept X; its step Xn was computed with the current mu
+                X_best, res_best = X, res
+                mu = max(mu / 10.0, mu_min)
+                X = np.asarray(Xn).reshape(-1)
+            else:  # the last step increased the residual: back to the best, more damping
                 mu = min(mu * 10.0, 1.0)
-            res_prev = res
-            X = np.asarray(Xn).reshape(-1)
+                Xn, _ = self._fk_step(X_best, q, mu)
+                X = np.asarray(Xn).reshape(-1)
             if not np.all(np.isfinite(X)):
-                return X, FK_SINGULAR, it
+                return self._fk_wrap(X_best), FK_SINGULAR, it
         res = float(np.max(np.abs(self.lengths(X) - q)))
-        return X, (FK_OK if res <= tol_m else FK_MAX_ITER), max_iter
+        if res < res_best:
+            X_best, res_best = X, res
+        if res_best <= tol_m:
+            Xw, st = self.fk_classify(X_best)
+            return Xw, st, max_iter
+        return self._fk_wrap(X_best), FK_MAX_ITER, max_iter
+
+    def _fk_wrap(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float).copy()
+        if np.all(np.isfinite(X)):
+            X[3:] = _euler_np(_rot_np(*X[3:]))
+        return X
 
     def fk_trajectory(self, Q: np.ndarray, X_guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """FK along a length trajectory (N, n), warm-started sample to sample."""
