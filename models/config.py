@@ -41,6 +41,12 @@ class Field:
         Value for an absent optional key.
     choices : tuple or None
         Allowed values of a ``str`` field.
+    lo, hi : float or None
+        Accepted physical range of every element (inclusive), in the key's SI unit:
+        a finite value outside it is rejected with the range in the message (no
+        ``1e308`` kg masses reaching the models as non-finite forces).
+    allowed : tuple of float or None
+        Exact values a number may take (e.g. ``(1.0, -1.0)`` for a branch sign).
     """
 
     kind: str = "float"
@@ -51,6 +57,9 @@ class Field:
     optional: bool = False
     default: Any = None
     choices: tuple[str, ...] | None = None
+    lo: float | None = None
+    hi: float | None = None
+    allowed: tuple[float, ...] | None = None
 
 
 Schema = Mapping[str, Mapping[str, Field]]
@@ -63,6 +72,8 @@ def params_path(name_or_path: str | Path) -> Path:
     """
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.exists():
+        if not p.is_file():
+            raise ConfigError(f"{p}: is a directory (or not a regular file), not a parameter file: give a .toml file")
         return p
     shipped = resources.files("optctl.models.params") / f"{name_or_path}.toml"
     if shipped.is_file():
@@ -93,6 +104,12 @@ def _check_value(where: str, f: Field, v: Any) -> Any:
             raise ConfigError(f"{where}{idx}: must be > 0 (a physical quantity), got {x!r}")
         if f.nonneg and xf < 0.0:
             raise ConfigError(f"{where}{idx}: must be >= 0, got {x!r}")
+        if (f.lo is not None and xf < f.lo) or (f.hi is not None and xf > f.hi):
+            lo = f"[{f.lo:g}" if f.lo is not None else ("(0" if f.positive else ("[0" if f.nonneg else "(-inf"))
+            hi = "inf)" if f.hi is None else f"{f.hi:g}]"
+            raise ConfigError(f"{where}{idx}: {x!r} is outside the accepted range {lo}, {hi}")
+        if f.allowed is not None and xf not in f.allowed:
+            raise ConfigError(f"{where}{idx}: must be one of {[float(a) for a in f.allowed]}, got {x!r}")
         return xf
 
     if f.kind == "float":
@@ -196,3 +213,11 @@ def read_toml(name_or_path: str | Path) -> tuple[Path, dict[str, Any]]:
             return path, tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not UTF-8 text (a TOML file must be UTF-8): invalid byte at offset {exc.start}"
+        ) from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a parameter file: give a .toml file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read: {exc.strerror or exc}") from None

@@ -77,48 +77,50 @@ import casadi as ca
 import numpy as np
 
 from optctl.exceptions import ConfigError, ModelError
-from optctl.models.config import Field, load_params
+from optctl.models.config import Field, load_params, params_path
 
 __all__ = ["SCHEMA", "Planar3RRRParams", "Planar3RRR", "load_planar3rrr", "S_RING"]
 
+# Accepted physical ranges (SI), generous for a table-top planar robot: a typo such as
+# 1e308 kg is a ConfigError naming the key, never a non-finite torque.
 SCHEMA = {
     "geometry": {
-        "A1_m": Field("vector", length=2),
-        "A2_m": Field("vector", length=2),
-        "A3_m": Field("vector", length=2),
-        "l1_m": Field(positive=True),
-        "l2_m": Field(positive=True),
-        "elbow_sign": Field("vector", length=3),
+        "A1_m": Field("vector", length=2, lo=-100.0, hi=100.0),
+        "A2_m": Field("vector", length=2, lo=-100.0, hi=100.0),
+        "A3_m": Field("vector", length=2, lo=-100.0, hi=100.0),
+        "l1_m": Field(positive=True, hi=100.0),
+        "l2_m": Field(positive=True, hi=100.0),
+        "elbow_sign": Field("vector", length=3, allowed=(1.0, -1.0)),
     },
     "links": {
-        "m1_kg": Field(positive=True),
-        "lc1_m": Field(nonneg=True),
-        "I1_kgm2": Field(positive=True),
-        "m2_kg": Field(positive=True),
-        "lc2_m": Field(nonneg=True),
-        "I2_kgm2": Field(positive=True),
-        "m_ee_kg": Field(nonneg=True),
-        "J_rotor_kgm2": Field(nonneg=True),
+        "m1_kg": Field(positive=True, hi=1.0e5),
+        "lc1_m": Field(nonneg=True, hi=100.0),
+        "I1_kgm2": Field(positive=True, hi=1.0e6),
+        "m2_kg": Field(positive=True, hi=1.0e5),
+        "lc2_m": Field(nonneg=True, hi=100.0),
+        "I2_kgm2": Field(positive=True, hi=1.0e6),
+        "m_ee_kg": Field(nonneg=True, hi=1.0e5),
+        "J_rotor_kgm2": Field(nonneg=True, hi=1.0e6),
     },
     "friction": {
-        "f_c_Nm": Field("vector", length=3, nonneg=True),
-        "f_v_Nms": Field("vector", length=3, nonneg=True),
-        "v_eps_rad_s": Field(positive=True),
+        "f_c_Nm": Field("vector", length=3, nonneg=True, hi=1.0e6),
+        "f_v_Nms": Field("vector", length=3, nonneg=True, hi=1.0e6),
+        "v_eps_rad_s": Field(positive=True, hi=1.0e3),
     },
-    "drive": {"tau_max_Nm": Field(positive=True), "bandwidth_Hz": Field(positive=True)},
+    "drive": {"tau_max_Nm": Field(positive=True, hi=1.0e6), "bandwidth_Hz": Field(positive=True, hi=1.0e6)},
     "sensor": {
-        "dt_s": Field(positive=True),
-        "counts_per_rev": Field("int", positive=True),
-        "substeps": Field("int", positive=True),
+        "dt_s": Field(positive=True, hi=10.0),
+        "counts_per_rev": Field("int", positive=True, hi=2.0**31),
+        "substeps": Field("int", positive=True, hi=1.0e4),
     },
     "plant_mismatch": {
-        "mass_factor": Field(positive=True),
-        "inertia_factor": Field(positive=True),
-        "rotor_factor": Field(positive=True),
-        "f_c_factor": Field(nonneg=True),
-        "f_v_factor": Field(nonneg=True),
+        "mass_factor": Field(positive=True, hi=100.0),
+        "inertia_factor": Field(positive=True, hi=100.0),
+        "rotor_factor": Field(positive=True, hi=100.0),
+        "f_c_factor": Field(nonneg=True, hi=100.0),
+        "f_v_factor": Field(nonneg=True, hi=100.0),
     },
-    "singularity": {"min_measure": Field(positive=True)},
+    "singularity": {"min_measure": Field(positive=True, hi=1.0e6)},
 }
 
 #: Ring synchronisation matrix: ``eps = S e`` gives [e1-e2, e2-e3, e3-e1] (003 eq. 21).
@@ -153,11 +155,12 @@ class Planar3RRRParams:
     mismatch: dict
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Planar3RRRParams":
+    def from_dict(cls, d: dict, source: str = "<dict>") -> "Planar3RRRParams":
+        """From validated sections; ``source`` (the file) names the origin in errors."""
         g, lk, fr = d["geometry"], d["links"], d["friction"]
         for s in g["elbow_sign"]:
             if s not in (1.0, -1.0):
-                raise ConfigError(f"[geometry] elbow_sign: each entry must be +1 or -1, got {s}")
+                raise ConfigError(f"{source}: [geometry] elbow_sign: each entry must be +1 or -1, got {s}")
         return cls(
             A_m=(tuple(g["A1_m"]), tuple(g["A2_m"]), tuple(g["A3_m"])),
             l1_m=g["l1_m"],
@@ -209,7 +212,8 @@ class Planar3RRRParams:
 
 def load_planar3rrr(name_or_path: str | Path = "planar3rrr") -> Planar3RRRParams:
     """Load and validate ``models/params/planar3rrr.toml`` (or another file)."""
-    return Planar3RRRParams.from_dict(load_params(name_or_path, SCHEMA))
+    path = params_path(name_or_path)
+    return Planar3RRRParams.from_dict(load_params(path, SCHEMA), str(path))
 
 
 def _u(a):

@@ -97,35 +97,40 @@ FK_OTHER_MODE = -2  # lengths matched by a pose of another branch: mirrored belo
 #                     flipped, or another assembly mode (sign of det J differs from neutral)
 FK_OUTSIDE = -4  # lengths matched in the neutral assembly mode, but outside the workspace
 
+# Accepted physical ranges (SI): generous bounds that no real rig of this class leaves,
+# so a typo such as 1e308 kg is a ConfigError naming the key, not a non-finite force.
+_L_MAX_M = 100.0  # lengths, radii, positions [m]
+_M_MAX_KG = 1.0e6  # masses [kg]
+_I_MAX_KGM2 = 1.0e8  # inertias [kg m^2]
 _GEOMETRY = {
-    "R0_m": Field(positive=True, optional=True),
-    "R1_m": Field(positive=True, optional=True),
-    "theta0_rad": Field(nonneg=True, optional=True),
-    "theta1_rad": Field(nonneg=True, optional=True),
-    "a_m": Field("matrix", cols=3, optional=True),  # explicit base joints (n rows)
-    "b_m": Field("matrix", cols=3, optional=True),  # explicit platform joints (n rows)
-    "h0_m": Field(positive=True),
-    "q_min_m": Field(positive=True),
+    "R0_m": Field(positive=True, optional=True, hi=_L_MAX_M),
+    "R1_m": Field(positive=True, optional=True, hi=_L_MAX_M),
+    "theta0_rad": Field(nonneg=True, optional=True, hi=2 * math.pi / 3),
+    "theta1_rad": Field(nonneg=True, optional=True, hi=2 * math.pi / 3),
+    "a_m": Field("matrix", cols=3, optional=True, lo=-_L_MAX_M, hi=_L_MAX_M),  # explicit base joints (n rows)
+    "b_m": Field("matrix", cols=3, optional=True, lo=-_L_MAX_M, hi=_L_MAX_M),  # explicit platform joints (n rows)
+    "h0_m": Field(positive=True, hi=_L_MAX_M),
+    "q_min_m": Field(positive=True, hi=_L_MAX_M),
 }
 _BODY = {
-    "m_platform_kg": Field(positive=True),
-    "I_platform_kgm2": Field("vector", length=3, positive=True),
-    "c_platform_m": Field("vector", length=3),
-    "m_payload_kg": Field(nonneg=True),
-    "I_payload_kgm2": Field("vector", length=3, nonneg=True),
-    "c_payload_m": Field("vector", length=3),
-    "m_rod_kg": Field(nonneg=True),
-    "g_m_s2": Field(positive=True),
+    "m_platform_kg": Field(positive=True, hi=_M_MAX_KG),
+    "I_platform_kgm2": Field("vector", length=3, positive=True, hi=_I_MAX_KGM2),
+    "c_platform_m": Field("vector", length=3, lo=-_L_MAX_M, hi=_L_MAX_M),
+    "m_payload_kg": Field(nonneg=True, hi=_M_MAX_KG),
+    "I_payload_kgm2": Field("vector", length=3, nonneg=True, hi=_I_MAX_KGM2),
+    "c_payload_m": Field("vector", length=3, lo=-_L_MAX_M, hi=_L_MAX_M),
+    "m_rod_kg": Field(nonneg=True, hi=_M_MAX_KG),
+    "g_m_s2": Field(positive=True, hi=100.0),
 }
 _SENSORS = {
-    "q_noise_m": Field(nonneg=True),
-    "q_quant_m": Field(nonneg=True),
-    "p_noise_Pa": Field(nonneg=True),
-    "p_quant_Pa": Field(nonneg=True),
-    "f_noise_N": Field(nonneg=True),
-    "f_quant_N": Field(nonneg=True),
-    "f_lpf_Hz": Field(positive=True),
-    "acc_noise_m_s2": Field(nonneg=True, optional=True, default=0.02),
+    "q_noise_m": Field(nonneg=True, hi=1.0),
+    "q_quant_m": Field(nonneg=True, hi=1.0),
+    "p_noise_Pa": Field(nonneg=True, hi=1.0e8),
+    "p_quant_Pa": Field(nonneg=True, hi=1.0e8),
+    "f_noise_N": Field(nonneg=True, hi=1.0e7),
+    "f_quant_N": Field(nonneg=True, hi=1.0e7),
+    "f_lpf_Hz": Field(positive=True, hi=1.0e6),
+    "acc_noise_m_s2": Field(nonneg=True, optional=True, default=0.02, hi=1.0e4),
 }
 #: Declared workspace: a pose box around the neutral pose ``[0, 0, h0, 0, 0, 0]``
 #: (``|x| <= x_max_m``, ``z_min_m <= z <= z_max_m``, ``|phi| <= roll_max_rad`` ...).
@@ -135,13 +140,13 @@ _SENSORS = {
 #: further than single-axis ones), angles capped at 1.4 rad.  Forward kinematics
 #: reports a solution outside this box as ``FK_OUTSIDE``.
 _WORKSPACE = {
-    "x_max_m": Field(positive=True, optional=True),
-    "y_max_m": Field(positive=True, optional=True),
-    "z_min_m": Field(optional=True),
-    "z_max_m": Field(optional=True),
-    "roll_max_rad": Field(positive=True, optional=True),
-    "pitch_max_rad": Field(positive=True, optional=True),
-    "yaw_max_rad": Field(positive=True, optional=True),
+    "x_max_m": Field(positive=True, optional=True, hi=_L_MAX_M),
+    "y_max_m": Field(positive=True, optional=True, hi=_L_MAX_M),
+    "z_min_m": Field(optional=True, lo=-_L_MAX_M, hi=_L_MAX_M),
+    "z_max_m": Field(optional=True, lo=-_L_MAX_M, hi=_L_MAX_M),
+    "roll_max_rad": Field(positive=True, optional=True, hi=math.pi),
+    "pitch_max_rad": Field(positive=True, optional=True, hi=math.pi),
+    "yaw_max_rad": Field(positive=True, optional=True, hi=math.pi),
 }
 PLATFORM_SCHEMA: dict[str, dict[str, Field]] = {
     "geometry": _GEOMETRY,
@@ -385,8 +390,8 @@ class Platform:
                 f"{params.source}: [geometry]: the geometry is singular at the neutral pose "
                 f"(Jacobian condition number {sv[0] / max(sv[-1], 1e-300):.3g})"
             )
-        # assembly mode of the neutral pose: sign of det(J) (n = 6), or of the
-        # product of the singular values' orientation of the leading 6x6 block
+        # assembly mode of the neutral pose: sign of det(J) (6 legs; for n > 6 the
+        # branch test is the above-the-base / not-flipped / workspace check alone)
         self._mode_sign = float(np.sign(np.linalg.det(J0[:6] if self.n == 6 else J0.T @ J0)))
         self.workspace_lo, self.workspace_hi = self._workspace_box(params.workspace or {})
 
