@@ -66,6 +66,8 @@ from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
 from optctl.tuning import grid_then_coordinate
 
+from optctl.experiments._rig import RigScale, check_rig, gains_for, reference_scale, rig_record
+
 __all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS"]
 
 DT = 0.002  # [s] 500 Hz control (paper: xPC Target at 500 Hz)
@@ -82,6 +84,22 @@ VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds
 PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
 CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "pid")
 COST_TEXT = "rms(q_d - q_true) after the fade-in * (1 + 10 * saturated fraction), inf if diverged"
+
+
+def sensor_variance_m2(design) -> float:
+    """Leg-length measurement variance of the design's sensors [m^2] (Kalman ``R``):
+    noise^2 + quantisation^2 / 12 from ``[sensors] q_noise_m, q_quant_m`` (zju6dof:
+    the value the laws default to)."""
+    from optctl.estimators.kalman import measurement_variance
+
+    s = design.params.sensors
+    return measurement_variance(s["q_noise_m"], s["q_quant_m"])
+
+
+def _builtin_rig():
+    from optctl.rig import Rig
+
+    return Rig.builtin("zju6dof")
 
 
 @dataclass
@@ -108,19 +126,31 @@ class Seed001Experiment(Experiment):
         self.valve_attribution = valve_attribution
 
     # -- set-up ----------------------------------------------------------------------
-    def _plant(self, **kw) -> HydraulicPlatformPlant:
-        return HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0, **kw)
+    rig_legs = 6
+    min_duration_s = 1.2  # the 1 s fade-in plus a few samples to measure
 
-    def _setup(self, plant: HydraulicPlatformPlant, duration_s: float) -> _Setup:
-        t = np.arange(int(round(duration_s / DT))) * DT
-        axis = SineAxis(axis=2, amplitude=self.amplitude_m, freq_hz=self.omega_rad_s / (2 * np.pi))
+    @staticmethod
+    def _plant(rig=None, **kw) -> HydraulicPlatformPlant:
+        if rig is None:
+            return HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0, **kw)
+        return rig.plant(mismatch=True, mismatch_seed=0, **kw)
+
+    def amplitude_for(self, scale: RigScale | None) -> float:
+        """Heave amplitude [m] on a rig: :attr:`amplitude_m` x the rig scale (exact on zju6dof)."""
+        return self.amplitude_m if scale is None or scale.identity else self.amplitude_m * scale.translation
+
+    def _setup(self, plant: HydraulicPlatformPlant, duration_s: float, scale: RigScale | None = None) -> _Setup:
+        dt = plant.dt_s
+        t = np.arange(int(round(duration_s / dt))) * dt
+        axis = SineAxis(axis=2, amplitude=self.amplitude_for(scale), freq_hz=self.omega_rad_s / (2 * np.pi))
         X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [axis], t, ramp_s=RAMP_S)
         return _Setup(plant, t, X, joint_reference(plant.design, X, Xd, Xdd))
 
     # -- laws -----------------------------------------------------------------------
     @staticmethod
     def _cascade(plant, dob: bool, prior_N: float = 0.0):
-        return build_cascade_law(plant.design, dob=dob, Fd_prior_N=prior_N, velocity=VELOCITY,
+        return build_cascade_law(plant.design, dob=dob, Fd_prior_N=prior_N, velocity=VELOCITY, dt_s=plant.dt_s,
+                                 kalman_R_m2=sensor_variance_m2(plant.design),
                                  name="cascade_dob" if dob else "cascade_prior").compiled()
 
     @staticmethod
@@ -144,50 +174,97 @@ class Seed001Experiment(Experiment):
 
         return run
 
-    def _tune_all(self, plant, seed: int, progress: Progress) -> dict[str, Any]:
-        S = self._setup(plant, min(self.tune_s, self._duration))
+    @staticmethod
+    def cascade_start(plant) -> dict[str, float]:
+        """Initial guess of the ``cascade-dob`` search (module docstring)."""
         n = plant.n
-        out: dict[str, Any] = {}
-        desc = f"{COST_TEXT}; {S.t[-1] + DT:g} s tuning run, noise seed {seed + 1000}"
+        return {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
+                "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
 
-        progress.start("cascade-dob (tuning)")
+    def searches(self, plant, S: _Setup, seed: int) -> dict[str, tuple]:
+        """``{controller: (cost(gains), grid, x0)}`` of the recorded procedure on tuning set-up ``S``."""
+        n = plant.n
+        dt = plant.dt_s
         law = self._cascade(plant, True)
-        run = self._cost(S, law, seed)
-        x0 = {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
-              "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
-        out["cascade-dob"] = grid_then_coordinate(lambda g: run(self._cascade_params(law, g)), GRIDS["cascade-dob"],
-                                                  x0, stages=STAGES, description=desc)
-        progress.start("p-ff (tuning)")
-        lp = p_ff_law(n, DT).compiled()
-        run = self._cost(S, lp, seed)
-        out["p-ff"] = grid_then_coordinate(lambda g: run(p_ff_params(n, g["Kp"], g["Kv"])), GRIDS["p-ff"],
-                                           {"Kp": 20.0, "Kv": 3.0}, stages=STAGES, description=desc)
-        progress.start("pid (tuning)")
-        li = pid_law(n, DT).compiled()
-        run = self._cost(S, li, seed)
-        out["pid"] = grid_then_coordinate(lambda g: run(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])),
-                                          GRIDS["pid"], {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}, stages=STAGES,
-                                          description=desc)
-        return out
+        run_c = self._cost(S, law, seed)
+        run_p = self._cost(S, p_ff_law(n, dt).compiled(), seed)
+        run_i = self._cost(S, pid_law(n, dt).compiled(), seed)
+        return {
+            "cascade-dob": (lambda g: run_c(self._cascade_params(law, g)), GRIDS["cascade-dob"],
+                            self.cascade_start(plant)),
+            "p-ff": (lambda g: run_p(p_ff_params(n, g["Kp"], g["Kv"])), GRIDS["p-ff"], {"Kp": 20.0, "Kv": 3.0}),
+            "pid": (lambda g: run_i(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])), GRIDS["pid"],
+                    {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}),
+        }
+
+    def _tune_all(self, plant, seed: int, progress: Progress, scale: RigScale | None = None, rig=None,
+                  retune: bool = False, tune_budget: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``({controller: gains}, {controller: settings record})`` by the recorded procedure.
+
+        ``rig=None`` (the built-in rig as the package runs it): tuned now, every run.
+        Otherwise through :func:`experiments._rig.gains_for`: cached by rig content hash
+        and procedure hash, ``retune`` forcing a new search, ``tune_budget`` capping the
+        distinct evaluations of each search (part of the procedure hash).
+        """
+        tune_len = min(self.tune_s, self._duration)
+        S = self._setup(plant, tune_len, scale)
+        desc = f"{COST_TEXT}; {S.t[-1] + plant.dt_s:g} s tuning run, noise seed {seed + 1000}"
+        gains: dict[str, Any] = {}
+        records: dict[str, Any] = {}
+        for name, (cost, grid, x0) in self.searches(plant, S, seed).items():
+            def tune(on_eval, cost=cost, grid=grid, x0=x0):
+                return grid_then_coordinate(cost, grid, x0, stages=STAGES, description=desc,
+                                            max_evaluations=tune_budget, on_evaluation=on_eval)
+
+            if rig is None:
+                progress.start(f"{name} (tuning)")
+                r = tune(lambda k, b: progress.update(min(k / b, 0.999)))
+                progress.done()
+                gains[name], records[name] = dict(r.gains), {**r.to_dict(), "source": "tuned (every run)"}
+                continue
+            procedure = {"grid": grid, "x0": x0, "stages": STAGES, "tune_s": tune_len, "noise_seed": seed + 1000,
+                         "cost": COST_TEXT, "max_evaluations": tune_budget, "mismatch_seed": 0,
+                         "heave_amplitude_m": self.amplitude_for(scale), "omega_rad_s": self.omega_rad_s,
+                         "velocity": VELOCITY, "kalman_R_m2": sensor_variance_m2(plant.design)}
+            cg = gains_for(self.name, name, rig, "zju6dof", retune=retune, package=None, procedure=procedure,
+                           tune=tune, expected=list(x0), progress=progress)
+            gains[name], records[name] = cg.gains, cg.to_dict()
+        return gains, records
 
     # -- run ------------------------------------------------------------------------
-    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
+    def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
+            tune_budget: int | None = None) -> ExperimentResult:
+        """Run every controller on ``rig`` (``None``: the built-in ``zju6dof``).
+
+        ``retune`` re-runs the tuning procedure even when a cached result exists;
+        ``tune_budget`` caps each search at that many distinct evaluations (``None``:
+        the full recorded procedure; a small budget is for quick checks and tests).
+        """
+        check_rig(self.name, self.rig_legs, rig)
         self._duration = float(duration_s)
-        plant = self._plant()
+        plant = self._plant(rig)
         n = plant.n
-        tuned = self._tune_all(plant, seed, progress)
-        S = self._setup(plant, duration_s)
+        dt = plant.dt_s
+        scale = reference_scale(rig, "zju6dof", plant.design)
+        if rig is None and not retune and tune_budget is None:
+            tuned, records = self._tune_all(plant, seed, progress)
+        else:
+            tuned, records = self._tune_all(plant, seed, progress, scale, rig if rig is not None else _builtin_rig(),
+                                            retune, tune_budget)
+        S = self._setup(plant, duration_s, scale)
         extra: dict[str, Any] = {
             "mismatch": plant.mismatch_report,
-            "reference": {"z0_m": float(plant.design.X0[2]), "amplitude_m": self.amplitude_m,
-                          "omega_rad_s": self.omega_rad_s, "fade_in_s": RAMP_S},
+            "reference": {"z0_m": float(plant.design.X0[2]), "amplitude_m": self.amplitude_for(scale),
+                          "omega_rad_s": self.omega_rad_s, "fade_in_s": RAMP_S, "rig_scale": scale.to_dict()},
             "velocity_estimator": VELOCITY,
-            "tuning": {k: v.to_dict() for k, v in tuned.items()},
+            "tuning": records,
+            "gains": tuned,
+            "rig": rig_record(rig, "zju6dof"),
         }
         runs: list[ControllerRun] = []
 
         # proposed
-        g = tuned["cascade-dob"].gains
+        g = tuned["cascade-dob"]
         law = self._cascade(plant, True)
         p = self._cascade_params(law, g)
         progress.start("cascade-dob")
@@ -201,7 +278,7 @@ class Seed001Experiment(Experiment):
         mean_load = float(np.mean(Fd_true[mask]))
         extra["mean_true_load_N"] = mean_load
         extra["cascade_params"] = dict(zip(law.param_names, map(float, p)))
-        extra["velocity_rms_error_m_s"] = vel = self._velocity_comparison(tr, n)
+        extra["velocity_rms_error_m_s"] = vel = self._velocity_comparison(tr, n, dt, sensor_variance_m2(plant.design))
         run_dob.metrics["rmse_vel_kalman_mm_s"] = 1e3 * vel["kalman"]
         run_dob.metrics["rmse_vel_diff_mm_s"] = 1e3 * vel["diff_lpf"]
 
@@ -218,26 +295,26 @@ class Seed001Experiment(Experiment):
             runs.append(r)
 
         # baselines
-        gp = tuned["p-ff"].gains
+        gp = tuned["p-ff"]
         progress.start("p-ff")
-        trb = simulate(plant, p_ff_law(n, DT).compiled(), S.ref, seed=seed,
+        trb = simulate(plant, p_ff_law(n, dt).compiled(), S.ref, seed=seed,
                        params=p_ff_params(n, gp["Kp"], gp["Kv"]), progress=progress.update)
         progress.done()
         runs.append(self._metrics("p-ff", S, trb))
-        gi = tuned["pid"].gains
+        gi = tuned["pid"]
         progress.start("pid")
-        trb = simulate(plant, pid_law(n, DT).compiled(), S.ref, seed=seed,
+        trb = simulate(plant, pid_law(n, dt).compiled(), S.ref, seed=seed,
                        params=pid_baseline_params(n, gi["Kp"], gi["Ki"], gi["Kd"]), progress=progress.update)
         progress.done()
         runs.append(self._metrics("pid", S, trb))
 
         if self.valve_attribution:
-            extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress)
+            extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress, rig, scale)
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     # -- diagnostics ------------------------------------------------------------------
     @staticmethod
-    def _velocity_comparison(tr, n: int) -> dict[str, float]:
+    def _velocity_comparison(tr, n: int, dt: float = DT, R_m2: float | None = None) -> dict[str, float]:
         """RMS leg-velocity error of the Kalman filter and of difference + LPF on the run's lengths."""
         from optctl.estimators.differentiator import build_differentiator_law
         from optctl.estimators.kalman import build_kalman_law, measurement_variance
@@ -245,8 +322,9 @@ class Seed001Experiment(Experiment):
         Q = tr.y[:, :n]
         out = {}
         for label, est in (
-            ("kalman", build_kalman_law(n, DT, q_jerk=10.0, R_m2=measurement_variance(1e-5, 5e-6), steady_state=True)),
-            ("diff_lpf", build_differentiator_law(n, DT)),
+            ("kalman", build_kalman_law(n, dt, q_jerk=10.0, R_m2=measurement_variance(1e-5, 5e-6) if R_m2 is None
+                                        else R_m2, steady_state=True)),
+            ("diff_lpf", build_differentiator_law(n, dt)),
         ):
             x = est.initial_state(Q[0])
             V = np.empty_like(Q)
@@ -257,19 +335,27 @@ class Seed001Experiment(Experiment):
             out[label] = rms(V[m] - tr.truth["qd"][m])
         return out
 
-    def _valve_attribution(self, duration_s: float, seed: int, p: np.ndarray, progress: Progress) -> dict[str, Any]:
+    def _valve_attribution(self, duration_s: float, seed: int, p: np.ndarray, progress: Progress, rig=None,
+                           scale: RigScale | None = None) -> dict[str, Any]:
         """``cascade-dob`` with the same gains on the same plant but a 10x faster servo valve."""
-        from optctl.models.stewart import load_platform
+        if rig is None:
+            from optctl.models.stewart import load_platform
 
-        fast = load_platform("zju6dof", valve__omega_v_rad_s=6280.0, valve__v_spool_max_per_s=600.0)
-        plant = HydraulicPlatformPlant(fast, dt_s=DT, plant_rate_hz=20000.0, mismatch=True, mismatch_seed=0)
-        S = self._setup(plant, duration_s)
+            omega_v = 6280.0
+            fast = load_platform("zju6dof", valve__omega_v_rad_s=omega_v, valve__v_spool_max_per_s=600.0)
+            plant = HydraulicPlatformPlant(fast, dt_s=DT, plant_rate_hz=20000.0, mismatch=True, mismatch_seed=0)
+        else:
+            cyl = rig.platform().cylinder
+            omega_v = 10.0 * cyl.omega_v_rad_s
+            fast = rig.with_(valve__omega_v_rad_s=omega_v, valve__v_spool_max_per_s=10.0 * cyl.v_spool_max_per_s)
+            plant = fast.plant(plant_rate_hz=20000.0, mismatch=True, mismatch_seed=0)
+        S = self._setup(plant, duration_s, scale)
         law = self._cascade(plant, True)
         progress.start("cascade-dob (10x valve)")
         tr = simulate(plant, law, S.ref, seed=seed, params=p, progress=progress.update)
         progress.done()
         r = self._metrics("cascade-dob-fast-valve", S, tr, cascade=True, m_kg=float(p[2]))
-        return {"omega_v_rad_s": 6280.0, "diverged": tr.diverged, **r.metrics}
+        return {"omega_v_rad_s": omega_v, "diverged": tr.diverged, **r.metrics}
 
     def _metrics(self, name: str, S: _Setup, tr, cascade: bool = False, m_kg: float = 0.0) -> ControllerRun:
         n = S.plant.n

@@ -33,7 +33,19 @@ reproduced in simulation:
   :math:`f = A (P_1 - P_2)` the true differential pressure x area and :math:`E` the
   design model's home-anchored null-space basis at the true pose, expressed as a
   pressure over A (as the paper's Fig. 6); peak thrust / tension of the four
-  vertical actuators (force / A); true-pose position error.
+  vertical actuators (force / A); true-pose position error. ``A`` is the rig's
+  cylinder area (``shaking_table``: :data:`A_EFF_M2` = 0.0013 m², the paper's).
+
+On a user's 8-leg rig (``optctl run seed002b-shaking-table --rig FILE``;
+:mod:`experiments._rig`): the plant is the rig's (same imperfections, same
+:data:`MISMATCH` draws), the heave amplitude is ``0.060 m x s`` (rig scale ``s``:
+stroke margin and full-opening leg speed relative to ``shaking_table``; 1 there,
+exactly), 2 Hz and the fade-in kept, about the rig's rest pose as above; every
+controller is tuned by the procedure above (``internal-force-pi`` on the rig's
+``position-only`` gains) on a ``min(TUNE_S, duration)`` run and cached by rig content
+hash (:func:`optctl.tuning.tuned_gains`; ``retune`` re-tunes, ``tune_budget`` caps the
+distinct evaluations of each search). The first four actuators are taken as the
+vertical ones (thrust / tension metrics), as on ``shaking_table``.
 """
 
 from __future__ import annotations
@@ -54,6 +66,8 @@ from optctl.sim.hydraulic_platform import HydraulicPlatformPlant, MismatchSpec, 
 from optctl.sim.metrics import peak, rms
 from optctl.sim.reference import SineAxis, sine_pose_trajectory
 from optctl.tuning import coordinate_search
+
+from optctl.experiments._rig import scale_axes
 
 __all__ = [
     "DT", "RAMP_S", "HEAVE", "MISMATCH", "JOINT_ERROR_M", "TUNE_S", "STAGES", "A_EFF_M2",
@@ -128,25 +142,27 @@ class FailingPlant(HydraulicPlatformPlant):
         raise AttributeError("FailingPlant runs in the Python loop (the failure switches the period map)")
 
 
-_PLANTS: dict[tuple[bool, int], HydraulicPlatformPlant] = {}
+_PLANTS: dict[tuple[str, bool, int], HydraulicPlatformPlant] = {}
 
 
-def make_plant(failing: bool = False, mismatch_seed: int = MISMATCH_SEED) -> HydraulicPlatformPlant:
-    """The experiment plant (cached per process: the compiled maps are reused).
+def make_plant(failing: bool = False, mismatch_seed: int = MISMATCH_SEED, rig=None) -> HydraulicPlatformPlant:
+    """The experiment plant on ``rig`` (``None``: ``shaking_table``), cached per process
+    and rig content (the compiled maps are reused).
 
     ``mismatch_seed`` draws the imperfections (0 = the experiment's plant; others are
     the robustness check's other plant draws, same :data:`MISMATCH` spread).
     """
-    key = (bool(failing), int(mismatch_seed))
+    key = ("shaking_table" if rig is None else str(rig.content_hash), bool(failing), int(mismatch_seed))
     if key not in _PLANTS:
         cls = FailingPlant if failing else HydraulicPlatformPlant
-        _PLANTS[key] = cls("shaking_table", dt_s=DT, accelerometers=True, joint_error_m=JOINT_ERROR_M,
+        design, dt = ("shaking_table", DT) if rig is None else (rig.platform(), rig.dt_s)
+        _PLANTS[key] = cls(design, dt_s=dt, accelerometers=True, joint_error_m=JOINT_ERROR_M,
                            mismatch=MISMATCH, mismatch_seed=int(mismatch_seed))
     return _PLANTS[key]
 
 
 def reference(plant: HydraulicPlatformPlant, duration_s: float,
-              fail_at_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              fail_at_s: float | None = None, scale=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, X_true_ref, r)``: time, pose reference in the true frame, the laws' reference rows.
 
     The sinusoid is centred where the table sits at rest, as a rig operator starts a
@@ -156,16 +172,19 @@ def reference(plant: HydraulicPlatformPlant, duration_s: float,
     step (it still makes the legs' kinematics inconsistent, which is what creates the
     internal forces). ``r = [X_d, Xd_d, Xdd_d, F_rd = 0, healthy]``; with
     ``fail_at_s`` the health flag of :data:`FAIL_LEG` drops :data:`DETECT_DELAY_S`
-    after the failure.
+    after the failure. ``scale`` (:class:`experiments._rig.RigScale`) scales the
+    heave amplitude on a user's rig.
     """
     design = plant.design
     n = design.n
-    t = np.arange(int(round(duration_s / DT))) * DT
+    dt = plant.dt_s
+    t = np.arange(int(round(duration_s / dt))) * dt
     q_home = plant.true_platform.lengths(plant.X_init)
     X_home, status, _ = design.fk(q_home, design.X0, tol_m=1e-12, max_iter=30)
     if status < 0:
         X_home = design.X0.copy()
-    X, Xd, Xdd = sine_pose_trajectory(X_home, [HEAVE], t, ramp_s=RAMP_S)
+    axes = [HEAVE] if scale is None else list(scale_axes([HEAVE], scale))
+    X, Xd, Xdd = sine_pose_trajectory(X_home, axes, t, ramp_s=RAMP_S)
     healthy = np.ones((len(t), n))
     if fail_at_s is not None:
         healthy[t >= fail_at_s + DETECT_DELAY_S, FAIL_LEG] = 0.0
@@ -197,7 +216,7 @@ def internal_force_MPa(design: Platform, E_ref: np.ndarray, X: np.ndarray, Fp_N:
         _BASIS_CACHE.clear()
         _BASIS_CACHE[key] = g.map(N)
     Fr = np.asarray(_BASIS_CACHE[key](X.T, Fp_N.T)).T
-    return Fr / A_EFF_M2 / 1e6
+    return Fr / design.cylinder.A1_m2 / 1e6
 
 
 def table_metrics(design: Platform, E_ref: np.ndarray, tr, X_ref: np.ndarray, t_from_s: float = RAMP_S,
@@ -214,7 +233,7 @@ def table_metrics(design: Platform, E_ref: np.ndarray, tr, X_ref: np.ndarray, t_
     Fr = internal_force_MPa(design, E_ref, Xt, Fp)[msk]
     e_pos = np.linalg.norm(Xt[msk, :3] - X_ref[: tr.n][msk, :3], axis=1)
     e_rot = np.linalg.norm(Xt[msk, 3:] - X_ref[: tr.n][msk, 3:], axis=1)
-    Pv = Fp[msk, :4] / A_EFF_M2 / 1e6
+    Pv = Fp[msk, :4] / design.cylinder.A1_m2 / 1e6
     return {
         "peak_internal_MPa": peak(Fr),
         "rms_internal_MPa": rms(Fr),
@@ -285,7 +304,9 @@ def margin_cost(design, E_ref, tr, X_ref) -> float:
 
 
 def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[str, ...] = ("position-only",
-         "internal-force-pi", "cascade-qp", "mpc-alloc")) -> dict[str, Any]:
+         "internal-force-pi", "cascade-qp", "mpc-alloc"), *, rig=None, scale=None, tune_s: float = TUNE_S,
+         max_evaluations: int | None = None, on_evaluation: Callable[[int, int], None] | None = None,
+         position_gains: dict[str, float] | None = None) -> dict[str, Any]:
     """Run the recorded tuning procedure (memoised per process).
 
     Parameters
@@ -294,24 +315,37 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
         The experiment seed; tuning runs use noise seed ``seed + 1000``.
     which : tuple of str
         Controllers to tune (``internal-force-pi`` needs ``position-only``).
+    rig, scale : optional
+        The rig (``None``: ``shaking_table``) and its reference scale.
+    tune_s : float
+        Tuning-run length [s].
+    max_evaluations : int, optional
+        Budget of distinct evaluations of each search (``None``: the full procedure).
+    on_evaluation : callable, optional
+        Progress, ``on_evaluation(count, bound)`` of the running search.
+    position_gains : dict, optional
+        The ``position-only`` gains ``internal-force-pi`` keeps (else tuned here first).
 
     Returns
     -------
     dict
         ``{controller: TuningResult.to_dict()}`` (gains under ``"gains"``) and ``"procedure"``.
     """
-    key = (seed, tuple(which))
+    key = (seed, tuple(which), "shaking_table" if rig is None else str(rig.content_hash), float(tune_s),
+           max_evaluations, None if position_gains is None else tuple(sorted(position_gains.items())))
     if key in _TUNED:
         return _TUNED[key]
-    plant = make_plant()
+    plant = make_plant(rig=rig)
     design = plant.design
-    law = build_hybrid_law(design, DT).compiled()
+    dt = plant.dt_s
+    law = build_hybrid_law(design, dt).compiled()
     E_ref = law.E_ref
-    _, X_ref, r = reference(plant, TUNE_S)
+    _, X_ref, r = reference(plant, tune_s, scale=scale)
+    budget = {"max_evaluations": max_evaluations, "on_evaluation": on_evaluation}
     tseed = seed + TUNE_SEED_OFFSET
     out: dict[str, Any] = {}
     desc = (f"max(J, 0.5 J at {GAIN_MARGIN} x valve command), J = (rms pos mm + rms internal MPa) x "
-            f"(1 + 10 sat), {TUNE_S} s run, noise seed seed+{TUNE_SEED_OFFSET}")
+            f"(1 + 10 sat), {tune_s} s run, noise seed seed+{TUNE_SEED_OFFSET}")
 
     def hyb_cost(g):
         # the hybrid command is linear in all its gains: gains x 1.5 = command x 1.5
@@ -322,20 +356,22 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
         c1 = margin_cost(design, E_ref, simulate(plant, law, r, seed=tseed, params=p * GAIN_MARGIN), X_ref)
         return max(c0, 0.5 * c1)
 
-    if "position-only" in which or "internal-force-pi" in which:
+    if "position-only" in which or ("internal-force-pi" in which and position_gains is None):
         say("tuning position-only")
-        res = coordinate_search(hyb_cost, POSITION_START, stages=STAGES, description=desc)
+        res = coordinate_search(hyb_cost, POSITION_START, stages=STAGES, description=desc, **budget)
         out["position-only"] = res.to_dict()
         pos = dict(res.gains)
+    if position_gains is not None:
+        pos = dict(position_gains)
     if "internal-force-pi" in which:
         say("tuning internal-force-pi")
         res = coordinate_search(lambda g: hyb_cost({**pos, **g}), FORCE_START, stages=STAGES,
-                                description=desc + f"; position gains fixed at {pos}")
+                                description=desc + f"; position gains fixed at {pos}", **budget)
         out["internal-force-pi"] = res.to_dict()
         out["internal-force-pi"]["gains"] = {**pos, **res.gains}
     if "cascade-qp" in which:
         say("tuning cascade-qp")
-        ctrl = CascadeQPController(design, DT)
+        ctrl = CascadeQPController(design, dt)
         scaled = ScaledCommand(ctrl, GAIN_MARGIN)
 
         def cqp_cost(g):
@@ -346,7 +382,7 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
             c1 = margin_cost(design, E_ref, simulate(plant, scaled, r, seed=tseed, params=p, fused=False), X_ref)
             return max(c0, 0.5 * c1)
 
-        res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES, description=desc)
+        res = coordinate_search(cqp_cost, CASCADE_START, stages=STAGES, description=desc, **budget)
         out["cascade-qp"] = res.to_dict()
     if "mpc-alloc" in which:
         # the allocation-aware MPC's weights are analytic (optctl.laws.mpc_alloc: Bryson's rule for
@@ -358,16 +394,16 @@ def tune(seed: int, say: Callable[[str], None] = lambda s: None, which: tuple[st
         say("tuning mpc-alloc")
 
         def mpca_cost(g):
-            ctrl = MPCAllocController(design, DT, weights=g)
+            ctrl = MPCAllocController(design, dt, weights=g)
             c0 = tracking_cost(design, E_ref, simulate(plant, ctrl, r, seed=tseed, fused=False), X_ref)
             if not np.isfinite(c0):
                 return c0
-            scaled = ScaledCommand(MPCAllocController(design, DT, weights=g), GAIN_MARGIN)
+            scaled = ScaledCommand(MPCAllocController(design, dt, weights=g), GAIN_MARGIN)
             c1 = margin_cost(design, E_ref, simulate(plant, scaled, r, seed=tseed, fused=False), X_ref)
             return max(c0, 0.5 * c1)
 
         res = coordinate_search(mpca_cost, MPC_ALLOC_START, stages=STAGES, bounds={"omega_c_rad_s": (10.0, 400.0)},
-                                description=desc)
+                                description=desc, **budget)
         out["mpc-alloc"] = res.to_dict()
     out["procedure"] = (
         "optctl.tuning.coordinate_search, stages " + str(STAGES) + f"; cost {desc}; starts: position-only "

@@ -17,6 +17,15 @@ coarse-to-fine coordinate search over all gains (Kp, Ki, Kd, and Kv for ``pid-ff
 a 4 s tuning run with noise seed ``seed + 1000`` (never the reported seed). Cost = RMS
 joint error x (1 + 10 x fraction of samples with the valve command saturated); a
 diverged run costs infinity.
+
+On a user's rig (``optctl run pid-sine --rig FILE``, 6 legs; :mod:`experiments._rig`):
+the plant is ``rig.plant(mismatch=True, mismatch_seed=0)``, the heave amplitude is
+``0.050 m x s`` about the rig's neutral pose with the rig scale ``s`` (stroke margin
+and full-opening leg speed relative to ``zju6dof``; 1 there, exactly), frequency and
+fade-in unchanged; both controllers are tuned by the same procedure on a
+``min(4 s, duration)`` tuning run and the gains cached by rig content hash
+(``retune=True`` re-tunes; ``tune_budget`` caps each search's evaluations). Measured
+(this machine, 2 shared cores, lab6): ~2 min of tuning, cached afterwards.
 """
 
 from __future__ import annotations
@@ -32,6 +41,8 @@ from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
 from optctl.tuning import grid_then_coordinate
+
+from optctl.experiments._rig import check_rig, gains_for, reference_scale, rig_record, scale_axes
 
 __all__ = ["EXPERIMENT", "PidSine"]
 
@@ -50,13 +61,28 @@ class PidSine(Experiment):
     default_duration_s = 20.0
     ci_duration_s = 4.0
 
-    def _reference(self, plant: HydraulicPlatformPlant, duration_s: float):
-        t = np.arange(int(round(duration_s / DT))) * DT
-        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [HEAVE], t, ramp_s=RAMP_S)
+    rig_legs = 6
+    min_duration_s = 1.2  # the 1 s fade-in plus a few samples
+
+    def _reference(self, plant: HydraulicPlatformPlant, duration_s: float, scale=None):
+        dt = plant.dt_s
+        t = np.arange(int(round(duration_s / dt))) * dt
+        axes = [HEAVE] if scale is None else list(scale_axes([HEAVE], scale))
+        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, axes, t, ramp_s=RAMP_S)
         return t, X, joint_reference(plant.design, X, Xd, Xdd)
 
-    def _tune(self, plant, law, seed: int, with_ff: bool):
-        _, _, ref = self._reference(plant, TUNE_S)
+    @staticmethod
+    def start(with_ff: bool) -> dict[str, float]:
+        """Initial gains of the search (module docstring)."""
+        x0 = {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}
+        if with_ff:
+            # Kv: the cylinder's velocity gain inverse, A1 / (kq sqrt(dp)) ~ 1 / 0.3 [s/m]
+            x0["Kv"] = 3.0
+        return x0
+
+    def _tune(self, plant, law, seed: int, with_ff: bool, tune_s: float = TUNE_S, scale=None,
+              max_evaluations: int | None = None, on_evaluation=None):
+        _, _, ref = self._reference(plant, tune_s, scale)
         n = plant.n
 
         def cost(g: dict[str, float]) -> float:
@@ -69,28 +95,55 @@ class PidSine(Experiment):
             sat = float(np.mean(tr.status == 1))
             return rms(tr.ref[:, :n] - tr.truth["q"]) * (1.0 + 10.0 * sat)
 
-        x0 = {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}
-        if with_ff:
-            # Kv: the cylinder's velocity gain inverse, A1 / (kq sqrt(dp)) ~ 1 / 0.3 [s/m]
-            x0["Kv"] = 3.0
-        return grid_then_coordinate(cost, GRID, x0, stages=STAGES, description=COST_TEXT)
+        text = COST_TEXT if tune_s == TUNE_S else COST_TEXT.replace("4 s run", f"{tune_s:g} s run")
+        return grid_then_coordinate(cost, GRID, self.start(with_ff), stages=STAGES, description=text,
+                                    max_evaluations=max_evaluations, on_evaluation=on_evaluation)
 
-    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
-        plant = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0)
-        law = joint_pid_law(plant.n, DT).compiled()
-        t, X_ref, ref = self._reference(plant, duration_s)
-        runs, extra = [], {"mismatch": plant.mismatch_report, "tuning": {}}
+    def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
+            tune_budget: int | None = None) -> ExperimentResult:
+        """Tune and run both controllers on ``rig`` (``None``: the built-in ``zju6dof``).
+
+        ``retune``: re-tune even if a cached result exists; ``tune_budget``: at most
+        that many distinct evaluations per search (``None``: the full procedure).
+        """
+        check_rig(self.name, self.rig_legs, rig)
+        if rig is None:
+            plant = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0)
+        else:
+            plant = rig.plant(mismatch=True, mismatch_seed=0)
+        scale = reference_scale(rig, "zju6dof", plant.design)
+        law = joint_pid_law(plant.n, plant.dt_s).compiled()
+        t, X_ref, ref = self._reference(plant, duration_s, scale)
+        legacy = rig is None and not retune and tune_budget is None
+        tune_s = TUNE_S if legacy else min(TUNE_S, float(duration_s))
+        runs, extra = [], {"mismatch": plant.mismatch_report, "tuning": {}, "rig": rig_record(rig, "zju6dof"),
+                           "reference": {"z0_m": float(plant.design.X0[2]), "amplitude_m": HEAVE.A * scale.translation
+                                         if not scale.identity else HEAVE.A, "freq_hz": HEAVE.f, "fade_in_s": RAMP_S,
+                                         "rig_scale": scale.to_dict()}}
         for name, ff in (("pid", False), ("pid-ff", True)):
-            progress.start(f"{name} (tuning)")
-            tuned = self._tune(plant, law, seed, ff)
-            gains = tuned.gains
-            extra["tuning"][name] = {"gains": gains, "cost": tuned.cost, "evaluations": len(tuned.log),
-                                     "procedure": tuned.procedure}
+            if legacy:
+                progress.start(f"{name} (tuning)")
+                tuned = self._tune(plant, law, seed, ff, on_evaluation=lambda k, b: progress.update(min(k / b, 0.999)))
+                gains = tuned.gains
+                extra["tuning"][name] = {"gains": gains, "cost": tuned.cost, "evaluations": len(tuned.log),
+                                         "procedure": tuned.procedure, "source": "tuned (every run)"}
+            else:
+                procedure = {"grid": GRID, "x0": self.start(ff), "stages": STAGES, "tune_s": tune_s,
+                             "noise_seed": seed + 1000, "cost": COST_TEXT, "max_evaluations": tune_budget,
+                             "mismatch_seed": 0, "heave": [HEAVE.A * scale.translation, HEAVE.f, RAMP_S]}
+                cg = gains_for(self.name, name, rig if rig is not None else _builtin_rig(), "zju6dof",
+                               retune=retune, package=None, procedure=procedure,
+                               tune=lambda on_eval, ff=ff: self._tune(plant, law, seed, ff, tune_s, scale,
+                                                                      tune_budget, on_eval),
+                               expected=list(self.start(ff)), progress=progress)
+                gains = cg.gains
+                extra["tuning"][name] = cg.to_dict()
             progress.start(name)
             p = pid_params(plant.n, gains["Kp"], gains["Ki"], gains["Kd"], gains.get("Kv", 0.0))
             tr = simulate(plant, law, ref, seed=seed, params=p, progress=progress.update)
             progress.done()
             runs.append(self._metrics(name, plant, tr, X_ref))
+        extra["gains"] = {k: v["gains"] for k, v in extra["tuning"].items()}
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     def _metrics(self, name, plant, tr, X_ref) -> ControllerRun:
@@ -136,6 +189,12 @@ class PidSine(Experiment):
         fig.savefig(path, dpi=110)
         plt.close(fig)
         return [path]
+
+
+def _builtin_rig():
+    from optctl.rig import Rig
+
+    return Rig.builtin("zju6dof")
 
 
 EXPERIMENT = PidSine()

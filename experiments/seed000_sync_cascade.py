@@ -61,6 +61,19 @@ error), ``max_joint_mm``,
 ``rmse_sync_mm`` (RMS over legs and time of ``eps_i q_id``, from the true leg lengths,
 for every controller), ``rmse_force_N`` (true net fluid force minus demanded force,
 cascade controllers only).
+
+On a user's rig (``optctl run seed000-sync-cascade --rig FILE``, 6 legs;
+:mod:`experiments._rig`): plant ``rig.plant(mismatch=True, mismatch_seed=0,
+payload_com_m=PAYLOAD_COM_M`` with x, y x ``r / r_b``), design models from ``rig.platform()`` (the rodless
+one by ``rig.with_(body__m_rod_kg=0)``), reference ``AXES`` about the rig's neutral
+pose with translations x ``s`` and rotations x ``s r_b / r`` (rig scale; 1 on
+``zju6dof``, exactly), same frequencies, phases, fade-in and the same stroke check;
+the payload offset scales with the platform-joint radius. The gains file above is for
+``zju6dof`` only: on any other rig (or with ``retune``) :func:`tune`'s procedure runs
+per controller (``pid``, then ``sync-cascade``) on a ``min(TUNE_S, duration)`` run and
+the gains are cached by rig content hash (:func:`optctl.tuning.tuned_gains`);
+``tune_budget`` caps every search's distinct evaluations. Measured on lab6 (this
+machine, 2 shared cores): the full procedure takes ~5 min, then the cache is used.
 """
 
 from __future__ import annotations
@@ -68,6 +81,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +97,10 @@ from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
 from optctl.tuning import coordinate_search
 
-__all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune", "GAINS_FILE"]
+from optctl.experiments._rig import check_rig, gains_for, is_package_rig, reference_scale, rig_record, scale_axes
+
+__all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune", "tune_pid", "tune_sync",
+           "GAINS_FILE"]
 
 DT = 0.002  # [s] control period (500 Hz, as the paper)
 RAMP_S = 1.0  # [s] sin^2 fade-in of the reference; metrics start after it
@@ -128,31 +145,57 @@ class SyncCascadeExperiment(Experiment):
     ci_duration_s = 8.0
 
     # -- set-up ------------------------------------------------------------------------
+    rig_legs = 6
+    min_duration_s = 1.2  # the 1 s fade-in plus a few samples
+
     def __init__(self) -> None:
+        self._builds: dict = {}
         self._built = None
 
-    def setup(self):
-        """Plant, design models and the three laws (built and compiled once per process)."""
-        if self._built is None:
-            design = load_platform("zju6dof")
-            # paper structure: platform dynamics without the rods + piston mass per leg
-            rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
-            plant = HydraulicPlatformPlant(
-                design, dt_s=DT, mismatch=True, mismatch_seed=MISMATCH_SEED, payload_com_m=PAYLOAD_COM_M
-            )
-            sync = build_sync_cascade_law(
-                rodless, design.cylinder, DT, m_piston_kg=design.params.m_rod_kg, gains=PAPER_GAINS, fip="desired"
-            ).compiled()
-            pid = pid_law(LEGS, DT).compiled()
-            self._built = {"design": design, "plant": plant, "sync": sync, "pid": pid}
-        return self._built
+    @staticmethod
+    def _key(rig) -> str:
+        return "zju6dof-package" if rig is None else str(rig.content_hash)
 
-    def reference(self, duration_s: float):
+    def setup(self, rig=None):
+        """Plant, design models and the three laws on ``rig`` (``None``: ``zju6dof``),
+        built and compiled once per process and rig content."""
+        key = self._key(rig)
+        if key not in self._builds:
+            if rig is None:
+                design = load_platform("zju6dof")
+                # paper structure: platform dynamics without the rods + piston mass per leg
+                rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+                scale = reference_scale(None, "zju6dof")
+                com = PAYLOAD_COM_M
+                plant = HydraulicPlatformPlant(
+                    design, dt_s=DT, mismatch=True, mismatch_seed=MISMATCH_SEED, payload_com_m=PAYLOAD_COM_M
+                )
+            else:
+                design = rig.platform()
+                rodless = rig.with_(body__m_rod_kg=0.0).platform()
+                scale = reference_scale(rig, "zju6dof", design)
+                # the offset scales with the platform (joint radius); its height is kept
+                k = scale.radius_m / scale.radius_builtin_m
+                com = PAYLOAD_COM_M if scale.identity else (k * PAYLOAD_COM_M[0], k * PAYLOAD_COM_M[1], PAYLOAD_COM_M[2])
+                plant = rig.plant(mismatch=True, mismatch_seed=MISMATCH_SEED, payload_com_m=com)
+            dt = plant.dt_s
+            sync = build_sync_cascade_law(
+                rodless, design.cylinder, dt, m_piston_kg=design.params.m_rod_kg, gains=PAPER_GAINS, fip="desired"
+            ).compiled()
+            pid = pid_law(LEGS, dt).compiled()
+            self._builds[key] = {"design": design, "rodless": rodless, "plant": plant, "sync": sync, "pid": pid,
+                                 "scale": scale, "axes": scale_axes(AXES, scale), "dt": dt,
+                                 "payload_com_m": tuple(com)}
+        self._built = self._builds[key]
+        return self._builds[key]
+
+    def reference(self, duration_s: float, rig=None):
         """``t, X (N,6), Xd, Xdd, joint reference (N, 18), q_d (N, 6)`` of the multi-axis trajectory."""
-        b = self.setup()
+        b = self.setup(rig)
         design = b["design"]
-        t = np.arange(int(round(duration_s / DT))) * DT
-        X, Xd, Xdd = sine_pose_trajectory(design.X0, AXES, t, ramp_s=RAMP_S)
+        dt = b["dt"]
+        t = np.arange(int(round(duration_s / dt))) * dt
+        X, Xd, Xdd = sine_pose_trajectory(design.X0, b["axes"], t, ramp_s=RAMP_S)
         Q = np.array([design.lengths(x) for x in X[:: max(1, len(X) // 400)]])
         lo, hi = design.params.q_min_m, design.params.q_min_m + design.params.stroke_m
         if Q.min() < lo + 0.02 or Q.max() > hi - 0.02:
@@ -164,8 +207,8 @@ class SyncCascadeExperiment(Experiment):
         return t, X, Xd, Xdd, jref
 
     # -- parameters ------------------------------------------------------------------------
-    def sync_params(self, g: dict[str, float], beta: float | None = None) -> np.ndarray:
-        p = self.setup()["sync"].default_params()
+    def sync_params(self, g: dict[str, float], beta: float | None = None, rig=None) -> np.ndarray:
+        p = self.setup(rig)["sync"].default_params()
         for k, v in g.items():
             p[SYNC_CASCADE_PARAMS.index(k)] = v
         if beta is not None:
@@ -177,9 +220,9 @@ class SyncCascadeExperiment(Experiment):
         return pid_baseline_params(LEGS, g["Kp"], g["Ki"], g["Kd"])
 
     # -- one run and its metrics -----------------------------------------------------------
-    def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None):
-        b = self.setup()
-        t, X, Xd, Xdd, jref = self.reference(duration_s)
+    def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None, rig=None):
+        b = self.setup(rig)
+        t, X, Xd, Xdd, jref = self.reference(duration_s, rig)
         if name == "pid":
             law, ref = b["pid"], jref
         else:
@@ -187,8 +230,8 @@ class SyncCascadeExperiment(Experiment):
         tr = simulate(b["plant"], law, ref, seed=seed, params=params, progress=progress)
         return tr, X, jref
 
-    def metrics(self, name: str, tr, X_ref: np.ndarray, jref: np.ndarray, stride: int = 1) -> ControllerRun:
-        design = self.setup()["design"]
+    def metrics(self, name: str, tr, X_ref: np.ndarray, jref: np.ndarray, stride: int = 1, rig=None) -> ControllerRun:
+        design = self.setup(rig)["design"]
         n = LEGS
         N = tr.n
         m = settle_mask(tr.t_s, RAMP_S)
@@ -235,12 +278,13 @@ class SyncCascadeExperiment(Experiment):
             metrics["max_task_mm"] = float("inf")
         return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
 
-    def cost(self, name: str, params: np.ndarray, duration_s: float = TUNE_S, seed: int = TUNE_SEED) -> dict:
+    def cost(self, name: str, params: np.ndarray, duration_s: float = TUNE_S, seed: int = TUNE_SEED,
+             rig=None) -> dict:
         """Tuning cost of one parameter vector (and the metrics behind it)."""
-        tr, X, jref = self.simulate_one(name, params, duration_s, seed)
+        tr, X, jref = self.simulate_one(name, params, duration_s, seed, rig=rig)
         if tr.diverged:
             return {"cost": float("inf"), "diverged": True}
-        r = self.metrics(name, tr, X, jref, stride=5)
+        r = self.metrics(name, tr, X, jref, stride=5, rig=rig)
         rough = r.metrics["rms_du"]
         c = r.metrics["max_task_mm"] * (1.0 + 10.0 * r.metrics["sat_fraction"])
         c *= 1.0 + 10.0 * max(0.0, rough / DU_BUDGET - 1.0)
@@ -255,28 +299,76 @@ class SyncCascadeExperiment(Experiment):
             )
         return json.loads(GAINS_FILE.read_text())
 
-    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
-        gains = self.load_gains()
-        b = self.setup()
-        t, X, Xd, Xdd, jref = self.reference(duration_s)
+    def resolve_gains(self, rig=None, retune: bool = False, tune_budget: int | None = None,
+                      tune_s: float = TUNE_S, progress=None) -> dict:
+        """``{"pid": CachedGains, "sync-cascade": CachedGains}`` on ``rig``: the package's
+        gains file on ``zju6dof``, else the recorded procedure (:func:`tune_pid`,
+        :func:`tune_sync`), cached by rig content hash."""
+        saved = self.load_gains() if is_package_rig(rig, "zju6dof") and not retune else None
+        common = {"tune_s": tune_s, "tune_seed": TUNE_SEED, "mismatch_seed": MISMATCH_SEED, "du_budget": DU_BUDGET,
+                  "max_sweeps": MAX_SWEEPS, "fine": FINE, "max_evaluations": tune_budget,
+                  "axes": [[a.axis, a.A, a.f, a.phase] for a in self.setup(rig)["axes"]],
+                  "payload_com_m": self.setup(rig)["payload_com_m"]}
+        out = {}
+        out["pid"] = gains_for(
+            self.name, "pid", rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune,
+            package=None if saved is None else (lambda: saved["pid"]["gains"]),
+            procedure={**common, "starts": "pid-sine + design (30 rad/s crossover)"},
+            tune=lambda on_eval: tune_pid(rig, tune_s, tune_budget, on_eval), expected=["Kp", "Ki", "Kd"],
+            progress=progress)
+        out["sync-cascade"] = gains_for(
+            self.name, "sync-cascade", rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune,
+            package=None if saved is None else (lambda: saved["sync-cascade"]["gains"]),
+            procedure={**common, "coarse": COARSE, "beta_grid": BETA_GRID, "paper": asdict(PAPER_GAINS)},
+            tune=lambda on_eval: tune_sync(rig, tune_s, tune_budget, on_eval),
+            expected=["k_inner_per_s", "K2_N_per_m", "K1_Ns_per_m", "Lam_per_s", "wc_v_rad_s", "beta_m2_s"],
+            progress=progress)
+        if saved is not None:
+            for k in out:
+                out[k].tuning = {"procedure": saved.get("procedure", ""), "file": GAINS_FILE.name}
+        return out
+
+    def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
+            tune_budget: int | None = None) -> ExperimentResult:
+        """Run the three controllers on ``rig`` (``None``: ``zju6dof`` with the package gains).
+
+        ``retune``: run the tuning procedure even where saved or cached gains exist;
+        ``tune_budget``: at most that many distinct evaluations per search.
+        """
+        check_rig(self.name, self.rig_legs, rig)
+        b = self.setup(rig)
+        legacy = rig is None and not retune and tune_budget is None
+        if legacy:
+            gains = self.load_gains()
+            G = {k: gains[k]["gains"] for k in ("pid", "sync-cascade")}
+            records = {k: {"gains": G[k], "source": "package", "file": GAINS_FILE.name} for k in G}
+        else:
+            cg = self.resolve_gains(rig, retune, tune_budget, min(TUNE_S, float(duration_s)), progress)
+            G = {k: v.gains for k, v in cg.items()}
+            records = {k: v.to_dict() for k, v in cg.items()}
+            gains = {"procedure": "see tuning"}
+        t, X, Xd, Xdd, jref = self.reference(duration_s, rig)
         plans = (
-            ("sync-cascade", self.sync_params(gains["sync-cascade"]["gains"])),
-            ("cascade-nosync", self.sync_params(gains["sync-cascade"]["gains"], beta=0.0)),
-            ("pid", self.pid_params(gains["pid"]["gains"])),
+            ("sync-cascade", self.sync_params(G["sync-cascade"], rig=rig)),
+            ("cascade-nosync", self.sync_params(G["sync-cascade"], beta=0.0, rig=rig)),
+            ("pid", self.pid_params(G["pid"])),
         )
         runs = []
         for name, p in plans:
             progress.start(name)
-            tr, Xr, jr = self.simulate_one(name, p, duration_s, seed, progress=progress.update)
+            tr, Xr, jr = self.simulate_one(name, p, duration_s, seed, progress=progress.update, rig=rig)
             progress.done()
-            runs.append(self.metrics(name, tr, Xr, jr))
+            runs.append(self.metrics(name, tr, Xr, jr, rig=rig))
         extra = {
             "mismatch": b["plant"].mismatch_report,
-            "payload_com_m": list(PAYLOAD_COM_M),
-            "axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase} for a in AXES],
-            "gains": {k: v["gains"] for k, v in gains.items() if isinstance(v, dict) and "gains" in v},
+            "payload_com_m": list(b["payload_com_m"]),
+            "axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase} for a in b["axes"]],
+            "gains": G,
+            "gain_sources": records,
             "tuning_procedure": gains.get("procedure", ""),
             "sync_param_names": list(SYNC_CASCADE_PARAMS),
+            "rig": rig_record(rig, "zju6dof"),
+            "rig_scale": b["scale"].to_dict(),
         }
         pid_max = runs[2].metrics["max_task_mm"]
         sync_max = runs[0].metrics["max_task_mm"]
@@ -352,63 +444,102 @@ EXPERIMENT = SyncCascadeExperiment()
 
 # -- the recorded tuning procedure ----------------------------------------------------------
 
-def tune(write: bool = True, verbose: bool = True) -> dict:
-    """Run the tuning procedure described in the module docstring; write :data:`GAINS_FILE`.
+def _builtin_rig():
+    from optctl.rig import Rig
 
-    Searches are :func:`optctl.tuning.coordinate_search` (memoised, every evaluation
-    logged); each search's :meth:`~optctl.tuning.TuningResult.to_dict` is saved.
-    """
-    ex = EXPERIMENT
-    t0 = time.perf_counter()
-    cost_text = f"max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {TUNE_S} s run, noise seed {TUNE_SEED}"
-    out: dict = {
-        "procedure": (
-            f"optctl.tuning.coordinate_search, cost {cost_text}, mismatch seed {MISMATCH_SEED}; "
-            "see experiments/seed000_sync_cascade.py"
-        )
-    }
+    return Rig.builtin("zju6dof")
 
-    def say(msg):
-        if verbose:
-            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    def fine_search(cost, x0, name):
-        return coordinate_search(cost, x0, factors=FINE, sweeps=MAX_SWEEPS, description=f"{name}: {cost_text}")
+def _cost_text(tune_s: float) -> str:
+    return f"max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {tune_s} s run, noise seed {TUNE_SEED}"
 
-    design = ex.setup()["design"]
-    cyl = design.cylinder
-    # velocity gain of a leg [m/s per unit command] at half the supply drop per land
+
+class _Counter:
+    """Progress over several searches: one running count of distinct evaluations."""
+
+    def __init__(self, on_evaluation, bound: int) -> None:
+        self.on_evaluation, self.bound, self.base, self.last = on_evaluation, bound, 0, 0
+
+    def __call__(self, k: int, _bound: int) -> None:
+        self.last = k
+        if self.on_evaluation is not None:
+            self.on_evaluation(self.base + k, max(self.bound, self.base + k))
+
+    def next_search(self) -> None:
+        self.base += self.last
+        self.last = 0
+
+
+def _design_numbers(rig=None) -> tuple[float, float]:
+    """``(k_v, m_eff)``: a leg's valve velocity gain [m/s per unit command] at half the
+    supply drop per land, and the mean effective platform mass per leg [kg] (rodless)."""
+    b = EXPERIMENT.setup(rig)
+    cyl = b["design"].cylinder
     k_v = cyl.kq * np.sqrt(0.5 * (cyl.p_supply_Pa - cyl.p_return_Pa)) / cyl.A1_m2
-    rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+    rodless = b["rodless"]
     Ji = np.linalg.inv(rodless.jacobian_num(rodless.X0))
     M_q = Ji.T @ np.asarray(rodless.dynamics(rodless.X0, np.zeros(6))[0]) @ Ji
-    m_eff = float(np.mean(np.diag(M_q)))  # per-leg effective platform mass [kg]
+    return float(k_v), float(np.mean(np.diag(M_q)))
 
-    # PID: two starts (the pid-sine start; a design start: crossover 30 rad/s on the valve's
-    # velocity gain, integral corner at a quarter of it), fine sweeps to convergence from each
+
+def tune_pid(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = None, on_evaluation=None,
+             say=lambda msg: None) -> dict:
+    """The ``pid`` part of the procedure on ``rig``: fine coordinate sweeps to convergence
+    from two starts (the pid-sine start; a design start: crossover 30 rad/s on the valve's
+    velocity gain, integral corner at a quarter of it); the better result is kept.
+    ``max_evaluations`` caps each search."""
+    ex = EXPERIMENT
+    text = _cost_text(tune_s)
+    k_v, _ = _design_numbers(rig)
     w_c = 30.0
     starts = {"pid-sine": {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05},
               "design": {"Kp": w_c / k_v, "Ki": w_c**2 / (4 * k_v), "Kd": 1e-3 * w_c / k_v}}
+    cnt = _Counter(on_evaluation, 2 * (1 + MAX_SWEEPS * 3 * len(FINE)) if max_evaluations is None
+                   else 2 * max_evaluations)
     searches = {}
     for sname, x0 in starts.items():
-        searches[sname] = fine_search(lambda g: ex.cost("pid", ex.pid_params(g))["cost"], x0, f"pid from {sname}")
+        searches[sname] = coordinate_search(
+            lambda g: ex.cost("pid", ex.pid_params(g), tune_s, rig=rig)["cost"], x0, factors=FINE,
+            sweeps=MAX_SWEEPS, description=f"pid from {sname}: {text}", max_evaluations=max_evaluations,
+            on_evaluation=cnt)
+        cnt.next_search()
         say(f"pid from {sname}: {searches[sname].gains} cost {searches[sname].cost:.3f}")
     best = min(searches.values(), key=lambda r: r.cost)
-    out["pid"] = {"gains": best.gains, "cost": best.cost, "starts": starts,
-                  "searches": {k: v.to_dict() for k, v in searches.items()}}
+    return {"gains": best.gains, "cost": best.cost, "starts": starts,
+            "searches": {k: v.to_dict() for k, v in searches.items()}}
 
-    # sync-cascade: (a) from the paper's gains, coarse then fine; (b) from a design start
-    # (inner loop at a quarter of the valve bandwidth, outer loop 5x slower, critically
-    # damped on the mean effective leg mass m_eff); the better one continues
+
+def tune_sync(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = None, on_evaluation=None,
+              say=lambda msg: None) -> dict:
+    """The ``sync-cascade`` part of the procedure on ``rig`` (module docstring): (a) from
+    the paper's gains, coarse then fine; (b) fine from a design start (inner loop at a
+    quarter of the valve bandwidth, outer loop 5x slower, critically damped on the mean
+    effective leg mass); the better one continues; then beta over ``BETA_GRID`` and fine
+    sweeps at the chosen beta. ``max_evaluations`` caps each search."""
+    ex = EXPERIMENT
+    text = _cost_text(tune_s)
+    b = ex.setup(rig)
+    cyl = b["design"].cylinder
+    _, m_eff = _design_numbers(rig)
     paper = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
              "Lam_per_s": PAPER_GAINS.Lam}
+    per = (1 + MAX_SWEEPS * 5 * len(FINE)) if max_evaluations is None else max_evaluations
+    cnt = _Counter(on_evaluation, 4 * per + len(BETA_GRID))
 
     def cs(g, beta=PAPER_GAINS.beta):
-        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta))["cost"]
+        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta, rig=rig), tune_s, rig=rig)["cost"]
 
-    wc_v0 = float(ex.setup()["sync"].default_params()[SYNC_CASCADE_PARAMS.index("wc_v_rad_s")])
+    def fine_search(cost, x0, name):
+        r = coordinate_search(cost, x0, factors=FINE, sweeps=MAX_SWEEPS, description=f"{name}: {text}",
+                              max_evaluations=max_evaluations, on_evaluation=cnt)
+        cnt.next_search()
+        return r
+
+    wc_v0 = float(b["sync"].default_params()[SYNC_CASCADE_PARAMS.index("wc_v_rad_s")])
     ss = {}
-    ss["paper-coarse"] = coordinate_search(cs, paper, stages=[(COARSE, 2)], description=f"sync coarse: {cost_text}")
+    ss["paper-coarse"] = coordinate_search(cs, paper, stages=[(COARSE, 2)], description=f"sync coarse: {text}",
+                                           max_evaluations=max_evaluations, on_evaluation=cnt)
+    cnt.next_search()
     say(f"sync coarse from paper gains: {ss['paper-coarse'].gains} cost {ss['paper-coarse'].cost:.3f}")
     ss["paper-fine"] = fine_search(cs, {**ss["paper-coarse"].gains, "wc_v_rad_s": wc_v0}, "sync fine from paper")
     say(f"sync fine from paper gains: {ss['paper-fine'].gains} cost {ss['paper-fine'].cost:.3f}")
@@ -423,17 +554,23 @@ def tune(write: bool = True, verbose: bool = True) -> dict:
     # beta: smallest synchronisation error within 5 % of the best cost (beta > 0)
     log_b = []
     for beta in BETA_GRID:
-        r = ex.cost("sync-cascade", ex.sync_params(best.gains, beta=beta))
+        r = ex.cost("sync-cascade", ex.sync_params(best.gains, beta=beta, rig=rig), tune_s, rig=rig)
         log_b.append({"beta_m2_s": beta, **r})
+        cnt(len(log_b), 0)
         say(f"beta {beta}: cost {r['cost']:.3f} sync {r.get('rmse_sync_mm', float('nan')):.3f}")
-    c_best = min(r["cost"] for r in log_b if r["beta_m2_s"] > 0)
-    ok = [r for r in log_b if r["beta_m2_s"] > 0 and r["cost"] <= 1.05 * c_best]
-    beta_star = min(ok, key=lambda r: r["rmse_sync_mm"])["beta_m2_s"]
+    cnt.next_search()
+    finite = [r for r in log_b if r["beta_m2_s"] > 0 and np.isfinite(r["cost"])]
+    if finite:
+        c_best = min(r["cost"] for r in finite)
+        ok = [r for r in finite if r["cost"] <= 1.05 * c_best]
+        beta_star = min(ok, key=lambda r: r["rmse_sync_mm"])["beta_m2_s"]
+    else:  # every beta diverged: keep the paper's
+        beta_star = PAPER_GAINS.beta
     # final fine sweeps of the other gains at the chosen beta
     ss["fine-at-beta"] = fine_search(lambda g: cs(g, beta_star), best.gains, f"sync fine at beta {beta_star}")
     fin = ss["fine-at-beta"]
     say(f"sync fine at beta {beta_star}: {fin.gains} cost {fin.cost:.3f}")
-    out["sync-cascade"] = {
+    return {
         "gains": {**fin.gains, "beta_m2_s": beta_star},
         "cost": fin.cost,
         "starts": {"paper": {**paper, "beta_m2_s": PAPER_GAINS.beta}, "design": design_start},
@@ -441,9 +578,35 @@ def tune(write: bool = True, verbose: bool = True) -> dict:
         "searches": {k: v.to_dict() for k, v in ss.items()},
         "beta_search": log_b,
     }
+
+
+def tune(write: bool = True, verbose: bool = True) -> dict:
+    """Run the tuning procedure described in the module docstring on ``zju6dof``; write
+    :data:`GAINS_FILE` (the package gains). :func:`tune_pid` and :func:`tune_sync` are
+    its two parts (the same on any rig).
+
+    Searches are :func:`optctl.tuning.coordinate_search` (memoised, every evaluation
+    logged); each search's :meth:`~optctl.tuning.TuningResult.to_dict` is saved.
+    """
+    t0 = time.perf_counter()
+    out: dict = {
+        "procedure": (
+            f"optctl.tuning.coordinate_search, cost {_cost_text(TUNE_S)}, mismatch seed {MISMATCH_SEED}; "
+            "see experiments/seed000_sync_cascade.py"
+        )
+    }
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    out["pid"] = tune_pid(say=say)
+    out["sync-cascade"] = tune_sync(say=say)
     out["elapsed_s"] = time.perf_counter() - t0
     if write:
-        GAINS_FILE.write_text(json.dumps(out, indent=1, default=float) + "\n")
+        from optctl.fsutil import atomic_write_text
+
+        atomic_write_text(GAINS_FILE, json.dumps(out, indent=1, default=float) + "\n")
         say(f"wrote {GAINS_FILE}")
     return out
 

@@ -20,6 +20,12 @@ is measured in the *eight*-actuator null-space basis like the other experiment; 
 an actuator out, a wrench-exact seven-actuator allocation necessarily has a component
 there (the seven-actuator system has one redundant DOF left), so a larger value with
 reallocation is expected and not a defect.
+
+On a user's 8-leg rig (``optctl run seed002b-actuator-loss --rig FILE``): the rig's
+plant with the same failure of actuator 5 (taken as horizontal, as on
+``shaking_table``), the rig-relative heave, and the ``cascade-qp`` gains of
+``seed002b-shaking-table``'s procedure on that rig (tuned once, cached by rig content
+hash and shared with that experiment's cache entry when the procedure is the same).
 """
 
 from __future__ import annotations
@@ -28,8 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from optctl.experiments._rig import check_rig, reference_scale, rig_record
 from optctl.experiments._seed002b_common import (
-    A_EFF_M2, DETECT_DELAY_S, DT, FAIL_LEG, FAIL_T_S, RAMP_S, cascade_params, make_plant, reference,
+    DETECT_DELAY_S, FAIL_LEG, FAIL_T_S, RAMP_S, TUNE_S, cascade_params, make_plant, reference,
     table_metrics, tune,
 )
 from optctl.laws.shaking_table import CascadeQPController, home_null_basis
@@ -48,7 +55,7 @@ def _c_form(ctrl, plant, r, w, params, seed):
     from optctl.codegen.sil import sil_controller
     from optctl.laws.cascade_qp_law import cascade_qp_law_from_controller
     law = cascade_qp_law_from_controller(ctrl, sanitize_prefix(f"cascade_qp8_{ctrl.name}"))
-    k = min(len(r), int(round(0.2 / DT)))
+    k = min(len(r), int(round(0.2 / plant.dt_s)))
     tok = CONTROLLER_BACKEND.set("casadi")
     try:
         tr = simulate(plant, law, r[:k], w=w[:k], seed=seed, params=params, fused=False)
@@ -67,21 +74,37 @@ class ActuatorLoss(Experiment):
     ci_duration_s = 4.0
     min_duration_s = FAIL_T_S + 0.3  # the after-failure metrics start 0.1 s after the failure
 
-    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
-        plant = make_plant(failing=True)
+    rig_legs = 8
+
+    def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
+            tune_budget: int | None = None) -> ExperimentResult:
+        """Run both variants on ``rig`` (``None``: ``shaking_table``); ``retune`` and
+        ``tune_budget`` as in ``seed002b-shaking-table``."""
+        check_rig(self.name, self.rig_legs, rig)
+        plant = make_plant(failing=True, rig=rig)
         design = plant.design
-        progress.start("tuning (recorded coordinate search, healthy plant)")
-        tuned = tune(seed, say=progress.start, which=("cascade-qp",))
-        progress.done()
+        dt = plant.dt_s
+        scale = reference_scale(rig, "shaking_table", design)
+        if rig is None and not retune and tune_budget is None:
+            progress.start("tuning (recorded coordinate search, healthy plant)")
+            tuned = tune(seed, say=progress.start, which=("cascade-qp",))
+            progress.done()
+        else:
+            from optctl.experiments.seed002b_shaking_table import EXPERIMENT as TABLE
+            from optctl.rig import Rig
+
+            rec = TABLE.tuned_on_rig(rig if rig is not None else Rig.builtin("shaking_table"), seed, progress, scale,
+                                     retune, tune_budget, min(TUNE_S, float(duration_s)), which=("cascade-qp",))
+            tuned = {**rec, "procedure": rec["cascade-qp"].get("tuning", {}).get("procedure", "")}
         g = tuned["cascade-qp"]["gains"]
         E_ref = home_null_basis(design)
-        t, X_ref, r = reference(plant, duration_s, fail_at_s=FAIL_T_S)
+        t, X_ref, r = reference(plant, duration_s, fail_at_s=FAIL_T_S, scale=scale)
         w = np.zeros((len(t), 7))
         w[t >= FAIL_T_S, 6] = 1.0  # failure schedule (exogenous)
         runs = []
         for name, realloc in CONTROLLERS.items():
             progress.start(name)
-            ctrl = CascadeQPController(design, DT, reallocate=realloc, name=name)
+            ctrl = CascadeQPController(design, dt, reallocate=realloc, name=name)
             params = cascade_params(ctrl, g)
             if CONTROLLER_BACKEND.get() == "c":
                 ctrl = _c_form(ctrl, plant, r, w, params, seed)
@@ -99,13 +122,15 @@ class ActuatorLoss(Experiment):
                 "max_rot_after_mrad": after.get("max_rot_mrad", float("nan")),
                 "peak_internal_after_MPa": after.get("peak_internal_MPa", float("nan")),
                 "peak_failed_force_after_N": float(np.abs(tr.truth["Fp"][tr.t_s >= FAIL_T_S + 0.1, FAIL_LEG]).max())
-                if tr.n * DT > FAIL_T_S + 0.1 else float("nan"),
+                if tr.n * dt > FAIL_T_S + 0.1 else float("nan"),
                 "qp_solve_us_median": float(np.median(tr.diag[:, -2])) if np.any(tr.diag[:, -2] != 0) else float("nan"),
                 "qp_fallback_fraction": float(np.mean(tr.diag[:, -3] != 0)),
             }
             series = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n],
-                      "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6, "f_d_N": tr.diag[:, 6 : 6 + design.n], "u": tr.u}
-            units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad", "Fp_MPa": "MPa (force / 0.0013 m^2)",
+                      "Fp_MPa": tr.truth["Fp"] / design.cylinder.A1_m2 / 1e6, "f_d_N": tr.diag[:, 6 : 6 + design.n],
+                      "u": tr.u}
+            units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad",
+                     "Fp_MPa": f"MPa (force / {design.cylinder.A1_m2:g} m^2)",
                      "f_d_N": "N (allocated actuator forces)", "u": "1 (normalised valve)"}
             runs.append(ControllerRun(name, metrics, tr.diverged, tr.message, series, units))
         extra = {
@@ -115,6 +140,8 @@ class ActuatorLoss(Experiment):
             "failure": {"actuator": FAIL_LEG + 1, "t_s": FAIL_T_S, "mode": "valve stuck closed + chamber bypass (zero force)",
                         "detection_delay_s": DETECT_DELAY_S},
             "mismatch": plant.mismatch_report,
+            "rig": rig_record(rig, "shaking_table"),
+            "rig_scale": scale.to_dict(),
         }
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 

@@ -35,6 +35,12 @@ metrics only.
 
 Paper (hardware): redundant-DOF force 3.5 MPa -> below 0.4 MPa; vertical actuators'
 peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
+
+On a user's 8-leg rig (``optctl run seed002b-shaking-table --rig FILE``): plant,
+rig-relative heave and per-rig tuning (cached by rig content hash) as documented in
+:mod:`experiments._seed002b_common`; ``settings.json`` records the gains, their source
+(``tuned`` / ``cache``) and the rig. Measured on lab8 (this machine, 2 shared cores):
+see the report of issue 13.
 """
 
 from __future__ import annotations
@@ -43,9 +49,11 @@ from pathlib import Path
 
 import numpy as np
 
+from optctl.experiments._rig import check_rig, gains_for, reference_scale, rig_record
 from optctl.experiments._seed002b_common import (
-    A_EFF_M2, DT, HEAVE, MISMATCH, JOINT_ERROR_M, ROBUST_PLANTS, cascade_params, hybrid_gains_params, internal_force_MPa,
-    make_plant, plot_forces, reference, table_metrics, tune,
+    CASCADE_START, DT, FORCE_START, HEAVE, MISMATCH, JOINT_ERROR_M, MPC_ALLOC_START, POSITION_START, ROBUST_PLANTS,
+    STAGES, TUNE_S, cascade_params, hybrid_gains_params, internal_force_MPa, make_plant, plot_forces, reference,
+    table_metrics, tune,
 )
 from optctl.laws.mpc_alloc import MPCAllocController
 from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
@@ -69,31 +77,78 @@ class ShakingTable(Experiment):
     #: :class:`CascadeQPController` (DAQP from Python) otherwise; ``"law"`` = always the
     #: CasadiLaw form; ``"controller"`` = always the Python controller.
     cascade_qp_form: str = "auto"
+    rig_legs = 8
+    min_duration_s = 1.2  # the 1 s fade-in plus a few samples
 
-    def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
-        plant = make_plant()
+    def tuned_on_rig(self, rig, seed: int, progress: Progress, scale, retune: bool = False,
+                     tune_budget: int | None = None, tune_s: float = TUNE_S,
+                     which: tuple[str, ...] = CONTROLLERS) -> dict:
+        """``{controller: {"gains", "source", ...}}`` on ``rig`` by the recorded procedure,
+        each cached by rig content hash (:func:`experiments._rig.gains_for`)."""
+        starts = {"position-only": POSITION_START, "internal-force-pi": FORCE_START, "cascade-qp": CASCADE_START,
+                  "mpc-alloc": MPC_ALLOC_START}
+        out: dict = {}
+        pos = None
+        order = [c for c in CONTROLLERS if c in which or (c == "position-only" and "internal-force-pi" in which)]
+        for name in order:
+            procedure = {"x0": starts[name], "stages": STAGES, "tune_s": tune_s, "noise_seed": seed + 1000,
+                         "max_evaluations": tune_budget, "mismatch": MISMATCH.__dict__, "joint_error_m": JOINT_ERROR_M,
+                         "heave": [HEAVE.A * scale.translation, HEAVE.f]}
+            fixed = None
+            if name == "internal-force-pi":
+                procedure["position_gains"] = pos
+                fixed = pos
+            expected = list(starts[name]) + (list(pos) if name == "internal-force-pi" else [])
+            cg = gains_for(
+                self.name, name, rig, "shaking_table", retune=retune, package=None, procedure=procedure,
+                tune=lambda on_eval, name=name, fixed=fixed: tune(
+                    seed, which=(name,), rig=rig, scale=scale, tune_s=tune_s, max_evaluations=tune_budget,
+                    on_evaluation=on_eval, position_gains=fixed)[name],
+                expected=expected, progress=progress)
+            if name == "position-only":
+                pos = dict(cg.gains)
+            out[name] = cg.to_dict()
+        return out
+
+    def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
+            tune_budget: int | None = None) -> ExperimentResult:
+        """Run every controller on ``rig`` (``None``: the built-in ``shaking_table``).
+
+        ``retune``: re-run the tuning procedure even where a cached result exists;
+        ``tune_budget``: at most that many distinct evaluations per search.
+        """
+        check_rig(self.name, self.rig_legs, rig)
+        plant = make_plant(rig=rig)
         design = plant.design
-        progress.start("tuning (recorded coordinate search)")
-        tuned = tune(seed, say=progress.start)
-        progress.done()
-        law = build_hybrid_law(design, DT).compiled()
+        dt = plant.dt_s
+        scale = reference_scale(rig, "shaking_table", design)
+        if rig is None and not retune and tune_budget is None:
+            progress.start("tuning (recorded coordinate search)")
+            tuned = tune(seed, say=progress.start)
+            progress.done()
+        else:
+            from optctl.rig import Rig
+
+            tuned = self.tuned_on_rig(rig if rig is not None else Rig.builtin("shaking_table"), seed, progress,
+                                      scale, retune, tune_budget, min(TUNE_S, float(duration_s)))
+        law = build_hybrid_law(design, dt).compiled()
         E_ref = law.E_ref
         cqp_law = self._cascade_qp_law(design)
         runs = []
         # the experiment's plant (mismatch seed 0), then the same tuned controllers on other
         # imperfection draws (robustness check; the gains are not retuned for them)
         for ms in (0,) + tuple(ROBUST_PLANTS):
-            pl = plant if ms == 0 else make_plant(mismatch_seed=ms)
-            _, X_ref, r = reference(pl, duration_s)
+            pl = plant if ms == 0 else make_plant(mismatch_seed=ms, rig=rig)
+            _, X_ref, r = reference(pl, duration_s, scale=scale)
             for name in CONTROLLERS:
                 g = tuned[name]["gains"]
                 label = name if ms == 0 else f"{name} (plant {ms})"
                 progress.start(label)
                 if name == "mpc-alloc":
-                    ctrl = MPCAllocController(design, DT, weights=g)
+                    ctrl = MPCAllocController(design, dt, weights=g)
                     tr = simulate(pl, ctrl, r, seed=seed, fused=False, progress=progress.update)
                 elif name == "cascade-qp":
-                    ctrl = CascadeQPController(design, DT)
+                    ctrl = CascadeQPController(design, dt)
                     tr = simulate(pl, ctrl if cqp_law is None else cqp_law, r, seed=seed,
                                   params=cascade_params(ctrl, g), fused=False, progress=progress.update)
                 else:
@@ -107,7 +162,9 @@ class ShakingTable(Experiment):
             "mismatch": plant.mismatch_report,
             "imperfections": {"MismatchSpec": MISMATCH.__dict__, "joint_error_m": JOINT_ERROR_M,
                               "mismatch_seed": 0},
-            "reference": {"axis": "z", "amplitude_m": HEAVE.A, "freq_hz": HEAVE.f, "F_rd_N": [0.0, 0.0]},
+            "reference": {"axis": "z", "amplitude_m": HEAVE.A if scale.identity else HEAVE.A * scale.translation,
+                          "freq_hz": HEAVE.f, "F_rd_N": [0.0] * (design.n - 6), "rig_scale": scale.to_dict()},
+            "rig": rig_record(rig, "shaking_table"),
             "paper": {"peak_internal_MPa": [3.5, 0.4], "peak_thrust_MPa": [5.5, 4.4], "peak_tension_MPa": [0.8, 0.4]},
             "cascade_qp_form": "python controller (DAQP)" if cqp_law is None
             else "CasadiLaw cascade_qp8 (closed-form QP)",
@@ -142,10 +199,12 @@ class ShakingTable(Experiment):
             metrics["qp_not_solved_fraction"] = float(np.mean(tr.diag[:, -5] != 0))
             metrics["f_star_max_abs_N"] = float(np.abs(tr.diag[:, :design.n]).max())
         Fr = internal_force_MPa(design, E_ref, tr.truth["X"], tr.truth["Fp"])
-        data = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n], "Fp_MPa": tr.truth["Fp"] / A_EFF_M2 / 1e6,
+        data = {"t_s": tr.t_s, "X_true": tr.truth["X"], "X_ref": X_ref[: tr.n],
+                "Fp_MPa": tr.truth["Fp"] / design.cylinder.A1_m2 / 1e6,
                   "Fr_MPa": Fr, "u": tr.u}
-        units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad", "Fp_MPa": "MPa (net fluid force / 0.0013 m^2)",
-                 "Fr_MPa": "MPa (E^T f / 0.0013 m^2)", "u": "1 (normalised valve)"}
+        A = design.cylinder.A1_m2
+        units = {"t_s": "s", "X_true": "m, rad", "X_ref": "m, rad", "Fp_MPa": f"MPa (net fluid force / {A:g} m^2)",
+                 "Fr_MPa": f"MPa (E^T f / {A:g} m^2)", "u": "1 (normalised valve)"}
         if not series:  # robustness rows: metrics only
             return ControllerRun(name, metrics, tr.diverged, tr.message)
         return ControllerRun(name, metrics, tr.diverged, tr.message, data, units)

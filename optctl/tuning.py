@@ -21,19 +21,47 @@ Two searches:
 
 Both memoise evaluations (a revisited point is not re-simulated) and treat a
 non-finite cost (diverged run) as :math:`+\infty`. Deterministic: no random draws.
+Every search takes ``max_evaluations`` (a budget: the search stops at the first
+distinct evaluation beyond it and returns the best point so far, the procedure text
+saying so) and ``on_evaluation(count, bound)`` (progress: called after every distinct
+evaluation with the count and :func:`evaluation_bound`, the most the search can need).
+
+Tuning on a user's rig (:func:`tuned_gains`): gains saved in the package are for the
+built-in rigs; on any other rig an experiment tunes by its recorded procedure and
+caches the chosen gains under ``<cache_dir>/tuning/<experiment>__<controller>__<rig
+hash[:16]>__<procedure hash[:8]>.json`` (written atomically, verified before use:
+it parses, names the same experiment, controller, rig hash and procedure hash, and
+holds exactly the expected gains as finite numbers; anything else is re-tuned and
+overwritten). The procedure hash covers everything that defines the search (grids,
+stages, starts, tuning-run length, noise seed, cost, budget), so a changed procedure
+never reuses stale gains; ``retune=True`` always re-tunes and overwrites.
 """
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from optctl.exceptions import ConfigError
 
-__all__ = ["TuningResult", "coordinate_search", "grid_search", "grid_then_coordinate", "DEFAULT_FACTORS"]
+__all__ = [
+    "TuningResult",
+    "coordinate_search",
+    "grid_search",
+    "grid_then_coordinate",
+    "evaluation_bound",
+    "DEFAULT_FACTORS",
+    "CachedGains",
+    "procedure_hash",
+    "tuning_cache_path",
+    "tuned_gains",
+]
 
 DEFAULT_FACTORS: tuple[float, ...] = (0.5, 0.7, 1.4, 2.0)
 
@@ -79,23 +107,66 @@ class TuningResult:
         }
 
 
+class _BudgetExhausted(Exception):
+    """Raised inside a search when ``max_evaluations`` distinct evaluations were made."""
+
+
 class _Memo:
-    def __init__(self, cost: Callable[[dict[str, float]], float], names: Sequence[str]) -> None:
+    def __init__(self, cost: Callable[[dict[str, float]], float], names: Sequence[str],
+                 max_evaluations: int | None = None,
+                 on_evaluation: Callable[[int, int], None] | None = None, bound: int = 0) -> None:
+        if max_evaluations is not None and int(max_evaluations) < 1:
+            raise ConfigError(f"max_evaluations must be >= 1 (or None), got {max_evaluations}")
         self.cost = cost
         self.names = list(names)
         self.cache: dict[tuple, float] = {}
         self.log: list[dict[str, Any]] = []
+        self.limit = None if max_evaluations is None else int(max_evaluations)
+        self.on_evaluation = on_evaluation
+        self.bound = bound if self.limit is None else min(bound, self.limit) if bound else self.limit
+        self.exhausted = False
 
     def __call__(self, g: Mapping[str, float]) -> float:
         key = tuple(round(float(g[k]), 12) for k in self.names)
         if key in self.cache:
             return self.cache[key]
+        if self.limit is not None and len(self.log) >= self.limit:
+            self.exhausted = True
+            raise _BudgetExhausted
         c = float(self.cost(dict(g)))
         if not math.isfinite(c):
             c = math.inf
         self.cache[key] = c
         self.log.append({"gains": {k: float(g[k]) for k in self.names}, "cost": c})
+        if self.on_evaluation is not None:
+            self.on_evaluation(len(self.log), max(self.bound, len(self.log)))
         return c
+
+
+def evaluation_bound(
+    x0: Mapping[str, float],
+    *,
+    grid: Mapping[str, Sequence[float]] | None = None,
+    stages: Sequence[tuple[Sequence[float], int]] | None = None,
+    factors: Sequence[float] = DEFAULT_FACTORS,
+    sweeps: int = 2,
+    max_evaluations: int | None = None,
+) -> int:
+    """Most distinct evaluations a search can need (for progress displays).
+
+    Grid points, plus the start, plus ``sweeps x gains x factors`` per coordinate
+    stage (an upper bound: memoised revisits and early-ending stages need fewer),
+    capped by ``max_evaluations``.
+    """
+    n = len(x0)
+    total = 1 + (math.prod(len(v) for v in grid.values()) if grid else 0)
+    plan = stages if stages is not None else [(factors, sweeps)]
+    total += sum(int(k) * n * len(f) for f, k in plan)
+    return total if max_evaluations is None else min(total, int(max_evaluations))
+
+
+def _budget_note(J: _Memo) -> str:
+    return f"; stopped by the evaluation budget after {len(J.log)} evaluations" if J.exhausted else ""
 
 
 def coordinate_search(
@@ -110,6 +181,8 @@ def coordinate_search(
     refine_sweeps: int = 1,
     stages: Sequence[tuple[Sequence[float], int]] | None = None,
     description: str = "",
+    max_evaluations: int | None = None,
+    on_evaluation: Callable[[int, int], None] | None = None,
 ) -> TuningResult:
     """Cyclic coordinate search over multiplicative steps, optionally refined.
 
@@ -136,6 +209,11 @@ def coordinate_search(
         ``factors``/``sweeps``/``refine``.
     description : str
         What the cost is (stored in the procedure text).
+    max_evaluations : int, optional
+        Budget of distinct cost evaluations (the start included); the search stops
+        when it is spent and returns the best point so far. ``None``: no budget.
+    on_evaluation : callable, optional
+        ``on_evaluation(count, bound)`` after every distinct evaluation (progress).
 
     Returns
     -------
@@ -149,9 +227,6 @@ def coordinate_search(
     fac = {k: tuple(factors[k]) for k in names} if isinstance(factors, Mapping) else {k: tuple(factors) for k in names}
     bounds = dict(bounds or {})
     t0 = time.perf_counter()
-    J = _Memo(cost, names)
-    best = {k: float(v) for k, v in x0.items()}
-    best_c = J(best)
     if stages is not None:
         if not stages or any(n < 1 or not f for f, n in stages):
             raise ConfigError("coordinate_search: stages must be non-empty (factors, sweeps >= 1) pairs")
@@ -160,22 +235,34 @@ def coordinate_search(
         plan = [(fac, sweeps)]
         if refine:
             plan.append(({k: tuple(refine) for k in names}, refine_sweeps))
-    for stage_fac, n_sweeps in plan:
-        for _ in range(n_sweeps):
-            improved = False
-            for k in names:
-                base = best[k]
-                for f in stage_fac[k]:
-                    trial = dict(best)
-                    trial[k] = base + f if k in additive else base * f
-                    lo, hi = bounds.get(k, (-math.inf, math.inf))
-                    if not lo <= trial[k] <= hi:
-                        continue
-                    c = J(trial)
-                    if c < best_c:
-                        best, best_c, improved = trial, c, True
-            if not improved:
-                break
+    bound = 1 + sum(n_sw * sum(len(f[k]) for k in names) for f, n_sw in plan)
+    J = cost if isinstance(cost, _Memo) else _Memo(cost, names, max_evaluations, on_evaluation, bound)
+    best = {k: float(v) for k, v in x0.items()}
+    try:
+        best_c = J(best)
+        for stage_fac, n_sweeps in plan:
+            for _ in range(n_sweeps):
+                improved = False
+                for k in names:
+                    base = best[k]
+                    for f in stage_fac[k]:
+                        trial = dict(best)
+                        trial[k] = base + f if k in additive else base * f
+                        lo, hi = bounds.get(k, (-math.inf, math.inf))
+                        if not lo <= trial[k] <= hi:
+                            continue
+                        c = J(trial)
+                        if c < best_c:
+                            best, best_c, improved = trial, c, True
+                if not improved:
+                    break
+    except _BudgetExhausted:
+        if isinstance(cost, _Memo):
+            raise
+        if not J.log:
+            raise ConfigError("coordinate_search: max_evaluations left no evaluation") from None
+        e = min(J.log, key=lambda e: e["cost"])
+        best, best_c = dict(e["gains"]), e["cost"]
     if stages is not None:
         proc = (
             f"coordinate search over {names}, multiplicative stages "
@@ -184,6 +271,7 @@ def coordinate_search(
         )
         if description:
             proc += f"; cost: {description}"
+        proc += _budget_note(J)
         return TuningResult(best, best_c, J.log, proc, time.perf_counter() - t0)
     proc = (
         f"coordinate search over {names}, steps {dict(fac)} "
@@ -194,6 +282,7 @@ def coordinate_search(
     )
     if description:
         proc += f"; cost: {description}"
+    proc += _budget_note(J)
     return TuningResult(best, best_c, J.log, proc, time.perf_counter() - t0)
 
 
@@ -202,23 +291,33 @@ def grid_search(
     grid: Mapping[str, Sequence[float]],
     *,
     description: str = "",
+    max_evaluations: int | None = None,
+    on_evaluation: Callable[[int, int], None] | None = None,
 ) -> TuningResult:
-    """Exhaustive search over the Cartesian product of ``grid`` (first best wins ties)."""
+    """Exhaustive search over the Cartesian product of ``grid`` (first best wins ties).
+
+    ``max_evaluations`` and ``on_evaluation`` as in :func:`coordinate_search`.
+    """
     if not grid or any(len(v) == 0 for v in grid.values()):
         raise ConfigError("grid_search: every gain needs at least one grid value")
     names = list(grid)
     t0 = time.perf_counter()
-    J = _Memo(cost, names)
+    J = _Memo(cost, names, max_evaluations, on_evaluation, math.prod(len(v) for v in grid.values()))
     best: dict[str, float] | None = None
     best_c = math.inf
-    for combo in itertools.product(*(grid[k] for k in names)):
-        g = {k: float(v) for k, v in zip(names, combo)}
-        c = J(g)
-        if best is None or c < best_c:
-            best, best_c = g, c
+    try:
+        for combo in itertools.product(*(grid[k] for k in names)):
+            g = {k: float(v) for k, v in zip(names, combo)}
+            c = J(g)
+            if best is None or c < best_c:
+                best, best_c = g, c
+    except _BudgetExhausted:
+        if not J.exhausted:  # an enclosing search's budget (grid_then_coordinate)
+            raise
     proc = f"grid search over {dict((k, list(v)) for k, v in grid.items())}"
     if description:
         proc += f"; cost: {description}"
+    proc += _budget_note(J)
     return TuningResult(best or {}, best_c, J.log, proc, time.perf_counter() - t0)
 
 
@@ -229,6 +328,8 @@ def grid_then_coordinate(
     *,
     stages: Sequence[tuple[Sequence[float], int]],
     description: str = "",
+    max_evaluations: int | None = None,
+    on_evaluation: Callable[[int, int], None] | None = None,
 ) -> TuningResult:
     """Grid over some gains (others at ``x0``), then :func:`coordinate_search` over all.
 
@@ -240,22 +341,178 @@ def grid_then_coordinate(
         Every gain with its initial value (grid gains' values are ignored).
     stages : sequence of (factors, sweeps)
         Coordinate-search schedule after the grid.
+    max_evaluations, on_evaluation
+        Budget and progress over the whole search (grid and coordinate stages), as in
+        :func:`coordinate_search`.
     """
     unknown = [k for k in grid if k not in x0]
     if unknown:
         raise ConfigError(f"grid_then_coordinate: grid gains {unknown} are not in x0 {list(x0)}")
     t0 = time.perf_counter()
     names = list(x0)
-    J = _Memo(cost, names)
+    J = _Memo(cost, names, max_evaluations, on_evaluation, evaluation_bound(x0, grid=grid, stages=stages))
     fixed = {k: float(v) for k, v in x0.items() if k not in grid}
-    g = grid_search(lambda gg: J({k: {**fixed, **gg}[k] for k in names}), grid)
-    start = {k: {**fixed, **g.gains}[k] for k in names}
-    r = coordinate_search(J, start, stages=stages)
-    proc = (
-        f"grid over {dict((k, list(v)) for k, v in grid.items())} with the other gains at "
-        f"{fixed}; then {r.procedure}"
-    )
+    proc = f"grid over {dict((k, list(v)) for k, v in grid.items())} with the other gains at {fixed}"
+    try:
+        g = grid_search(lambda gg: J({k: {**fixed, **gg}[k] for k in names}), grid)
+        start = {k: {**fixed, **g.gains}[k] for k in names}
+        r = coordinate_search(J, start, stages=stages)
+        proc += f"; then {r.procedure}"
+    except _BudgetExhausted:
+        proc += f"; then coordinate stages {[(tuple(round(x, 4) for x in f), int(n)) for f, n in stages]}"
     if description:
         proc += f"; cost: {description}"
+    proc += _budget_note(J)
+    if not J.log:
+        raise ConfigError("grid_then_coordinate: max_evaluations left no evaluation")
     best = min(J.log, key=lambda e: e["cost"])
     return TuningResult(dict(best["gains"]), best["cost"], J.log, proc, time.perf_counter() - t0)
+
+
+# -- tuned gains on a user's rig, cached by content ---------------------------------------
+
+
+@dataclass
+class CachedGains:
+    """Gains an experiment uses on a rig and where they came from.
+
+    Attributes
+    ----------
+    gains : dict
+        ``{gain name: value}``.
+    source : str
+        ``"package"`` (saved with the package, built-in rig), ``"cache"`` (an earlier
+        tuning on this rig, verified), ``"tuned"`` (tuned now by the recorded procedure).
+    path : pathlib.Path or None
+        The cache file (``None`` for package gains).
+    tuning : dict
+        The search summary (:meth:`TuningResult.to_dict`) or the saved record.
+    note : str
+        Why the cache was not used (missing, ``retune``, invalid: the reason), or "".
+    """
+
+    gains: dict[str, float]
+    source: str
+    path: Path | None = None
+    tuning: dict[str, Any] = field(default_factory=dict)
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready record for ``settings.json``."""
+        return {"gains": dict(self.gains), "source": self.source, "cache_file": None if self.path is None
+                else str(self.path), "note": self.note, "tuning": self.tuning}
+
+
+def _canonical(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, float):
+        return repr(obj)
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        return _canonical(obj.item())
+    return obj
+
+
+def procedure_hash(procedure: Mapping[str, Any]) -> str:
+    """SHA-256 (hex) of a procedure description (canonical JSON, floats by ``repr``)."""
+    text = json.dumps(_canonical(procedure), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _slug(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in s)
+
+
+def tuning_cache_path(experiment: str, controller: str, rig_hash: str, proc_hash: str) -> Path:
+    """``<cache_dir>/tuning/<experiment>__<controller>__<rig hash[:16]>__<procedure hash[:8]>.json``."""
+    from optctl.codegen.build import cache_dir
+
+    return cache_dir() / "tuning" / f"{_slug(experiment)}__{_slug(controller)}__{rig_hash[:16]}__{proc_hash[:8]}.json"
+
+
+def _verify(rec: Any, experiment: str, controller: str, rig_hash: str, proc_hash: str,
+            expected: Sequence[str]) -> str:
+    """Empty string if ``rec`` is a valid cache record, else what is wrong with it."""
+    if not isinstance(rec, dict):
+        return "not a JSON object"
+    for k, want in (("experiment", experiment), ("controller", controller), ("rig_hash", rig_hash),
+                    ("procedure_hash", proc_hash)):
+        if rec.get(k) != want:
+            return f"{k} is {rec.get(k)!r}, expected {want!r}"
+    g = rec.get("gains")
+    if not isinstance(g, dict):
+        return "no gains object"
+    if set(g) != set(expected):
+        return f"gains {sorted(g)} are not the expected {sorted(expected)}"
+    for k, v in g.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            return f"gain {k} = {v!r} is not a finite number"
+    return ""
+
+
+def tuned_gains(
+    experiment: str,
+    controller: str,
+    rig: Any,
+    procedure: Mapping[str, Any],
+    tune: Callable[[], TuningResult | Mapping[str, Any]],
+    *,
+    expected: Sequence[str],
+    retune: bool = False,
+) -> CachedGains:
+    """Gains of ``controller`` on ``rig``: the verified cache entry, else tuned now and cached.
+
+    Parameters
+    ----------
+    experiment, controller : str
+        Names (part of the cache file name).
+    rig : optctl.rig.Rig
+        The rig (its ``content_hash`` keys the cache).
+    procedure : mapping
+        JSON-able description of everything that defines the search (hashed).
+    tune : callable
+        Runs the recorded procedure; returns a :class:`TuningResult` or a mapping with
+        ``"gains"`` (and any summary to keep).
+    expected : sequence of str
+        The gain names the result must hold (verification of a cache entry).
+    retune : bool
+        Ignore any cache entry, tune and overwrite.
+
+    Returns
+    -------
+    CachedGains
+    """
+    from optctl.fsutil import atomic_write_json
+
+    rig_hash = str(rig.content_hash)
+    ph = procedure_hash(procedure)
+    path = tuning_cache_path(experiment, controller, rig_hash, ph)
+    note = "retune requested" if retune else ""
+    if not retune:
+        if path.is_file():
+            try:
+                rec = json.loads(path.read_text())
+            except (OSError, ValueError) as e:
+                rec, why = None, f"unreadable ({type(e).__name__}: {e})"
+            else:
+                why = _verify(rec, experiment, controller, rig_hash, ph, expected)
+            if not why:
+                return CachedGains({k: float(v) for k, v in rec["gains"].items()}, "cache", path,
+                                   rec.get("tuning", {}))
+            note = f"cache entry {path.name} invalid ({why}): re-tuned"
+        else:
+            note = "no cache entry: tuned"
+    res = tune()
+    summary = res.to_dict() if isinstance(res, TuningResult) else dict(res)
+    gains = {k: float(v) for k, v in summary["gains"].items()}
+    rec = {"experiment": experiment, "controller": controller, "rig_name": str(getattr(rig, "name", "")),
+           "rig_hash": rig_hash, "procedure_hash": ph, "procedure": _canonical(procedure), "gains": gains,
+           "tuning": summary}
+    why = _verify(json.loads(json.dumps(rec, default=float)), experiment, controller, rig_hash, ph, expected)
+    if why:
+        raise ConfigError(f"{experiment}/{controller}: the tuning procedure returned unusable gains ({why})")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, rec, indent=1, default=float)
+    return CachedGains(gains, "tuned", path, summary, note)

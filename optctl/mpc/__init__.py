@@ -5,13 +5,16 @@
 - :class:`OffsetFreeMPC` — a disturbance estimate in the prediction model.
 - :class:`HydraulicNMPC` — valve-commanded cylinder, real-time iteration.
 - :class:`AllocationAwareMPC` — redundant actuator forces as decision variables.
+- :func:`linear_mpc_for_rig`, :func:`leg_mpc_kwargs` — the one public recipe of the
+  force-commanding linear MPCs (experiments and codegen), :mod:`optctl.mpc.builders`.
 
 Imports are lazy so ``import optctl.mpc`` stays cheap.
 """
 
 from __future__ import annotations
 
-__all__ = ["LinearMPC", "CrossCoupledMPC", "OffsetFreeMPC", "HydraulicNMPC", "AllocationAwareMPC"]
+__all__ = ["LinearMPC", "CrossCoupledMPC", "OffsetFreeMPC", "HydraulicNMPC", "AllocationAwareMPC",
+           "linear_mpc_for_rig", "leg_mpc_kwargs", "LinearMPCDesign"]
 
 _WHERE = {
     "LinearMPC": "optctl.mpc.linear",
@@ -19,6 +22,9 @@ _WHERE = {
     "CrossCoupledMPC": "optctl.mpc.crosscoupled",
     "OffsetFreeMPC": "optctl.mpc.offset_free",
     "HydraulicNMPC": "optctl.mpc.nonlinear",
+    "linear_mpc_for_rig": "optctl.mpc.builders",
+    "leg_mpc_kwargs": "optctl.mpc.builders",
+    "LinearMPCDesign": "optctl.mpc.builders",
 }
 
 
