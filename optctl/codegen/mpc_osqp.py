@@ -161,14 +161,15 @@ def status_code(py_status: str) -> int:
 def platform_mpc_kwargs(N: int = 20, n: int = 6, dt_s: float = 0.002) -> tuple[dict, dict]:
     """``(model, kwargs)``: the masked model and the :class:`~optctl.mpc.linear.LinearMPC`
     arguments of :func:`platform_mpc` (for its cross-coupled / offset-free variants)."""
+    from optctl.mpc.builders import leg_mpc_kwargs
     from optctl.mpc.linear import masked_actuator_model
 
     mdl = masked_actuator_model(500.0, 30.0, dt_s, n=n)
-    C = mdl["C"]
-    kw = dict(
-        dt_s=dt_s, N=N, Q=1e6 * C.T @ C + np.diag([0.0, 1e2, 1e-10] * n), R=1e-6 * np.eye(n), C=C, E=mdl["E"],
-        x_lb=[-0.22, -np.inf, -2e4] * n, x_ub=[0.22, np.inf, 2e4] * n, u_lb=-2e4, u_ub=2e4,
-        du_lb=-2e6, du_ub=2e6, x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n,
+    # the one public recipe (optctl.mpc.builders), with this generic leg's numbers
+    kw = leg_mpc_kwargs(
+        n, A=mdl["A"], B=mdl["B"], E=mdl["E"], dt_s=dt_s, N=N, q_pos_per_m2=1e6, r_force_per_N2=1e-6,
+        q_vel_s2_per_m2=1e2, q_force_per_N2=1e-10, stroke_lb_m=-0.22, stroke_ub_m=0.22, F_lb_N=-2e4, F_ub_N=2e4,
+        u_lb_N=-2e4, u_ub_N=2e4, du_lb_N_s=-2e6, du_ub_N_s=2e6,
     )
     return mdl, kw
 
