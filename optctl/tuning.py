@@ -44,9 +44,11 @@ import itertools
 import json
 import math
 import time
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 from optctl.exceptions import ConfigError
 
@@ -61,6 +63,7 @@ __all__ = [
     "procedure_hash",
     "tuning_cache_path",
     "tuned_gains",
+    "fixed_gains",
 ]
 
 DEFAULT_FACTORS: tuple[float, ...] = (0.5, 0.7, 1.4, 2.0)
@@ -486,6 +489,14 @@ def tuned_gains(
     """
     from optctl.fsutil import atomic_write_json
 
+    fixed = _FIXED_GAINS.get()
+    if fixed is not None and controller in fixed:
+        gains = {k: float(v) for k, v in fixed[controller].items()}
+        missing = [k for k in expected if k not in gains]
+        if missing:
+            raise ConfigError(f"{experiment}/{controller}: the fixed gains lack {', '.join(missing)}; "
+                              f"give all of {', '.join(expected)}")
+        return CachedGains(gains, "fixed", None, {}, "fixed for this run (optctl.tuning.fixed_gains)")
     rig_hash = str(rig.content_hash)
     ph = procedure_hash(procedure)
     path = tuning_cache_path(experiment, controller, rig_hash, ph)
@@ -516,3 +527,27 @@ def tuned_gains(
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, rec, indent=1, default=float)
     return CachedGains(gains, "tuned", path, summary, note)
+
+
+_FIXED_GAINS: ContextVar[Mapping[str, Mapping[str, float]] | None] = ContextVar("optctl_fixed_gains", default=None)
+
+
+@contextmanager
+def fixed_gains(gains: Mapping[str, Mapping[str, float]]) -> Iterator[None]:
+    """Inside the block, :func:`tuned_gains` returns ``gains[controller]`` (source
+    ``"fixed"``) for every controller named in ``gains``, without reading the cache or
+    tuning; other controllers are unaffected.
+
+    A campaign (:mod:`optctl.campaign`) runs every sample with the nominal rig's gains
+    this way, so a varied rig is never re-tuned per sample.
+
+    Parameters
+    ----------
+    gains : mapping
+        ``{controller: {gain name: value}}``.
+    """
+    token = _FIXED_GAINS.set({str(c): dict(g) for c, g in gains.items()})
+    try:
+        yield
+    finally:
+        _FIXED_GAINS.reset(token)
