@@ -12,7 +12,7 @@ from optctl.estimators.kalman import (
     measurement_variance,
     steady_state_gain,
 )
-from optctl.protocol import Status
+from optctl.protocol import Status, StepInfo
 
 DT = 0.002  # [s]
 SIGMA = 1e-5  # [m] sensor noise
@@ -93,7 +93,24 @@ def test_kalman_beats_best_tuned_diff_lpf_on_rms_velocity():
 
 def test_nonfinite_measurement_predicts_only():
     R = measurement_variance(SIGMA, QUANT)
-    for law in (build_kalman_law(2, DT, R_m2=R), KalmanVelocityEstimator(2, DT, R_m2=R)):
+    claw = build_kalman_law(2, DT, R_m2=R)
+    # CasadiLaw.step applies the generated C's bad-input policy (input checked before
+    # the graph runs: state and last command held, E_NONFINITE); the graph's own
+    # predict-only branch is what the raw function (and the numpy class) computes
+    x = claw.initial_state(np.array([1.0, 1.0]))
+    x[1] = 0.1
+    _, xn, info = claw.step(x, np.array([np.nan, 1.0]), np.zeros(0))
+    assert info.status == Status.E_NONFINITE and np.array_equal(xn, x)
+
+    class _Graph:  # the law's function called directly
+        initial_state = claw.initial_state
+
+        @staticmethod
+        def step(x, y, r):
+            u, xn, st, dg = (np.asarray(a, float).reshape(-1) for a in claw.function(x, y, r, claw.default_params()))
+            return u, xn, StepInfo(int(st[0]), dg)
+
+    for law in (_Graph, KalmanVelocityEstimator(2, DT, R_m2=R)):
         x = law.initial_state(np.array([1.0, 1.0]))
         x[1] = 0.1  # leg 0 moving at 0.1 m/s
         u, xn, info = law.step(x, np.array([np.nan, 1.0]), np.zeros(0))
