@@ -2,7 +2,7 @@
 and the threaded replay of ``make test`` (threads with their own workspaces replaying
 the recorded trajectory concurrently, offset in time) matches the recording on every
 step -- for an embedded-OSQP law (whose OSQP workspace used to be file-scope statics:
-wrong commands on 16-86 % of the steps with two threads) and a CasADi-core law.
+wrong commands on 16-99 % of the steps with two threads) and a CasADi-core law.
 Headers name parameters after the law's own names (``CASCADE6_P_KI_PER_S``), and
 the vendored OSQP builds under the package's strict warnings, not ``-w``."""
 

@@ -363,7 +363,7 @@ int main(void)
 
 #: Plain Makefile of the vectors-mode package.
 MAKEFILE = r"""# Makefile -- OSQP embedded MPC QP "@P@" (optctl codegen).
-#   make           lib@P@.a (wrapper: strict flags; vendored OSQP in osqp/: its own flags) + example
+#   make           lib@P@.a (wrapper and vendored OSQP in osqp/: strict flags) + example
 #   make test      build and run the C replay test (test_@P@ vs @P@_ref.bin)
 #   make fuzz      (= make sanitize) random/adversarial inputs under ASan+UBSan, FUZZ_N cases
 #   make shared    lib@P@.so (ctypes)
@@ -404,9 +404,11 @@ test_@P@: test_@P@.c @P@_qp.h lib@P@.a
 test: test_@P@
 	./test_@P@ @P@_seq.bin @P@_ref.bin
 
+# sanitizer objects: warnings shown, not fatal (the strict -Werror check is the normal
+# build; the fuzz must also build deliberately broken mutants of the wrapper)
 san/%.o: %.c $(NAMES_H)
 	@mkdir -p $(dir $@)
-	$(CC) $(SAN_FLAGS) -Wall -Wextra -Werror -pedantic $(INC) $(NAMES) -c $< -o $@
+	$(CC) $(SAN_FLAGS) -Wall -Wextra -pedantic $(INC) $(NAMES) -c $< -o $@
 
 fuzz_@P@: fuzz_@P@.c @P@_qp.h $(SAN_OBJS)
 	$(CC) $(SAN_FLAGS) -Wall -Wextra -Werror -pedantic fuzz_@P@.c $(SAN_OBJS) -lm -o $@
