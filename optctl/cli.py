@@ -162,6 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true", help="replace an --out folder holding a generated package")
     c.add_argument("--list", action="store_true", help="list generatable targets")
     _add_debug(c)
+    f = sub.add_parser("fmu", help="export a controller or the simulated rig as an FMI co-simulation FMU",
+                       description="Build an FMI 2.0/3.0 co-simulation FMU of a codegen target (from its "
+                       "generated C package) or, with NAME = plant, of the simulated rig (docs/fmu.md).")
+    f.add_argument("name", help="codegen target (optctl codegen --list) or 'plant'")
+    f.add_argument("--out", type=Path, required=True, metavar="FILE.fmu", help="the FMU file to write")
+    f.add_argument("--rig", type=Path, default=None, metavar="FILE", help="build for this rig (TOML)")
+    f.add_argument("--gains", type=Path, default=None, metavar="FILE.json",
+                   help="law parameters: a JSON object {parameter name: finite number}")
+    f.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
+    _add_debug(f)
     return p
 
 
@@ -394,6 +404,39 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fmu(args: argparse.Namespace) -> int:
+    from optctl.codegen import package
+
+    if args.out.suffix.lower() != ".fmu":
+        print(f"optctl fmu: error: --out {args.out}: give a file name ending in .fmu", file=sys.stderr)
+        return 2
+    if args.out.is_dir():
+        print(f"optctl fmu: error: --out {args.out} is a folder; give a file name ending in .fmu", file=sys.stderr)
+        return 2
+    rig = _load_rig(args.rig)
+    if args.name == "plant":
+        if args.gains is not None:
+            print("optctl fmu: error: --gains is for a controller FMU, not the plant", file=sys.stderr)
+            return 2
+        from optctl.fmi import build_plant_fmu
+
+        build_plant_fmu(args.out, rig=rig, fmi=args.fmi)
+    else:
+        names = [n for n, _ in package.list_targets()]
+        if args.name not in names:
+            print(f"optctl fmu: error: unknown target {args.name!r}; known: plant, {', '.join(names)}",
+                  file=sys.stderr)
+            return 2
+        gains = load_gains(args.gains) if args.gains is not None else None
+        if rig is not None:
+            _check_target_rig(args.name, rig)
+        from optctl.fmi import build_controller_fmu
+
+        build_controller_fmu(args.name, args.out, rig=rig, gains=gains, fmi=args.fmi)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _debug(args: argparse.Namespace | None) -> bool:
     return bool(getattr(args, "debug", False)) or os.environ.get("OPTCTL_DEBUG", "") not in ("", "0")
 
@@ -422,6 +465,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_bench(args, parser)
         if args.cmd == "codegen":
             return _cmd_codegen(args)
+        if args.cmd == "fmu":
+            return _cmd_fmu(args)
     except OptctlError as exc:
         if _debug(args):
             traceback.print_exc()
