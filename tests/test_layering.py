@@ -23,7 +23,8 @@ any layer below, never above:
       targets                door: builds plants, laws, MPC and C packages of a rig), the package
                              ``optctl.codegen`` and every other ``optctl.codegen.*`` module
                              (targets, trajectory makers, package generator, SIL, embedded
-                             OSQP generation, templates)
+                             OSQP generation, templates); ``optctl.fmi.*`` (FMUs of those
+                             packages and of the simulated rig)
  5    experiments            ``optctl.experiments.*``
  6    tools                  ``optctl.cli``, ``optctl.__main__``, ``optctl.bench.*`` and the
                              package root ``optctl`` (a facade: the exception tree and, lazily,
@@ -86,6 +87,7 @@ _PREFIX = {
     "optctl.mpc": 3,
     "optctl.allocation": 3,
     "optctl.codegen": 4,
+    "optctl.fmi": 4,  # FMI export: wraps generated packages (codegen) and the simulated rig
     "optctl.experiments": 5,
     "optctl.bench": 6,
 }
