@@ -35,8 +35,12 @@ shifted by :meth:`MPCQP.shift`), and the ADMM step size ``rho`` is read back and
 re-imposed by the caller, so a solve depends only on its arguments, never on what the
 workspace did before (deterministic replays, resets and iteration counts).
 
-Other backends (``daqp``, ``quadprog``, ``osqp`` through qpsolvers, ...) solve the same
-data through :func:`qpsolvers.solve_problem` for comparison.
+Both routes go through the QP backend layer shared with the force allocator,
+:mod:`optctl.allocation.backends`: the native route is an
+:class:`~optctl.allocation.backends.OSQPWorkspace`; other backends (``daqp``,
+``quadprog``, ``osqp`` through qpsolvers, ...) solve the same data through
+:func:`~optctl.allocation.backends.solve_qp` (``"qpsolvers:<name>"``, i.e.
+:func:`qpsolvers.solve_problem`) for comparison.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from optctl.allocation.backends import OSQPWorkspace, solve_qp
 from optctl.exceptions import ConfigError, SolverError
 
 __all__ = ["QPResult", "MPCQP", "DEFAULT_OSQP_SETTINGS"]
@@ -70,7 +75,9 @@ DEFAULT_OSQP_SETTINGS: dict = {
 
 @dataclass(frozen=True)
 class QPResult:
-    """Outcome of one QP solve.
+    """Outcome of one MPC QP solve: the plan form (``z``, ``y``, objective including
+    the constant of the targets) of the backend layer's
+    :class:`optctl.allocation.backends.QPResult`.
 
     Attributes
     ----------
@@ -486,50 +493,26 @@ class MPCQP:
             return QPResult(nan, np.full(self.m, np.nan), f"error: {exc}", -1, float("nan"))
 
     def _solve_osqp(self, z0, y0, rho) -> QPResult:
-        import osqp
-
         if self._solver is None:
             self._sync_mats()
-            s = osqp.OSQP()
-            s.setup(self._P_csc, self.q, self._A_csc, self.l, self.u, **self._settings)
-            self._solver = s
+            self._solver = OSQPWorkspace(self._P_csc, self.q, self._A_csc, self.l, self.u, **self._settings)
             self._P_dirty = self._A_dirty = False
         s = self._solver
-        kw: dict = {"q": self.q, "l": self.l, "u": self.u}
-        if self._P_dirty:
-            kw["Px"] = self._P_vals[self._P_perm]
-        if self._A_dirty:
-            kw["Ax"] = self._A_vals[self._A_perm]
-        s.update(**kw)
+        s.update(q=self.q, l=self.l, u=self.u, Px=self._P_vals[self._P_perm] if self._P_dirty else None,
+                 Ax=self._A_vals[self._A_perm] if self._A_dirty else None)
         self._P_dirty = self._A_dirty = False
         if rho is None or not np.isfinite(rho):
             rho = self._settings.get("rho", 0.1)
-        if s._solver.get_settings().rho != rho:
-            s.update_settings(rho=float(rho))
         z0 = np.zeros(self.n) if z0 is None else z0
         y0 = np.zeros(self.m) if y0 is None else y0
-        s.warm_start(x=z0, y=y0)
-        r = s.solve(raise_error=False)
-        st = r.info.status_val
-        S = osqp.SolverStatus
-        if st == S.OSQP_SOLVED:
-            status = "solved"
-        elif st == S.OSQP_SOLVED_INACCURATE:
-            status = "inaccurate"
-        elif st == S.OSQP_MAX_ITER_REACHED:
-            status = "max_iter"
-        elif st in (S.OSQP_PRIMAL_INFEASIBLE, S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
-            status = "infeasible"
-        else:
-            status = f"error: osqp status {r.info.status}"
-        z = np.array(r.x, dtype=float)
-        y = np.array(r.y, dtype=float)
-        obj = float(r.info.obj_val) + self._const if status != "infeasible" else float("nan")
-        return QPResult(z, y, status, int(r.info.iter), obj, float(s._solver.get_settings().rho))
+        r = s.solve(z0, y0, float(rho))
+        status = r.status if r.status != "error" else f"error: osqp status {r.message}"
+        z = np.full(self.n, np.nan) if r.x is None else r.x
+        y = np.full(self.m, np.nan) if r.y is None else r.y
+        obj = r.obj + self._const if r.status != "infeasible" else float("nan")
+        return QPResult(z, y, status, r.iterations, obj, r.rho)
 
     def _solve_qpsolvers(self, z0) -> QPResult:
-        from qpsolvers import Problem, solve_problem
-
         self._sync_mats()
         Pu = self._P_csc
         Pfull = (Pu + Pu.T - sp.diags(Pu.diagonal())).tocsc()
@@ -539,23 +522,12 @@ class MPCQP:
         lo = ~eq & np.isfinite(self.l)
         G = sp.vstack([A[up], -A[lo]]).tocsc()
         h = np.concatenate([self.u[up], -self.l[lo]])
-        dense = self.backend in ("quadprog", "daqp", "qpoases", "cvxopt", "quadprog", "proxqp_dense")
-        if dense:
-            Pfull, G, Aeq = Pfull.toarray(), G.toarray(), A[eq].toarray()
-        else:
-            Aeq = A[eq].tocsc()
-        prob = Problem(Pfull, self.q, G, h, Aeq, self.u[eq])
-        sol = solve_problem(prob, solver=self.backend, initvals=z0, **self._settings)
-        if sol.x is None or not sol.found:
+        r = solve_qp(Pfull, self.q, G, h, A[eq].tocsc(), self.u[eq], solver=f"qpsolvers:{self.backend}",
+                     initvals=z0, **self._settings)
+        if not r.found or r.x is None:
             nan = np.full(self.n, np.nan)
-            return QPResult(nan, np.full(self.m, np.nan), "infeasible", -1, float("nan"))
-        z = np.asarray(sol.x, float)
-        it = -1
-        ex = sol.extras or {}
-        for key in ("iter", "iterations", "iter_count"):
-            if key in ex:
-                it = int(np.asarray(ex[key]).ravel()[0])
-        if "info" in ex and hasattr(ex["info"], "iter"):
-            it = int(ex["info"].iter)
+            status = f"error: {r.message}" if r.status == "error" else "infeasible"
+            return QPResult(nan, np.full(self.m, np.nan), status, r.iterations, float("nan"))
+        z = r.x
         y = np.zeros(self.m)  # multipliers are not mapped back for comparison backends
-        return QPResult(z, y, "solved", it, self.cost(z))
+        return QPResult(z, y, "solved", r.iterations, self.cost(z))
