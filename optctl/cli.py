@@ -5,6 +5,10 @@ Subcommands::
     optctl list                                  experiments, one per line: name, description
     optctl run NAME [--out DIR] [--duration S] [--seed N] [--backend casadi|c]
                     [--rig FILE] [--retune] [--force] [--quiet] [--no-plots] [--debug]
+    optctl run NAME --campaign DIR --sample I [--out DIR]   one campaign sample alone
+    optctl sweep NAME --samples N --out DIR [--rig FILE] [--vary SPEC]... [--duration S]
+                    [--seed N] [--workers K | --scheduler ADDRESS] [--gains FILE.json]
+                    [--tune-budget N] [--resume]    Monte Carlo campaign on Dask (optctl.campaign)
     optctl rig check FILE [--speed-m-s V]        what an engineer checks before running a rig
     optctl bench NAME [ARGS...] | --list         benchmark scripts (timing goals live there)
     optctl codegen NAME --out DIR [--rig FILE] [--gains FILE.json] [--force] | --list
@@ -104,6 +108,120 @@ def _add_debug(p: argparse.ArgumentParser) -> None:
                    help="print the traceback of an internal error (also OPTCTL_DEBUG=1)")
 
 
+def _sample_index(text: str) -> int:
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a sample index (integer >= 0), got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a sample index (integer >= 0), got {text}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return v
+
+
+def _add_sweep_parser(sub) -> None:
+    s = sub.add_parser("sweep", help="Monte Carlo campaign of an experiment on Dask",
+                       description="Run an experiment over N sampled plants and noise seeds on dask.distributed "
+                       "(a local cluster of processes by default) and write DIR/samples.csv, summary.json and "
+                       "report.md with plots; sample i depends on (--seed, i) only.")
+    s.add_argument("name", help="experiment name (see `optctl list`) or module:factory")
+    s.add_argument("--rig", type=Path, default=None, metavar="FILE", help="nominal rig (TOML; default built-in)")
+    s.add_argument("--samples", type=_positive_int, required=True, metavar="N", help="number of samples")
+    s.add_argument("--vary", action="append", default=None, metavar="SPEC",
+                   help="section.key=DIST, repeatable: *0.5..1.2 (x nominal), +0..300 (+ nominal), A..B (value), "
+                   "normal(M,SD), loguniform(A,B); default: the experiment's uncertainty set; --vary none: "
+                   "only the noise seed")
+    s.add_argument("--duration", type=_duration, default=None, help="simulated time of every sample [s]")
+    s.add_argument("--seed", type=_seed, default=0, help="campaign seed, 0 <= N < 2**32 (default 0)")
+    w = s.add_mutually_exclusive_group()
+    w.add_argument("--workers", type=_positive_int, default=None, metavar="K",
+                   help="local worker processes (default: the number of cores)")
+    w.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on an existing Dask cluster, e.g. tcp://host:8786")
+    s.add_argument("--gains", type=Path, default=None, metavar="FILE.json",
+                   help="fixed gains {controller: {gain: value}} instead of tuning the nominal rig")
+    s.add_argument("--tune-budget", type=_positive_int, default=None, metavar="N",
+                   help="cap each of the nominal rig's gain searches at N evaluations")
+    s.add_argument("--resume", action="store_true", help="continue the interrupted campaign in --out")
+    s.add_argument("--out", type=Path, required=True, metavar="DIR", help="campaign folder")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--no-plots", action="store_true", help="skip report.md and its plots")
+    _add_debug(s)
+
+
+def _read_gains_file(path: Path) -> dict:
+    import json
+
+    try:
+        g = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--gains {path}: cannot read a JSON object ({exc})") from None
+    if not isinstance(g, dict) or not all(isinstance(v, dict) for v in g.values()):
+        raise ConfigError(f"--gains {path}: expected {{controller: {{gain: number}}}}")
+    for c, gs in g.items():
+        for k, v in gs.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"--gains {path}: {c}.{k} = {v!r} is not a finite number")
+    return g
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from optctl.campaign import run_campaign
+
+    vary = None if args.vary is None else ([] if args.vary == ["none"] else args.vary)
+    gains = None if args.gains is None else _read_gains_file(args.gains)
+    try:
+        res = run_campaign(args.name, args.out, samples=args.samples, rig=_load_rig(args.rig), vary=vary,
+                           duration_s=args.duration, seed=args.seed, workers=args.workers,
+                           scheduler=args.scheduler, resume=args.resume, gains=gains, tune_budget=args.tune_budget,
+                           progress=not args.quiet, report=not args.no_plots)
+    except KeyboardInterrupt:
+        print(f"optctl sweep: interrupted; the finished samples are in {args.out}/samples/ "
+              "(continue with the same command and --resume)", file=sys.stderr)
+        return 130
+    n_ok = len(res.records) - res.failed
+    print(f"{len(res.records)} samples ({n_ok} ran, {res.failed} failed; {res.ran} this call, "
+          f"{res.wall_s:.1f} s)")
+    print(f"wrote {res.out_dir}/: samples.csv, summary.json" + ("" if args.no_plots else ", report.md, plots/"))
+    return 0
+
+
+def _cmd_run_sample(args: argparse.Namespace) -> int:
+    from optctl.campaign import load_spec, sample_result
+    from optctl.runner import check_output_dir, resolve_experiment, write_run_folder
+
+    if args.campaign is None or args.sample is None:
+        raise ConfigError("--sample I and --campaign DIR go together: give both (the folder of optctl sweep --out)")
+    spec, _ = load_spec(args.campaign)
+    exp = resolve_experiment(args.name)
+    if spec.experiment not in (exp.name, args.name):
+        raise ConfigError(f"--campaign {args.campaign} is a campaign of {spec.experiment}, not {args.name}")
+    if args.sample >= spec.samples:
+        raise ConfigError(f"--sample must be < {spec.samples} (the campaign's samples), got {args.sample}")
+    rig = _load_rig(args.rig)
+    if rig is not None and rig.content_hash != spec.rig_hash:
+        raise ConfigError(f"--rig {args.rig} is not the campaign's nominal rig ({spec.rig_name}); drop --rig")
+    if args.out is not None:
+        check_output_dir(args.out, args.force)
+    res, noise_seed, values = sample_result(spec, args.sample, exp)
+    print(f"sample {args.sample}: noise seed {noise_seed}"
+          + "".join(f", {k} = {v!r}" for k, v in values.items()))
+    print(res.table())
+    if args.out is not None:
+        write_run_folder(res, exp, args.out, plot=not args.no_plots, force=args.force)
+        print(f"\nwrote {args.out}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="optctl",
@@ -127,6 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", type=Path, default=None, metavar="FILE",
                    help="run on this rig (TOML) instead of the built-in one; see `optctl rig check`")
     r.add_argument("--retune", action="store_true", help="re-run the tuning procedure (ignore cached gains)")
+    r.add_argument("--campaign", type=Path, default=None, metavar="DIR",
+                   help="with --sample: the campaign folder (optctl sweep --out DIR) whose sample to rerun")
+    r.add_argument("--sample", type=_sample_index, default=None, metavar="I",
+                   help="rerun sample I of --campaign DIR alone (its plant, noise seed and gains)")
     r.add_argument("--force", action="store_true", help="replace an --out folder holding a previous run")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -134,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the CasADi laws as CasADi functions (default; fused compiled loop) or as "
                    "their generated embedded C packages (software in the loop)")
     _add_debug(r)
+    _add_sweep_parser(sub)
     g = sub.add_parser("rig", help="rig files: check one",
                        description="Work with rig description files (TOML).")
     gsub = g.add_subparsers(dest="rig_cmd", metavar="ACTION", parser_class=_Parser)
@@ -194,6 +317,8 @@ def _load_rig(path: Path | None) -> Any:
 def _cmd_run(args: argparse.Namespace) -> int:
     from optctl.runner import check_output_dir, resolve_experiment, run_experiment, validate_run_options
 
+    if args.sample is not None or args.campaign is not None:
+        return _cmd_run_sample(args)
     exp = resolve_experiment(args.name)  # usage errors before any work
     rig = _load_rig(args.rig)
     validate_run_options(exp, args.duration, args.seed, args.backend, rig, args.retune)
@@ -459,6 +584,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_list()
         if args.cmd == "run":
             return _cmd_run(args)
+        if args.cmd == "sweep":
+            return _cmd_sweep(args)
         if args.cmd == "rig":
             return _cmd_rig(args)
         if args.cmd == "bench":

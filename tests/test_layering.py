@@ -28,7 +28,8 @@ any layer below, never above:
  5    experiments            ``optctl.experiments.*``
  6    tools                  ``optctl.cli``, ``optctl.__main__``, ``optctl.bench.*`` and the
                              package root ``optctl`` (a facade: the exception tree and, lazily,
-                             ``optctl.Rig``; no module imports it bare)
+                             ``optctl.Rig``; no module imports it bare); ``optctl.campaign.*``
+                             (campaigns run experiments found by name)
 ====  =====================  ==============================================================
 
 So the ``optctl.codegen`` package mixes layers on purpose: its build utility is a leaf,
@@ -90,6 +91,7 @@ _PREFIX = {
     "optctl.fmi": 4,  # FMI export: wraps generated packages (codegen) and the simulated rig
     "optctl.experiments": 5,
     "optctl.bench": 6,
+    "optctl.campaign": 6,
 }
 
 

@@ -1,0 +1,41 @@
+"""Monte Carlo campaigns (``optctl sweep``): an experiment over sampled plants and
+noise seeds on ``dask.distributed`` — a local cluster of processes by default, the
+same code on an existing cluster (``--scheduler tcp://host:port``).
+
+Needs the optional extra ``optctl[campaign]`` (``dask[distributed]``, ``tqdm``).
+See :mod:`optctl.campaign.engine` (execution, output folder, resume),
+:mod:`optctl.campaign.spec` (``--vary`` and reproducible draws) and
+:mod:`optctl.campaign.report` (table, summary, report).
+"""
+
+from __future__ import annotations
+
+from optctl.campaign.engine import (
+    CampaignResult,
+    CampaignSpec,
+    SampledRig,
+    load_spec,
+    make_spec,
+    read_sample_records,
+    run_campaign,
+    run_sample,
+    sample_result,
+)
+from optctl.campaign.spec import DEFAULT_VARY_6DOF, VarySpec, default_vary, draw_sample, parse_vary
+
+__all__ = [
+    "CampaignResult",
+    "CampaignSpec",
+    "SampledRig",
+    "load_spec",
+    "make_spec",
+    "read_sample_records",
+    "run_campaign",
+    "run_sample",
+    "sample_result",
+    "DEFAULT_VARY_6DOF",
+    "VarySpec",
+    "default_vary",
+    "draw_sample",
+    "parse_vary",
+]
