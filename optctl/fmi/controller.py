@@ -61,7 +61,7 @@ from optctl.exceptions import CodegenError, ConfigError
 from optctl.fmi import _build as B
 from optctl.fmi._layers import FMI2_LAYER, FMI3_LAYER
 
-__all__ = ["build_controller_fmu", "controller_variables", "replay_data", "package_replay"]
+__all__ = ["build_controller_fmu", "build_law_fmu", "controller_variables", "replay_data", "package_replay"]
 
 _MODEL_C = r"""/* fmu_@P@.c -- FMI @FMI@ co-simulation wrapper of the generated controller package "@P@"
  * (optctl fmu, see optctl.fmi.controller). Model part: value references -> the package's
@@ -348,11 +348,34 @@ def build_controller_fmu(name: str, out: str | os.PathLike, *, rig=None, gains: 
     with tempfile.TemporaryDirectory(prefix="optctl-fmu-") as tmp:
         pkg = Path(package_dir) if package_dir is not None else Path(tmp) / name
         generate(name, pkg, rig=rig, gains=gains)
-        man = json.loads((pkg / f"{name}.json").read_text())
-        P = man["prefix"]
-        vars_ = controller_variables(man)
-        lib = _library_files(pkg, man)
-        replay = package_replay(pkg)
+        return _wrap_package(pkg, name, out, fmi)
+
+
+def build_law_fmu(law, out: str | os.PathLike, *, fmi: int = 2, trajectory=None,
+                  package_dir: str | os.PathLike | None = None) -> Path:
+    """The FMU of any :class:`~optctl.protocol.CasadiLaw` (not only registry targets):
+    :func:`optctl.codegen.package.generate_package` of ``law`` (``trajectory``: its
+    replay data ``(Y, R)`` or maker, as there), wrapped like :func:`build_controller_fmu`."""
+    from optctl.codegen.package import generate_package
+
+    if fmi not in B.FMI_VERSIONS:
+        raise ConfigError(f"--fmi must be 2 or 3, got {fmi!r}")
+    if Path(out).suffix.lower() != ".fmu":
+        raise ConfigError(f"--out {out}: an FMU file name ends in .fmu")
+    B.fmi_headers_dir()
+    with tempfile.TemporaryDirectory(prefix="optctl-fmu-") as tmp:
+        pkg = Path(package_dir) if package_dir is not None else Path(tmp) / "pkg"
+        generate_package(law, pkg, trajectory=trajectory)
+        return _wrap_package(pkg, law.name, out, fmi)
+
+
+def _wrap_package(pkg: Path, name: str, out, fmi: int) -> Path:
+    """Wrap the generated package in ``pkg`` as the FMU ``out``."""
+    man = json.loads(next(iter(sorted(pkg.glob("*.json")))).read_text())
+    P = man["prefix"]
+    vars_ = controller_variables(man)
+    lib = _library_files(pkg, man)
+    replay = package_replay(pkg)
     vendor = man.get("vendor") or {}
     wrapper = f"fmu_{P}.c"
     sources = sorted([f for f in lib if f.endswith(".c") and f not in vendor.get("srcs", [])] + [wrapper])
