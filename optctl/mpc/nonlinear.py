@@ -60,6 +60,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from optctl.allocation.backends import OSQPWorkspace
 from optctl.exceptions import ConfigError
 from optctl.models.hydraulics import CylinderParams, fluid_force, friction_force, pressure_rates
 from optctl.mpc.qp import DEFAULT_OSQP_SETTINGS
@@ -442,8 +443,6 @@ class HydraulicNMPC(Controller):
 
     # ------------------------------------------------------------------ solvers
     def _rti(self, wbar, lam, par, rho):
-        import osqp
-
         out = self._qp_call(wbar, par)
         Hx, q, Ax, lo, hi, cost = (np.asarray(o, float).ravel() for o in out)
         cost = float(cost[0])
@@ -456,26 +455,19 @@ class HydraulicNMPC(Controller):
                 Pm.data[:] = Hx
                 Am = _csc(self._Asp)
                 Am.data[:] = Ax
-                s = osqp.OSQP()
-                s.setup(Pm, q, Am, lo, hi, **self._settings)
-                self._osqp = s
+                self._osqp = OSQPWorkspace(Pm, q, Am, lo, hi, **self._settings)
             else:
                 self._osqp.update(q=q, l=lo, u=hi, Px=Hx, Ax=Ax)
-            s = self._osqp
-            if not np.isfinite(rho):
-                rho = self._settings.get("rho", 0.1)
-            if s._solver.get_settings().rho != rho:
-                s.update_settings(rho=float(rho))
-            s.warm_start(x=np.zeros(self.nw), y=lam)
-            r = s.solve(raise_error=False)
         except Exception:  # noqa: BLE001 - a solver failure is data
             return wbar, lam, -2, 0, np.nan, cost, defect
-        S = osqp.SolverStatus
-        st = r.info.status_val
-        code = {S.OSQP_SOLVED: 0, S.OSQP_SOLVED_INACCURATE: 1, S.OSQP_MAX_ITER_REACHED: 2}.get(st, -1)
-        dw = np.array(r.x, float)
-        rho_now = float(s._solver.get_settings().rho)
-        return wbar + dw, np.array(r.y, float), code, int(r.info.iter), rho_now, cost, defect
+        if not np.isfinite(rho):
+            rho = self._settings.get("rho", 0.1)
+        r = self._osqp.solve(np.zeros(self.nw), lam, float(rho))
+        if r.status == "error" and r.message.startswith("osqp raised"):
+            return wbar, lam, -2, 0, np.nan, cost, defect
+        code = {"solved": 0, "inaccurate": 1, "max_iter": 2}.get(r.status, -1)
+        dw = np.full(self.nw, np.nan) if r.x is None else r.x
+        return wbar + dw, (lam * np.nan if r.y is None else r.y), code, r.iterations, r.rho, cost, defect
 
     def _ipopt(self, wbar, lam, par):
         ng = self.n_g
