@@ -47,6 +47,25 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
   ``sat_fraction``; for ``cascade-dob`` also ``rmse_vel_kalman_mm_s`` and
   ``rmse_vel_diff_mm_s``: the two velocity estimators run on that run's measured
   lengths, RMS error against the plant's true leg velocity.
+
+- **On a user's rig** (``optctl run seed001-dob-cascade --rig FILE``, 6 legs;
+  :mod:`experiments._rig`): plant ``rig.plant(mismatch=True, mismatch_seed=0)``; the
+  heave is ``z = z0 + A s sin(w t)`` about the rig's neutral height ``z0`` with the
+  rig scale ``s = min(stroke margin / 0.25 m, full-opening leg speed / zju6dof's)``
+  (1 on ``zju6dof``, exactly: there the reference is today's bit for bit; lab6: 0.70,
+  35 mm); the Kalman filter of the cascade uses the rig's leg-sensor variance
+  (``[sensors] q_noise_m, q_quant_m``; on ``zju6dof`` the value it always had). The
+  three searches above run on the rig (same grids, stages, starts, tuning-run length
+  ``min(tune_s, duration)``, noise seed ``seed + 1000``) and their results are cached
+  by rig content hash and procedure hash (:func:`optctl.tuning.tuned_gains`; the next
+  run on the same rig uses them, ``retune=True`` / ``--retune`` forces a new search);
+  ``settings.json`` records gains, source (``tuned`` / ``cache``), cache file and rig.
+  Tuning budget: the full procedure (~150 evaluations of a 6 s closed loop: 78 + 22
+  + 50 on lab6); measured on lab6 on this machine (2 cores shared with other jobs,
+  load ~8): 150 s of tuning, 8 min for the whole 32 s run including the C builds of
+  the new rig's plant and laws; a second run is served from the cache. ``tune_budget``
+  (a keyword of :meth:`Seed001Experiment.run`) caps each search's distinct
+  evaluations, for quick checks and CI.
 """
 
 from __future__ import annotations
@@ -139,12 +158,17 @@ class Seed001Experiment(Experiment):
         """Heave amplitude [m] on a rig: :attr:`amplitude_m` x the rig scale (exact on zju6dof)."""
         return self.amplitude_m if scale is None or scale.identity else self.amplitude_m * scale.translation
 
-    def _setup(self, plant: HydraulicPlatformPlant, duration_s: float, scale: RigScale | None = None) -> _Setup:
-        dt = plant.dt_s
-        t = np.arange(int(round(duration_s / dt))) * dt
+    def reference(self, design, dt_s: float, duration_s: float, scale: RigScale | None = None):
+        """``(t, X, joint reference)`` of the heave on ``design`` (its neutral pose; amplitude
+        :meth:`amplitude_for` ``scale``)."""
+        t = np.arange(int(round(duration_s / dt_s))) * dt_s
         axis = SineAxis(axis=2, amplitude=self.amplitude_for(scale), freq_hz=self.omega_rad_s / (2 * np.pi))
-        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, [axis], t, ramp_s=RAMP_S)
-        return _Setup(plant, t, X, joint_reference(plant.design, X, Xd, Xdd))
+        X, Xd, Xdd = sine_pose_trajectory(design.X0, [axis], t, ramp_s=RAMP_S)
+        return t, X, joint_reference(design, X, Xd, Xdd)
+
+    def _setup(self, plant: HydraulicPlatformPlant, duration_s: float, scale: RigScale | None = None) -> _Setup:
+        t, X, jref = self.reference(plant.design, plant.dt_s, duration_s, scale)
+        return _Setup(plant, t, X, jref)
 
     # -- laws -----------------------------------------------------------------------
     @staticmethod
@@ -198,20 +222,25 @@ class Seed001Experiment(Experiment):
         }
 
     def _tune_all(self, plant, seed: int, progress: Progress, scale: RigScale | None = None, rig=None,
-                  retune: bool = False, tune_budget: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+                  retune: bool = False, tune_budget: int | None = None, which: tuple[str, ...] | None = None,
+                  tune_s: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         """``({controller: gains}, {controller: settings record})`` by the recorded procedure.
 
         ``rig=None`` (the built-in rig as the package runs it): tuned now, every run.
         Otherwise through :func:`experiments._rig.gains_for`: cached by rig content hash
         and procedure hash, ``retune`` forcing a new search, ``tune_budget`` capping the
-        distinct evaluations of each search (part of the procedure hash).
+        distinct evaluations of each search (part of the procedure hash). ``which``:
+        the controllers to tune (default all); ``tune_s``: tuning-run length (default
+        ``min(self.tune_s, duration)``).
         """
-        tune_len = min(self.tune_s, self._duration)
+        tune_len = min(self.tune_s, self._duration) if tune_s is None else float(tune_s)
         S = self._setup(plant, tune_len, scale)
         desc = f"{COST_TEXT}; {S.t[-1] + plant.dt_s:g} s tuning run, noise seed {seed + 1000}"
         gains: dict[str, Any] = {}
         records: dict[str, Any] = {}
         for name, (cost, grid, x0) in self.searches(plant, S, seed).items():
+            if which is not None and name not in which:
+                continue
             def tune(on_eval, cost=cost, grid=grid, x0=x0):
                 return grid_then_coordinate(cost, grid, x0, stages=STAGES, description=desc,
                                             max_evaluations=tune_budget, on_evaluation=on_eval)

@@ -106,6 +106,19 @@ NMPC, whose valve command is a bounded decision variable, asks nothing beyond th
 limit and also tracks best (28 mm RMS vs 35 / 32 mm). RTI closed-loop cost = 1.0004 x
 IPOPT's at 1/40 of the step time; warm starts cut OSQP iterations by 72 % (median).
 
+**On a user's rig** (``optctl run compare-analytic-mpc --rig FILE``, 6 legs;
+:mod:`experiments._rig`): plant ``rig.plant(...)`` with the same mismatch; every
+scenario about the rig's neutral pose with translations x ``s`` and rotations x
+``s r_b / r`` (rig scale ``s``: stroke margin and full-opening leg speed relative to
+``zju6dof``; 1 there, exactly), the multi-axis payload offset x ``r / r_b``;
+``cascade-dob`` gains by ``seed001-dob-cascade``'s procedure on the rig and
+``sync-cascade`` gains by ``seed000-sync-cascade``'s, both cached by rig content hash
+under those experiments' names (a run of either experiment fills the cache for this
+one); the MPCs from the one public recipe :func:`optctl.mpc.builders.linear_mpc_for_rig`
+with the settings above (on ``zju6dof`` it reproduces them bit for bit). The NMPC
+grid is not re-run (its weights are kept). ``tune_budget`` caps each search's
+evaluations and then also shortens the tuning runs to the scenario duration.
+
 ``extra``: ``rti_vs_ipopt`` — ``nmpc-rti`` and the same NMPC solved to convergence by
 IPOPT each step, closed loop on the constrained scenario for ``IPOPT_S`` seconds
 from the start of its full-amplitude part (the shared NMPC stage cost summed over the
@@ -123,8 +136,8 @@ from typing import Any
 
 import numpy as np
 
-from optctl.laws.cascade import build_cascade_law, force_limits, g_floor
-from optctl.laws.mpc_cascade import MPCForceCascade, PerLegNMPC, valve_velocity_limits
+from optctl.laws.cascade import build_cascade_law, force_limits
+from optctl.laws.mpc_cascade import MPCForceCascade, PerLegNMPC
 from optctl.laws.synchronous import sync_matrices
 from optctl.models.stewart import load_platform
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
@@ -132,6 +145,8 @@ from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
+
+from optctl.experiments._rig import check_rig, is_package_rig, reference_scale, rig_record, scale_axes
 
 __all__ = ["EXPERIMENT", "CompareAnalyticMPC", "SCENARIOS", "CONTROLLERS", "MPC_CONTROLLERS"]
 
@@ -210,13 +225,43 @@ class CompareAnalyticMPC(Experiment):
     default_duration_s = 4.0  # per scenario
     ci_duration_s = 1.4  # per scenario
 
+    rig_legs = 6
+    min_duration_s = 1.2  # the 1 s fade-ins plus a few samples
+
     def __init__(self) -> None:
-        self._cache: dict[str, Any] = {}
+        self._caches: dict[str, dict[str, Any]] = {}
+        self.use_rig(None)
+
+    def use_rig(self, rig) -> None:
+        """Select the rig the next calls work on (``None``: ``zju6dof``); models, plants and
+        laws are cached per rig content."""
+        self._rig = rig
+        self._cache = self._caches.setdefault("zju6dof-package" if rig is None else str(rig.content_hash), {})
+
+    @property
+    def dt_s(self) -> float:
+        return DT if self._rig is None else float(self._rig.dt_s)
+
+    def scale(self):
+        if "scale" not in self._cache:
+            self._cache["scale"] = reference_scale(self._rig, "zju6dof", self.design()["platform"])
+        return self._cache["scale"]
+
+    def scenarios(self) -> tuple[Scenario, ...]:
+        """:data:`SCENARIOS` on the current rig (the very objects on ``zju6dof``)."""
+        sc = self.scale()
+        if sc.identity:
+            return SCENARIOS
+        k = sc.radius_m / sc.radius_builtin_m
+        return tuple(Scenario(s.name, scale_axes(s.axes, sc), s.ramp_s,
+                              None if s.payload_com_m is None else
+                              (k * s.payload_com_m[0], k * s.payload_com_m[1], s.payload_com_m[2]))
+                     for s in SCENARIOS)
 
     # -- models ------------------------------------------------------------------------
     def design(self):
         if "design" not in self._cache:
-            d = load_platform("zju6dof")
+            d = load_platform("zju6dof") if self._rig is None else self._rig.platform()
             X0 = d.X0
             J = d.jacobian_num(X0)
             Ji = np.linalg.inv(J)
@@ -229,19 +274,37 @@ class CompareAnalyticMPC(Experiment):
     def plant(self, sc: Scenario) -> HydraulicPlatformPlant:
         key = f"plant-{sc.payload_com_m}"
         if key not in self._cache:
-            self._cache[key] = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0,
-                                                      payload_com_m=sc.payload_com_m)
+            if self._rig is None:
+                self._cache[key] = HydraulicPlatformPlant("zju6dof", dt_s=DT, mismatch=True, mismatch_seed=0,
+                                                          payload_com_m=sc.payload_com_m)
+            else:
+                self._cache[key] = self._rig.plant(mismatch=True, mismatch_seed=0, payload_com_m=sc.payload_com_m)
         return self._cache[key]
 
     def reference(self, sc: Scenario, duration_s: float):
         d = self.design()["platform"]
-        t = np.arange(int(round(duration_s / DT))) * DT
+        dt = self.dt_s
+        t = np.arange(int(round(duration_s / dt))) * dt
         X, Xd, Xdd = sine_pose_trajectory(d.X0, list(sc.axes), t, ramp_s=sc.ramp_s)
         return t, X, Xd, Xdd, joint_reference(d, X, Xd, Xdd)
 
     # -- analytic laws ------------------------------------------------------------------
-    def cascade_gains(self, seed: int, progress: Progress) -> dict[str, Any]:
-        """``cascade-dob`` gains by the seed-001 experiment's own tuning procedure."""
+    def cascade_gains(self, seed: int, progress: Progress, retune: bool = False,
+                      tune_budget: int | None = None, duration_s: float | None = None) -> dict[str, Any]:
+        """``cascade-dob`` gains by the seed-001 experiment's own tuning procedure (on a
+        user's rig: that experiment's cached result, :meth:`Seed001Experiment._tune_all`)."""
+        if "cascade_tuning" not in self._cache and (self._rig is not None or retune or tune_budget is not None):
+            from optctl.experiments.seed001_dob_cascade import EXPERIMENT as E001
+            from optctl.rig import Rig
+
+            rig = self._rig if self._rig is not None else Rig.builtin("zju6dof")
+            tune_len = E001.tune_s if tune_budget is None else min(E001.tune_s, float(duration_s or E001.tune_s))
+            E001._duration = tune_len
+            plant = E001._plant(rig)
+            gains, rec = E001._tune_all(plant, seed, progress, reference_scale(rig, "zju6dof", plant.design), rig,
+                                        retune, tune_budget, which=("cascade-dob",), tune_s=tune_len)
+            self._cache["cascade_tuning"] = {**rec["cascade-dob"], "gains": gains["cascade-dob"],
+                                             "by": "seed001-dob-cascade's procedure (its cache entry)"}
         if "cascade_tuning" not in self._cache:
             from optctl.experiments._seed001_common import COST_TEXT, GRIDS, STAGES
             from optctl.experiments.seed001_dob_cascade import EXPERIMENT as E001
@@ -268,8 +331,10 @@ class CompareAnalyticMPC(Experiment):
         if key not in self._cache:
             d = self.design()["platform"]
             cyl = d.cylinder.with_(u_max=1e9) if unbounded else d.cylinder
-            self._cache[key] = build_cascade_law(d, cylinder=cyl, dob=True, velocity="kalman",
-                                                 name="cascade_dob").compiled()
+            from optctl.experiments._seed001_common import sensor_variance_m2
+
+            self._cache[key] = build_cascade_law(d, cylinder=cyl, dob=True, velocity="kalman", dt_s=self.dt_s,
+                                                 kalman_R_m2=sensor_variance_m2(d), name="cascade_dob").compiled()
         return self._cache[key]
 
     def sync_law(self, unbounded: bool = False):
@@ -278,17 +343,26 @@ class CompareAnalyticMPC(Experiment):
             from optctl.laws.synchronous import PAPER_GAINS, build_sync_cascade_law
 
             d = self.design()["platform"]
-            rodless = load_platform("zju6dof", body__m_rod_kg=0.0)
+            rodless = (load_platform("zju6dof", body__m_rod_kg=0.0) if self._rig is None
+                       else self._rig.with_(body__m_rod_kg=0.0).platform())
             cyl = d.cylinder.with_(u_max=1e9) if unbounded else d.cylinder
-            self._cache[key] = build_sync_cascade_law(rodless, cyl, DT, m_piston_kg=d.params.m_rod_kg,
+            self._cache[key] = build_sync_cascade_law(rodless, cyl, self.dt_s, m_piston_kg=d.params.m_rod_kg,
                                                       gains=PAPER_GAINS, fip="desired").compiled()
         return self._cache[key]
 
-    def sync_params(self) -> tuple[np.ndarray, dict]:
+    def sync_params(self, retune: bool = False, tune_budget: int | None = None, duration_s: float | None = None,
+                    progress=None) -> tuple[np.ndarray, dict]:
+        """``sync-cascade`` parameters and gains: the seed-000 gains file on ``zju6dof``,
+        else that experiment's procedure on the rig (its cache entry)."""
         from optctl.experiments.seed000_sync_cascade import EXPERIMENT as E000
+        from optctl.experiments.seed000_sync_cascade import TUNE_S as TUNE_S000
         from optctl.laws.synchronous import SYNC_CASCADE_PARAMS
 
-        g = E000.load_gains()["sync-cascade"]["gains"]
+        if is_package_rig(self._rig, "zju6dof") and not retune and tune_budget is None:
+            g = E000.load_gains()["sync-cascade"]["gains"]
+        else:
+            tune_len = TUNE_S000 if tune_budget is None else min(TUNE_S000, float(duration_s or TUNE_S000))
+            g = E000.resolve_gains(self._rig, retune, tune_budget, tune_len, progress)["sync-cascade"].gains
         p = self.sync_law().default_params()
         for k, v in g.items():
             p[SYNC_CASCADE_PARAMS.index(k)] = v
@@ -301,39 +375,23 @@ class CompareAnalyticMPC(Experiment):
             self._cache[key] = self._mpc_settings(ki_per_s)
         return self._cache[key]
 
-    def _mpc_settings(self, ki_per_s: float) -> dict[str, Any]:
-        from optctl.mpc.linear import joint_space_masked_model
+    def mpc_design(self, ki_per_s: float):
+        """The linear-MPC design of the current rig by the public recipe
+        (:func:`optctl.mpc.builders.linear_mpc_for_rig`) with this experiment's settings."""
+        from optctl.mpc.builders import linear_mpc_for_rig
 
-        D = self.design()
-        d = D["platform"]
-        n = d.n
-        cyl = d.cylinder
-        ki_model = ki_per_s / KI_LAG
-        f = joint_space_masked_model(d, ki_model, DT)
-        A, B, E = (np.asarray(v, float) for v in f(np.r_[np.zeros(4 * n), d.X0]))
-        m_bar = float(np.mean(np.diag(D["Mq"])))
-        q_p = OMEGA_C**4 * m_bar**2 * R_FORCE
-        C = np.zeros((n, 3 * n))
-        C[np.arange(n), 3 * np.arange(n)] = 1.0
-        Fmin, Fmax = force_limits(cyl)
-        g_mid = g_floor(cyl) / 0.02
-        v_ext, v_ret = valve_velocity_limits(cyl, float(np.mean(D["F_static"])))
-        qn = D["q_n"]
-        lo = d.params.q_min_m + STROKE_MARGIN_M - qn
-        hi = d.params.q_min_m + d.params.stroke_m - STROKE_MARGIN_M - qn
-        x_lb = np.ravel(np.column_stack([lo, np.full(n, -V_FRACTION * v_ret), np.full(n, -np.inf)]))
-        x_ub = np.ravel(np.column_stack([hi, np.full(n, V_FRACTION * v_ext), np.full(n, np.inf)]))
-        common = dict(
-            settings={"max_iter": OSQP_MAX_ITER, "eps_abs": OSQP_EPS, "eps_rel": OSQP_EPS},
-            dt_s=DT, N=N_LIN, Q=q_p * C.T @ C, R=R_FORCE * np.eye(n), C=C, E=E, x_lb=x_lb, x_ub=x_ub,
-            u_lb=Fmin, u_ub=Fmax, du_lb=-DF_FRACTION * g_mid, du_ub=DF_FRACTION * g_mid,
-            x_scale=[0.01, 0.1, 1e4] * n, u_scale=[1e4] * n, soft_x=[True, True, False] * n,
-            soft_weight=SOFT_WEIGHT, preview=True,
-        )
-        W_sync = q_p * float(np.mean(qn)) ** 2 / 4.0
-        return {"A": A, "B": B, "common": common, "W_sync": W_sync, "ki_model_per_s": ki_model, "q_p": q_p,
-                "m_bar_kg": m_bar, "F_range_N": (Fmin, Fmax), "dF_max_N_s": DF_FRACTION * g_mid,
-                "v_max_m_s": (V_FRACTION * v_ext, V_FRACTION * v_ret)}
+        return linear_mpc_for_rig(
+            self.design()["platform"], N=N_LIN, dt_s=self.dt_s, ki_per_s=ki_per_s, ki_lag=KI_LAG,
+            omega_c_rad_s=OMEGA_C, r_force_per_N2=R_FORCE, df_fraction=DF_FRACTION, v_fraction=V_FRACTION,
+            stroke_margin_m=STROKE_MARGIN_M, soft_weight=SOFT_WEIGHT, osqp_max_iter=OSQP_MAX_ITER,
+            osqp_eps=OSQP_EPS, preview=True)
+
+    def _mpc_settings(self, ki_per_s: float) -> dict[str, Any]:
+        md = self.mpc_design(ki_per_s)
+        i = md.info
+        return {"A": md.A, "B": md.B, "common": md.kwargs, "W_sync": i["W_sync"], "ki_model_per_s": i["ki_model_per_s"],
+                "q_p": i["q_p_per_m2"], "m_bar_kg": i["m_bar_kg"], "F_range_N": i["F_range_N"],
+                "dF_max_N_s": i["dF_max_N_s"], "v_max_m_s": i["v_max_m_s"]}
 
     def mpc_controller(self, name: str, ki_per_s: float, ko_per_s: float, warm_start: bool = True,
                        solver: str = "rti"):
@@ -350,7 +408,7 @@ class CompareAnalyticMPC(Experiment):
 
             legs = []
             for i in range(d.n):
-                kw = dict(m_kg=float(m_dob[i]), dt_s=DT, N=N_NMPC, solver=solver, preview=True,
+                kw = dict(m_kg=float(m_dob[i]), dt_s=self.dt_s, N=N_NMPC, solver=solver, preview=True,
                           weights=NMPCWeights(**NMPC_WEIGHTS),
                           stroke_margin_m=STROKE_MARGIN_M)
                 if solver == "rti":
@@ -427,7 +485,7 @@ class CompareAnalyticMPC(Experiment):
         tok = CONTROLLER_BACKEND.set("casadi")
         try:
             k = min(len(ref), int(round(0.1 / law.dt_s)))
-            tr = simulate(EXPERIMENT.plant(SCENARIOS[0]), one, ref[:k], seed=0)
+            tr = simulate(EXPERIMENT.plant(EXPERIMENT.scenarios()[0]), one, ref[:k], seed=0)
         finally:
             CONTROLLER_BACKEND.reset(tok)
         return sil_controller(one, trajectory=(tr.y, ref[:k]))
@@ -490,17 +548,30 @@ class CompareAnalyticMPC(Experiment):
         return ControllerRun(f"{sc.name}/{name}", metrics, tr.diverged, tr.message, series, units)
 
     # -- the experiment --------------------------------------------------------------------
-    def gains(self, seed: int, progress: Progress) -> dict[str, Any]:
-        tun = self.cascade_gains(seed, progress)
-        sp, sg = self.sync_params()
-        return {"cascade": tun["gains"], "cascade_tuning": tun, "sync_p": sp, "sync": sg}
+    def gains(self, seed: int, progress: Progress, retune: bool = False, tune_budget: int | None = None,
+              duration_s: float | None = None, sync: bool = True) -> dict[str, Any]:
+        tun = self.cascade_gains(seed, progress, retune, tune_budget, duration_s)
+        out = {"cascade": tun["gains"], "cascade_tuning": tun, "sync_p": None, "sync": None}
+        if sync:
+            out["sync_p"], out["sync"] = self.sync_params(retune, tune_budget, duration_s, progress)
+        return out
 
     def run(self, duration_s: float, seed: int, progress: Progress,
             scenarios: tuple[str, ...] | None = None, controllers: tuple[str, ...] | None = None,
-            extras: bool = True) -> ExperimentResult:
-        G = self.gains(seed, progress)
+            extras: bool = True, rig=None, retune: bool = False, tune_budget: int | None = None) -> ExperimentResult:
+        """Every scenario x controller on ``rig`` (``None``: ``zju6dof``).
+
+        ``scenarios`` / ``controllers`` select a subset; ``extras``: also the RTI-vs-IPOPT
+        and warm-start comparisons; ``retune``: re-tune the analytic laws even where saved
+        or cached gains exist; ``tune_budget``: at most that many distinct evaluations per
+        search (and tuning runs no longer than ``duration_s``).
+        """
+        check_rig(self.name, self.rig_legs, rig)
+        self.use_rig(rig)
+        G = self.gains(seed, progress, retune, tune_budget, duration_s,
+                       sync=controllers is None or "sync-cascade" in controllers)
         runs: list[ControllerRun] = []
-        for sc in SCENARIOS:
+        for sc in self.scenarios():
             if scenarios is not None and sc.name not in scenarios:
                 continue
             for name in controllers or CONTROLLERS:
@@ -512,11 +583,14 @@ class CompareAnalyticMPC(Experiment):
         extra: dict[str, Any] = {
             "scenarios": {sc.name: {"axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase}
                                              for a in sc.axes], "fade_in_s": sc.ramp_s,
-                                    "payload_com_m": sc.payload_com_m} for sc in SCENARIOS},
+                                    "payload_com_m": sc.payload_com_m} for sc in self.scenarios()},
+            "rig": rig_record(rig, "zju6dof"),
+            "rig_scale": self.scale().to_dict(),
             "duration_per_scenario_s": duration_s,
             "cascade_dob_tuning": G["cascade_tuning"],
             "sync_cascade_gains": G["sync"],
-            "mpc": {"N_linear": N_LIN, "N_nmpc": N_NMPC, "dt_s": DT, "omega_c_rad_s": OMEGA_C, "R_per_N2": R_FORCE,
+            "gains": {"cascade-dob": G["cascade"], **({"sync-cascade": G["sync"]} if G["sync"] is not None else {})},
+            "mpc": {"N_linear": N_LIN, "N_nmpc": N_NMPC, "dt_s": self.dt_s, "omega_c_rad_s": OMEGA_C, "R_per_N2": R_FORCE,
                     "q_p_per_m2": s["q_p"], "m_bar_kg": s["m_bar_kg"], "W_sync": s["W_sync"],
                     "ki_inner_per_s": KI_MPC, "osqp_max_iter": OSQP_MAX_ITER, "ki_model_per_s": s["ki_model_per_s"],
                     "force_range_N": s["F_range_N"], "dF_max_N_s": s["dF_max_N_s"],
@@ -534,7 +608,7 @@ class CompareAnalyticMPC(Experiment):
         """RTI vs IPOPT (closed-loop NMPC cost) and warm vs cold OSQP, constrained scenario."""
         from optctl.mpc.nonlinear import NMPCWeights
 
-        sc = SCENARIOS[2]
+        sc = self.scenarios()[2]
         T = min(duration_s, sc.ramp_s + IPOPT_S)
         ki, ko = KI_MPC, G["cascade"]["ko_per_s"]
         out: dict[str, Any] = {}

@@ -64,12 +64,16 @@ class PidSine(Experiment):
     rig_legs = 6
     min_duration_s = 1.2  # the 1 s fade-in plus a few samples
 
-    def _reference(self, plant: HydraulicPlatformPlant, duration_s: float, scale=None):
-        dt = plant.dt_s
-        t = np.arange(int(round(duration_s / dt))) * dt
+    def reference(self, design, dt_s: float, duration_s: float, scale=None):
+        """``(t, X, joint reference)`` of the heave on ``design`` (its neutral pose; the
+        amplitude scaled by the rig scale ``scale``)."""
+        t = np.arange(int(round(duration_s / dt_s))) * dt_s
         axes = [HEAVE] if scale is None else list(scale_axes([HEAVE], scale))
-        X, Xd, Xdd = sine_pose_trajectory(plant.design.X0, axes, t, ramp_s=RAMP_S)
-        return t, X, joint_reference(plant.design, X, Xd, Xdd)
+        X, Xd, Xdd = sine_pose_trajectory(design.X0, axes, t, ramp_s=RAMP_S)
+        return t, X, joint_reference(design, X, Xd, Xdd)
+
+    def _reference(self, plant: HydraulicPlatformPlant, duration_s: float, scale=None):
+        return self.reference(plant.design, plant.dt_s, duration_s, scale)
 
     @staticmethod
     def start(with_ff: bool) -> dict[str, float]:

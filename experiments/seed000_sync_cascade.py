@@ -206,6 +206,11 @@ class SyncCascadeExperiment(Experiment):
         jref = joint_reference(design, X, Xd, Xdd)
         return t, X, Xd, Xdd, jref
 
+    @staticmethod
+    def axes_for(rig=None) -> tuple[SineAxis, ...]:
+        """:data:`AXES` on ``rig`` (rig-relative amplitudes; the very objects on ``zju6dof``)."""
+        return scale_axes(AXES, reference_scale(rig, "zju6dof"))
+
     # -- parameters ------------------------------------------------------------------------
     def sync_params(self, g: dict[str, float], beta: float | None = None, rig=None) -> np.ndarray:
         p = self.setup(rig)["sync"].default_params()
@@ -515,7 +520,8 @@ def tune_sync(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = No
     the paper's gains, coarse then fine; (b) fine from a design start (inner loop at a
     quarter of the valve bandwidth, outer loop 5x slower, critically damped on the mean
     effective leg mass); the better one continues; then beta over ``BETA_GRID`` and fine
-    sweeps at the chosen beta. ``max_evaluations`` caps each search."""
+    sweeps at the chosen beta. ``max_evaluations`` caps each search (and the beta grid
+    to the paper's 0.2 plus its first ``max_evaluations`` values)."""
     ex = EXPERIMENT
     text = _cost_text(tune_s)
     b = ex.setup(rig)
@@ -524,7 +530,7 @@ def tune_sync(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = No
     paper = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
              "Lam_per_s": PAPER_GAINS.Lam}
     per = (1 + MAX_SWEEPS * 5 * len(FINE)) if max_evaluations is None else max_evaluations
-    cnt = _Counter(on_evaluation, 4 * per + len(BETA_GRID))
+    cnt = _Counter(on_evaluation, 4 * per + (len(BETA_GRID) if max_evaluations is None else 1 + max_evaluations))
 
     def cs(g, beta=PAPER_GAINS.beta):
         return ex.cost("sync-cascade", ex.sync_params(g, beta=beta, rig=rig), tune_s, rig=rig)["cost"]
@@ -553,7 +559,10 @@ def tune_sync(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = No
 
     # beta: smallest synchronisation error within 5 % of the best cost (beta > 0)
     log_b = []
-    for beta in BETA_GRID:
+    # a budget caps this grid too: its first max_evaluations values (the paper's 0.2 kept)
+    grid = BETA_GRID if max_evaluations is None else tuple(
+        dict.fromkeys((PAPER_GAINS.beta,) + BETA_GRID[:max(1, int(max_evaluations))]))
+    for beta in grid:
         r = ex.cost("sync-cascade", ex.sync_params(best.gains, beta=beta, rig=rig), tune_s, rig=rig)
         log_b.append({"beta_m2_s": beta, **r})
         cnt(len(log_b), 0)

@@ -111,12 +111,21 @@ class ShakingTable(Experiment):
         return out
 
     def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
-            tune_budget: int | None = None) -> ExperimentResult:
+            tune_budget: int | None = None, controllers: tuple[str, ...] | None = None,
+            robustness: bool = True) -> ExperimentResult:
         """Run every controller on ``rig`` (``None``: the built-in ``shaking_table``).
 
         ``retune``: re-run the tuning procedure even where a cached result exists;
-        ``tune_budget``: at most that many distinct evaluations per search.
+        ``tune_budget``: at most that many distinct evaluations per search;
+        ``controllers``: a subset of :data:`CONTROLLERS` (on a user's rig only the
+        needed searches run); ``robustness``: also the rows on the other plant draws.
         """
+        chosen = tuple(CONTROLLERS if controllers is None else controllers)
+        unknown = [c for c in chosen if c not in CONTROLLERS]
+        if unknown:
+            from optctl.exceptions import ExperimentError
+
+            raise ExperimentError(f"{self.name}: unknown controllers {unknown}; choose from {list(CONTROLLERS)}")
         check_rig(self.name, self.rig_legs, rig)
         plant = make_plant(rig=rig)
         design = plant.design
@@ -130,17 +139,17 @@ class ShakingTable(Experiment):
             from optctl.rig import Rig
 
             tuned = self.tuned_on_rig(rig if rig is not None else Rig.builtin("shaking_table"), seed, progress,
-                                      scale, retune, tune_budget, min(TUNE_S, float(duration_s)))
+                                      scale, retune, tune_budget, min(TUNE_S, float(duration_s)), which=chosen)
         law = build_hybrid_law(design, dt).compiled()
         E_ref = law.E_ref
         cqp_law = self._cascade_qp_law(design)
         runs = []
         # the experiment's plant (mismatch seed 0), then the same tuned controllers on other
         # imperfection draws (robustness check; the gains are not retuned for them)
-        for ms in (0,) + tuple(ROBUST_PLANTS):
+        for ms in (0,) + (tuple(ROBUST_PLANTS) if robustness else ()):
             pl = plant if ms == 0 else make_plant(mismatch_seed=ms, rig=rig)
             _, X_ref, r = reference(pl, duration_s, scale=scale)
-            for name in CONTROLLERS:
+            for name in chosen:
                 g = tuned[name]["gains"]
                 label = name if ms == 0 else f"{name} (plant {ms})"
                 progress.start(label)
@@ -158,7 +167,7 @@ class ShakingTable(Experiment):
                 runs.append(self._run(label, design, E_ref, tr, X_ref, series=ms == 0))
         extra = {
             "tuning": tuned,
-            "gains": {k: tuned[k]["gains"] for k in CONTROLLERS},
+            "gains": {k: tuned[k]["gains"] for k in chosen},
             "mismatch": plant.mismatch_report,
             "imperfections": {"MismatchSpec": MISMATCH.__dict__, "joint_error_m": JOINT_ERROR_M,
                               "mismatch_seed": 0},
