@@ -239,6 +239,9 @@ def build_cascade_law_n(
     kalman_q_jerk: float = 10.0,
     kalman_R_m2: float | None = None,
     name: str = "cascade",
+    ki_per_s: float | None = None,
+    ko_per_s: float | None = None,
+    **outer_params: float,
 ) -> CasadiLaw:
     r"""The cascade law over ``n`` legs as one :class:`CasadiLaw` step.
 
@@ -271,7 +274,23 @@ def build_cascade_law_n(
         Velocity / acceleration / force-derivative filter cut-offs [rad/s].
     kff : float
         Weight of the :math:`\dot F_{pd}` feed-forward (1 = paper).
+    ki_per_s, ko_per_s : float, optional
+        The same gains as ``ki``, ``ko`` under their parameter names (``law.p_names``,
+        the saved gains files); give one spelling, not both.
+    **outer_params : float
+        Defaults of the outer loop's parameters by their names (sliding:
+        ``lam_per_s``, ``phi_m_s``, ``k_m_s2``), replacing ``outer.defaults``.
+
+    Every keyword that is a parameter sets that parameter's default by the name it
+    has in ``law.p_names``: ``build_cascade_law_n(..., name=v)`` equals
+    ``build_cascade_law_n(...).with_params(name=v)`` (``tests/test_builder_keywords.py``).
     """
+    for alias, given, legacy, default in (("ki_per_s", ki_per_s, "ki", 30.0), ("ko_per_s", ko_per_s, "ko", 60.0)):
+        if given is not None:
+            if (ki if legacy == "ki" else ko) != default:
+                raise ConfigError(f"build_cascade_law_n: give {alias} or {legacy}, not both")
+    ki = ki if ki_per_s is None else float(ki_per_s)
+    ko = ko if ko_per_s is None else float(ko_per_s)
     if n < 1 or not dt_s > 0:
         raise ConfigError(f"build_cascade_law_n: need n >= 1 and dt_s > 0, got {n}, {dt_s}")
     if velocity not in ("diff", "kalman"):
@@ -280,6 +299,16 @@ def build_cascade_law_n(
         if outer != "sliding":
             raise ConfigError(f"build_cascade_law_n: unknown outer loop {outer!r} (use 'sliding' or an OuterLoop)")
         outer = sliding_outer()
+    unknown = sorted(set(outer_params) - set(outer.param_names))
+    if unknown:
+        raise ConfigError(
+            f"build_cascade_law_n: unknown keyword(s) {unknown}; the outer loop {outer.name!r} has parameters "
+            f"{list(outer.param_names)}"
+        )
+    if outer_params:
+        outer = OuterLoop(outer.name, outer.param_names,
+                          tuple(float(outer_params.get(k, d)) for k, d in zip(outer.param_names, outer.defaults)),
+                          outer.expr)
     q0 = np.broadcast_to(np.asarray(q0_m, dtype=float), (n,)).copy()
     prior = np.broadcast_to(np.asarray(Fd_prior_N, dtype=float), (n,)).copy()
     n_out = len(outer.param_names)
@@ -474,7 +503,7 @@ def build_pose_cascade_law(platform, name: str = "cascade_ik", **kw) -> CasadiLa
     out = f(x, y, ca.vertcat(q, qd, qdd), p)
     g = ca.Function(name, [x, y, r, p], list(out), ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
     r_names = tuple(f"{s}{i}" for s in ("X_d", "Xd_d", "Xdd_d") for i in range(6))
-    law = CasadiLaw(name, g, inner.dt_s, inner._x0, inner._p0, init=inner._init,
+    law = CasadiLaw(name, g, inner.dt_s, inner.initial_state(), inner.default_params(), init=inner.initial_state,
                     y_names=inner.y_names, r_names=r_names, u_names=inner.u_names, diag_names=inner.diag_names,
                     p_names=getattr(inner, "p_names", ()), x_names=getattr(inner, "x_names", ()))
     if hasattr(inner, "param_names"):

@@ -404,6 +404,11 @@ def build_sync_cascade_law(
     ny: int | None = None,
     velocity: str = "error",
     name: str = "sync-cascade",
+    beta_m2_s: float | None = None,
+    Lam_per_s: float | None = None,
+    K1_Ns_per_m: float | None = None,
+    K2_N_per_m: float | None = None,
+    k_inner_per_s: float | None = None,
 ):
     r"""Synchronous outer loop (this module) composed with the seed-001 force inner loop.
 
@@ -451,6 +456,12 @@ def build_sync_cascade_law(
         difference + low-pass of the tracking error, so the filter lag acts on the error
         only; ``"leg"``: difference + low-pass of the leg length (the seeds' method; its
         lag on the full leg rate costs force accuracy through :math:`f` of the inner loop).
+    beta_m2_s, Lam_per_s, K1_Ns_per_m, K2_N_per_m, k_inner_per_s : float, optional
+        Single gains by their parameter names (:data:`SYNC_CASCADE_PARAMS`, the saved
+        gains file ``seed000_sync_cascade_gains.json``), replacing that field of
+        ``gains``. Every keyword named like a parameter sets that parameter's default:
+        ``build_sync_cascade_law(P, name=v)`` equals
+        ``build_sync_cascade_law(P).with_params(name=v)``.
 
     Returns
     -------
@@ -482,6 +493,11 @@ def build_sync_cascade_law(
             )
         m_piston_kg = 0.0  # the rods are already part of the platform's rigid body
     gains = PAPER_GAINS if gains is None else gains
+    by_name = {"beta": beta_m2_s, "Lam": Lam_per_s, "K1": K1_Ns_per_m, "K2": K2_N_per_m, "k_inner": k_inner_per_s}
+    if any(v is not None for v in by_name.values()):
+        from dataclasses import replace
+
+        gains = replace(gains, **{k: float(v) for k, v in by_name.items() if v is not None})
     q0 = platform.params.q_min_m
     ny = 3 * n if ny is None else int(ny)
     if ny < 3 * n:

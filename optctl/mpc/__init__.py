@@ -13,24 +13,29 @@ Imports are lazy so ``import optctl.mpc`` stays cheap.
 
 from __future__ import annotations
 
-__all__ = ["LinearMPC", "CrossCoupledMPC", "OffsetFreeMPC", "HydraulicNMPC", "AllocationAwareMPC",
-           "linear_mpc_for_rig", "leg_mpc_kwargs", "LinearMPCDesign"]
-
-_WHERE = {
-    "LinearMPC": "optctl.mpc.linear",
-    "AllocationAwareMPC": "optctl.mpc.linear",
-    "CrossCoupledMPC": "optctl.mpc.crosscoupled",
-    "OffsetFreeMPC": "optctl.mpc.offset_free",
-    "HydraulicNMPC": "optctl.mpc.nonlinear",
-    "linear_mpc_for_rig": "optctl.mpc.builders",
-    "leg_mpc_kwargs": "optctl.mpc.builders",
-    "LinearMPCDesign": "optctl.mpc.builders",
+_WHERE = {  # public name -> the submodule defining it (imported on first use)
+    "discretise": "linear", "masked_actuator_model": "linear", "force_limits": "linear", "LinearMPC": "linear",
+    "QP_STATUS_CODE": "linear", "allocation_aware_model": "linear", "AllocationAwareMPC": "linear",
+    "QPCasadiLaw": "linear", "joint_space_masked_model": "linear",
+    "leg_mpc_kwargs": "builders", "linear_mpc_for_rig": "builders", "LinearMPCDesign": "builders",
+    "VARIANTS": "builders",
+    "CrossCoupledMPC": "crosscoupled",
+    "NMPCWeights": "nonlinear", "cylinder_ode": "nonlinear", "rk4_map": "nonlinear", "HydraulicNMPC": "nonlinear",
+    "CODEGEN_TARGETS": "nonlinear", "nmpc_rti_target": "nonlinear", "nmpc_cylinder_trajectory": "nonlinear",
+    "OffsetFreeMPC": "offset_free",
+    "QPResult": "qp", "MPCQP": "qp", "DEFAULT_OSQP_SETTINGS": "qp",
 }
+
+__all__ = list(_WHERE)
 
 
 def __getattr__(name: str):
     if name in _WHERE:
         import importlib
 
-        return getattr(importlib.import_module(_WHERE[name]), name)
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
     raise AttributeError(name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

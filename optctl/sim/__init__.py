@@ -5,4 +5,37 @@ from __future__ import annotations
 from optctl.sim.faults import Fault, FaultyPlant
 from optctl.sim.loop import Plant, Trace, simulate
 
-__all__ = ["Plant", "Trace", "simulate", "Fault", "FaultyPlant"]
+_WHERE = {  # public name -> the submodule defining it (imported on first use)
+    "Plant": "loop", "Trace": "loop", "simulate": "loop", "CONTROLLER_BACKEND": "loop", "BACKENDS": "loop",
+    "ContactPlant": "contact_plant", "TestRigPlant": "contact_plant", "DockingPlant": "contact_plant",
+    "build_contact_functions": "contact_plant",
+    "FAULT_KINDS": "faults", "SENSOR_FAULTS": "faults", "PLANT_FAULTS": "faults", "Fault": "faults",
+    "FaultyPlant": "faults",
+    "simulate_fused": "fused", "supports_fusion": "fused", "period_digest": "fused",
+    "MismatchSpec": "hydraulic_platform", "HydraulicPlatformPlant": "hydraulic_platform",
+    "PlantImperfections": "hydraulic_platform", "build_plant_functions": "hydraulic_platform",
+    "platform_rates": "hydraulic_platform", "rk4_period_function": "hydraulic_platform",
+    "true_platform": "hydraulic_platform",
+    "rms": "metrics", "peak": "metrics", "task_errors": "metrics", "settle_mask": "metrics",
+    "PlanarPlant": "planar_plant", "plant_step_function": "planar_plant",
+    "SineAxis": "reference", "sine_pose_trajectory": "reference", "joint_reference": "reference",
+    "joint_reference_function": "reference",
+}
+
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str):
+    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
