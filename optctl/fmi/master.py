@@ -54,7 +54,7 @@ class Slave:
         else:
             from fmpy.fmi3 import FMU3Slave
 
-            self.fmu = FMU3Slave(instantiationToken=self.md.instantiationToken, **kw)
+            self.fmu = FMU3Slave(guid=self.md.guid, **kw)  # FMPy keeps the FMI 3 token in .guid
             self.fmu.instantiate()
             self.fmu.enterInitializationMode(startTime=0.0)
         self.t = 0.0
