@@ -76,6 +76,7 @@ _EXACT = {
     "optctl.codegen.alloc_law": 3,
     "optctl.runner": 4,
     "optctl.tuning": 4,
+    "optctl.tuning_policy": 4,  # the one tuning policy: builds rig/sim plant variants, searches
     "optctl.codegen": 4,
     "optctl.cli": 6,
     "optctl.__main__": 6,
