@@ -47,6 +47,7 @@ def fmus(tmp_path_factory):
         ("cascade_ik6", 2): build_controller_fmu("cascade_ik6", d / "cascade_ik6_2.fmu", fmi=2),
         ("cascade_ik6", 3): build_controller_fmu("cascade_ik6", d / "cascade_ik6_3.fmu", fmi=3),
         ("plant", 2): build_plant_fmu(d / "plant_2.fmu", fmi=2),
+        ("plant", 3): build_plant_fmu(d / "plant_3.fmu", fmi=3),
     }
 
 
@@ -285,6 +286,14 @@ def test_plant_fmu_validates_and_equals_the_simulator_plant(fmus):
         assert np.allclose(tq, pl.truth(x)["q"], rtol=1e-12, atol=0)
     finally:
         s.close()
+
+
+def test_plant_fmu_fmi3_validates_and_equals_fmi2(fmus):
+    assert validate_fmu(str(fmus[("plant", 3)])) == []
+    with zipfile.ZipFile(fmus[("plant", 3)]) as z:
+        assert "binaries/x86_64-linux/optctl_plant.so" in z.namelist()
+    a, b = (_noise_run(fmus[("plant", f)], 1, 4, 40) for f in (2, 3))
+    assert np.array_equal(a, b) and np.all(np.isfinite(a))
 
 
 def _noise_run(path, mode, seed, N=400, eps=None):
