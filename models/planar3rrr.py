@@ -70,7 +70,7 @@ coordinates); a controller evaluates them at :math:`q_e = \mathrm{FK}(q_a)`. Eve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -121,6 +121,30 @@ SCHEMA = {
         "f_v_factor": Field(nonneg=True, hi=100.0),
     },
     "singularity": {"min_measure": Field(positive=True, hi=1.0e6)},
+    # the simulated plant's imperfections (optctl.sim.planar_plant); every key optional,
+    # absent = the ideal rigid plant of earlier versions (the shipped file sets them)
+    "imperfections": {
+        "compliance": Field("bool", optional=True, default=False),
+        "k_gear_Nm_rad": Field("vector", length=3, positive=True, hi=1.0e8, optional=True, default=[1.0e4] * 3),
+        "d_gear_Nms_rad": Field("vector", length=3, nonneg=True, hi=1.0e5, optional=True, default=[0.0] * 3),
+        "calibration": Field("bool", optional=True, default=False),
+        "dA1_m": Field("vector", length=2, lo=-0.05, hi=0.05, optional=True, default=[0.0, 0.0]),
+        "dA2_m": Field("vector", length=2, lo=-0.05, hi=0.05, optional=True, default=[0.0, 0.0]),
+        "dA3_m": Field("vector", length=2, lo=-0.05, hi=0.05, optional=True, default=[0.0, 0.0]),
+        "dl1_m": Field("vector", length=3, lo=-0.05, hi=0.05, optional=True, default=[0.0] * 3),
+        "dl2_m": Field("vector", length=3, lo=-0.05, hi=0.05, optional=True, default=[0.0] * 3),
+        "encoder_offset_rad": Field("vector", length=3, lo=-0.5, hi=0.5, optional=True, default=[0.0] * 3),
+        "ripple": Field("bool", optional=True, default=False),
+        "ripple_frac": Field(nonneg=True, hi=0.5, optional=True, default=0.0),
+        "cogging_Nm": Field(nonneg=True, hi=1.0e3, optional=True, default=0.0),
+        "ripple_periods_per_rev": Field(positive=True, hi=1.0e5, optional=True, default=1200.0),
+        "stribeck": Field("bool", optional=True, default=False),
+        "f_s_factor": Field(lo=1.0, hi=10.0, optional=True, default=1.0),
+        "v_s_rad_s": Field(positive=True, hi=100.0, optional=True, default=0.02),
+        "quantisation": Field("bool", optional=True, default=True),
+        "drive_dynamics": Field("bool", optional=True, default=True),
+        "delay_samples": Field("int", lo=0, hi=1, optional=True, default=0),
+    },
 }
 
 #: Ring synchronisation matrix: ``eps = S e`` gives [e1-e2, e2-e3, e3-e1] (003 eq. 21).
@@ -153,6 +177,9 @@ class Planar3RRRParams:
     substeps: int
     min_measure: float
     mismatch: dict
+    imperfections: dict = field(default_factory=dict)  # [imperfections] (plant only)
+    l1_delta_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] per-chain length errors (true plant)
+    l2_delta_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<dict>") -> "Planar3RRRParams":
@@ -177,13 +204,30 @@ class Planar3RRRParams:
             substeps=d["sensor"]["substeps"],
             min_measure=d["singularity"]["min_measure"],
             mismatch=dict(d["plant_mismatch"]),
+            imperfections=dict(d.get("imperfections", {})),
         )
 
-    def true_plant(self) -> "Planar3RRRParams":
-        """The mismatched parameters of the simulated plant (``[plant_mismatch]``)."""
+    def true_plant(self, calibration: bool | None = None) -> "Planar3RRRParams":
+        """The mismatched parameters of the simulated plant (``[plant_mismatch]``).
+
+        With ``calibration`` (default: ``[imperfections] calibration``) the true
+        geometry also differs from the nominal one: base joints moved by ``dA*_m``,
+        per-chain link lengths ``l1_m + dl1_m[i]``, ``l2_m + dl2_m[i]`` (the encoder
+        offsets are a sensor error, applied by the plant's measurement).
+        """
         f = self.mismatch
+        im = self.imperfections
+        cal = bool(im.get("calibration", False)) if calibration is None else bool(calibration)
+        geo = {}
+        if cal:
+            geo = dict(
+                A_m=tuple(tuple(float(a) + float(b) for a, b in zip(self.A_m[i], im[f"dA{i + 1}_m"])) for i in range(3)),
+                l1_delta_m=tuple(float(v) for v in im["dl1_m"]),
+                l2_delta_m=tuple(float(v) for v in im["dl2_m"]),
+            )
         return replace(
             self,
+            **geo,
             m1_kg=self.m1_kg * f["mass_factor"],
             m2_kg=self.m2_kg * f["mass_factor"],
             m_ee_kg=self.m_ee_kg * f["mass_factor"],
@@ -202,7 +246,7 @@ class Planar3RRRParams:
         """
         m2, lc2, I2 = self.m2_kg, self.lc2_m, self.I2_kgm2
         if i == 0 and self.m_ee_kg > 0:
-            me, l2 = self.m_ee_kg, self.l2_m
+            me, l2 = self.m_ee_kg, self.l2_m + self.l2_delta_m[0]
             m2n = m2 + me
             lc2n = (m2 * lc2 + me * l2) / m2n
             I2 = I2 + m2 * (lc2 - lc2n) ** 2 + me * (l2 - lc2n) ** 2
@@ -248,7 +292,9 @@ class Planar3RRR:
     def __init__(self, params: Planar3RRRParams) -> None:
         self.params = p = params
         self.A = np.array(p.A_m, dtype=float)
-        self.l1, self.l2 = p.l1_m, p.l2_m
+        self.l1, self.l2 = p.l1_m, p.l2_m  # nominal lengths
+        self.l1v = [p.l1_m + d for d in p.l1_delta_m]  # per chain (differ on a miscalibrated plant)
+        self.l2v = [p.l2_m + d for d in p.l2_delta_m]
         centre = self.A.mean(axis=0)
         self._phi_ref = [math.atan2(*(centre - a)[::-1]) for a in self.A]
         self._build()
@@ -265,8 +311,9 @@ class Planar3RRR:
             # angle of d from the reference direction (no wrap inside the workspace)
             dphi = ca.atan2(c0 * d[1] - s0 * d[0], c0 * d[0] + s0 * d[1])
             phi = self._phi_ref[i] + dphi
-            alpha = ca.acos((r2 + self.l1**2 - self.l2**2) / (2 * self.l1 * r))
-            gamma = ca.acos((self.l1**2 + self.l2**2 - r2) / (2 * self.l1 * self.l2))
+            l1, l2 = self.l1v[i], self.l2v[i]
+            alpha = ca.acos((r2 + l1**2 - l2**2) / (2 * l1 * r))
+            gamma = ca.acos((l1**2 + l2**2 - r2) / (2 * l1 * l2))
             sg = p.elbow_sign[i]
             qa.append(phi + sg * alpha)
             qb.append(-sg * (math.pi - gamma))
@@ -279,8 +326,9 @@ class Planar3RRR:
         C = ca.SX.zeros(6, 6)
         for i in range(3):
             m1, lc1, I1, m2, lc2, I2 = p.chain_inertia(i)
-            a = I1 + m1 * lc1**2 + I2 + m2 * (self.l1**2 + lc2**2)
-            b = m2 * self.l1 * lc2
+            l1 = self.l1v[i]
+            a = I1 + m1 * lc1**2 + I2 + m2 * (l1**2 + lc2**2)
+            b = m2 * l1 * lc2
             d = I2 + m2 * lc2**2
             qb = th[3 + i]
             dqa, dqb = dth[i], dth[3 + i]
@@ -322,9 +370,12 @@ class Planar3RRR:
         self.f_jac = ca.Function("p3rrr_jac", [qe], [J, Jp], ["q_e"], ["J", "J_p"])
 
         # forward kinematics: circumcentre of the elbows
-        B = [self.A[i] + self.l1 * _u(qa_s[i]) for i in range(3)]
+        # (|P - B_i|^2 = l2_i^2, differences of the three: linear in P)
+        B = [self.A[i] + self.l1v[i] * _u(qa_s[i]) for i in range(3)]
         Mcc = 2 * ca.vertcat((B[1] - B[0]).T, (B[2] - B[0]).T)
-        rhs = ca.vertcat(ca.dot(B[1], B[1]) - ca.dot(B[0], B[0]), ca.dot(B[2], B[2]) - ca.dot(B[0], B[0]))
+        L2 = [v**2 for v in self.l2v]
+        rhs = ca.vertcat(ca.dot(B[1], B[1]) - ca.dot(B[0], B[0]) - L2[1] + L2[0],
+                         ca.dot(B[2], B[2]) - ca.dot(B[0], B[0]) - L2[2] + L2[0])
         det = Mcc[0, 0] * Mcc[1, 1] - Mcc[0, 1] * Mcc[1, 0]
         Minv = ca.vertcat(ca.horzcat(Mcc[1, 1], -Mcc[0, 1]), ca.horzcat(-Mcc[1, 0], Mcc[0, 0])) / det
         self.f_fk = ca.Function("p3rrr_fk", [qa_s], [Minv @ rhs], ["q_a"], ["q_e"])
@@ -332,8 +383,8 @@ class Planar3RRR:
         self.f_fk_cond = ca.Function("p3rrr_fk_cond", [qa_s], [cc_cond], ["q_a"], ["cond"])
 
         # singularity measure
-        Bq = [self.A[i] + self.l1 * _u(qa[i]) for i in range(3)]
-        D = ca.vertcat(*[((qe - Bq[i]) / self.l2).T for i in range(3)])
+        Bq = [self.A[i] + self.l1v[i] * _u(qa[i]) for i in range(3)]
+        D = ca.vertcat(*[((qe - Bq[i]) / self.l2v[i]).T for i in range(3)])
         DtD = D.T @ D
         tr, dt_ = DtD[0, 0] + DtD[1, 1], DtD[0, 0] * DtD[1, 1] - DtD[0, 1] ** 2
         disc = ca.sqrt(ca.fmax(tr**2 / 4 - dt_, 0))
@@ -409,10 +460,11 @@ class Planar3RRR:
         q_e = np.asarray(q_e, dtype=float).reshape(2)
         for i in range(3):
             r = float(np.linalg.norm(q_e - self.A[i]))
-            if not (abs(self.l1 - self.l2) < r < self.l1 + self.l2):
+            l1, l2 = self.l1v[i], self.l2v[i]
+            if not (abs(l1 - l2) < r < l1 + l2):
                 raise ModelError(
                     f"pose {q_e.tolist()} m is outside the workspace of chain {i + 1} "
-                    f"(|P - A{i + 1}| = {r:.4f} m, reachable ({abs(self.l1 - self.l2):.3f}, {self.l1 + self.l2:.3f}) m)"
+                    f"(|P - A{i + 1}| = {r:.4f} m, reachable ({abs(l1 - l2):.3f}, {l1 + l2:.3f}) m)"
                 )
         m = float(self.f_sing(q_e))
         if not m >= self.params.min_measure:
@@ -468,7 +520,7 @@ class Planar3RRR:
                 j1, pin.Inertia(m1, np.array([lc1, 0, 0]), np.diag([1e-4, 1e-4, I1])), pin.SE3.Identity()
             )
             j2 = model.addJoint(
-                j1, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([self.l1, 0, 0])), f"b{i + 1}"
+                j1, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([self.l1v[i], 0, 0])), f"b{i + 1}"
             )
             model.appendBodyToJoint(
                 j2, pin.Inertia(m2, np.array([lc2, 0, 0]), np.diag([1e-4, 1e-4, I2])), pin.SE3.Identity()
@@ -476,12 +528,12 @@ class Planar3RRR:
             order += [i, 3 + i]
             tips.append(j2)
         model.gravity.setZero()  # horizontal mechanism: gravity acts along the joint axes
-        tip = pin.SE3(np.eye(3), np.array([self.l2, 0, 0]))
+        tip = [pin.SE3(np.eye(3), np.array([self.l2v[i], 0, 0])) for i in range(3)]
         cms = pin.StdVec_RigidConstraintModel()
         for k in (1, 2):
             cms.append(
                 pin.RigidConstraintModel(
-                    pin.ContactType.CONTACT_3D, model, tips[0], tip, tips[k], tip, pin.ReferenceFrame.LOCAL
+                    pin.ContactType.CONTACT_3D, model, tips[0], tip[0], tips[k], tip[k], pin.ReferenceFrame.LOCAL
                 )
             )
         return model, cms, order

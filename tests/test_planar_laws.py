@@ -130,7 +130,7 @@ def test_compiled_laws_match(setup):
 
 def test_plant_quantisation_and_passive_decay(setup):
     p, m, _ = setup
-    plant = PlanarPlant(p, Q0, noise_counts=0.0, x0_sigma_m=0.0)
+    plant = PlanarPlant(p, Q0, noise_counts=0.0, x0_sigma_m=0.0, realism=False)  # the ideal rigid plant
     rng = np.random.default_rng(2)
     x = np.r_[Q0, 0.2, -0.1, 0.0, 0.0, 0.0]
     y, _ = plant.measure(x, plant.initial_sensor_state(x), rng)
@@ -156,7 +156,7 @@ def test_plant_quantisation_and_passive_decay(setup):
 
 def test_compiled_plant_matches_casadi(setup):
     p, m, _ = setup
-    plant = PlanarPlant(p, Q0)
+    plant = PlanarPlant(p, Q0, realism=False)
     x = np.r_[Q0, 0.1, 0.2, 1.0, -0.5, 0.3]
     u, w = np.array([2.0, -1.0, 0.5]), np.array([0.01, 0.0, -0.02])
     np.testing.assert_allclose(plant.advance(x, u, w), np.asarray(plant.step_function(x, u, w)).ravel(), rtol=1e-12)
@@ -182,7 +182,7 @@ def test_closed_loop_regulation_converges(setup, name):
     if name == "tracking":
         pars[:2] = [80.0, 10.0]
         tol = 1e-4
-    plant = PlanarPlant(p, Q0, x0_sigma_m=0.0)
+    plant = PlanarPlant(p, Q0, x0_sigma_m=0.0, realism=False)
     n = 250
     ref = np.tile(_ref(m, law, Q0), (n, 1))
     x0 = np.r_[Q0 + np.array([2e-3, -1.5e-3]), 0, 0, 0, 0, 0]
@@ -212,8 +212,8 @@ def test_qp_allocation_vs_pseudo_inverse(setup):
 
 def test_mismatch_is_active(setup):
     p, m, _ = setup
-    exact = PlanarPlant(p, Q0, mismatch=False, compiled=False)
-    real = PlanarPlant(p, Q0)
+    exact = PlanarPlant(p, Q0, mismatch=False, compiled=False, realism=False)
+    real = PlanarPlant(p, Q0, realism=False)
     x = np.r_[Q0, 0.2, 0.1, 1.0, 0.5, -0.5]
     assert np.max(np.abs(exact.advance(x, np.ones(3), np.zeros(3)) - real.advance(x, np.ones(3), np.zeros(3)))) > 1e-5
     assert dataclasses.asdict(real.model.params) != dataclasses.asdict(p)
@@ -246,7 +246,7 @@ def test_velocity_front_ends_on_quantised_ramp(velocity):
 def test_kalman_front_end_law_converges(setup):
     p, m, _ = setup
     law = build_apd_law(m, velocity="kalman").compiled()
-    plant = PlanarPlant(p, Q0, x0_sigma_m=0.0)
+    plant = PlanarPlant(p, Q0, x0_sigma_m=0.0, realism=False)
     ref = np.tile(_ref(m, law, Q0), (250, 1))
     x0 = np.r_[Q0 + np.array([2e-3, -1.5e-3]), 0, 0, 0, 0, 0]
     tr = simulate(plant, law, ref, seed=3, x0=x0)
@@ -261,7 +261,7 @@ def test_internal_force_multiplier_estimate(setup):
     p, m, laws = setup
     law = laws["ajs"].compiled()
     fine = dataclasses.replace(p, counts_per_rev=2**30)
-    plant = PlanarPlant(fine, (0.22, 0.19), mismatch=False, noise_counts=0.0, x0_sigma_m=0.0)
+    plant = PlanarPlant(fine, (0.22, 0.19), mismatch=False, noise_counts=0.0, x0_sigma_m=0.0, realism=False)
     _, pp, v, a, _ = trapezoid_line((0.22, 0.19), (0.35, 0.29), 0.2, 5.0, p.dt_s, 400)
     tr = simulate(plant, law, joint_reference(m, pp, v, a), seed=0)
     lam_hat = tr.diag[:, list(law.diag_names).index("lambda_hat_Nm")]

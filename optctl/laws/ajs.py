@@ -74,6 +74,8 @@ from optctl.protocol import CasadiLaw, Status
 __all__ = [
     "AJS_PARAM_NAMES",
     "TRACKING_PARAM_NAMES",
+    "TRACKING_I_PARAM_NAMES",
+    "JOINT_LAW_PARAMS",
     "JOINT_REF_NAMES",
     "build_ajs_law",
     "build_joint_law",
@@ -87,6 +89,11 @@ AJS_PARAM_NAMES = ("Lambda_1_s", "K_r_Nms", "beta_1_s", "K_eps_Nm", "wc_v_rad_s"
 #: Parameters of the Slotine-Li tracking law (:mod:`optctl.laws.slotine_li`), built by
 #: the shared :func:`build_joint_law` here (defined here so the import is one way).
 TRACKING_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "wc_v_rad_s", "wc_a_rad_s")
+#: Slotine-Li + integral (003 extra baseline): ``E = e + beta int e``, ``r = E' + Lambda E``.
+TRACKING_I_PARAM_NAMES = ("Lambda_1_s", "K_D_Nms", "beta_1_s", "wc_v_rad_s", "wc_a_rad_s")
+#: The joint-space law kinds of :func:`build_joint_law` and their parameter names.
+JOINT_LAW_PARAMS = {"ajs": AJS_PARAM_NAMES, "ajs-paper": AJS_PARAM_NAMES, "tracking": TRACKING_PARAM_NAMES,
+                    "tracking-i": TRACKING_I_PARAM_NAMES}
 JOINT_REF_NAMES = tuple(f"{s}{i + 1}" for s in ("qd", "qd_dot", "qd_ddot") for i in range(3))
 L_RING = S_RING.T @ S_RING  # ring Laplacian, L e = eps_i - eps_{i-1}
 
@@ -153,14 +160,15 @@ def frontend_init(y0: np.ndarray, velocity: str = "diff-lpf") -> np.ndarray:
     return np.r_[y0, np.zeros(6)]
 
 
-def finish_torque(tau0, A, tau_max: float, y):
+def finish_torque(tau0, A, tau_max: float, y, project: bool = True):
     """Internal-force projection, saturation flag and the non-finite guard.
 
-    Returns ``(tau, status, lambda_c)``: ``tau = (I - A^T A) tau0`` clipped to
-    ``+-tau_max``; status ``SATURATED`` if clipped, ``E_NONFINITE`` (zero torque)
-    if a measurement or the torque is not finite.
+    Returns ``(tau, status, lambda_c)``: ``tau = (I - A^T A) tau0`` (``project``;
+    else ``tau0`` as given, ``lambda_c = 0``) clipped to ``+-tau_max``; status
+    ``SATURATED`` if clipped, ``E_NONFINITE`` (zero torque) if a measurement or the
+    torque is not finite.
     """
-    lam_c = -(A @ tau0) / (A @ A.T)
+    lam_c = -(A @ tau0) / (A @ A.T) if project else ca.DM.zeros(1)
     tau = tau0 + A.T * lam_c
     sat = ca.mmax(ca.fabs(tau)) > tau_max
     tau_c = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
@@ -181,20 +189,28 @@ def build_joint_law(
     velocity: str = "diff-lpf",
     q_jerk: float = 1e3,
 ) -> CasadiLaw:
-    """Shared builder of the joint-space laws: ``kind`` is ``"ajs"`` or ``"tracking"``.
+    r"""Shared builder of the joint-space laws, ``kind`` one of :data:`JOINT_LAW_PARAMS`.
 
-    See :func:`build_ajs_law` and :func:`optctl.laws.slotine_li.build_tracking_law`.
+    ``"ajs"``: AJ-S with the internal-force term by projection (minimum-norm torque);
+    ``"ajs-paper"``: AJ-S with the internal-force term computed, as the paper does,
+    from the measured (differentiated, filtered) acceleration,
+    :math:`\tau = (I - A^TA)\tau_0 + A^T\hat\lambda` (see :func:`build_ajs_law`);
+    ``"tracking"``: Slotine-Li; ``"tracking-i"``: Slotine-Li + integral.
+    See :func:`build_ajs_law` and :mod:`optctl.laws.slotine_li`.
     """
     p_mod = model.params
     dt = p_mod.dt_s if dt_s is None else float(dt_s)
-    if kind == "ajs":
-        names = AJS_PARAM_NAMES
+    if kind not in JOINT_LAW_PARAMS:
+        from optctl.exceptions import ConfigError
+
+        raise ConfigError(f"joint law kind must be one of {sorted(JOINT_LAW_PARAMS)}, got {kind!r}")
+    names = JOINT_LAW_PARAMS[kind]
+    if kind in ("ajs", "ajs-paper"):
         p0 = {"Lambda_1_s": 20.0, "K_r_Nms": 5.0, "beta_1_s": 5.0, "K_eps_Nm": 20.0}
     elif kind == "tracking":
-        names = TRACKING_PARAM_NAMES
         p0 = {"Lambda_1_s": 20.0, "K_D_Nms": 5.0}
-    else:  # pragma: no cover - internal
-        raise ValueError(kind)
+    else:
+        p0 = {"Lambda_1_s": 20.0, "K_D_Nms": 5.0, "beta_1_s": 5.0}
     p0 = {**p0, "wc_v_rad_s": 2 * math.pi * 60.0, "wc_a_rad_s": 2 * math.pi * 20.0, **(gains or {})}
     x = ca.SX.sym("x", 15)  # [q_prev, v, a (9), zeta = int L e (3), tau_prev (3)]
     y = ca.SX.sym("y", 3)  # measured active joint angles [rad]
@@ -208,7 +224,7 @@ def build_joint_law(
     e = y - qd
     ed = v - vd
     L = ca.DM(L_RING)
-    if kind == "ajs":
+    if kind in ("ajs", "ajs-paper"):
         lam_, beta = P["Lambda_1_s"], P["beta_1_s"]
         E = e + beta * zeta
         Ed = ed + beta * (L @ e)
@@ -218,6 +234,16 @@ def build_joint_law(
         tau0 = Ma @ ar + Ca @ vr + fe["f_a"] - P["K_r_Nms"] * s - P["K_eps_Nm"] * (L @ E)
         zeta_next = zeta + dt * (L @ e)
         extra = [E]
+    elif kind == "tracking-i":
+        lam_, beta = P["Lambda_1_s"], P["beta_1_s"]
+        E = e + beta * zeta
+        Ed = ed + beta * e
+        vr = vd - beta * e - lam_ * E
+        ar = ad - beta * ed - lam_ * Ed
+        s = Ed + lam_ * E
+        tau0 = Ma @ ar + Ca @ vr + fe["f_a"] - P["K_D_Nms"] * s
+        zeta_next = zeta + dt * e
+        extra = [E]
     else:
         lam_ = P["Lambda_1_s"]
         vr = vd - lam_ * e
@@ -226,13 +252,19 @@ def build_joint_law(
         tau0 = Ma @ ar + Ca @ vr + fe["f_a"] - P["K_D_Nms"] * s
         zeta_next = zeta
         extra = [ca.SX.zeros(3)]
-    tau, status, lam_c = finish_torque(tau0, A, p_mod.tau_max_Nm, y)
     lam_hat = (A @ (tau_prev - Ma @ fe["a"] - Ca @ v - fe["f_a"])) / (A @ A.T)
+    if kind == "ajs-paper":
+        # the paper's internal-force compensation: the multiplier the measured motion
+        # implies (003 eq. 16 with the previous torque and the estimated acceleration)
+        tau0 = tau0 - A.T @ (A @ tau0) / (A @ A.T) + A.T * lam_hat
+    tau, status, lam_c = finish_torque(tau0, A, p_mod.tau_max_Nm, y, project=kind != "ajs-paper")
+    if kind == "ajs-paper":
+        lam_c = lam_hat  # the internal-force multiplier the command carries
     eps = ca.DM(S_RING) @ e
     diag = ca.vertcat(e, eps, s, *extra, lam_hat, lam_c, fe["q_e"])
     xn = ca.vertcat(fe["x_diff_next"], zeta_next, tau)
     f = ca.Function(
-        f"p3rrr_{kind}", [x, y, r, p], [tau, xn, status, diag], ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"]
+        f"p3rrr_{kind.replace('-', '_')}", [x, y, r, p], [tau, xn, status, diag], ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"]
     )
 
     def init(y0: np.ndarray) -> np.ndarray:
@@ -266,8 +298,22 @@ def build_ajs_law(
     gains: dict | None = None,
     velocity: str = "diff-lpf",
     q_jerk: float = 1e3,
+    internal_force: str = "projection",
 ) -> CasadiLaw:
     r"""The AJ-S law (003 eq. 32/33, reconstructed) as a :class:`CasadiLaw`.
+
+    ``internal_force="projection"`` (law ``"ajs"``): the internal-force term cancels
+    the internal component of the other four parts (minimum-norm torque).
+    ``internal_force="measured"`` (law ``"ajs-paper"``): the term is
+    :math:`A^T\hat\lambda`, the multiplier the *measured* motion implies (003
+    eq. 16 with the previous torque and the differentiated, filtered acceleration),
+    as the paper computes it. Property of that form (stated, measured in the seed-003
+    experiment): since :math:`A\tau_{k-1} = \hat\lambda_{k-1}`, on a rigid closed
+    chain :math:`\hat\lambda_k = \hat\lambda_{k-1} + \lambda(\tau_{0,k-1}) +` estimation
+    error, i.e. the commanded internal load is a unit-gain integrator of the internal
+    load the feasible torque produces plus the acceleration-estimate noise along
+    :math:`A`: it does not change the task-space motion of a rigid mechanism and
+    winds up the gears of a compliant one (no internal-force feedback closes it).
 
     ``y = q_a`` (3 encoder angles [rad]); ``r = [q_d, q_d', q_d'']`` (9);
     ``p = [Lambda, K_r, beta, K_eps, wc_v, wc_a]`` (:data:`AJS_PARAM_NAMES`, scalar
@@ -321,4 +367,9 @@ def build_ajs_law(
     errors. Convergence of the implemented (projected, minimum-norm) law on the
     mismatched plant is checked by simulation.
     """
-    return build_joint_law(model, "ajs", dt_s=dt_s, gains=gains, velocity=velocity, q_jerk=q_jerk)
+    if internal_force not in ("projection", "measured"):
+        from optctl.exceptions import ConfigError
+
+        raise ConfigError(f"internal_force must be 'projection' or 'measured', got {internal_force!r}")
+    kind = "ajs" if internal_force == "projection" else "ajs-paper"
+    return build_joint_law(model, kind, dt_s=dt_s, gains=gains, velocity=velocity, q_jerk=q_jerk)

@@ -54,6 +54,7 @@ __all__ = [
     "CC_PARAM_NAMES",
     "APD_PARAM_NAMES",
     "TASK_REF_NAMES",
+    "CC_KINDS",
     "build_crosscoupled_law",
     "build_apd_law",
     "contour_projector",
@@ -61,6 +62,8 @@ __all__ = [
 
 CC_PARAM_NAMES = ("R_1_s", "P_1_s", "K_d_Ns_m", "wc_v_rad_s", "wc_a_rad_s")
 APD_PARAM_NAMES = ("K_p_N_m", "K_d_Ns_m", "wc_v_rad_s", "wc_a_rad_s")
+#: Cross-coupled law kinds: the paper-literal forms and the labelled variants (module doc).
+CC_KINDS = ("cc-se1", "cc-se1-jpinv", "cc-se2", "cc-se2-path")
 TASK_REF_NAMES = ("xd_m", "yd_m", "xd_dot_m_s", "yd_dot_m_s", "xd_ddot_m_s2", "yd_ddot_m_s2", "theta_rad", "theta_dot_rad_s")
 
 
@@ -77,7 +80,7 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains, velocity="diff-lp
 
     pm = model.params
     dt = pm.dt_s if dt_s is None else float(dt_s)
-    if kind in ("cc-se1", "cc-se2"):
+    if kind in CC_KINDS:
         names = CC_PARAM_NAMES
         p0 = {"R_1_s": 30.0, "P_1_s": 100.0, "K_d_Ns_m": 210.0}  # 004 Sec. V
     else:
@@ -107,15 +110,42 @@ def _build_task_law(model: Planar3RRR, kind: str, dt_s, gains, velocity="diff-lp
         se = ca.SX.zeros(2)
         s = etd
         zeta_next = zeta
+    elif kind == "cc-se2-path":
+        # scalar contour error integrated in the path frame (module doc)
+        th_s, th_c = ca.sin(th), ca.cos(th)
+        nrm = ca.vertcat(-th_s, th_c)  # path normal
+        tan = ca.vertcat(th_c, th_s)  # dn/dtheta = -t
+        ec = ca.dot(nrm, et)
+        ecd = ca.dot(nrm, etd) - ca.dot(tan, et) * thd
+        zc = zeta[0]
+        R_, P_ = P["R_1_s"], P["P_1_s"]
+        se = nrm * ec  # = Pi(theta) e_t, the estimated contour error (eq. 14)
+        g = nrm * ec - tan * (zc * thd)  # d/dt (n zeta_c)
+        gd = -tan * thd * ec + nrm * ecd - tan * (ec * thd) - nrm * (zc * thd * thd)
+        ecc = et + R_ * nrm * zc
+        eccd = etd + R_ * g
+        s = eccd + P_ * ecc
+        vr = vd - R_ * g - P_ * ecc
+        ar = ad - R_ * gd - P_ * eccd
+        F = Me @ ar + Ce @ vr + J.T @ fa - P["K_d_Ns_m"] * s
+        zeta_next = ca.vertcat(zc + dt * ec, 0.0)
     else:
-        if kind == "cc-se1":
+        if kind in ("cc-se1", "cc-se1-jpinv"):
             qad, _ = model.f_ik(qd)
             Jd, _ = model.f_jac(qd)
             ea = y - qad
             ead = va - Jd @ vd
-            se = J.T @ (S @ ea)
             Jdot = model.f_jdot(qe, ve)  # J' along the measured motion
-            sed = J.T @ (S @ ead) + Jdot.T @ (S @ ea)
+            if kind == "cc-se1":
+                se = J.T @ (S @ ea)
+                sed = J.T @ (S @ ead) + Jdot.T @ (S @ ea)
+            else:
+                # J^+ = (J^T J)^-1 J^T, d(J^+)/dt = -J^+ J' J^+ + (J^T J)^-1 J'^T (I - J J^+)
+                JtJ = J.T @ J
+                Jp = ca.solve(JtJ, J.T)
+                Jpd = -Jp @ Jdot @ Jp + ca.solve(JtJ, Jdot.T @ (ca.DM.eye(3) - J @ Jp))
+                se = Jp @ (S @ ea)
+                sed = Jp @ (S @ ead) + Jpd @ (S @ ea)
         else:
             Pi, dPi = contour_projector(th)
             se = Pi @ et
@@ -171,17 +201,20 @@ def build_crosscoupled_law(
     velocity: str = "diff-lpf",
     q_jerk: float = 1e3,
 ) -> CasadiLaw:
-    r"""Task-space cross-coupled law (004 eq. 21) with ``sync`` = ``"se1"`` or ``"se2"``.
+    r"""Task-space cross-coupled law (004 eq. 21) with ``sync`` = ``"se1"`` or ``"se2"``
+    (paper-literal), ``"se1-jpinv"`` or ``"se2-path"`` (labelled variants, module doc).
 
     ``y = q_a`` (3) [rad]; ``r`` = :data:`TASK_REF_NAMES` (8);
     ``p = [R, P, K_d, wc_v, wc_a]`` (scalar diagonal gains, 004 Sec. V starts from
     R = 30, P = 100, K_d = 210); ``u = tau_a`` (3) [N m]; state
-    ``[q_prev, v, a, zeta = int s_e dt, tau_prev]`` (14). Named ``"cc-se1"``/``"cc-se2"``.
+    ``[q_prev, v, a, zeta = int s_e dt, tau_prev]`` (14; ``se2-path`` uses ``zeta[0]``
+    for the scalar contour integral). Named ``"cc-" + sync``.
     """
-    if sync not in ("se1", "se2"):
+    if sync not in ("se1", "se2", "se1-jpinv", "se2-path"):
         from optctl.exceptions import ConfigError
 
-        raise ConfigError(f"sync must be 'se1' (joint-space) or 'se2' (contour), got {sync!r}")
+        raise ConfigError(f"sync must be 'se1' (joint-space), 'se2' (contour), 'se1-jpinv' or 'se2-path' "
+                          f"(the labelled variants), got {sync!r}")
     return _build_task_law(model, f"cc-{sync}", dt_s, gains, velocity, q_jerk)
 
 
