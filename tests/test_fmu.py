@@ -160,6 +160,8 @@ def test_tunable_parameter_change_matches_law_step(fmus, fmi):
             s.set(rn, rd["r"][k])
             s.step()
             U.append(s.get(un))
+        if fmi == 3:
+            assert s.get(["time"])[0] == n * s.dt_s
     finally:
         s.close()
     U = np.array(U)

@@ -429,6 +429,10 @@ fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t 
     size_t i;
     if (c == NULL || nv != n || (n > 0 && (vr == NULL || v == NULL))) return fmi3Error;
     for (i = 0; i < n; i++) {
+        if (vr[i] == 0) {  /* the independent variable time */
+            v[i] = ((fmu3 *)c)->t0 + (double)((fmu3 *)c)->n_periods * MODEL_DT_S;
+            continue;
+        }
         if (model_get_real(&((fmu3 *)c)->m, (unsigned)vr[i], &v[i]) < 0) {
             fmu_log3((fmu3 *)c, fmi3Error, "error", "fmi3GetFloat64: unknown value reference");
             return fmi3Error;
