@@ -34,8 +34,8 @@ from optctl.codegen.cache import (
 from optctl.exceptions import CodegenError, ConfigError
 from optctl.fsutil import atomic_write_bytes
 
-__all__ = ["Var", "unit_of", "fmi_headers_dir", "model_description", "build_binary", "write_fmu",
-           "GENERATION_TOOL", "FMI_VERSIONS", "c_double"]
+__all__ = ["Var", "Unit", "unit_of", "fmi_headers_dir", "model_description", "build_description_xml",
+           "build_binary", "write_fmu", "token_of", "safe_name", "GENERATION_TOOL", "FMI_VERSIONS", "c_double"]
 
 GENERATION_TOOL = "optctl fmu 0.1.0"
 FMI_VERSIONS = (2, 3)

@@ -14,9 +14,9 @@ one ``static``), which the layer calls:
 ``model_do_step(model *m, char *msg)``          one fixed period: 0 ok, 1 degraded, < 0 error
 ==============================================  ============================================
 
-and the macros ``MODEL_DT_S`` (the fixed communication step), ``MODEL_TOKEN`` (GUID /
-instantiation token) and ``MODEL_SETTABLE_AFTER_INIT(vr)`` is decided by the model's
-``set_*`` (``phase`` argument: 0 instantiated, 1 initialisation, 2 stepping).
+and the macros ``MODEL_DT_S`` (the fixed communication step) and ``MODEL_TOKEN`` (GUID /
+instantiation token). What may be set when is the model's ``set_*`` decision (its
+``phase`` argument: 0 instantiated, 1 initialisation mode, 2 stepping).
 
 A ``doStep`` of ``h`` seconds must be a whole number ``k >= 1`` of periods (within
 ``1e-6`` of a period; the FMU declares ``canHandleVariableCommunicationStepSize =
