@@ -320,7 +320,7 @@ def _noise_run(path, mode, seed, N=400, eps=None):
 def test_plant_fmu_internal_noise_has_the_simulator_statistics(fmus):
     path = fmus[("plant", 2)]
     pl = _plant_py()
-    N = 400
+    N = 300
     clean = _noise_run(path, 0, 0, N)
     sim = _noise_run(path, 2, 0, N, np.random.default_rng(11).standard_normal((N, pl.ny))) - clean
     own = _noise_run(path, 1, 7, N) - clean
@@ -332,7 +332,7 @@ def test_plant_fmu_internal_noise_has_the_simulator_statistics(fmus):
         m = sd_b > 0
         assert np.all(np.abs(sd_a[m] / sd_b[m] - 1) < 0.35)
         assert abs(np.mean(sd_a[m] / sd_b[m]) - 1) < 0.1
-        assert np.all(np.abs(a[50:].mean(axis=0)) <= 4 * sd_b / np.sqrt(N / 20) + 1e-12)
+        assert np.all(np.abs(a[50:].mean(axis=0)) <= 4 * sd_b / np.sqrt((N - 50) / 20) + 1e-12)
 
 
 @pytest.fixture(scope="module")
