@@ -72,6 +72,7 @@ import numpy as np
 from optctl.exceptions import ConfigError, ModelError
 from optctl.models.config import Field, params_path, read_toml, validate
 from optctl.models.hydraulics import CYLINDER_SCHEMA, CylinderParams, cylinder_from_sections
+from optctl.models.imperfections import IMPERFECTIONS_SCHEMA
 
 __all__ = [
     "PLATFORM_SCHEMA",
@@ -154,6 +155,7 @@ PLATFORM_SCHEMA: dict[str, dict[str, Field]] = {
     "sensors": _SENSORS,
     "workspace": _WORKSPACE,
     **CYLINDER_SCHEMA,
+    "imperfections": IMPERFECTIONS_SCHEMA,  # optional: hardware imperfections of the plant (models/imperfections.py)
 }
 
 

@@ -177,7 +177,8 @@ class FaultyPlant(Plant):
                 raise ConfigError(f"fault {f.kind}: leg {f.channel} is out of range, the plant has {p.n} legs (0-based)")
         self.n_legs = p.n
         step_f, _ = build_plant_functions(p.true_platform, p.cylinders, p.u_bias, p.dt_s, p.n_sub,
-                                          name="hpp_fault", fault_inputs=True)
+                                          name="hpp_fault", fault_inputs=True,
+                                          imperfections=getattr(p, "imperfections", None))
         self._step_fault = compile_function(step_f)
 
     def fault_vector(self, t_s: float) -> np.ndarray:

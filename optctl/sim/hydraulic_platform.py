@@ -40,13 +40,33 @@ import numpy as np
 
 from optctl.codegen.build import compile_function
 from optctl.models import hydraulics as hy
+from optctl.models import imperfections as im
 from optctl.exceptions import ConfigError
 from optctl.models.config import validate
 from optctl.models.stewart import PLATFORM_SCHEMA, Platform, composite_body, load_platform, quat_to_rot
 from optctl.sim.loop import Plant
 
-__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "build_plant_functions", "platform_rates", "rk4_period_function",
-           "true_platform"]
+__all__ = ["MismatchSpec", "HydraulicPlatformPlant", "PlantImperfections", "build_plant_functions", "platform_rates",
+           "rk4_period_function", "true_platform"]
+
+
+@dataclass(frozen=True)
+class PlantImperfections:
+    """The hardware imperfections of one plant: the levels (``[imperfections]``,
+    :class:`optctl.models.imperfections.Imperfections`) and this plant's per-valve draws.
+
+    With it the plant state grows by ``2 + 2n`` entries after the ``13 + 4n`` of the
+    ideal plant: ``[p_s, t]`` (supply pressure [Pa] and time [s], integrated with the
+    rest) and the discrete ``[u_delayed (n), u_play (n)]`` (the command waiting one
+    sample, the output of the valve's hysteresis play operator).
+    """
+
+    levels: im.Imperfections
+    draws: im.LegImperfections
+
+    @staticmethod
+    def extra_states(n: int) -> int:
+        return 2 + 2 * n
 
 
 @dataclass(frozen=True)
@@ -76,6 +96,7 @@ def platform_rates(
     u_legs,
     w_total,
     faults=None,
+    imperfections: "PlantImperfections | None" = None,
 ) -> tuple[ca.SX, dict[str, ca.SX]]:
     r"""State derivative of the platform + legs and the signals it is built from.
 
@@ -92,10 +113,16 @@ def platform_rates(
     [m^3/(s Pa)] adds a cross-port leak (piston-seal blow-by, an open bypass) to the
     internal leakage. ``faults = None`` builds exactly the fault-free equations.
 
+    ``imperfections`` (optional, :class:`PlantImperfections`): ``xp`` then holds two
+    more states ``[p_s, t]`` (supply pressure, time) and the legs get the
+    imperfections of :mod:`optctl.models.imperfections` (shaped valve opening,
+    Stribeck friction, null bias with slow drift, pump + accumulator supply); ``None``
+    builds exactly the ideal equations.
+
     Returns
     -------
-    xp_dot : SX (13 + 4n)
-    signals : dict with ``q, qd, Fp, Fleg, P1, P2, xv, sdot``
+    xp_dot : SX (13 + 4n, + 2 with imperfections)
+    signals : dict with ``q, qd, Fp, Fleg, P1, P2, xv, sdot`` (+ ``p_s``)
     """
     n = platform.n
     s = xp[:13]
@@ -103,17 +130,37 @@ def platform_rates(
     q, qd, _ = platform.ne_legs(s)
     qmin = platform.params.q_min_m
     Fp, Ff, dP1, dP2, dxv, dvv = ([] for _ in range(6))
+    imp = None if imperfections is None else imperfections.levels
+    if imp is not None:
+        dr = imperfections.draws
+        ps, tt = xp[13 + 4 * n], xp[14 + 4 * n]
+        Q_supply = 0.0
     for i, c in enumerate(cylinders):
         cf = c
+        if imp is not None and imp.supply_dynamics:
+            cf = cf.with_(p_supply_Pa=ps)
         if faults is not None:
-            cf = c.with_(p_supply_Pa=c.p_supply_Pa * faults[0], Ct_m3_per_s_Pa=c.Ct_m3_per_s_Pa + faults[1 + n + i])
+            cf = cf.with_(p_supply_Pa=cf.p_supply_Pa * faults[0], Ct_m3_per_s_Pa=c.Ct_m3_per_s_Pa + faults[1 + n + i])
         op = hy.spool_opening(xv[i])
+        bias = float(u_bias[i])
+        if imp is not None:
+            op = im.shaped_opening(op, imp.spool_overlap, float(dr.asymmetry[i]), imp.flow_gain_nonlinearity)
+            Q1, Q2 = hy.orifice_flows(op, P1[i], P2[i], cf)
+            Q_supply = Q_supply + ca.if_else(op >= 0, Q1, -Q2)  # drawn from the supply
+            bias = bias + float(dr.null_bias[i])
+            if dr.drift_amplitude[i] > 0:
+                bias = bias + float(dr.drift_amplitude[i]) * ca.sin(float(dr.drift_omega_rad_s[i]) * tt
+                                                                    + float(dr.drift_phase_rad[i]))
         a, b = hy.pressure_rates(q[i] - qmin, qd[i], P1[i], P2[i], op, cf, air_release=True)
         dP1.append(a)
         dP2.append(b)
         Fp.append(hy.fluid_force(P1[i], P2[i], c))
-        Ff.append(hy.friction_force(qd[i], c))
-        e, f = hy.valve_rates(xv[i], vv[i], u_legs[i] + float(u_bias[i]), c)
+        if imp is None:
+            Ff.append(hy.friction_force(qd[i], c))
+        else:
+            Ff.append(im.stribeck_friction(qd[i], c.F_coulomb_N, c.b_viscous_Ns_per_m, c.v_coulomb_m_s,
+                                           imp.friction_breakaway_ratio, imp.stribeck_velocity_m_s))
+        e, f = hy.valve_rates(xv[i], vv[i], u_legs[i] + bias, c)
         if faults is not None:
             e, f = faults[1 + i] * e, faults[1 + i] * f
         dxv.append(e)
@@ -122,7 +169,18 @@ def platform_rates(
     Fleg = Fp_v - Ff_v
     sdot = platform.ne_rates(s, Fleg, w_total)
     xp_dot = ca.vertcat(sdot, *dP1, *dP2, *dxv, *dvv)
-    return xp_dot, {"q": q, "qd": qd, "Fp": Fp_v, "Fleg": Fleg, "P1": P1, "P2": P2, "xv": xv, "sdot": sdot}
+    sig = {"q": q, "qd": qd, "Fp": Fp_v, "Fleg": Fleg, "P1": P1, "P2": P2, "xv": xv, "sdot": sdot}
+    if imp is not None:
+        if imp.supply_dynamics:
+            # gas accumulator: beta_acc / V_acc = kappa p_s / V_gas; pump flow-limited and compensated
+            pN = cylinders[0].p_supply_Pa
+            V_gas = imp.accumulator_gas_V_m3 * (pN / ca.fmax(ps, 1e5)) ** (1.0 / imp.gas_kappa)  # isentropic
+            dps = imp.gas_kappa * ps / V_gas * (im.pump_flow(ps, tt, pN, imp) - Q_supply)
+        else:
+            dps = ca.SX(0.0)
+        xp_dot = ca.vertcat(xp_dot, dps, 1.0)
+        sig["p_s"] = ps
+    return xp_dot, sig
 
 
 def rk4_period_function(ode: ca.Function, dt_s: float, n_sub: int, name: str) -> ca.Function:
@@ -162,6 +220,7 @@ def build_plant_functions(
     n_sub: int,
     name: str = "hpp",
     fault_inputs: bool = False,
+    imperfections: PlantImperfections | None = None,
 ) -> tuple[ca.Function, ca.Function]:
     """The plant's period map ``(x, u, w) -> x_next`` and output map ``x -> y_true``.
 
@@ -172,8 +231,16 @@ def build_plant_functions(
     plant-fault vector ``f`` (``1 + 2n``, held over the period; see
     :func:`platform_rates` and :mod:`optctl.sim.faults`); ``f = [1, 1...1, 0...0]``
     is the healthy plant. Without it (default) nothing changes.
+
+    With ``imperfections`` the state is ``[ideal (13 + 4n), p_s, t, u_delayed (n),
+    u_play (n)]`` (:class:`PlantImperfections`) and, per period, the command passes
+    the computation delay, the DAC (saturation, quantisation) and the hysteresis
+    play operator before it is held over the RK4 substeps; the output map then has
+    one more row, the supply pressure ``p_s`` [Pa].
     """
     n = platform.n
+    if imperfections is not None:
+        return _build_imperfect_functions(platform, cylinders, u_bias, dt_s, n_sub, name, fault_inputs, imperfections)
     nx = 13 + 4 * n
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", n)
@@ -197,6 +264,61 @@ def build_plant_functions(
     a_o = sdot[7:10] - ca.cross(alpha, rc_o) - ca.cross(om, ca.cross(om, rc_o))
     y = ca.vertcat(sig["q"], qd, qdd, sig["P1"], sig["P2"], sig["Fp"], sig["Fleg"], sig["xv"], X, tw, a_o, alpha)
     out = ca.Function(f"{name}_out", [x, u, w], [y], ["x", "u", "w"], ["y"])
+    return step, out
+
+
+def _output_rows(platform: Platform, s, sig) -> ca.SX:
+    qd, sdot = sig["qd"], sig["sdot"]
+    qdd = ca.jtimes(qd, s, sdot)
+    X, tw = platform.ne_pose(s)
+    Rq = quat_to_rot(s[3:7])
+    rc_o = Rq @ ca.DM(platform.params.c_m)
+    om = Rq @ s[10:13]
+    alpha = Rq @ sdot[10:13]
+    a_o = sdot[7:10] - ca.cross(alpha, rc_o) - ca.cross(om, ca.cross(om, rc_o))
+    return ca.vertcat(sig["q"], qd, qdd, sig["P1"], sig["P2"], sig["Fp"], sig["Fleg"], sig["xv"], X, tw, a_o, alpha)
+
+
+def _build_imperfect_functions(platform, cylinders, u_bias, dt_s, n_sub, name, fault_inputs, pim):
+    """:func:`build_plant_functions` with :class:`PlantImperfections` (see there)."""
+    n = platform.n
+    imp = pim.levels
+    nc = 13 + 4 * n + 2
+    xc = ca.SX.sym("x", nc)
+    uh = ca.SX.sym("u", n)
+    w = ca.SX.sym("w", 6)
+    held = [uh, w]
+    names = ["x", "u", "w"]
+    fz = None
+    if fault_inputs:
+        fz = ca.SX.sym("f", 1 + 2 * n)
+        held.append(fz)
+        names.append("f")
+    xdot, sig = platform_rates(platform, cylinders, u_bias, xc, uh, w, faults=fz, imperfections=pim)
+    ode = ca.Function(f"{name}_ode", [xc, *held], [xdot], names, ["xdot"], {"cse": True})
+    cstep = rk4_period_function(ode, dt_s, n_sub, name)
+    # the discrete command path, once per period
+    x = ca.MX.sym("x", nc + 2 * n)
+    u = ca.MX.sym("u", n)
+    wm = ca.MX.sym("w", 6)
+    ins = [x, u, wm]
+    if fault_inputs:
+        fm = ca.MX.sym("f", 1 + 2 * n)
+        ins.append(fm)
+    ud, up = x[nc:nc + n], x[nc + n:]
+    u_cmd = ud if imp.computation_delay_samples else u
+    u_dac = im.dac(u_cmd, cylinders[0].u_max, imp.dac_bits, imp.amp_saturation)
+    up_next = im.play_operator(up, u_dac, imp.valve_hysteresis)
+    xc_next = cstep(x[:nc], up_next, *ins[2:])
+    x_next = ca.vertcat(xc_next, u if imp.computation_delay_samples else ud, up_next)
+    step = ca.Function(f"{name}_step", ins, [x_next], names, ["x_next"])
+    # output map: the signals at x, with the spool command held in x
+    xs = ca.SX.sym("x", nc + 2 * n)
+    us = ca.SX.sym("u", n)
+    ws = ca.SX.sym("w", 6)
+    _, sig = platform_rates(platform, cylinders, u_bias, xs[:nc], xs[nc + n:], ws, imperfections=pim)
+    y = ca.vertcat(_output_rows(platform, xs[:13], sig), sig["p_s"])
+    out = ca.Function(f"{name}_out", [xs, us, ws], [y], ["x", "u", "w"], ["y"])
     return step, out
 
 
@@ -232,6 +354,15 @@ class HydraulicPlatformPlant(Plant):
         Geometric model error: the true joint positions differ from the design file
         by independent N(0, joint_error_m^2) offsets per coordinate (drawn from
         ``mismatch_seed``), so the controller's kinematics are slightly wrong.
+    imperfections : None, bool or Imperfections
+        Hardware imperfections (:mod:`optctl.models.imperfections`): ``None`` (default)
+        takes the design's ``[imperfections]`` section (on when ``enabled = true``);
+        ``False`` the ideal plant whatever the file says; ``True`` the file's levels
+        even when ``enabled = false``; an
+        :class:`~optctl.models.imperfections.Imperfections` those levels. The
+        per-valve and per-sensor draws come from ``mismatch_seed`` (a stream of its
+        own: the mismatch draws are unchanged) and are recorded in
+        :attr:`mismatch_report` under ``"imperfections"``.
     """
 
     def __init__(
@@ -250,6 +381,7 @@ class HydraulicPlatformPlant(Plant):
         compiled: bool = True,
         accelerometers: bool = False,
         joint_error_m: float = 0.0,
+        imperfections: bool | im.Imperfections | None = None,
     ) -> None:
         design = load_platform(platform) if isinstance(platform, str) else platform
         self.design = design
@@ -302,6 +434,17 @@ class HydraulicPlatformPlant(Plant):
                 beta_e_Pa=cyls[0].beta_e_Pa,
                 u_bias=u_bias.tolist(),
             )
+        levels = _resolve_imperfections(design, imperfections)
+        irng = np.random.default_rng([mismatch_seed, 15])
+        self.imperfections: PlantImperfections | None = None
+        if levels is not None:
+            self.imperfections = PlantImperfections(levels, im.draw_leg_imperfections(levels, n, irng))
+            if levels.line_V_m3 > 0:  # hose wall compliance: extra effective chamber volume
+                cyls = [c.with_(V10_m3=c.V10_m3 + levels.line_V_m3 * c.beta_e_Pa / levels.line_beta_Pa,
+                                V20_m3=c.V20_m3 + levels.line_V_m3 * c.beta_e_Pa / levels.line_beta_Pa)
+                        for c in cyls]
+            report["imperfections"] = {"levels": {k: getattr(levels, k) for k in levels.__dataclass_fields__},
+                                       **self.imperfections.draws.to_dict()}
         self.cylinders = cyls
         self.u_bias = u_bias
         self.mismatch_report = report
@@ -311,8 +454,9 @@ class HydraulicPlatformPlant(Plant):
         self.noise = noise
         self.X_init = design.X0.copy() if X_init is None else np.asarray(X_init, dtype=float)
         self._step_f, self._out_f = build_plant_functions(
-            self.true_platform, cyls, u_bias, self.dt_s, self.n_sub
+            self.true_platform, cyls, u_bias, self.dt_s, self.n_sub, imperfections=self.imperfections
         )
+        self.nx = 13 + 4 * n + (0 if self.imperfections is None else PlantImperfections.extra_states(n))
         if compiled:
             self._step = compile_function(self._step_f)
             self._out = compile_function(self._out_f)
@@ -332,6 +476,22 @@ class HydraulicPlatformPlant(Plant):
             qu += [0.0] * 6
         self._sd = np.array(sd) if noise else np.zeros(self._ny)
         self._quant = np.array(qu) if noise else np.zeros(self._ny)
+        # sensor calibration errors (imperfections): y = (1 + scale) raw + offset, per channel
+        self._s_gain = np.ones(self._ny)
+        self._s_off = np.zeros(self._ny)
+        if levels is not None:
+            off = [levels.q_offset_sd_m] * n + [levels.p_offset_sd_Pa] * 2 * n
+            sc = [levels.q_scale_sd] * n + [levels.p_scale_sd] * 2 * n
+            if load_cells:
+                off += [levels.f_offset_sd_N] * n
+                sc += [levels.f_scale_sd] * n
+            off += [0.0] * (6 if accelerometers else 0)
+            sc += [0.0] * (6 if accelerometers else 0)
+            self._s_gain = 1.0 + np.array(sc) * irng.standard_normal(self._ny)
+            self._s_off = np.array(off) * irng.standard_normal(self._ny)
+            report["imperfections"]["sensor_gain"] = self._s_gain.tolist()
+            report["imperfections"]["sensor_offset"] = self._s_off.tolist()
+        self._calibrated = levels is not None
         self._inv_quant = np.where(self._quant > 0, 1.0 / np.where(self._quant > 0, self._quant, 1.0), 0.0)
         self._quant_safe = np.where(self._quant > 0, self._quant, 0.0)
         self._no_quant = (self._quant <= 0).astype(float)
@@ -363,7 +523,11 @@ class HydraulicPlatformPlant(Plant):
         s = tp.ne_state(self.X_init)
         F = tp.static_leg_forces(self.X_init)
         P = np.array([hy.equilibrium_pressures(Fi, c) for Fi, c in zip(F, self.cylinders)])
-        return np.concatenate([s, P[:, 0], P[:, 1], np.zeros(2 * self.n)])  # spool centred at rest
+        x = np.concatenate([s, P[:, 0], P[:, 1], np.zeros(2 * self.n)])  # spool centred at rest
+        if self.imperfections is None:
+            return x
+        # supply charged to its nominal pressure, t = 0, no command waiting, play output centred
+        return np.concatenate([x, [self.cylinders[0].p_supply_Pa, 0.0], np.zeros(2 * self.n)])
 
     def _outputs(self, x: np.ndarray) -> np.ndarray:
         # measure, truth and check all read the same x: evaluate the output map once
@@ -384,7 +548,8 @@ class HydraulicPlatformPlant(Plant):
         return rows
 
     def _raw_y(self, o: np.ndarray) -> np.ndarray:
-        return o[self._y_rows()]
+        r = o[self._y_rows()]
+        return self._s_gain * r + self._s_off if self._calibrated else r
 
     def initial_sensor_state(self, x0: np.ndarray) -> np.ndarray:
         return self._raw_y(self._outputs(x0))
@@ -422,7 +587,7 @@ class HydraulicPlatformPlant(Plant):
     def fused_period(self, law, delay: int = 0) -> ca.Function:
         """One control period (sensors, ``law``, plant) as a CasADi function; see :mod:`optctl.sim.fused`."""
         n, ny = self.n, self._ny
-        xp = ca.MX.sym("xp", 13 + 4 * n)
+        xp = ca.MX.sym("xp", self.nx)
         s = ca.MX.sym("s", ny)
         c = ca.MX.sym("c", law.nx)
         yp = ca.MX.sym("yprev", ny)
@@ -432,6 +597,8 @@ class HydraulicPlatformPlant(Plant):
         p = ca.MX.sym("p", law.np_)
         o = self._out_f(xp, ca.DM.zeros(n), w)
         raw = o[self._y_rows()]
+        if self._calibrated:
+            raw = ca.DM(self._s_gain) * raw + ca.DM(self._s_off)
         if self.noise:
             meas = raw + ca.DM(self._sd) * eps
             meas = ca.floor(meas * ca.DM(self._inv_quant) + 0.5) * ca.DM(self._quant_safe) + meas * ca.DM(self._no_quant)
@@ -456,6 +623,8 @@ class HydraulicPlatformPlant(Plant):
         d["X"] = O[:, 8 * n : 8 * n + 6]
         d["twist"] = O[:, 8 * n + 6 : 8 * n + 12]
         d["acc"] = O[:, 8 * n + 12 : 8 * n + 18]
+        if self.imperfections is not None:
+            d["p_s"] = O[:, 8 * n + 18]
         return d
 
     def check_vector(self, O: np.ndarray) -> tuple[int, str] | None:
@@ -488,6 +657,8 @@ class HydraulicPlatformPlant(Plant):
         d["X"] = o[8 * n : 8 * n + 6].copy()
         d["twist"] = o[8 * n + 6 : 8 * n + 12].copy()
         d["acc"] = o[8 * n + 12 : 8 * n + 18].copy()
+        if self.imperfections is not None:
+            d["p_s"] = o[8 * n + 18 : 8 * n + 19].copy()
         return d
 
     def check(self, x):
@@ -503,6 +674,20 @@ class HydraulicPlatformPlant(Plant):
         if hi.size:
             return f"leg {hi[0] + 1} hit its extended end stop (q = {q[hi[0]]:.4f} m)"
         return None
+
+
+def _resolve_imperfections(design: Platform, spec) -> im.Imperfections | None:
+    """The imperfection levels of a plant built from ``design`` (see the ``imperfections`` keyword)."""
+    if spec is False:
+        return None
+    if isinstance(spec, im.Imperfections):
+        return spec
+    if spec is not None and spec is not True:
+        raise ConfigError(f"imperfections must be None, True, False or an Imperfections object, got {spec!r}")
+    sec = (design.params.sections or {}).get("imperfections")
+    if spec is True:
+        return im.imperfections_from_sections({**(sec or {}), "enabled": True})
+    return im.imperfections_from_sections(sec)
 
 
 def true_platform(
