@@ -212,8 +212,11 @@ def test_tuned_gains_verifies_entries(tmp_path, monkeypatch):
     a.path.write_text("{not json")
     d = tuned_gains("e", "c", R(), {"x": 1}, tune, expected=["k"])
     assert d.source == "tuned" and "unreadable" in d.note
-    e = tuned_gains("e", "c", R(), {"x": 1}, tune, expected=["k", "k2"])  # the law gained a gain
-    assert e.source == "tuned" and "expected" in e.note
+    # the law gained a gain: the old entry is invalid, a new search (returning both) replaces it
+    e = tuned_gains("e", "c", R(), {"x": 1}, lambda: {"gains": {"k": 2.0, "k2": 3.0}}, expected=["k", "k2"])
+    assert e.source == "tuned" and "expected" in e.note and e.gains == {"k": 2.0, "k2": 3.0}
+    with pytest.raises(ConfigError, match="unusable.*not the expected"):
+        tuned_gains("e", "c3", R(), {}, tune, expected=["k", "k2"])
     with pytest.raises(ConfigError, match="unusable"):
         tuned_gains("e", "c2", R(), {}, lambda: {"gains": {"k": float("inf")}}, expected=["k"])
 
@@ -226,7 +229,7 @@ def test_evaluation_budget_stops_the_search():
                              stages=(((0.5, 2.0), 3),), max_evaluations=4, on_evaluation=lambda k, b: seen.append((k, b)))
     assert r.evaluations == 4 and "budget after 4 evaluations" in r.procedure
     assert [k for k, _ in seen] == [1, 2, 3, 4] and all(b == 4 for _, b in seen)
-    full = coordinate_search(lambda g: (g["a"] - 3) ** 2, {"a": 1.0}, factors=(0.5, 2.0), sweeps=5)
+    full = coordinate_search(lambda g: (g["a"] - 3.5) ** 2, {"a": 1.0}, factors=(0.5, 2.0), sweeps=5)
     assert "budget" not in full.procedure and full.gains["a"] == 4.0
 
 
