@@ -24,8 +24,10 @@ the plant is ``rig.plant(mismatch=True, mismatch_seed=0)``, the heave amplitude 
 and full-opening leg speed relative to ``zju6dof``; 1 there, exactly), frequency and
 fade-in unchanged; both controllers are tuned by the same procedure on a
 ``min(4 s, duration)`` tuning run and the gains cached by rig content hash
-(``retune=True`` re-tunes; ``tune_budget`` caps each search's evaluations). Measured
-(this machine, 2 shared cores, lab6): ~2 min of tuning, cached afterwards.
+(``retune=True`` re-tunes; ``tune_budget`` caps each search's evaluations). Tuning
+budget: the full procedure (lab6: 50 + 65 evaluations of a 4 s run); measured on lab6
+on this machine (2 cores shared with other jobs): 86 s of tuning, 138 s for the whole
+20 s run; cached afterwards.
 """
 
 from __future__ import annotations

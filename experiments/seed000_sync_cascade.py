@@ -72,8 +72,13 @@ the payload offset scales with the platform-joint radius. The gains file above i
 ``zju6dof`` only: on any other rig (or with ``retune``) :func:`tune`'s procedure runs
 per controller (``pid``, then ``sync-cascade``) on a ``min(TUNE_S, duration)`` run and
 the gains are cached by rig content hash (:func:`optctl.tuning.tuned_gains`);
-``tune_budget`` caps every search's distinct evaluations. Measured on lab6 (this
-machine, 2 shared cores): the full procedure takes ~5 min, then the cache is used.
+``tune_budget`` caps every search's distinct evaluations (and the beta grid). Tuning
+budget: the full procedure is ~600 closed-loop evaluations of an 8 s run (224 s on
+``zju6dof`` when the gains file was made, ``elapsed_s`` there); on a new rig add the C
+builds of its plant and laws. Measured on lab6 on this machine with its 2 cores shared
+by other jobs (load ~20): ~12 s per evaluation, i.e. too long to finish in a session;
+``tune_budget=6`` (about 50 evaluations) is the quick setting used for the issue-13
+report. The result is cached, so the cost is paid once per rig.
 """
 
 from __future__ import annotations
