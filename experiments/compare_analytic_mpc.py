@@ -568,6 +568,12 @@ class CompareAnalyticMPC(Experiment):
         """
         check_rig(self.name, self.rig_legs, rig)
         self.use_rig(rig)
+        try:
+            return self._run(duration_s, seed, progress, scenarios, controllers, extras, rig, retune, tune_budget)
+        finally:  # the singleton's later calls (tests, plots) see the built-in rig again
+            self.use_rig(None)
+
+    def _run(self, duration_s, seed, progress, scenarios, controllers, extras, rig, retune, tune_budget):
         G = self.gains(seed, progress, retune, tune_budget, duration_s,
                        sync=controllers is None or "sync-cascade" in controllers)
         runs: list[ControllerRun] = []

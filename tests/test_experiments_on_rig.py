@@ -260,6 +260,8 @@ def test_compare_analytic_mpc_runs_on_lab6(lab6):
     _finite_not_diverged(res, allow_nan=("qp_iters_median",))
     assert [r.name for r in res.runs] == ["heave/cascade-dob", "heave/mpc-linear"]
     assert res.extra["mpc"]["m_bar_kg"] != pytest.approx(0) and res.extra["rig"]["name"] == "lab6"
+    # the module-level experiment is back on the built-in rig (other tests use it)
+    assert _exp("compare_analytic_mpc").design()["platform"].X0[2] == pytest.approx(1.540)
 
 
 def test_seed002b_runs_on_lab8(lab8):
