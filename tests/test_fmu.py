@@ -244,6 +244,27 @@ def test_error_status_is_fmi_error_with_finite_held_command_and_reset_restarts(f
         s.close()
 
 
+def test_degraded_status_is_fmi2_warning_with_the_valid_command(tmp_path):
+    """pid_axes saturates its valve voltage: status SATURATED (1) -> fmi2Warning, not an error."""
+    path = build_controller_fmu("pid_axes", tmp_path / "pid_axes.fmu", fmi=2)
+    md = read_model_description(str(path))
+    assert {v.name: v.unit for v in md.modelVariables}["u.valve_0_V"] == "V"
+    s = Slave(path)
+    try:
+        s.start()
+        s.set(s.names("y."), np.zeros(3))
+        s.set(s.names("r."), np.full(3, 1e3))
+        rc = s.fmu.fmi2DoStep(s.fmu.component, 0.0, s.dt_s, 1)  # FMPy's raw call returns the status
+        assert rc == 1  # fmi2Warning
+        assert s.get_int(["status"])[0] == 1
+        u = s.get(s.names("u."))
+        assert np.all(np.isfinite(u)) and np.all(u > 0)
+        s.set(s.names("r."), np.zeros(3))
+        assert s.fmu.fmi2DoStep(s.fmu.component, s.dt_s, s.dt_s, 1) in (0, 1)
+    finally:
+        s.close()
+
+
 def _plant_py():
     from optctl.fmi.plant import plant_for
 

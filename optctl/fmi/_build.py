@@ -56,6 +56,7 @@ _UNITS: tuple[tuple[str, str, dict[str, int]], ...] = (
     ("_kg", "kg", {"kg": 1}),
     ("_rad", "rad", {"rad": 1}),
     ("_Hz", "Hz", {"s": -1}),
+    ("_V", "V", {"kg": 1, "m": 2, "s": -3, "A": -1}),
     ("_m", "m", {"m": 1}),
     ("_s", "s", {"s": 1}),
 )
