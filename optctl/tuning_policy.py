@@ -19,11 +19,16 @@ Issue #15 section 3. Every tuned controller of every experiment is tuned by
    (:func:`roughness`, normalised to full scale) must not exceed
    :data:`ROUGHNESS_BUDGET`, one number for every controller, from hardware practice
    (see :func:`roughness`), judged on the nominal run.
-4. **Search** — a maintained library (``scipy.optimize``): Nelder–Mead or differential
-   evolution in normalised log-gain coordinates, infeasible candidates ordered after
-   every feasible one (by their violation, so the search is led back). The default
-   (``method="auto"``) is chosen by a measurement against the hand-written
-   :func:`optctl.tuning.grid_then_coordinate` (``docs/tuning.md``).
+4. **Search** — a maintained library (``scipy``) in normalised log-gain coordinates,
+   infeasible candidates ordered after every feasible one (by their violation, so
+   the search is led back). The default (``method="auto"`` = ``"qmc-nm"``: a
+   scrambled Sobol design from :mod:`scipy.stats.qmc`, evaluated as one batch, then
+   bounded Nelder–Mead from its best point, :func:`scipy.optimize.minimize`) was
+   chosen by a measurement against the hand-written
+   :func:`optctl.tuning.grid_then_coordinate` on the PID of ``pid-sine`` under this
+   policy (``docs/tuning.md``): at 55 candidates 0.550 mm vs 0.721 mm RMS (the
+   hand-written search is ahead below ~30 candidates). Plain Nelder–Mead and
+   differential evolution are available too.
 5. **Range extension** — an optimum within ``edge_tol`` (normalised) of a range edge
    that is not a hard limit moves that edge by ``extend_factor`` and the search runs
    again from the optimum (at most ``max_extensions`` times); every extension is logged.
@@ -65,7 +70,7 @@ experiment already does, with the variant deciding the plant)::
 
     def evaluate(gains, variant, seed, *, rig_name="zju6dof", duration_s=3.0):
         rig = Rig.builtin(rig_name)
-        plant = variant.hydraulic_plant(rig, mismatch=True, mismatch_seed=0)
+        plant = variant.cached_hydraulic_plant(rig, mismatch=True, mismatch_seed=0)
         law = joint_pid_law(6, rig.dt_s).compiled()
         ref = rig.heave(duration_s, amplitude_m=0.05).joint
         tr = simulate(plant, law, ref, seed=seed,
@@ -189,7 +194,10 @@ class PlantVariant:
         """JSON-ready: name, reason and the factors that differ from 1."""
         return {"name": self.name, "reason": self.reason, "factors": self.factors()}
 
-    def _gain(self, plant):
+    def with_loop_gain(self, plant):
+        """``plant`` behind this variant's loop-gain block (:class:`CommandGainPlant`;
+        ``plant`` itself for a loop gain of 1). For plants built by an experiment's own
+        code (any :class:`~optctl.sim.loop.Plant`)."""
         return plant if self.loop_gain == 1.0 else CommandGainPlant(plant, self.loop_gain)
 
     def hydraulic_plant(self, rig, *, plant_cls=None, **plant_kw):
@@ -232,7 +240,28 @@ class PlantVariant:
             over["valve__Q_rated_m3_s"] = float(sec["valve"]["Q_rated_m3_s"]) * self.flow_gain_scale
         r = rig.with_(**over) if over else rig
         kw.setdefault("dt_s", rig.dt_s)
-        return self._gain(plant_cls(r.platform(), **kw))
+        return self.with_loop_gain(plant_cls(r.platform(), **kw))
+
+    def cached_hydraulic_plant(self, rig, *, plant_cls=None, **plant_kw):
+        """:meth:`hydraulic_plant`, built once per process for the same content.
+
+        Keyed by the plant class, the rig's content hash, the variant and the plant
+        keywords (plain data only: numbers, strings, sequences, arrays, dataclasses
+        such as :class:`~optctl.sim.hydraulic_platform.MismatchSpec`); keywords that are
+        not plain data (a callable, an object) are never cached: the plant is built.
+        For ``evaluate`` functions run as independent jobs: a worker builds (and
+        loads the compiled code of) each variant once, not once per candidate.
+        """
+        key = _plant_key("hydraulic", plant_cls, rig.content_hash, self, plant_kw)
+        if key is None:
+            return self.hydraulic_plant(rig, plant_cls=plant_cls, **plant_kw)
+        plant = _PLANTS.pop(key, None)
+        if plant is None:
+            plant = self.hydraulic_plant(rig, plant_cls=plant_cls, **plant_kw)
+        _PLANTS[key] = plant  # most recently used last
+        while len(_PLANTS) > _PLANTS_SIZE:
+            del _PLANTS[next(iter(_PLANTS))]
+        return plant
 
     def planar_plant(self, params, q_e0, **plant_kw):
         """The planar 3-RRR plant (:class:`~optctl.sim.planar_plant.PlanarPlant`) of this variant.
@@ -271,6 +300,44 @@ class PlantVariant:
         plant = PlanarPlant(p, q_e0, **plant_kw)
         gain = self.loop_gain * k
         return plant if gain == 1.0 else CommandGainPlant(plant, gain)
+
+
+_PLANTS: dict[str, Any] = {}
+_PLANTS_SIZE = 16  # plants kept per process (least recently used dropped)
+
+
+def _plain(v: Any) -> Any:
+    """Canonical plain data of ``v`` (for content keys), or raise TypeError."""
+    import dataclasses
+
+    if v is None or isinstance(v, (bool, str, int)):
+        return v
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.ndarray):
+        return [_plain(x) for x in v.tolist()]
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in sorted(v.items(), key=lambda kv: str(kv[0]))}
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {"__type__": f"{type(v).__module__}.{type(v).__qualname__}",
+                **{f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}}
+    raise TypeError(type(v).__name__)
+
+
+def _plant_key(kind: str, cls: Any, content: str, variant: "PlantVariant", kw: Mapping[str, Any]) -> str | None:
+    import hashlib
+    import json
+
+    try:
+        data = {"kind": kind, "cls": None if cls is None else f"{cls.__module__}.{cls.__qualname__}",
+                "content": content, "variant": _plain(variant), "kw": _plain(dict(kw))}
+    except TypeError:
+        return None
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
 NOMINAL = PlantVariant("nominal", "the plant the cost is measured on")
@@ -891,9 +958,9 @@ def assess(evaluate: Callable, gains: Mapping[str, float], uncertainty: Uncertai
 
 # -- the search -----------------------------------------------------------------------------
 
-METHODS = ("nelder-mead", "de", "coordinate")
+METHODS = ("qmc-nm", "nelder-mead", "de", "coordinate")
 #: ``method="auto"`` means this one (chosen by the measurement in ``docs/tuning.md``).
-DEFAULT_METHOD = "nelder-mead"
+DEFAULT_METHOD = "qmc-nm"
 
 
 def _search_round(method: str, obj: PolicyObjective, names: list[str], space: dict[str, GainRange],
@@ -909,12 +976,24 @@ def _search_round(method: str, obj: PolicyObjective, names: list[str], space: di
 
     limit = len(obj.log) + budget
     try:
-        if method == "nelder-mead":
-            # simplex of 0.25 normalised widths around the start, kept inside the box
+        if method in ("nelder-mead", "qmc-nm"):
+            step = 0.25
+            if method == "qmc-nm":
+                # scrambled Sobol design (scipy.stats.qmc) as one batch, the start included
+                from scipy.stats import qmc
+
+                n0 = 2 ** max(2, math.ceil(math.log2(4 * d)))
+                n0 = min(n0, max(2, budget // 3))
+                pts = qmc.Sobol(d, scramble=True, seed=rng_seed).random(n0)
+                design = [gains_of(z0)] + [gains_of(z) for z in pts[: n0 - 1]]
+                vals = obj.batch(design)
+                z0 = np.array([space[n].to_unit(design[int(np.argmin(vals))][n]) for n in names])
+                step = 0.15
+            # simplex of ``step`` normalised widths around the start, kept inside the box
             simplex = [z0]
             for i in range(d):
                 z = z0.copy()
-                z[i] = z[i] + 0.25 if z[i] <= 0.75 else z[i] - 0.25
+                z[i] = z[i] + step if z[i] <= 1 - step else z[i] - step
                 simplex.append(z)
 
             def f(z):
@@ -923,7 +1002,7 @@ def _search_round(method: str, obj: PolicyObjective, names: list[str], space: di
                 return obj(gains_of(z))
 
             optimize.minimize(f, z0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
-                              options={"initial_simplex": np.array(simplex), "maxfev": budget,
+                              options={"initial_simplex": np.array(simplex), "maxfev": max(1, limit - len(obj.log)),
                                        "xatol": 1e-3, "fatol": 0.0, "adaptive": d > 2})
         elif method == "de":
             pop = max(5, popsize * d)
@@ -1003,12 +1082,15 @@ def tune(
     roughness_budget : float
         :func:`roughness` budget (default :data:`ROUGHNESS_BUDGET`; change it only for a
         whole study, never per controller).
-    method : {"auto", "nelder-mead", "de", "coordinate"}
-        ``scipy.optimize`` Nelder–Mead (bounded, in normalised log-gain
-        coordinates), ``scipy.optimize.differential_evolution`` (deferred updating:
-        a generation is one batch, so ``map_fn`` runs it in parallel), or the
-        hand-written :func:`optctl.tuning.coordinate_search` on the same cost (for
-        comparison). ``auto``: :data:`DEFAULT_METHOD`.
+    method : {"auto", "qmc-nm", "nelder-mead", "de", "coordinate"}
+        ``qmc-nm``: a scrambled Sobol design (``scipy.stats.qmc``; 4 d points rounded
+        up to a power of 2, at most a third of the budget, the start included) as one
+        batch, then bounded Nelder–Mead (``scipy.optimize.minimize``) from its best
+        point; ``nelder-mead``: the same from the start; ``de``:
+        ``scipy.optimize.differential_evolution`` (deferred updating: a generation is
+        one batch); ``coordinate``: the hand-written
+        :func:`optctl.tuning.coordinate_search` on the same cost (for comparison).
+        ``auto``: :data:`DEFAULT_METHOD` (chosen by the measurement in ``docs/tuning.md``).
     map_fn : callable
         ``map_fn(run_job, jobs)``; jobs are ``(evaluate, gains, variant, seed)``.
     extend_edges, edge_tol, extend_factor, max_extensions

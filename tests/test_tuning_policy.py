@@ -102,8 +102,7 @@ class AxisPlant(Plant):
 
 def axis_plant(variant: tp.PlantVariant) -> Plant:
     """The variant as plant-construction options: factors into the model, loop gain as a block."""
-    plant = AxisPlant(variant)
-    return plant if variant.loop_gain == 1.0 else tp.CommandGainPlant(plant, variant.loop_gain)
+    return variant.with_loop_gain(AxisPlant(variant))
 
 
 _T = np.arange(1000) * DT  # 2 s
@@ -154,20 +153,25 @@ def test_hydraulic_variants_are_plant_construction_options():
     rig = Rig.builtin("zju6dof")
     kw = dict(mismatch=False, compiled=False)
     nom = tp.NOMINAL.hydraulic_plant(rig, **kw)
-    beta = tp.HYDRAULIC_SET["bulk_modulus_x0.6"].hydraulic_plant(rig, **kw)
+    beta = tp.HYDRAULIC_SET["bulk_modulus_x0.6"].cached_hydraulic_plant(rig, **kw)
     assert beta.cylinders[0].beta_e_Pa == pytest.approx(0.6 * nom.cylinders[0].beta_e_Pa)
-    kq = tp.HYDRAULIC_SET["flow_gain_-15%"].hydraulic_plant(rig, **kw)
+    kq = tp.HYDRAULIC_SET["flow_gain_-15%"].cached_hydraulic_plant(rig, **kw)
     assert kq.cylinders[0].kq == pytest.approx(0.85 * nom.cylinders[0].kq)
     pay = tp.HYDRAULIC_SET["payload_+50%"].hydraulic_plant(rig, **kw)
     assert pay.true_platform.params.m_kg - nom.true_platform.params.m_kg == pytest.approx(0.5 * 200.0)
     given = tp.HYDRAULIC_SET["payload_+50%"].hydraulic_plant(rig, payload_kg=300.0, mismatch=False, compiled=False)
     assert given.mismatch_report["payload_kg"] == pytest.approx(450.0)
-    lg = tp.HYDRAULIC_SET["loop_gain_x2"].hydraulic_plant(rig, **kw)
+    lg = tp.HYDRAULIC_SET["loop_gain_x2"].with_loop_gain(nom)  # what hydraulic_plant() wraps around it
     assert isinstance(lg, tp.CommandGainPlant) and lg.gain == 2.0 and hasattr(lg, "fused_period")
     # the design model the controllers use is untouched
     assert rig.sections["fluid"]["beta_e_Pa"] == nom.cylinders[0].beta_e_Pa
     with pytest.raises(ConfigError, match="planar"):
         tp.PLANAR_SET["friction_x1.5"].hydraulic_plant(rig, **kw)
+    # per-process plant cache keyed by content (rig hash, variant, keywords), never by object
+    v = tp.HYDRAULIC_SET["bulk_modulus_x0.6"]
+    assert v.cached_hydraulic_plant(Rig.builtin("zju6dof"), **kw) is beta  # same content, new rig object
+    assert tp.HYDRAULIC_SET["flow_gain_-15%"].cached_hydraulic_plant(rig, **kw) is kq is not beta
+    assert tp._plant_key("hydraulic", None, rig.content_hash, v, {"env": print}) is None  # not plain data
 
 
 def test_planar_variants():
@@ -308,7 +312,7 @@ def _bowl(gains, variant, seed):
     return {"metric": 1.0 + c, "error": 0.0, "diverged": False, "roughness": 0.0}
 
 
-@pytest.mark.parametrize("method", ["nelder-mead", "de"])
+@pytest.mark.parametrize("method", ["qmc-nm", "nelder-mead", "de"])
 def test_optimum_on_an_edge_extends_the_range(method):
     space = {"Kp": (1.0, 100.0), "Ki": (1.0, 50.0)}
     stuck = tp.tune(_bowl, space, uncertainty=NOMINAL_ONLY, budget=40, seed=0, error_bound=1.0,
