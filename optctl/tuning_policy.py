@@ -487,6 +487,15 @@ class CommandGainPlant:
         return self.plant.fused_period(_Gained, delay)
 
 
+def _register_plant() -> None:
+    from optctl.sim.loop import Plant
+
+    Plant.register(CommandGainPlant)  # a Plant by behaviour (every method delegated)
+
+
+_register_plant()
+
+
 # -- roughness ------------------------------------------------------------------------------
 
 
@@ -930,10 +939,16 @@ class Assessment:
     roughness: float
     variants: dict[str, dict[str, Any]]
     failures: dict[str, str]
+    seed: int = 0
+    error_bound: float = math.nan
+    roughness_budget: float = ROUGHNESS_BUDGET
+    uncertainty_set: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return _json({"gains": self.gains, "robust_ok": self.robust_ok, "roughness_ok": self.roughness_ok,
-                      "roughness": self.roughness, "variants": self.variants, "failures": self.failures})
+                      "roughness": self.roughness, "variants": self.variants, "failures": self.failures,
+                      "seed": self.seed, "error_bound": self.error_bound, "roughness_budget": self.roughness_budget,
+                      "uncertainty_set": self.uncertainty_set})
 
 
 def assess(evaluate: Callable, gains: Mapping[str, float], uncertainty: UncertaintySet, *, seed: int,
@@ -953,7 +968,8 @@ def assess(evaluate: Callable, gains: Mapping[str, float], uncertainty: Uncertai
         if not ok:
             failures[v.name] = why
     rho = float(res[0].get("roughness", math.inf))
-    return Assessment(g, not failures, rho <= roughness_budget, rho, variants, failures)
+    return Assessment(g, not failures, rho <= roughness_budget, rho, variants, failures, int(seed),
+                      float(error_bound), float(roughness_budget), uncertainty.to_dict())
 
 
 # -- the search -----------------------------------------------------------------------------

@@ -197,6 +197,7 @@ def test_planar_variants():
 def test_command_gain_block_fused_equals_python_loop():
     """The x2 block is the same in the fused loop and the Python loop, and it does lower the margin."""
     plant = tp.CommandGainPlant(AxisPlant(), 2.0)
+    assert isinstance(plant, Plant)
     p = pid_params(1, 50.0, 0.0, 0.0)
     a = simulate(plant, LAW, REF, seed=3, params=p, fused=False)
     b = simulate(plant, LAW, REF, seed=3, params=p, fused=True)
@@ -260,6 +261,7 @@ def test_candidate_diverging_on_soft_oil_is_rejected_though_best_nominal():
     assert not check.robust_ok and set(check.failures) == {"bulk_modulus_x0.6"}
     assert check.variants["bulk_modulus_x0.6"]["diverged"]
     assert check.variants["nominal"]["error"] < BOUND_MM
+    assert check.to_dict()["uncertainty_set"]["name"] == SET_BETA.name and check.to_dict()["seed"] == 1000
     # the policy chose a robust candidate and rejected the better-nominal ones for that reason
     assert robust.robust_ok and robust.variants["bulk_modulus_x0.6"]["error"] <= BOUND_MM
     assert robust.gains["Kp"] < naive.gains["Kp"]
