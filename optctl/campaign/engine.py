@@ -633,7 +633,10 @@ def _run_batch(spec: CampaignSpec, out: Path, todo: list[int], done: dict[int, d
             if fut.status == "finished":
                 rec = fut.result()
             else:
-                exc = fut.exception()
+                try:
+                    exc = fut.exception()
+                except Exception as e:  # noqa: BLE001 - cancelled by the scheduler: still a row
+                    exc = e
                 rec = _failed_record(spec, i, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
             rec["campaign"] = spec.key
             atomic_write_json(_sample_path(out, i), rec, indent=1)
