@@ -110,6 +110,27 @@ def test_controller_fmu_validates_and_replays(fmus, fmi):
         assert "sources/buildDescription.xml" in names
 
 
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="FMPy builds source FMUs with cmake")
+def test_source_fmu_rebuilds_with_fmpy_and_replays(fmus, tmp_path):
+    """The sources inside are complete: FMPy's own build (buildDescription.xml, FMPy's
+    headers, cmake) makes a binary that replays like the shipped one."""
+    from fmpy.build import build_platform_binary
+
+    d = tmp_path / "x"
+    with zipfile.ZipFile(fmus[("cascade_ik6", 3)]) as z:
+        for n in z.namelist():
+            if not n.startswith("binaries/"):
+                z.extract(n, d)
+    build_platform_binary(str(d.resolve()))
+    out = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(out, "w") as z:
+        for f in sorted(d.rglob("*")):
+            if f.is_file():
+                z.write(f, f.relative_to(d).as_posix())
+    assert "binaries/x86_64-linux/cascade_ik6.so" in zipfile.ZipFile(out).namelist()
+    assert_replay(out)
+
+
 def test_replay_check_detects_a_wrong_command(fmus, monkeypatch):
     """The replay comparison is not vacuous: a perturbed expected command fails it."""
     real = replay_data
