@@ -40,6 +40,17 @@ def writable_statics(lib: Path) -> list[str]:
     return [ln for ln in out.splitlines() if len(ln.split()) >= 3 and ln.split()[2] in "bBdDgGsS"]
 
 
+def _tsan_available() -> bool:
+    """gcc can build and run a ThreadSanitizer program here."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "t.c"
+        src.write_text("int main(void) { return 0; }\n")
+        r = subprocess.run(["gcc", "-fsanitize=thread", str(src), "-o", str(Path(tmp) / "t")], capture_output=True)
+        return r.returncode == 0 and subprocess.run([str(Path(tmp) / "t")], capture_output=True).returncode == 0
+
+
 def threaded_replay(d: Path, P: str, threads: int = 2, passes: int = 3) -> tuple[int, list[tuple[int, int]]]:
     """Build and run ``test_threads_<P>``: ``(returncode, [(wrong, steps) per thread])``."""
     r = _make(d, f"test_threads_{P}")
@@ -112,6 +123,9 @@ def test_casadi_law_threaded_replay_names_and_no_writable_static(tmp_path):
     n = int(re.search(r"#define CASCADE6_TD_N (\d+)", (d / f"{P}_testdata.h").read_text()).group(1))
     assert rc == 0 and counts == [(0, 2 * n), (0, 2 * n)], counts
     assert writable_statics(d / f"lib{P}.a") == []  # the parameter-name table is a char table
+    if _tsan_available():  # a race between the threads' workspaces aborts it, whatever the timing
+        r = _make(d, "tsan")
+        assert r.returncode == 0 and "PASS" in r.stdout and "ThreadSanitizer" not in r.stderr, r.stderr[-2000:]
 
 
 def test_casadi_law_parameter_names_fallback():

@@ -325,7 +325,7 @@ def _casadi_core(law: CasadiLaw, P: str, note: str):
 def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
     """Makefile/CMake fragments for vendored solver sources (empty without)."""
     if cc is None:
-        return {"VENDOR_MK": "VENDOR_OBJS =\nVENDOR_SAN_OBJS =\n", "VENDOR_CMAKE": "",
+        return {"VENDOR_MK": "VENDOR_OBJS =\nVENDOR_SAN_OBJS =\nVENDOR_TSAN_OBJS =\n", "VENDOR_CMAKE": "",
                 "VENDOR_CMAKE_OBJS": "", "VENDOR_FILES": ""}
     srcs = list(cc["vendor_srcs"])
     wrap = cc["vendor_wrapper"]
@@ -338,10 +338,13 @@ def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
         "VENDOR_SRCS = " + " \\\n\t".join(srcs) + "\n"
         "VENDOR_OBJS = $(VENDOR_SRCS:.c=.o) " + wrap[:-2] + ".o\n"
         "VENDOR_SAN_OBJS = $(VENDOR_SRCS:.c=.san.o) " + wrap[:-2] + ".san.o\n"
+        "VENDOR_TSAN_OBJS = $(VENDOR_SRCS:.c=.tsan.o) " + wrap[:-2] + ".tsan.o\n"
         "osqp/%.san.o: osqp/%.c\n\t$(CC) $(VENDOR_FLAGS) $(SAN) -c $< -o $@\n"
+        "osqp/%.tsan.o: osqp/%.c\n\t$(CC) $(VENDOR_FLAGS) $(TSAN) -c $< -o $@\n"
         "osqp/%.o: osqp/%.c\n\t$(CC) $(VENDOR_FLAGS) -c $< -o $@\n"
         + wrap[:-2] + ".o: " + wrap + "\n\t$(CC) $(CFLAGS) -fPIC $(VENDOR_INC) -c " + wrap + " -o $@\n"
         + wrap[:-2] + ".san.o: " + wrap + "\n\t$(CC) $(CFLAGS) $(SAN) $(VENDOR_INC) -c " + wrap + " -o $@\n"
+        + wrap[:-2] + ".tsan.o: " + wrap + "\n\t$(CC) $(CFLAGS) $(TSAN) $(VENDOR_INC) -c " + wrap + " -o $@\n"
     )
     cm = (
         "# vendored solver (OSQP embedded, strict warnings; symbols renamed by the force-included header)\n"
