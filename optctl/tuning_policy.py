@@ -999,7 +999,7 @@ def _search_round(method: str, obj: PolicyObjective, names: list[str], space: di
                 from scipy.stats import qmc
 
                 n0 = 2 ** max(2, math.ceil(math.log2(4 * d)))
-                n0 = min(n0, max(2, budget // 3))
+                n0 = min(n0, 2 ** int(math.log2(max(2, budget // 3))))  # a power of 2 (Sobol balance)
                 pts = qmc.Sobol(d, scramble=True, seed=rng_seed).random(n0)
                 design = [gains_of(z0)] + [gains_of(z) for z in pts[: n0 - 1]]
                 vals = obj.batch(design)
@@ -1100,7 +1100,8 @@ def tune(
         whole study, never per controller).
     method : {"auto", "qmc-nm", "nelder-mead", "de", "coordinate"}
         ``qmc-nm``: a scrambled Sobol design (``scipy.stats.qmc``; 4 d points rounded
-        up to a power of 2, at most a third of the budget, the start included) as one
+        up to a power of 2, capped at the power of 2 below a third of the budget; its
+        last point left out for the start) as one
         batch, then bounded Nelder–Mead (``scipy.optimize.minimize``) from its best
         point; ``nelder-mead``: the same from the start; ``de``:
         ``scipy.optimize.differential_evolution`` (deferred updating: a generation is
