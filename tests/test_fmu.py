@@ -332,6 +332,38 @@ def test_plant_fmu_validates_and_equals_the_simulator_plant(fmus):
         s.close()
 
 
+def test_plant_fmu_with_imperfections_equals_the_simulator_plant(tmp_path):
+    """Rig imperfections (command delay, DAC, hysteresis, supply dynamics in the period
+    map; sensor gain/offset errors in the sensor model) are in the FMU too."""
+    from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
+
+    path = build_plant_fmu(tmp_path / "plant_imp.fmu", imperfections=True)
+    assert validate_fmu(str(path)) == []
+    pl = HydraulicPlatformPlant("zju6dof", dt_s=0.002, mismatch=True, mismatch_seed=0, imperfections=True)
+    assert pl._calibrated and pl.nx > 13 + 4 * pl.n
+    rng, rng2 = np.random.default_rng(6), np.random.default_rng(6)
+    s = Slave(path)
+    try:
+        yn, en, un = s.names("y."), s.names("eps."), s.names("u.")
+        assert len(s.names("x.")) == pl.nx and "truth.p_supply_Pa" in s.vars
+        s.set_int(["noise_mode"], [2])
+        s.set(en, rng2.standard_normal(len(en)))
+        s.start()
+        x = pl.initial_state(rng)
+        y, sy = pl.measure(x, pl.initial_sensor_state(x), rng)
+        for k in range(120):
+            assert np.array_equal(s.get(yn), y), k
+            u = 0.05 * np.sin(2 * np.pi * k / 100 + np.arange(pl.n))
+            s.set(un, u)
+            s.set(en, rng2.standard_normal(len(en)))
+            s.step()
+            x = pl.advance(x, u, np.zeros(6))
+            y, sy = pl.measure(x, sy, rng)
+        assert np.array_equal(s.get(s.names("x.")), x)
+    finally:
+        s.close()
+
+
 def test_plant_fmu_fmi3_validates_and_equals_fmi2(fmus):
     assert validate_fmu(str(fmus[("plant", 3)])) == []
     with zipfile.ZipFile(fmus[("plant", 3)]) as z:

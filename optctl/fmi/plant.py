@@ -25,7 +25,7 @@ name                  causality   variability meaning
 ``noise_mode``        parameter   fixed       0 off (no noise, no quantisation), 1 internal seeded
                                               generator, 2 from the ``eps.*`` inputs (Integer)
 ``noise_seed``        parameter   fixed       seed of the internal generator (Integer)
-``x.<...>``           local       discrete    plant state (13 + 4 n)
+``x.<...>``           local       discrete    plant state (13 + 4 n; + 2 + 2 n with imperfections)
 ====================  ==========  ==========  =====================================================
 
 Timing: ``y`` at ``t_0`` is the first sample (computed at initialisation; with
@@ -59,12 +59,16 @@ WRENCH_NAMES = ("Fx_N", "Fy_N", "Fz_N", "Mx_Nm", "My_Nm", "Mz_Nm")
 
 
 def plant_for(rig=None, *, mismatch: bool = True, mismatch_seed: int = 0, load_cells: bool = False,
-              accelerometers: bool = False):
-    """The simulated plant the FMU is built from (the seed-001 plant of ``rig``)."""
+              accelerometers: bool = False, imperfections=None):
+    """The simulated plant the FMU is built from (the seed-001 plant of ``rig``;
+    ``imperfections`` as for :class:`~optctl.sim.hydraulic_platform.HydraulicPlatformPlant`:
+    ``None`` = the rig's ``[imperfections]`` section)."""
     from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 
     kw = dict(mismatch=mismatch, mismatch_seed=mismatch_seed, load_cells=load_cells, noise=True,
               accelerometers=accelerometers, compiled=False)
+    if imperfections is not None:
+        kw["imperfections"] = imperfections
     if rig is None:
         return HydraulicPlatformPlant("zju6dof", dt_s=0.002, **kw)
     from optctl.rig import Rig
@@ -72,17 +76,30 @@ def plant_for(rig=None, *, mismatch: bool = True, mismatch_seed: int = 0, load_c
     return Rig.coerce(rig).plant(**kw)
 
 
-def _truth_names(n: int) -> list[str]:
+def _truth_names(n: int, no: int | None = None) -> list[str]:
     per = (("q", "m"), ("qd", "m_s"), ("qdd", "m_s2"), ("P1", "Pa"), ("P2", "Pa"), ("Fp", "N"), ("Fleg", "N"),
            ("xv", ""))
     names = [f"{k}{i + 1}" + (f"_{u}" if u else "") for k, u in per for i in range(n)]
     names += ["x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad"]
     names += ["vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s"]
     names += ["ax_m_s2", "ay_m_s2", "az_m_s2", "alpha_x_rad_s2", "alpha_y_rad_s2", "alpha_z_rad_s2"]
+    if no is not None and no > len(names):  # with imperfections: the supply pressure
+        extra = ["p_supply_Pa"] if no == len(names) + 1 else [f"o[{i}]" for i in range(len(names), no)]
+        names += extra
     return names
 
 
-def _state_names(n: int) -> list[str]:
+def _state_names(n: int, nx: int | None = None) -> list[str]:
+    names = _ideal_state_names(n)
+    if nx is not None and nx == len(names) + 2 + 2 * n:  # imperfections (PlantImperfections.extra_states)
+        names += (["p_s_Pa", "t_s"] + [f"u_delayed{i + 1}" for i in range(n)]
+                  + [f"u_play{i + 1}" for i in range(n)])
+    elif nx is not None and nx != len(names):
+        names = [f"x[{i}]" for i in range(nx)]
+    return names
+
+
+def _ideal_state_names(n: int) -> list[str]:
     return (["rc_x_m", "rc_y_m", "rc_z_m", "quat_w", "quat_x", "quat_y", "quat_z", "vc_x_m_s", "vc_y_m_s",
              "vc_z_m_s", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s"]
             + [f"P1_{i + 1}_Pa" for i in range(n)] + [f"P2_{i + 1}_Pa" for i in range(n)]
@@ -109,12 +126,12 @@ def plant_variables(plant) -> list[B.Var]:
         add(f"eps.{nm}", "real", "input", "continuous", None, 0.0, "standard-normal noise sample (noise_mode 2)")
     for nm in yn:
         add(f"y.{nm}", "real", "output", "discrete", "calculated", None, "sensor signal")
-    for nm in _truth_names(n):
+    for nm in _truth_names(n, int(plant._out_f.size1_out(0))):
         add(f"truth.{nm}", "real", "output", "discrete", "calculated", None, "true plant signal")
     add("noise_mode", "int", "parameter", "fixed", "exact", 1,
         "0 no noise and no quantisation, 1 internal seeded generator, 2 noise from the eps inputs")
     add("noise_seed", "int", "parameter", "fixed", "exact", 0, "seed of the internal noise generator")
-    for nm in _state_names(n):
+    for nm in _state_names(n, int(plant._step_f.size1_in(0))):
         add(f"x.{nm}", "real", "local", "discrete", "calculated", None, "plant state")
     assert ny == len(yn)
     return out
@@ -160,6 +177,9 @@ static const double INVQ_[NY_] = {@INVQ@};
 static const double QSAFE_[NY_] = {@QSAFE@};
 static const double NOQ_[NY_] = {@NOQ@};
 static const double ALPHA_ = @ALPHA@;
+static const int CAL_ = @CAL@;  /* sensor calibration errors (imperfections): raw = gain o + offset */
+static const double GAIN_[NY_] = {@GAIN@};
+static const double OFF_[NY_] = {@OFF@};
 
 typedef struct model {
     double x[NXP_], xn[NXP_], o[NO_], y[NY_];
@@ -218,7 +238,7 @@ static void measure_(model *m, const double *s_prev) {
     int i;
     double yn[NY_];
     for (i = 0; i < NY_; i++) {
-        double v = m->o[ROWS_[i]];
+        double v = CAL_ ? GAIN_[i] * m->o[ROWS_[i]] + OFF_[i] : m->o[ROWS_[i]];
         if (m->mode != 0) {
             double e = m->mode == 1 ? normal_(m) : m->eps[i];
             v = v + SD_[i] * e;
@@ -248,7 +268,7 @@ static int model_exit_init(model *m, char *msg) {
     if (m->mode < 0 || m->mode > 2) { snprintf(msg, 256, "noise_mode must be 0, 1 or 2 (got %d)", m->mode); return -1; }
     seed_(m, (uint64_t)(int64_t)m->seed);
     if (outputs_(m, m->x) != 0) { snprintf(msg, 256, "non-finite plant outputs at the initial state"); return -1; }
-    for (i = 0; i < NY_; i++) s0[i] = m->o[ROWS_[i]];
+    for (i = 0; i < NY_; i++) s0[i] = CAL_ ? GAIN_[i] * m->o[ROWS_[i]] + OFF_[i] : m->o[ROWS_[i]];
     measure_(m, s0);
     return 0;
 }
@@ -319,7 +339,8 @@ def _arr(v) -> str:
 
 
 def build_plant_fmu(out: str | os.PathLike, *, rig=None, fmi: int = 2, mismatch: bool = True,
-                    mismatch_seed: int = 0, load_cells: bool = False, accelerometers: bool = False) -> Path:
+                    mismatch_seed: int = 0, load_cells: bool = False, accelerometers: bool = False,
+                    imperfections=None) -> Path:
     """Build the plant FMU of ``rig`` (default ``zju6dof``) into ``out`` (``.fmu``).
 
     Parameters
@@ -330,9 +351,12 @@ def build_plant_fmu(out: str | os.PathLike, *, rig=None, fmi: int = 2, mismatch:
         A rig (object, built-in name or ``.toml`` file).
     fmi : {2, 3}
         FMI version.
-    mismatch, mismatch_seed, load_cells, accelerometers
+    mismatch, mismatch_seed, load_cells, accelerometers, imperfections
         As for :class:`~optctl.sim.hydraulic_platform.HydraulicPlatformPlant` (the
-        defaults are the seed-001 plant).
+        defaults are the seed-001 plant; ``imperfections=None`` takes the rig's
+        ``[imperfections]`` section: command delay, DAC, valve hysteresis, supply
+        dynamics and the other physics are inside the CasADi period map, the sensor
+        calibration errors in the FMU's sensor model).
 
     Returns
     -------
@@ -345,7 +369,7 @@ def build_plant_fmu(out: str | os.PathLike, *, rig=None, fmi: int = 2, mismatch:
         raise ConfigError(f"--out {out}: an FMU file name ends in .fmu")
     B.fmi_headers_dir()
     plant = plant_for(rig, mismatch=mismatch, mismatch_seed=mismatch_seed, load_cells=load_cells,
-                      accelerometers=accelerometers)
+                      accelerometers=accelerometers, imperfections=imperfections)
     n = plant.n
     P = "optctl_plant"
     step_f, out_f = plant._step_f, plant._out_f
@@ -381,6 +405,9 @@ def build_plant_fmu(out: str | os.PathLike, *, rig=None, fmi: int = 2, mismatch:
         "X0": _arr(x0), "ROWS": ", ".join(str(r) for r in plant._y_rows()), "SD": _arr(plant.noise_sd),
         "INVQ": _arr(plant._inv_quant), "QSAFE": _arr(plant._quant_safe), "NOQ": _arr(no_q),
         "ALPHA": B.c_double(plant.alpha),
+        "CAL": "1" if getattr(plant, "_calibrated", False) else "0",
+        "GAIN": _arr(getattr(plant, "_s_gain", np.ones(plant.ny))),
+        "OFF": _arr(getattr(plant, "_s_off", np.zeros(plant.ny))),
     }
     model_c = _MODEL_C
     for k, v in vals.items():
