@@ -1056,7 +1056,8 @@ def generate_qp_matrices(P_csc, A_csc, seq: dict[str, np.ndarray], out_dir, pref
     n, m = P_csc.shape[0], A_csc.shape[0]
     vals = {"P": prefix, "U": prefix.upper(), "NAME": name, "NV": str(n), "MC": str(m),
             "RHO": repr(float(rho)), "EPS": repr(st["eps_abs"]), "MAXIT": str(int(st["max_iter"])),
-            "NPX": str(P_csc.nnz), "NAX": str(A_csc.nnz), "SZW": str(2 * m), "REENTRANT": _STATIC_NOTE}
+            "NPX": str(P_csc.nnz), "NAX": str(A_csc.nnz), "SZW": str(2 * m),
+            "REENTRANT": _STATIC_NOTE.replace("@P@", prefix)}
     (out / f"{prefix}_qp.h").write_text(_render(_WRAPPER_H, vals))
     (out / f"{prefix}_qp.c").write_text(_render(_WRAPPER_C, vals))
     (out / f"bench_{prefix}.c").write_text(_render(_BENCH_C, vals))
