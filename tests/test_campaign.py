@@ -139,6 +139,22 @@ def test_sampled_rig_shows_nominal_design_and_simulates_the_sampled_plant():
     assert SampledRig(nom, {}).plant(mismatch=True, mismatch_seed=0, compiled=False).design is not None
 
 
+def test_sampled_rig_at_nominal_values_reproduces_the_nominal_run():
+    """The sampled-plant path (nominal design shown, Python loop, CasADi-VM plant) gives the
+    nominal run's numbers bit for bit when the sampled values are the nominal ones."""
+    from optctl.experiments.pid_sine import EXPERIMENT
+    from optctl.rig import Rig
+    from optctl.runner import Progress
+    from optctl.tuning import fixed_gains
+
+    nom = Rig.builtin("zju6dof")
+    same = {"body__m_payload_kg": float(nom.sections["body"]["m_payload_kg"])}
+    with fixed_gains(GAINS):
+        a = EXPERIMENT.run(DUR, 7, Progress(False), rig=nom).metrics_dict()["controllers"]
+        b = EXPERIMENT.run(DUR, 7, Progress(False), rig=SampledRig(nom, same, compiled=False)).metrics_dict()
+    assert b["controllers"] == a
+
+
 def test_fixed_gains_bypass_cache_and_tuning(tmp_path, monkeypatch):
     from optctl.rig import Rig
     from optctl.tuning import fixed_gains, tuned_gains

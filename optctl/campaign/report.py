@@ -202,7 +202,8 @@ def _worst(records, c: str, m: str) -> list[tuple[int, str]]:
             scored.append((1, math.inf, r["sample"], f"diverged: {row.get('reason', '')}"))
         else:
             v = row.get(m)
-            scored.append((0, -math.inf if v is None else float(v), r["sample"], f"{m} = {_fmt(v) or '-'}"))
+            scored.append((0, -math.inf if v is None else float(v), r["sample"],
+                           f"{m} = {'-' if v is None else format(float(v), '.4g')}"))
     scored.sort(key=lambda t: (-t[0], -t[1], t[2]))
     return [(s[2], s[3]) for s in scored[:N_WORST]]
 
@@ -215,8 +216,9 @@ def write_report(out: Path, spec, records, summary: Mapping[str, Any], plots: li
              f"{len(records)} of {spec.samples} samples on disk ({summary['samples_failed']} failed), "
              f"duration {spec.duration_s:g} s, campaign seed {spec.seed}, nominal rig "
              f"{spec.rig_name or 'built-in plant'} ({(spec.rig_hash or '-')[:12]}).", "",
-             "Varied: " + (", ".join(f"`{v}`" for v in spec.vary) or "the noise seed only") +
-             "; every sample also draws its own noise seed. Gains: the nominal rig's, fixed for every sample.", "",
+             ("Varied: " + ", ".join(f"`{v}`" for v in spec.vary) + "; every sample also draws its own noise seed."
+              if spec.vary else "Varied: the noise seed only (nominal plant).") +
+             " Gains: the nominal rig's, fixed for every sample.", "",
              "## Summary", "", "| controller | converged | " + " | ".join(
                  f"{m} p5 / p50 / p95" for m in metrics) + " |", "|---|---|" + "---|" * len(metrics)]
     for c, s in summary["controllers"].items():
