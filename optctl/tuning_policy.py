@@ -480,11 +480,21 @@ class CommandGainPlant:
         g = ca.Function(f"{f.name()}_x{self.gain:g}".replace(".", "p"), xs, [self.gain * u, xn, st, dg],
                         [f.name_in(i) for i in range(4)], [f.name_out(i) for i in range(4)])
 
-        class _Gained:
-            function = g
-            nx, ny, nr, np_, nu = law.nx, law.ny, law.nr, law.np_, law.nu
+        return self.plant.fused_period(_GainedLaw(law, g), delay)
 
-        return self.plant.fused_period(_Gained, delay)
+
+class _GainedLaw:
+    """``law`` with its step function replaced by the gained one (everything else delegated)."""
+
+    def __init__(self, law, function) -> None:
+        self.__dict__["_law"] = law
+        self.__dict__["function"] = function
+
+    def __getattr__(self, name: str) -> Any:
+        law = self.__dict__.get("_law")
+        if law is None or name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(law, name)
 
 
 def _register_plant() -> None:
