@@ -39,8 +39,14 @@ peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
 On a user's 8-leg rig (``optctl run seed002b-shaking-table --rig FILE``): plant,
 rig-relative heave and per-rig tuning (cached by rig content hash) as documented in
 :mod:`experiments._seed002b_common`; ``settings.json`` records the gains, their source
-(``tuned`` / ``cache``) and the rig. Measured on lab8 (this machine, 2 shared cores):
-see the report of issue 13.
+(``tuned`` / ``cache``) and the rig. Tuning budget: the full procedure is four
+coordinate searches of up to ~50 evaluations, each two closed loops of ``TUNE_S``
+(nominal and gain-margin run); ``mpc-alloc`` runs in Python at ~25 ms per step here,
+so on a new rig it dominates (lab8, this machine with its 2 cores shared by other
+jobs: 379 s for 4 evaluations). Measured on lab8 with ``tune_budget=4`` (6 s, seed 0):
+21 min in all, internal force 3.2 MPa (position-only) -> 0.64 (internal-force-pi) ->
+0.50 MPa (mpc-alloc), none diverged; ``cascade-qp`` kept a gain set whose gain-margin
+run diverges (4 evaluations do not find a robust one) and tracks poorly there.
 """
 
 from __future__ import annotations
