@@ -286,12 +286,6 @@ def test_degraded_status_is_fmi2_warning_with_the_valid_command(tmp_path):
         s.close()
 
 
-def _plant_py():
-    from optctl.fmi.plant import plant_for
-
-    return plant_for(None)
-
-
 def test_plant_fmu_validates_and_equals_the_simulator_plant(fmus):
     path = fmus[("plant", 2)]
     assert validate_fmu(str(path)) == []
@@ -393,10 +387,10 @@ def _noise_run(path, mode, seed, N=400, eps=None):
 
 def test_plant_fmu_internal_noise_has_the_simulator_statistics(fmus):
     path = fmus[("plant", 2)]
-    pl = _plant_py()
+    ny = sum(v.name.startswith("eps.") for v in read_model_description(str(path)).modelVariables)
     N = 300
     clean = _noise_run(path, 0, 0, N)
-    sim = _noise_run(path, 2, 0, N, np.random.default_rng(11).standard_normal((N, pl.ny))) - clean
+    sim = _noise_run(path, 2, 0, N, np.random.default_rng(11).standard_normal((N, ny))) - clean
     own = _noise_run(path, 1, 7, N) - clean
     own_b = _noise_run(path, 1, 8, N) - clean
     assert np.array_equal(_noise_run(path, 1, 7, N) - clean, own)  # seeded: reproducible
