@@ -185,3 +185,22 @@ def test_schema_validated_and_in_the_rig_hash():
     assert r0.with_(imperfections__spool_overlap=0.02).content_hash != r0.content_hash
     with pytest.raises(ConfigError, match="imperfections must be"):
         HydraulicPlatformPlant(mismatch=False, compiled=False, imperfections="yes")
+
+
+def test_plant_fault_inputs_work_on_an_imperfect_plant():
+    """optctl.sim.faults builds its period map with the plant's imperfections: the healthy
+    fault vector reproduces the plant's own step, a supply loss changes it."""
+    from optctl.sim.hydraulic_platform import build_plant_functions
+
+    p = HydraulicPlatformPlant(_rig(enabled=True, pump_flow_m3_s=1.0e-3, computation_delay_samples=0).platform(),
+                               mismatch=True,
+                               mismatch_seed=1, compiled=False)
+    step_f, _ = build_plant_functions(p.true_platform, p.cylinders, p.u_bias, p.dt_s, p.n_sub, name="hpp_fault",
+                                      fault_inputs=True, imperfections=p.imperfections)
+    x = p.initial_state(np.random.default_rng(0))
+    u = np.full(6, 0.2)
+    healthy = np.r_[1.0, np.ones(6), np.zeros(6)]
+    a = np.asarray(step_f(x, u, np.zeros(6), healthy)).ravel()
+    assert np.allclose(a, p.advance(x, u, np.zeros(6)), rtol=1e-12, atol=1e-9)
+    b = np.asarray(step_f(x, u, np.zeros(6), np.r_[0.5, np.ones(6), np.zeros(6)])).ravel()
+    assert not np.allclose(a[13:19], b[13:19])
