@@ -26,9 +26,10 @@ Issue #15 section 3. Every tuned controller of every experiment is tuned by
    bounded Nelder–Mead from its best point, :func:`scipy.optimize.minimize`) was
    chosen by a measurement against the hand-written
    :func:`optctl.tuning.grid_then_coordinate` on the PID of ``pid-sine`` under this
-   policy (``docs/tuning.md``): at 55 candidates 0.550 mm vs 0.721 mm RMS (the
-   hand-written search is ahead below ~30 candidates). Plain Nelder–Mead and
-   differential evolution are available too.
+   policy (``docs/tuning.md``): at 55 candidates 0.550 mm vs 0.721 mm RMS, and
+   0.175 vs 0.194 mm for ``pid-ff`` at the procedure's budget (the hand-written search
+   is ahead below ~25-30 candidates). Plain Nelder–Mead and differential evolution
+   are available too.
 5. **Range extension** — an optimum within ``edge_tol`` (normalised) of a range edge
    that is not a hard limit moves that edge by ``extend_factor`` and the search runs
    again from the optimum (at most ``max_extensions`` times); every extension is logged.
