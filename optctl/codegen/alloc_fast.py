@@ -1,0 +1,259 @@
+r"""Fast exact 8x6 allocation QP: a 2-D dual active set over 16 half-planes (one SX graph).
+
+The allocation QP of :mod:`optctl.codegen.alloc_law` (scaled units :math:`x = f/s`,
+:math:`s = \max(|\underline f|, |\overline f|, 1)`)
+
+.. math::
+
+    \min_x\ \tfrac12 \lVert w \circ (x - x_{\rm ref})\rVert^2 + \rho\, x^T P_N x
+    \quad\text{s.t.}\quad J^T x = F/s,\quad \underline f/s \le x \le \overline f/s,
+
+:math:`P_N = I - J(J^TJ)^{-1}J^T`, has a 2-D feasible affine set. Here it is solved
+
+1. by a static-pivot elimination of ``J^T = [A\ B]`` (``A``: the six *basic* legs,
+   chosen once from the home Jacobian as the best-conditioned 6x6 block; the row order
+   of the elimination is the partial-pivot order at home): :math:`x = x_p + N z`,
+   :math:`x_p = [A^{-1}F/s; 0]`, :math:`N = [-A^{-1}B; I_2]` (about 150 flops);
+2. by writing the objective as :math:`\tfrac12\lVert u - u_0\rVert^2`, :math:`u = Rz`
+   (2x2 Cholesky of the reduced Hessian :math:`N^TW^2N + 2\rho N^TN`; the penalty is
+   :math:`x^TP_Nx = (c + Gz)^T G^{-1}(c + Gz)`, :math:`G = N^TN`, :math:`c = N^Tx_p`);
+3. by the Goldfarb-Idnani dual active set (at most two active half-planes in 2-D) for
+   the projection of :math:`u_0` on the polygon of the 16 half-planes, unrolled to a
+   fixed ``n_iter`` iterations (each: most violated normalised constraint, full or
+   partial step, add or drop), so the cost is data-independent;
+4. by a KKT certificate of the result (every half-plane within ``1e-10``, multipliers
+   ``>= -1e-12``, every pivot of the elimination ``>= 1e-6`` of the largest entry).
+
+The output ``ok`` is the certificate. When it fails (unreachable demand: empty polygon;
+an ill-conditioned or rank-deficient basic block; more than ``n_iter`` active-set
+changes) the caller runs the exhaustive closed form
+(:func:`optctl.codegen.alloc_law._qp_feasible` and the fallback), so the worst case is
+``n_iter`` iterations plus that bounded enumeration. Whenever ``ok`` is 1 the result is
+the unique minimiser (strictly convex QP) to rounding.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import casadi as ca
+import numpy as np
+
+from optctl.exceptions import ConfigError
+
+__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_function", "FAST_N_ITER"]
+
+#: Unrolled dual active-set iterations (measured: at most 2 on the 2000 reachable trajectory instances, 4 on
+#: 3000 random saturating ones; more goes to the exhaustive path).
+FAST_N_ITER = 4
+
+_VTOL, _LTOL, _PIVTOL, _BIG = 1e-10, 1e-12, 1e-6, 1e300
+
+
+def basic_partition(J_home: np.ndarray) -> tuple[list[int], list[int], list[int]]:
+    """``(basic, free, row_order)``: the two free legs whose removal leaves the
+    best-conditioned 6x6 block of ``J_home^T`` (largest smallest singular value), and the
+    partial-pivot row order of that block at home (static pivoting of the elimination)."""
+    J = np.asarray(J_home, float)
+    n, k = J.shape
+    if n - k != 2:
+        raise ConfigError(f"basic_partition: n - k must be 2, got {n} x {k}")
+    best, free = -1.0, None
+    for pair in itertools.combinations(range(n), 2):
+        bas = [i for i in range(n) if i not in pair]
+        smin = float(np.linalg.svd(J[bas, :], compute_uv=False)[-1])
+        if smin > best:
+            best, free = smin, list(pair)
+    if best <= 1e-9:
+        raise ConfigError("basic_partition: J_home has no full-rank 6x6 block; pass a regular home Jacobian")
+    basic = [i for i in range(n) if i not in free]
+    A = J[basic, :].T.copy()  # k x k: rows = wrench components
+    rows = list(range(k))
+    for c in range(k):
+        piv = max(range(c, k), key=lambda r: abs(A[rows[r], c]))
+        rows[c], rows[piv] = rows[piv], rows[c]
+        for r in range(c + 1, k):
+            A[rows[r], :] -= A[rows[r], c] / A[rows[c], c] * A[rows[c], :]
+    return basic, free, rows
+
+
+def _sel(c, a, b):
+    return ca.if_else(c, a, b)
+
+
+def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_ITER):
+    r"""SX expressions ``(f, ok, iters)`` of the module's solver for SX inputs ``J``
+    (``n x k``), ``F`` (``k``), ``lo``, ``hi``, ``w``, ``fref`` (``n``), ``rho``."""
+    n, k = J.shape
+    s = ca.fmax(ca.fmax(ca.mmax(ca.fabs(lo)), ca.mmax(ca.fabs(hi))), 1.0)
+    inv_s = 1.0 / s
+    # elimination of A v = [F, B] (A = J_basic^T), static pivot order ``rows``
+    M = [[J[basic[c], rows[r]] for c in range(k)] + [F[rows[r]]] + [J[free[0], rows[r]], J[free[1], rows[r]]]
+         for r in range(k)]
+    amax = ca.mmax(ca.fabs(ca.vertcat(*[M[r][c] for r in range(k) for c in range(k)])))
+    piv_ok = []
+    for c in range(k):
+        p = M[c][c]
+        piv_ok.append(ca.fabs(p) >= _PIVTOL * amax)
+        inv_p = 1.0 / _sel(p != 0, p, 1.0)
+        M[c] = [M[c][q] * inv_p if q > c else (1.0 if q == c else 0.0) for q in range(k + 3)]
+        for r in range(c + 1, k):
+            fct = M[r][c]
+            M[r] = [M[r][q] - fct * M[c][q] if q > c else 0.0 for q in range(k + 3)]
+    V = [[None] * 3 for _ in range(k)]
+    for c in reversed(range(k)):
+        for q in range(3):
+            v = M[c][k + q]
+            for j in range(c + 1, k):
+                v = v - M[c][j] * V[j][q]
+            V[c][q] = v
+    # x = xp + N z; rows of N (2-vectors) and xp per leg
+    Nrow, xp = [None] * n, [None] * n
+    for c, i in enumerate(basic):
+        Nrow[i] = (-V[c][1], -V[c][2])
+        xp[i] = V[c][0] * inv_s
+    Nrow[free[0]], Nrow[free[1]] = (1.0, 0.0), (0.0, 1.0)
+    xp[free[0]] = xp[free[1]] = 0.0
+    w2 = w * w
+    xref = fref * inv_s
+    lb, ub = lo * inv_s, hi * inv_s
+    G00 = sum(Nrow[i][0] * Nrow[i][0] for i in range(n))
+    G01 = sum(Nrow[i][0] * Nrow[i][1] for i in range(n))
+    G11 = sum(Nrow[i][1] * Nrow[i][1] for i in range(n))
+    c0 = sum(Nrow[i][0] * xp[i] for i in basic)
+    c1 = sum(Nrow[i][1] * xp[i] for i in basic)
+    H00 = sum(w2[i] * Nrow[i][0] * Nrow[i][0] for i in range(n)) + 2 * rho * G00
+    H01 = sum(w2[i] * Nrow[i][0] * Nrow[i][1] for i in range(n)) + 2 * rho * G01
+    H11 = sum(w2[i] * Nrow[i][1] * Nrow[i][1] for i in range(n)) + 2 * rho * G11
+    g0 = sum(w2[i] * Nrow[i][0] * (xp[i] - xref[i]) for i in range(n)) + 2 * rho * c0
+    g1 = sum(w2[i] * Nrow[i][1] * (xp[i] - xref[i]) for i in range(n)) + 2 * rho * c1
+    # H = R^T R, R = [[r00, r01], [0, r11]]
+    r00 = ca.sqrt(ca.fmax(H00, 1e-300))
+    r01 = H01 / r00
+    r11 = ca.sqrt(ca.fmax(H11 - r01 * r01, 1e-300))
+    h_ok = H11 - r01 * r01 > 1e-14 * (H00 + H11)
+
+    def rt_solve(v0, v1):  # R^{-T} v
+        a0 = v0 / r00
+        return a0, (v1 - r01 * a0) / r11
+
+    u0 = rt_solve(-g0, -g1)
+    # half-planes a.u <= d (two per leg, same normal up to sign)
+    A_u, D = [], []
+    for i in range(n):
+        a = rt_solve(*Nrow[i])
+        A_u.append(a)
+        D.append((ub[i] - xp[i], xp[i] - lb[i]))
+    inv_na = [1.0 / ca.sqrt(ca.fmax(a[0] * a[0] + a[1] * a[1], 1e-300)) for a in A_u]
+
+    def most_violated(u):
+        best, ap0, ap1, dp = -_BIG, 0.0, 0.0, 0.0
+        for i in range(n):
+            si = A_u[i][0] * u[0] + A_u[i][1] * u[1]
+            for sg, d in ((1.0, D[i][0]), (-1.0, D[i][1])):
+                v = (sg * si - d) * inv_na[i]
+                c = v > best
+                best = _sel(c, v, best)
+                ap0, ap1, dp = _sel(c, sg * A_u[i][0], ap0), _sel(c, sg * A_u[i][1], ap1), _sel(c, d, dp)
+        return best, (ap0, ap1), dp
+
+    u = u0
+    one = ca.SX(1.0)
+    zero = ca.SX(0.0)
+    # active slots (normal, rhs, multiplier, on)
+    s1 = [(zero, zero), zero, zero, zero]
+    s2 = [(zero, zero), zero, zero, zero]
+    pend = [(zero, zero), zero, zero, zero]  # pending constraint, its multiplier, pending flag
+    done, fail, iters = zero, zero, zero
+    for _ in range(n_iter):
+        viol, ap, dp = most_violated(u)
+        need_new = ca.logic_not(pend[3])
+        stop = ca.logic_and(need_new, viol <= _VTOL)
+        done = ca.logic_or(done, ca.logic_and(ca.logic_not(fail), stop))
+        active = ca.logic_and(ca.logic_not(done), ca.logic_not(fail))
+        a_p = (_sel(need_new, ap[0], pend[0][0]), _sel(need_new, ap[1], pend[0][1]))
+        d_p = _sel(need_new, dp, pend[1])
+        lam_p = _sel(need_new, 0.0, pend[2])
+        on1, on2 = s1[3], s2[3]
+        a1, a2 = s1[0], s2[0]
+        # direction and multiplier rates for each active-set size
+        n1 = a1[0] * a1[0] + a1[1] * a1[1]
+        inv_n1 = 1.0 / _sel(n1 > 0, n1, 1.0)
+        pr = (a_p[0] * a1[0] + a_p[1] * a1[1]) * inv_n1
+        z1 = (-(a_p[0] - pr * a1[0]), -(a_p[1] - pr * a1[1]))
+        det = a1[0] * a2[1] - a1[1] * a2[0]
+        inv_det = 1.0 / _sel(det != 0, det, 1.0)
+        r2_1 = (a_p[0] * a2[1] - a_p[1] * a2[0]) * inv_det  # [a1 a2] r = a_p
+        r2_2 = (a1[0] * a_p[1] - a1[1] * a_p[0]) * inv_det
+        z = (_sel(on2, 0.0, _sel(on1, z1[0], -a_p[0])), _sel(on2, 0.0, _sel(on1, z1[1], -a_p[1])))
+        r1 = _sel(on2, r2_1, _sel(on1, pr, 0.0))
+        r2 = _sel(on2, r2_2, 0.0)
+        zz = z[0] * z[0] + z[1] * z[1]
+        vp = a_p[0] * u[0] + a_p[1] * u[1] - d_p
+        full_ok = zz > 1e-300
+        t2 = _sel(full_ok, vp / _sel(full_ok, zz, 1.0), _BIG)
+        c1 = ca.logic_and(on1, r1 > 0)
+        c2 = ca.logic_and(on2, r2 > 0)
+        q1 = _sel(c1, s1[2] / _sel(c1, r1, 1.0), _BIG)
+        q2 = _sel(c2, s2[2] / _sel(c2, r2, 1.0), _BIG)
+        t1 = ca.fmin(q1, q2)
+        t = ca.fmin(t1, t2)
+        infeasible = ca.logic_and(active, t >= 0.5 * _BIG)
+        fail = ca.logic_or(fail, infeasible)
+        go = ca.logic_and(active, ca.logic_not(infeasible))
+        u = (_sel(go, u[0] + t * z[0], u[0]), _sel(go, u[1] + t * z[1], u[1]))
+        l1 = s1[2] - t * r1
+        l2 = s2[2] - t * r2
+        lp = lam_p + t
+        full = t2 <= t1
+        # full step: add p to the first free slot; partial step: drop the blocking one
+        drop1 = ca.logic_and(ca.logic_not(full), q1 <= q2)
+        drop2 = ca.logic_and(ca.logic_not(full), ca.logic_not(drop1))
+        # new slot 1
+        n_s1_a = (_sel(drop1, _sel(on2, a2[0], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), a_p[0], a1[0])),
+                  _sel(drop1, _sel(on2, a2[1], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), a_p[1], a1[1])))
+        n_s1_d = _sel(drop1, _sel(on2, s2[1], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), d_p, s1[1]))
+        n_s1_l = _sel(drop1, _sel(on2, l2, 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), lp, l1))
+        n_s1_on = _sel(drop1, on2, _sel(full, one, on1))
+        add2 = ca.logic_and(full, on1)
+        n_s2_a = (_sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, a_p[0], a2[0])),
+                  _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, a_p[1], a2[1])))
+        n_s2_d = _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, d_p, s2[1]))
+        n_s2_l = _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, lp, l2))
+        n_s2_on = _sel(ca.logic_or(drop1, drop2), zero, _sel(add2, one, on2))
+        s1 = [(_sel(go, n_s1_a[0], a1[0]), _sel(go, n_s1_a[1], a1[1])), _sel(go, n_s1_d, s1[1]),
+              _sel(go, n_s1_l, s1[2]), _sel(go, n_s1_on, on1)]
+        s2 = [(_sel(go, n_s2_a[0], a2[0]), _sel(go, n_s2_a[1], a2[1])), _sel(go, n_s2_d, s2[1]),
+              _sel(go, n_s2_l, s2[2]), _sel(go, n_s2_on, on2)]
+        keep = ca.logic_and(go, ca.logic_not(full))
+        pend = [(_sel(keep, a_p[0], 0.0), _sel(keep, a_p[1], 0.0)), _sel(keep, d_p, 0.0),
+                _sel(keep, lp, 0.0), _sel(keep, one, zero)]
+        iters = iters + _sel(go, 1.0, 0.0)
+    viol, _, _ = most_violated(u)
+    lam_ok = ca.logic_and(_sel(s1[3], s1[2], 0.0) >= -_LTOL, _sel(s2[3], s2[2], 0.0) >= -_LTOL)
+    ok = ca.logic_and(ca.logic_and(ca.logic_not(fail), ca.logic_not(pend[3])), viol <= _VTOL)
+    ok = ca.logic_and(ok, lam_ok)
+    for pk in piv_ok:
+        ok = ca.logic_and(ok, pk)
+    ok = ca.logic_and(ok, h_ok)
+    # z = R^{-1} u, x = xp + N z
+    z1_ = u[1] / r11
+    z0_ = (u[0] - r01 * z1_) / r00
+    f = ca.vertcat(*[s * (xp[i] + Nrow[i][0] * z0_ + Nrow[i][1] * z1_) for i in range(n)])
+    return f, ok, iters
+
+
+def fast_qp_function(J_home: np.ndarray, n_iter: int = FAST_N_ITER, name: str = "alloc_fast_qp") -> ca.Function:
+    r"""The solver as one SX ``casadi.Function`` ``(J, F, f_min, f_max, w, rho, f_ref) ->
+    (f, ok, iters)`` (``J`` is ``n x k``), partition from ``J_home``
+    (:func:`basic_partition`). ``ok = 1``: certified optimum; ``0``: use the exhaustive
+    path (see the module docstring)."""
+    J0 = np.asarray(J_home, float)
+    n, k = J0.shape
+    basic, free, rows = basic_partition(J0)
+    J, F = ca.SX.sym("J", n, k), ca.SX.sym("F", k)
+    lo, hi, w, fref = (ca.SX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref"))
+    rho = ca.SX.sym("rho")
+    f, ok, it = fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter)
+    return ca.Function(name, [J, F, lo, hi, w, rho, fref], [f, ok, it],
+                       ["J", "F", "f_min", "f_max", "w", "rho", "f_ref"], ["f", "ok", "iters"], {"cse": True})
