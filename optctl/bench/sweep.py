@@ -68,7 +68,7 @@ def main(argv: list[str]) -> int:
             sample_result(spec, i)
             bare.append(time.perf_counter() - t0)
     print(f"\n{a.experiment}: {a.samples} samples x {a.duration:g} s, vary {list(spec.vary) or 'noise seed only'}, "
-          f"plant {'compiled per sample' if spec.plant_compiled else 'CasADi VM'}; load average "
+          f"{('sampled plant ' + ('compiled per sample' if spec.plant_compiled else 'in the CasADi VM')) if spec.vary else 'nominal plant (fused compiled loop)'}; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'workers':>7} {'sample phase [s]':>17} {'total [s]':>10} {'samples/s':>10} {'s/sample (worker)':>18} "
           f"{'failed':>7}")
