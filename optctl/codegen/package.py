@@ -37,6 +37,10 @@ sanitised, unless given):
 ``test_<prefix>.c``         replays it through the C; fails on a status difference
                             or a deviation ``> 1e-9`` x channel scale; checks the
                             bad-input policy.
+``test_threads_<prefix>.c``  threaded replay (``make test``, CTest; ``make tsan`` under
+                            ThreadSanitizer): threads with their own workspaces
+                            replay the trajectory concurrently, offset in time;
+                            every step must match (the library is re-entrant).
 ``fuzz_<prefix>.c``         random/adversarial inputs and parameters (``make
                             sanitize`` runs it under ASan/UBSan).
 ``bench_<prefix>.c``        step timing in C (median, p99, batch mean).
