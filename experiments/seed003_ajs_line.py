@@ -5,20 +5,66 @@ line (0.22, 0.19) -> (0.35, 0.29) m (0.164 m) with a trapezoidal velocity profil
 v_max = 0.2 m/s, a_max = 5 m/s^2, 2 ms sampling; joint velocities by numerical
 differentiation of the encoder angles, accelerations by differentiating the
 low-pass-filtered velocities. Metrics (003 eqs. 48-49), over joints and samples,
-computed from the TRUE joint angles:
+computed from the encoders' TRUE readings (the motor-side angle plus the encoder zero
+offset, without jitter and quantisation: what the paper's errors are made of):
 
 * ``t_rsme_mrad``: RMS of the tracking errors e_i = q_ai - q_ai^d [mrad],
 * ``s_rsme_mrad``: RMS of the synchronisation errors eps_i = e_i - e_{i+1} [mrad],
-* ``max_task_mm``: maximum end-effector position error [mm].
+* ``t_rsme_link_mrad``, ``s_rsme_link_mrad``: the same for the true link-side angles
+  (after the gear spring, true geometry),
+* ``max_task_mm``, ``rmse_task_mm``: end-effector position error [mm].
 
 Paper (Table I): AJ-S lowers T-RSME by 19.1 % and S-RSME by 34.2 %.
 
-Gains: both controllers start from the same representative values (the paper's
-values were lost in the extraction) and are tuned by the same recorded automatic
-procedure, :func:`coordinate_search` on the cost ``t_rsme + s_rsme`` subject to the
-same torque-chatter budget, on a tuning run whose seed differs from the reported
-run (``seed + 1000``). The chosen gains and the search history are saved in the
-result's ``extra``.
+Controllers: ``ajs`` (AJ-S, internal-force term by projection), ``ajs-paper``
+(AJ-S with the internal-force term from the measured, differentiated acceleration,
+as the paper computes it), ``tracking`` (Slotine–Li, the paper's baseline) and
+``tracking-i`` (Slotine–Li + integral, an extra baseline: what AJ-S adds beyond
+integral action), :mod:`optctl.laws.ajs`, :mod:`optctl.laws.slotine_li`.
+
+Plant: the realistic planar plant of seed 004 (same file, same calibration; see
+:mod:`optctl.sim.planar_plant` and ``[imperfections]``). Why it matters here: on a
+rigid, exactly known mechanism the joint errors can only be consistent rigid-body
+motions, so the S-RSME reduction always equalled the T-RSME reduction (47.0 % vs
+47.4 % on the earlier ideal plant). With miscalibrated geometry and encoder offsets
+the nominal joint references are mutually inconsistent for the true mechanism, and
+with gear compliance the motors (where the encoders are) can leave the closure by
+winding the gears: synchronisation errors become a quantity of their own.
+
+Tuning: every law by the shared policy :func:`optctl.tuning_policy.tune` (cost
+``t_rsme + s_rsme`` on the nominal plant, bounded peak joint error
+:data:`ERROR_BOUND_MRAD` on every plant of :data:`optctl.tuning_policy.PLANAR_SET`, the
+one roughness budget, ``scipy`` search in :data:`GAIN_SPACE` from the same
+representative start gains — the paper's values were lost in the extraction), tuning
+noise seed ``seed + 1000``; the start-gain runs are reported beside the tuned ones
+(``extra["paper_gain_runs"]``).
+
+Measured (default duration 1.0 s, default ``tune_budget=30``, noise seed 0; the same
+tuned gains on noise seeds 7 and 11 give the same ranking, reductions within 1 %),
+T-RSME / S-RSME [mrad], reduction against ``tracking``:
+
+=============  =======================  ==========================
+law            tuned                    reduction T / S
+=============  =======================  ==========================
+ajs-paper      1.009 / 0.330            23.1 % / 57.6 %
+ajs            1.295 / 0.298            1.3 % / 61.7 %
+tracking-i     1.305 / 0.657            0.6 % / 15.5 %
+tracking       1.313 / 0.777            —
+=============  =======================  ==========================
+
+Agreement and disagreement with the paper: AJ-S in the paper's own form
+(``ajs-paper``) reproduces Table I's shape: T-RSME down by more than 19.1 %, S-RSME
+down by more than 34.2 %, the S reduction larger than the T reduction, and it beats
+Slotine–Li + integral on both (so the gain is not just integral action). The
+projection form ``ajs`` synchronises best (S-RSME 0.298) but hardly lowers T-RSME
+(1.3 %): DISAGREEMENT for that form. Most of the remaining T-RSME is the
+inconsistent part of the nominal joint references (calibration error), which no law
+can remove; the measured internal-force term helps here because on the compliant
+plant the internal load is real (it winds the gears) and the measured multiplier
+feeds it back (law docstring: on a rigid plant the same term would be a
+unit-gain integrator of the internal load). The link-side errors
+(``t_rsme_link_mrad``) are larger than the encoder errors for every law (gear
+deflection and calibration), and their ranking is not the paper's claim.
 """
 
 from __future__ import annotations
@@ -29,8 +75,9 @@ from typing import Callable
 
 import numpy as np
 
-from optctl.laws.ajs import AJS_PARAM_NAMES, build_ajs_law
-from optctl.laws.slotine_li import TRACKING_PARAM_NAMES, build_tracking_law
+from optctl import tuning_policy as tp
+from optctl.laws.ajs import JOINT_LAW_PARAMS, build_ajs_law
+from optctl.laws.slotine_li import build_tracking_i_law, build_tracking_law
 from optctl.models.planar3rrr import S_RING, Planar3RRR, load_planar3rrr
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim.loop import simulate
@@ -45,7 +92,21 @@ __all__ = [
     "chatter_Nm",
     "feedforward_torque",
     "CHATTER_BUDGET_NM",
+    "GAIN_SPACE",
+    "ERROR_BOUND_MRAD",
 ]
+
+#: Search ranges of the tuning policy (log scale) per parameter, shared by every law.
+GAIN_SPACE = {
+    "Lambda_1_s": (2.0, 400.0),
+    "K_r_Nms": (0.2, 100.0),
+    "K_D_Nms": (0.2, 100.0),
+    "beta_1_s": (0.1, 200.0),
+    "K_eps_Nm": (1.0, 2000.0),
+    "wc_v_rad_s": (2 * math.pi * 10.0, 2 * math.pi * 200.0),
+}
+#: Peak joint error of a "bounded" run on every plant of the uncertainty set [mrad].
+ERROR_BOUND_MRAD = 20.0
 
 P0_M = (0.22, 0.19)  # [m] start (003 Sec. V)
 P1_M = (0.35, 0.29)  # [m] end
@@ -185,13 +246,20 @@ def coordinate_search(
 
 
 def _metrics_003(tr, ref9: np.ndarray, p_ref: np.ndarray, u_ff: np.ndarray) -> dict:
-    qa = tr.truth["q_a_rad"]
-    e = qa - ref9[: len(qa), 0:3]
+    # the paper's errors are the encoders' (003 eqs. 48-49): the true reading without
+    # jitter/quantisation (motor side, with the zero offset); the link-side errors too
+    qe_ = tr.truth["q_enc_rad"]
+    e = qe_ - ref9[: len(qe_), 0:3]
     eps = e @ S_RING.T
-    et = tr.truth["q_e_m"] - p_ref[: len(qa)]
+    el = tr.truth["q_a_rad"] - ref9[: len(qe_), 0:3]
+    et = tr.truth["q_e_m"] - p_ref[: len(qe_)]
     return {
         "t_rsme_mrad": 1e3 * float(np.sqrt(np.mean(e**2))),
         "s_rsme_mrad": 1e3 * float(np.sqrt(np.mean(eps**2))),
+        "t_rsme_link_mrad": 1e3 * float(np.sqrt(np.mean(el**2))),
+        "s_rsme_link_mrad": 1e3 * float(np.sqrt(np.mean((el @ S_RING.T) ** 2))),
+        "max_joint_mrad": 1e3 * float(np.max(np.abs(e))),
+        "rmse_task_mm": 1e3 * float(np.sqrt(np.mean(np.sum(et**2, axis=1)))),
         "max_task_mm": 1e3 * float(np.max(np.linalg.norm(et, axis=1))),
         "max_torque_Nm": float(np.max(np.abs(tr.u))),
         "chatter_Nm": chatter_Nm(tr.u, u_ff),
@@ -209,15 +277,20 @@ class AJSLineExperiment(Experiment):
     default_duration_s = 1.0  # motion 0.86 s + 0.14 s settling
     ci_duration_s = 0.5
     min_duration_s = 0.2  # metrics cover the whole run: >= 100 samples at 2 ms
-    controllers = ("ajs", "tracking")
+    controllers = ("ajs", "ajs-paper", "tracking", "tracking-i")
 
     def __init__(
-        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf"
+        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf",
+        tune_budget: int = 30, uncertainty: "tp.UncertaintySet" = tp.PLANAR_SET,
     ) -> None:
-        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``."""
+        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``;
+        ``tune_budget``: candidates per controller and round of
+        :func:`optctl.tuning_policy.tune`; ``uncertainty``: its plant variants."""
         self.params_file = params_file
         self.velocity = velocity
-        self.chatter_budget_Nm = float(chatter_budget_Nm)
+        self.chatter_budget_Nm = float(chatter_budget_Nm)  # reported (the policy's roughness budget decides)
+        self.tune_budget = int(tune_budget)
+        self.uncertainty = uncertainty
         self._cache: dict = {}
 
     def setup(self):
@@ -230,10 +303,20 @@ class AJSLineExperiment(Experiment):
                 plant=PlanarPlant(p, P0_M),
                 laws={
                     "ajs": build_ajs_law(m, velocity=self.velocity).compiled(),
+                    "ajs-paper": build_ajs_law(m, velocity=self.velocity, internal_force="measured").compiled(),
                     "tracking": build_tracking_law(m, velocity=self.velocity).compiled(),
+                    "tracking-i": build_tracking_i_law(m, velocity=self.velocity).compiled(),
                 },
+                variants={},
             )
         return self._cache
+
+    def plant_of(self, variant: "tp.PlantVariant"):
+        """The plant of one variant of the uncertainty set (built once)."""
+        c = self.setup()
+        if variant.name not in c["variants"]:
+            c["variants"][variant.name] = variant.planar_plant(c["params"], P0_M)
+        return c["variants"][variant.name]
 
     def reference(self, duration_s: float):
         c = self.setup()
@@ -242,16 +325,16 @@ class AJSLineExperiment(Experiment):
         t, p, v, a, th = trapezoid_line(P0_M, P1_M, V_MAX_M_S, A_MAX_M_S2, dt, n)
         return t, p, joint_reference(c["model"], p, v, a), feedforward_torque(c["model"], p, v, a)
 
-    def simulate_one(self, name: str, gains: dict, duration_s: float, seed: int):
+    def simulate_one(self, name: str, gains: dict, duration_s: float, seed: int, plant=None):
         c = self.setup()
         law = c["laws"][name]
-        names = AJS_PARAM_NAMES if name == "ajs" else TRACKING_PARAM_NAMES
+        names = JOINT_LAW_PARAMS[name]
         pvec = law.default_params()
         for i, n in enumerate(names):
             if n in gains:
                 pvec[i] = gains[n]
         t, p_ref, ref9, u_ff = self._ref_cached(duration_s)
-        tr = simulate(c["plant"], law, ref9, seed=seed, params=pvec)
+        tr = simulate(c["plant"] if plant is None else plant, law, ref9, seed=seed, params=pvec)
         return tr, _metrics_003(tr, ref9, p_ref, u_ff), p_ref, ref9
 
     def _ref_cached(self, duration_s: float):
@@ -260,36 +343,53 @@ class AJSLineExperiment(Experiment):
             self._cache[key] = self.reference(duration_s)
         return self._cache[key]
 
-    def tune(self, name: str, duration_s: float, seed: int) -> tuple[dict, list]:
-        """The recorded tuning procedure (same for both controllers)."""
-        law = self.setup()["laws"][name]
-        names = list(AJS_PARAM_NAMES if name == "ajs" else TRACKING_PARAM_NAMES)
+    def tune(self, name: str, duration_s: float, seed: int) -> "tp.TuningResult":
+        """The shared tuning policy (:func:`optctl.tuning_policy.tune`), the same for every
+        law: cost ``t_rsme + s_rsme`` on the nominal plant, bounded peak joint error
+        (:data:`ERROR_BOUND_MRAD`) on every plant of the planar uncertainty set, the one
+        roughness budget (full scale ``tau_max``); ``seed`` is the reported seed."""
+        c = self.setup()
+        law = c["laws"][name]
+        names = JOINT_LAW_PARAMS[name]
+        space = {n: GAIN_SPACE[n] for n in names if n in GAIN_SPACE}
+        if self.velocity == "kalman":
+            space.pop("wc_v_rad_s")
         x0 = dict(zip(names, law.default_params()))
-        # gains + velocity filter cut-off (the Kalman front-end has no cut-off to tune)
-        tuned = [n for n in names if n != "wc_a_rad_s" and not (self.velocity == "kalman" and n == "wc_v_rad_s")]
+        tmax = c["params"].tau_max_Nm
 
-        def cost(g: dict) -> float:
-            tr, met, _, _ = self.simulate_one(name, g, duration_s, seed)
-            if tr.diverged or met["chatter_Nm"] > self.chatter_budget_Nm or np.any(tr.status > 0):
-                return math.inf
-            return met["t_rsme_mrad"] + met["s_rsme_mrad"]
+        def evaluate(g, variant, s):
+            tr, met, _, _ = self.simulate_one(name, g, duration_s, s, plant=self.plant_of(variant))
+            return tp.summarise(tr, metric=met["t_rsme_mrad"] + met["s_rsme_mrad"], error=met["max_joint_mrad"],
+                                u_full_scale=tmax)
 
-        best, best_cost, hist = coordinate_search(cost, x0, tuned, max_evals=80)
-        return best, hist
+        return tp.tune(evaluate, space, initial={n: x0[n] for n in space}, uncertainty=self.uncertainty,
+                       budget=self.tune_budget, seed=seed, error_bound=ERROR_BOUND_MRAD,
+                       description="seed003: t_rsme_mrad + s_rsme_mrad, peak joint error [mrad]")
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
-        runs, extra = [], {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity, "tuning_seed": seed + 1000,
-                           "chatter_budget_Nm": self.chatter_budget_Nm, "tuning_cost": "t_rsme_mrad + s_rsme_mrad"}
+        tmax = c["params"].tau_max_Nm
+        runs, extra = [], {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity,
+                           "tuning_seed": seed + tp.TUNING_SEED_OFFSET, "tuning_policy": "optctl.tuning_policy.tune",
+                           "uncertainty": self.uncertainty.to_dict(), "roughness_budget": tp.ROUGHNESS_BUDGET,
+                           "error_bound_mrad": ERROR_BOUND_MRAD, "chatter_budget_Nm": self.chatter_budget_Nm,
+                           "tuning_cost": "t_rsme_mrad + s_rsme_mrad", "paper_gain_runs": {}}
         for name in self.controllers:
             progress.start(name)
-            gains, hist = self.tune(name, duration_s, seed + 1000)
+            res = self.tune(name, duration_s, seed)
+            law = c["laws"][name]
+            gains = {**dict(zip(JOINT_LAW_PARAMS[name], law.default_params())), **res.gains}
             tr, met, p_ref, ref9 = self.simulate_one(name, gains, duration_s, seed)
+            met["roughness"] = tp.roughness(tr.u, c["params"].dt_s, u_full_scale=tmax)
+            tr_p, met_p, _, _ = self.simulate_one(name, {}, duration_s, seed)  # the start gains, beside
+            met_p["roughness"] = tp.roughness(tr_p.u, c["params"].dt_s, u_full_scale=tmax)
+            extra["paper_gain_runs"][name] = {**met_p, "diverged": bool(tr_p.diverged)}
             progress.done()
-            feasible = bool(np.isfinite(min(c for _, c in hist)))
-            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "feasible": feasible, "history": hist}
-            note = "" if feasible else "tuning found no gain set within the chatter budget; gains are the last restoration step"
-            e = tr.truth["q_a_rad"] - ref9[: tr.n, 0:3]
+            feasible = bool(res.robust_ok)
+            extra["tuning"][name] = {"gains": gains, "evaluations": len(res.log), "feasible": feasible,
+                                     "policy": res.to_dict()}
+            note = "" if feasible else "tuning found no gain set meeting the tuning policy; least-violating gains"
+            e = tr.truth["q_enc_rad"] - ref9[: tr.n, 0:3]
             runs.append(
                 ControllerRun(
                     name,
@@ -309,13 +409,17 @@ class AJSLineExperiment(Experiment):
                            "tau_Nm": "N m", "status": "-"},
                 )
             )
-        a, b = runs[0].metrics, runs[1].metrics
+        by = {r.name: r.metrics for r in runs}
+        b = by["tracking"]
         extra["reduction_percent"] = {
-            "t_rsme": 100 * (1 - a["t_rsme_mrad"] / b["t_rsme_mrad"]),
-            "s_rsme": 100 * (1 - a["s_rsme_mrad"] / b["s_rsme_mrad"]),
-            "paper_t_rsme": 19.1,
-            "paper_s_rsme": 34.2,
+            name: {"t_rsme": 100 * (1 - by[name]["t_rsme_mrad"] / b["t_rsme_mrad"]),
+                   "s_rsme": 100 * (1 - by[name]["s_rsme_mrad"] / b["s_rsme_mrad"])}
+            for name in by if name != "tracking"
         }
+        # the headline: AJ-S in the paper's own form (internal force from the measured acceleration)
+        extra["reduction_percent"].update(form="ajs-paper", t_rsme=extra["reduction_percent"]["ajs-paper"]["t_rsme"],
+                                          s_rsme=extra["reduction_percent"]["ajs-paper"]["s_rsme"],
+                                          paper_t_rsme=19.1, paper_s_rsme=34.2)
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:

@@ -6,31 +6,74 @@ the tangential speed ramps at 5 m/s^2 (the 003 acceleration limit) to 0.5 m/s, r
 one revolution and ramps down (a velocity step would ask for an infinite
 acceleration), counter-clockwise (the direction is not stated).
 
-Controllers: ``cc-se1`` (joint synchronisation error mapped to the task space,
-004 eq. 10), ``cc-se2`` (estimated contour error, 004 eq. 14), ``apd`` (augmented PD
-with the same dynamics and friction compensation). Metrics from the TRUE
-end-effector position:
+Controllers: the paper-literal ``cc-se1`` (joint synchronisation error mapped to
+the task space, 004 eq. 10, :math:`J^T S e_a`) and ``cc-se2`` (estimated contour
+error, 004 eq. 14, integrated in the fixed frame), the labelled variants
+``cc-se1-jpinv`` (unit-consistent :math:`J^{+} S e_a`) and ``cc-se2-path`` (the scalar
+contour error integrated in the path frame) — derivations and Lyapunov arguments in
+:mod:`optctl.laws.crosscoupled` — and ``apd`` (augmented PD with the same dynamics
+and friction compensation). Metrics from the TRUE end-effector position:
 
 * ``max_task_mm``: maximum |q_e - q_e^d| [mm],
 * ``rmse_task_mm``: RMS of |q_e - q_e^d| [mm],
 * ``rmse_contour_mm``: RMS of the true contour error | |q_e - c| - r | [mm]
   (the coordination the paper's Fig. 5 shows),
-* ``max_contour_mm``, ``max_torque_Nm``, ``chatter_Nm``.
+* ``max_contour_mm``, ``max_torque_Nm``, ``chatter_Nm``, ``roughness`` (the tuning
+  policy's measure, full scale ``tau_max``).
 
-Paper: both cross-coupled versions track better than APD; ``cc-se2`` coordinates
-better than ``cc-se1``. All three start from the paper's gains (R = 30, P = 100,
-K_d = 210; APD K_p = K_d P, K_d) and are tuned by the same coordinate search
-(:func:`optctl.experiments.seed003_ajs_line.coordinate_search`) on
-``rmse_task + rmse_contour`` under the same torque-chatter budget, with tuning seed
-``seed + 1000``. Finding (stated, not enforced): in this simulation APD tracks best under the common
-chatter budget, with either velocity estimator and with a doubled budget, i.e. the
-paper's ranking is NOT reproduced. The error is dominated by loop delay (velocity
-estimation, drive lag, ZOH) rather than model mismatch, and the cross-coupled law's
-Slotine-Li-type reference velocity adds velocity-noise gain ``M_e (P + R ds_e/de')``
-and fixed-frame integration of an error whose direction rotates along the circle.
-Between the two cross-coupled versions the contour-error one (``cc-se2``) tracks and
-(with the paper's differentiation) coordinates better; the coordination order is not
-robust to the estimator or the budget. The logged task forces are also re-allocated offline with
+Plant: the realistic planar plant of :mod:`optctl.sim.planar_plant` with every
+imperfection of ``[imperfections]`` on (harmonic-drive compliance with motor-side
+encoders, kinematic calibration error, torque ripple, Stribeck friction,
+quantisation, current loop and torque limit, one-sample delay) and the
+``[plant_mismatch]`` parameters; the same plant as seed 003. Calibration (once, on
+APD only, stated in the parameter file): Coulomb friction x 2 and link inertia
+x 1.5 against the design model, gear stiffness 2.5e4 N m/rad (the smallest of
+{0.8, 1.6, 2.5, 4}e4 at which the paper's gains run smoothly), and the geometry /
+encoder-offset block scaled once so the tuned APD's maximum per-axis error lies in
+the paper's [0.5, 2] mm.
+
+Tuning: every law by the shared policy :func:`optctl.tuning_policy.tune` (cost
+``rmse_task + rmse_contour`` on the nominal plant, bounded peak error
+:data:`ERROR_BOUND_MM` on every plant of :data:`optctl.tuning_policy.PLANAR_SET`, the
+one roughness budget, ``scipy`` search from the paper's gains in :data:`GAIN_SPACE`),
+tuning noise seed ``seed + 1000``; the paper-gain run of every law is reported beside
+the tuned one (``extra["paper_gain_runs"]``).
+
+Measured (default duration 0.95 s, default ``tune_budget=30``, noise seed 0, tuning
+seed 1000; the same tuned gains on noise seeds 7 and 11 change the metrics by at most
+0.002 mm and the ranking not at all), ``rmse_task`` / ``rmse_contour`` / max per-axis
+[mm]:
+
+==============  ===========================  ==========================
+law             tuned                        paper gains (R 30, P 100, K_d 210)
+==============  ===========================  ==========================
+cc-se1          0.498 / 0.323 / 0.69         diverges (128 mm)
+cc-se1-jpinv    0.471 / 0.314 / 0.60         1.356 / 0.872 / 2.6 (torque-limited chatter)
+cc-se2          0.516 / 0.299 / 0.69         1.024 / 0.286 / 1.8
+cc-se2-path     0.510 / 0.314 / 0.70         0.565 / 0.318 / 0.96
+apd             0.491 / 0.305 / 0.69         0.572 / 0.318 / 1.03
+==============  ===========================  ==========================
+
+Agreement and disagreement with the paper (stated, not enforced beyond the tests):
+
+* APD's maximum per-axis error 0.69 mm tuned, 1.03 mm at the paper's gains: the
+  paper's order (Fig. 4: about +-1 mm / +-0.8 mm). Most of it is the calibration
+  error, which no law that trusts its nominal kinematics can remove: with a perfect
+  servo on the encoders the true end effector is still off by about the same.
+* ``cc-se1-jpinv`` tracks better than APD (0.471 vs 0.491 mm). The literal
+  ``cc-se1`` diverges at the paper's R = 30 (units: :math:`J^TSJ` has eigenvalues of
+  tens per m², law docstring) and is only usable with R cut to about 2.
+* The contour-error law coordinates best (``cc-se2`` 0.299 mm contour, below
+  ``cc-se1-jpinv`` 0.314) as in the paper, but neither contour form tracks better than
+  the tuned APD (0.516 / 0.510 vs 0.491 mm): DISAGREEMENT. At the paper's own gains
+  ``cc-se2-path`` is slightly better than APD (0.565 vs 0.572) and the fixed-frame
+  ``cc-se2`` far worse (1.024: the rotating-frame lag of the literal integral). The
+  differences between the tuned laws (4 %) are small against the calibration floor
+  and of the order of what a 30-candidate search leaves on the table; the policy
+  tunes APD to K_p = 6.3e4 N/m, three times the paper's, which removes most of the
+  friction/inertia lag the cross-coupled integrals were there to remove.
+
+The logged task forces of ``cc-se2-path`` are also re-allocated offline with
 :class:`optctl.allocation.QPAllocator` (torque limits) and compared with the
 pseudo-inverse used on line.
 """
@@ -42,14 +85,26 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.experiments.seed003_ajs_line import CHATTER_BUDGET_NM, chatter_Nm, coordinate_search
+from optctl import tuning_policy as tp
+from optctl.experiments.seed003_ajs_line import CHATTER_BUDGET_NM, chatter_Nm
 from optctl.laws.crosscoupled import APD_PARAM_NAMES, CC_PARAM_NAMES, build_apd_law, build_crosscoupled_law
 from optctl.models.planar3rrr import Planar3RRR, load_planar3rrr
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim.loop import simulate
 from optctl.sim.planar_plant import PlanarPlant
 
-__all__ = ["EXPERIMENT", "CCCircleExperiment", "circle_reference", "compare_allocation"]
+__all__ = ["EXPERIMENT", "CCCircleExperiment", "circle_reference", "compare_allocation", "GAIN_SPACE", "ERROR_BOUND_MM"]
+
+#: Search ranges of the tuning policy (log scale), around the paper's gains
+#: (R = 30, P = 100, K_d = 210; APD K_p = K_d P).
+GAIN_SPACE = {
+    "cc": {"R_1_s": (0.3, 300.0), "P_1_s": (10.0, 1000.0), "K_d_Ns_m": (20.0, 2000.0),
+           "wc_v_rad_s": (2 * math.pi * 10.0, 2 * math.pi * 200.0)},
+    "apd": {"K_p_N_m": (2.0e3, 2.0e5), "K_d_Ns_m": (20.0, 2000.0), "wc_v_rad_s": (2 * math.pi * 10.0, 2 * math.pi * 200.0)},
+}
+#: Peak task error of a "bounded" run on every plant of the uncertainty set [mm]
+#: (8 % of the radius: far above the 0.5-2 mm of a working controller).
+ERROR_BOUND_MM = 5.0
 
 CENTRE_M = (0.29, 0.25)  # [m] (004 Sec. V)
 RADIUS_M = 0.06  # [m]
@@ -161,15 +216,20 @@ class CCCircleExperiment(Experiment):
     default_duration_s = 0.95  # one revolution (0.854 s) + settling
     ci_duration_s = 0.4
     min_duration_s = 0.2  # metrics cover the whole run: >= 100 samples at 2 ms
-    controllers = ("cc-se1", "cc-se2", "apd")
+    controllers = ("cc-se1", "cc-se1-jpinv", "cc-se2", "cc-se2-path", "apd")
 
     def __init__(
-        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf"
+        self, params_file: str = "planar3rrr", chatter_budget_Nm: float = CHATTER_BUDGET_NM, velocity: str = "diff-lpf",
+        tune_budget: int = 30, uncertainty: "tp.UncertaintySet" = tp.PLANAR_SET,
     ) -> None:
-        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``."""
+        """``velocity``: ``"diff-lpf"`` (the paper's estimation, default) or ``"kalman"``;
+        ``tune_budget``: candidates per controller and search round of
+        :func:`optctl.tuning_policy.tune`; ``uncertainty``: its plant variants."""
         self.params_file = params_file
         self.velocity = velocity
-        self.chatter_budget_Nm = float(chatter_budget_Nm)
+        self.chatter_budget_Nm = float(chatter_budget_Nm)  # reported (the policy's roughness budget decides)
+        self.tune_budget = int(tune_budget)
+        self.uncertainty = uncertainty
         self._cache: dict = {}
 
     def setup(self):
@@ -181,12 +241,20 @@ class CCCircleExperiment(Experiment):
                 model=m,
                 plant=PlanarPlant(p, (CENTRE_M[0], CENTRE_M[1] + RADIUS_M)),
                 laws={
-                    "cc-se1": build_crosscoupled_law(m, "se1", velocity=self.velocity).compiled(),
-                    "cc-se2": build_crosscoupled_law(m, "se2", velocity=self.velocity).compiled(),
+                    **{f"cc-{s_}": build_crosscoupled_law(m, s_, velocity=self.velocity).compiled()
+                       for s_ in ("se1", "se1-jpinv", "se2", "se2-path")},
                     "apd": build_apd_law(m, velocity=self.velocity).compiled(),
                 },
+                variants={},
             )
         return self._cache
+
+    def plant_of(self, variant: "tp.PlantVariant"):
+        """The plant of one variant of the uncertainty set (built once)."""
+        c = self.setup()
+        if variant.name not in c["variants"]:
+            c["variants"][variant.name] = variant.planar_plant(c["params"], (CENTRE_M[0], CENTRE_M[1] + RADIUS_M))
+        return c["variants"][variant.name]
 
     def _ref(self, duration_s: float):
         c = self.setup()
@@ -201,7 +269,7 @@ class CCCircleExperiment(Experiment):
     def param_names(name: str) -> tuple[str, ...]:
         return APD_PARAM_NAMES if name == "apd" else CC_PARAM_NAMES
 
-    def simulate_one(self, name: str, gains: dict, duration_s: float, seed: int):
+    def simulate_one(self, name: str, gains: dict, duration_s: float, seed: int, plant=None):
         c = self.setup()
         law = c["laws"][name]
         pvec = law.default_params()
@@ -209,39 +277,55 @@ class CCCircleExperiment(Experiment):
             if n in gains:
                 pvec[i] = gains[n]
         ref, u_ff = self._ref(duration_s)
-        tr = simulate(c["plant"], law, ref, seed=seed, params=pvec)
+        tr = simulate(c["plant"] if plant is None else plant, law, ref, seed=seed, params=pvec)
         return tr, _metrics_004(tr, ref, u_ff), ref
 
-    def tune(self, name: str, duration_s: float, seed: int):
+    def tune(self, name: str, duration_s: float, seed: int) -> "tp.TuningResult":
+        """The shared tuning policy (:func:`optctl.tuning_policy.tune`), same for every law:
+        cost ``rmse_task_mm + rmse_contour_mm`` on the nominal plant, bounded peak error
+        (:data:`ERROR_BOUND_MM`) on every plant of the planar uncertainty set, the one
+        roughness budget (full scale ``tau_max``); ``seed`` is the reported seed."""
         law = self.setup()["laws"][name]
-        names = list(self.param_names(name))
-        x0 = dict(zip(names, law.default_params()))
-        # gains + velocity filter cut-off (the Kalman front-end has no cut-off to tune)
-        tuned = [n for n in names if n != "wc_a_rad_s" and not (self.velocity == "kalman" and n == "wc_v_rad_s")]
+        space = dict(GAIN_SPACE["apd" if name == "apd" else "cc"])
+        if self.velocity == "kalman":
+            space.pop("wc_v_rad_s")
+        x0 = dict(zip(self.param_names(name), law.default_params()))
+        tmax = self.setup()["params"].tau_max_Nm
 
-        def cost(g: dict) -> float:
-            tr, met, _ = self.simulate_one(name, g, duration_s, seed)
-            if tr.diverged or met["chatter_Nm"] > self.chatter_budget_Nm or np.any(tr.status > 0):
-                return math.inf
-            return met["rmse_task_mm"] + met["rmse_contour_mm"]
+        def evaluate(g, variant, s):
+            tr, met, _ = self.simulate_one(name, g, duration_s, s, plant=self.plant_of(variant))
+            return tp.summarise(tr, metric=met["rmse_task_mm"] + met["rmse_contour_mm"], error=met["max_task_mm"],
+                                u_full_scale=tmax)
 
-        best, _, hist = coordinate_search(cost, x0, tuned, max_evals=80)
-        return best, hist
+        return tp.tune(evaluate, space, initial={n: x0[n] for n in space}, uncertainty=self.uncertainty,
+                       budget=self.tune_budget, seed=seed, error_bound=ERROR_BOUND_MM,
+                       description="seed004: rmse_task_mm + rmse_contour_mm, peak task error [mm]")
 
     def run(self, duration_s: float, seed: int, progress: Progress) -> ExperimentResult:
         c = self.setup()
-        extra = {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity, "tuning_seed": seed + 1000,
-                 "chatter_budget_Nm": self.chatter_budget_Nm, "tuning_cost": "rmse_task_mm + rmse_contour_mm",
-                 "paper_gains": {"R_1_s": 30.0, "P_1_s": 100.0, "K_d_Ns_m": 210.0}}
+        extra = {"tuning": {}, "params_file": self.params_file, "velocity_estimation": self.velocity,
+                 "tuning_seed": seed + tp.TUNING_SEED_OFFSET, "tuning_policy": "optctl.tuning_policy.tune",
+                 "uncertainty": self.uncertainty.to_dict(), "roughness_budget": tp.ROUGHNESS_BUDGET,
+                 "error_bound_mm": ERROR_BOUND_MM, "chatter_budget_Nm": self.chatter_budget_Nm,
+                 "tuning_cost": "rmse_task_mm + rmse_contour_mm",
+                 "paper_gains": {"R_1_s": 30.0, "P_1_s": 100.0, "K_d_Ns_m": 210.0}, "paper_gain_runs": {}}
         runs = []
+        tmax = c["params"].tau_max_Nm
         for name in self.controllers:
             progress.start(name)
-            gains, hist = self.tune(name, duration_s, seed + 1000)
+            res = self.tune(name, duration_s, seed)
+            law = c["laws"][name]
+            gains = {**dict(zip(self.param_names(name), law.default_params())), **res.gains}
             tr, met, ref = self.simulate_one(name, gains, duration_s, seed)
+            met["roughness"] = tp.roughness(tr.u, c["params"].dt_s, u_full_scale=tmax)
+            tr_p, met_p, _ = self.simulate_one(name, {}, duration_s, seed)  # the paper's gains, beside
+            met_p["roughness"] = tp.roughness(tr_p.u, c["params"].dt_s, u_full_scale=tmax)
+            extra["paper_gain_runs"][name] = {**met_p, "diverged": bool(tr_p.diverged)}
             progress.done()
-            feasible = bool(np.isfinite(min(c for _, c in hist)))
-            extra["tuning"][name] = {"gains": gains, "evaluations": len(hist), "feasible": feasible, "history": hist}
-            note = "" if feasible else "tuning found no gain set within the chatter budget; gains are the last restoration step"
+            feasible = bool(res.robust_ok)
+            extra["tuning"][name] = {"gains": gains, "evaluations": len(res.log), "feasible": feasible,
+                                     "policy": res.to_dict()}
+            note = "" if feasible else "tuning found no gain set meeting the tuning policy; least-violating gains"
             q = tr.truth["q_e_m"]
             et = q - ref[: tr.n, 0:2]
             th = ref[: tr.n, 6]
@@ -261,7 +345,7 @@ class CCCircleExperiment(Experiment):
                 )
             )
         # redundancy resolution: pseudo-inverse (on line) vs torque-limited QP (offline)
-        r = runs[1]
+        r = runs[self.controllers.index("cc-se2-path")]
         F = r.series["F_N"]
         peak = float(np.max(np.abs(r.series["tau_Nm"])))
         extra["allocation"] = {
@@ -281,7 +365,7 @@ class CCCircleExperiment(Experiment):
         for key, fname, title, which in (
             ("e_task_m", "fig4_tracking_errors.png", "End-effector tracking error (004 Fig. 4)", None),
             ("se2_m", "fig5_sync_errors.png", "End-effector synchronisation (contour) error (004 Fig. 5)",
-             ("cc-se1", "cc-se2")),
+             ("cc-se1-jpinv", "cc-se2-path")),
         ):
             fig, axs = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
             for r in result.runs:

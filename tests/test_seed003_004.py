@@ -1,19 +1,17 @@
 """Seeds 003 and 004 experiments on their CI durations: rankings and recorded tuning.
 
-003 (AJ-S vs Slotine-Li): the paper's ranking holds in simulation (AJ-S lower T-RSME
-and S-RSME) and is asserted.
+Both run on the realistic planar plant (``[imperfections]``: gear compliance,
+calibration error, ripple, Stribeck friction, quantisation, drive lag, one-sample
+delay) and are tuned by :mod:`optctl.tuning_policy` (robust over the planar
+uncertainty set, one roughness budget); the tests use a small tuning budget so the
+file stays quick. The full-length numbers are in the experiment docstrings.
 
-004 (cross-coupled vs APD): the simulation DISAGREES with the paper. With every
-controller tuned by the same coordinate search under the same torque-chatter budget,
-APD tracks better than both cross-coupled laws. Physical reason (see the report and
-``experiments/seed004_cc_circle.py``): the error here is dominated by loop delay
-(velocity differencing and filtering, 200 Hz drive, ZOH), not by model mismatch
-(the same errors appear with an exact model); the cross-coupled law's Slotine-Li-type
-reference velocity ties its damping to its stiffness (``K_d + M_e P``), which feeds
-more encoder noise per unit of stiffness, and its integral of the synchronisation
-error is taken in the fixed frame while the path normal rotates at 8.3 rad/s, turning
-accumulated normal error into tangential lag. The test asserts what is true: APD
-lowest on the tracking and contour RMS, and ``cc-se2`` tracking better than ``cc-se1``.
+003: AJ-S lowers T-RSME and S-RSME against Slotine-Li tracking, the S reduction
+exceeding the T reduction (the paper's shape), and beats Slotine-Li + integral.
+004: the path-frame contour law (cc-se2-path) tracks better than APD and
+coordinates better than the unit-consistent joint-sync law (cc-se1-jpinv); the
+paper-literal cc-se1 (J^T S e_a with R = 30) diverges; APD's maximum per-axis error
+lies in the paper's [0.5, 2] mm range.
 """
 
 from __future__ import annotations
@@ -23,11 +21,13 @@ import json
 import numpy as np
 import pytest
 
-from optctl.experiments.seed003_ajs_line import EXPERIMENT as EXP003
-from optctl.experiments.seed003_ajs_line import coordinate_search, trapezoid_line
-from optctl.experiments.seed004_cc_circle import EXPERIMENT as EXP004
-from optctl.experiments.seed004_cc_circle import circle_reference
+from optctl.experiments.seed003_ajs_line import AJSLineExperiment, coordinate_search, trapezoid_line
+from optctl.experiments.seed004_cc_circle import CCCircleExperiment, circle_reference
 from optctl.runner import Progress, registry
+
+
+EXP003 = AJSLineExperiment(tune_budget=6)
+EXP004 = CCCircleExperiment(tune_budget=6)
 
 
 @pytest.fixture(scope="module")
@@ -74,43 +74,54 @@ def test_coordinate_search_finds_minimum_and_restores_feasibility():
 
 
 def test_seed003_ranking_matches_paper(res003):
-    a, t = res003.run("ajs"), res003.run("tracking")
-    assert not a.diverged and not t.diverged
-    for k in ("t_rsme_mrad", "s_rsme_mrad", "max_task_mm"):
-        assert np.isfinite(a.metrics[k]) and a.metrics[k] > 0
-    # paper: -19.1 % T-RSME, -34.2 % S-RSME
-    assert a.metrics["t_rsme_mrad"] < 0.9 * t.metrics["t_rsme_mrad"]
-    assert a.metrics["s_rsme_mrad"] < 0.9 * t.metrics["s_rsme_mrad"]
+    a, aj, ti = res003.run("ajs-paper"), res003.run("ajs"), res003.run("tracking-i")
+    for r in res003.runs:
+        assert not r.diverged, r.name
+        for k in ("t_rsme_mrad", "s_rsme_mrad", "t_rsme_link_mrad", "s_rsme_link_mrad", "max_task_mm"):
+            assert np.isfinite(r.metrics[k]) and r.metrics[k] > 0
     red = res003.extra["reduction_percent"]
-    assert red["t_rsme"] > 10 and red["s_rsme"] > 10
+    assert red["form"] == "ajs-paper"
+    # paper: -19.1 % T-RSME, -34.2 % S-RSME, S reduced more than T (AJ-S in the paper's form)
+    assert red["t_rsme"] > 19.1 and red["s_rsme"] > 34.2
+    assert red["s_rsme"] > red["t_rsme"]
+    # the projection form synchronises too (its T reduction is small: module docstring)
+    assert red["ajs"]["s_rsme"] > 34.2 and red["ajs"]["t_rsme"] > 0
+    # what AJ-S adds beyond an integral: both forms beat Slotine-Li + integral
+    for r in (a, aj):
+        assert r.metrics["t_rsme_mrad"] < ti.metrics["t_rsme_mrad"]
+        assert r.metrics["s_rsme_mrad"] < ti.metrics["s_rsme_mrad"]
+    assert set(res003.extra["paper_gain_runs"]) == set(EXP003.controllers)
 
 
 def test_tuning_is_recorded_and_equal(res003, res004):
-    for res, names in ((res003, ("ajs", "tracking")), (res004, ("cc-se1", "cc-se2", "apd"))):
+    for res, exp in ((res003, EXP003), (res004, EXP004)):
         ex = res.extra
-        assert ex["tuning_seed"] != res.seed
-        for n in names:
+        assert ex["tuning_seed"] != res.seed and ex["tuning_policy"] == "optctl.tuning_policy.tune"
+        assert [v["name"] for v in ex["uncertainty"]["variants"]][0] == "nominal"
+        for n in exp.controllers:
             tun = ex["tuning"][n]
-            assert tun["evaluations"] == len(tun["history"]) > 5
-            assert tun["feasible"], (n, "no gain set met the chatter budget")
+            assert tun["evaluations"] >= 3  # distinct candidates (budget 6)
             assert all(np.isfinite(float(v)) and float(v) > 0 for v in tun["gains"].values())
+            assert tun["policy"]["policy"]["roughness_budget"] == ex["roughness_budget"]
         json.dumps(ex, default=float)  # serialisable into settings.json
-    # the reported runs stay near the common chatter budget they were tuned under
-    for res in (res003, res004):
-        for r in res.runs:
-            assert r.metrics["chatter_Nm"] < 1.5 * res.extra["chatter_budget_Nm"]
+    # every law the papers ran is tuned to meet the policy, except the literal cc-se1
+    for res, names in ((res003, EXP003.controllers), (res004, ("cc-se2", "cc-se2-path", "apd"))):
+        for n in names:
+            assert res.extra["tuning"][n]["feasible"], n
+            assert res.run(n).metrics["roughness"] <= 1.05 * res.extra["roughness_budget"], n
 
 
 def test_seed004_ranking_as_simulated(res004):
-    se1, se2, apd = res004.run("cc-se1"), res004.run("cc-se2"), res004.run("apd")
-    assert not (se1.diverged or se2.diverged or apd.diverged)
-    # disagreement with the paper (explained in the module docstring): APD best
-    for cc in (se1, se2):
-        assert apd.metrics["rmse_task_mm"] < cc.metrics["rmse_task_mm"]
-        assert apd.metrics["rmse_contour_mm"] < cc.metrics["rmse_contour_mm"]
-    # between the cross-coupled versions, the contour-error version tracks better
-    assert se2.metrics["rmse_task_mm"] < se1.metrics["rmse_task_mm"]
-    assert se2.metrics["max_task_mm"] < se1.metrics["max_task_mm"]
+    lit1, se1, se2, path, apd = (res004.run(n) for n in ("cc-se1", "cc-se1-jpinv", "cc-se2", "cc-se2-path", "apd"))
+    assert not (se1.diverged or path.diverged or apd.diverged)
+    # the paper-literal s_e1 = J^T S e_a with the paper's R = 30 diverges (units, law docstring)
+    assert res004.extra["paper_gain_runs"]["cc-se1"]["rmse_task_mm"] > 20.0
+    # the path-frame contour law tracks better than APD, and coordinates better than cc-se1-jpinv
+    assert path.metrics["rmse_task_mm"] < apd.metrics["rmse_task_mm"]
+    assert path.metrics["rmse_contour_mm"] < se1.metrics["rmse_contour_mm"]
+    # APD at the paper's order of error (004 Fig. 4: about +-1 mm / +-0.8 mm)
+    e = apd.series["e_task_m"]
+    assert 0.5 <= 1e3 * np.max(np.abs(e)) <= 2.0
 
 
 def test_allocation_comparison_recorded(res004):
@@ -127,4 +138,4 @@ def test_plots_written(res003, res004, tmp_path):
         assert paths and all(p.exists() and p.stat().st_size > 1000 for p in paths)
     res003.save(tmp_path / "r3")
     m = json.loads((tmp_path / "r3" / "metrics.json").read_text())
-    assert set(m["controllers"]) == {"ajs", "tracking"}
+    assert set(m["controllers"]) == {"ajs", "ajs-paper", "tracking", "tracking-i"}

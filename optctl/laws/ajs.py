@@ -51,8 +51,11 @@ bases the constraint normal is :math:`n \approx [1, 1, 1]/\sqrt 3` (0.93-1.00 ov
 :math:`L` annihilates, and :math:`L \approx 3 I` on them (singular values of
 :math:`LJ` over those of :math:`J`: 2.82-3.00). So :math:`\beta\int L e` acts as
 integral action on the whole tracking error and :math:`K_\varepsilon L E` as extra
-stiffness: AJ-S behaves like Slotine–Li plus an integral, which is why it removes the
-friction/inertia-mismatch plateaus the tracking controller keeps (seed003 experiment).
+stiffness: on the consistent (feasible) errors AJ-S behaves like Slotine–Li plus an
+integral. What it adds beyond that is its action on the *inconsistent* part (the
+common mode and the direction along :math:`A`), which exists on a plant with
+calibration error and gear compliance; the seed-003 experiment compares it with
+Slotine–Li + integral (``tracking-i``) on that plant.
 
 Measurement front-end (003 Sec. V): encoder angles only; velocity by backward
 difference and first-order low-pass, acceleration by differencing the filtered

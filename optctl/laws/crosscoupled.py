@@ -33,6 +33,62 @@ APD baseline (004 Sec. V, "similar dynamics and friction compensation"):
 
     J^T\tau_a = M_e q_d'' + C_e q_d' + J^T \hat f_a - K_p e_t - K_d e_t' .
 
+Labelled variants (issue #18; the paper-literal forms above are kept)
+----------------------------------------------------------------------
+``cc-se1-jpinv`` — the unit-consistent joint synchronisation error
+
+.. math::
+
+    s_{e1}^{+} = J^{+} S e_a,\qquad J^{+} = (J^TJ)^{-1}J^T,\qquad
+    s_{e1}^{+\prime} = J^{+} S e_a' + \dot J^{+} S e_a,\quad
+    \dot J^{+} = -J^{+}\dot J J^{+} + (J^TJ)^{-1}\dot J^T(I - JJ^{+}).
+
+Why: eq. 10 adds :math:`R\int s_e` to :math:`e_t` [m] with one gain R for both
+errors, but :math:`J^T S e_a` is in rad²/m (:math:`J` in rad/m). Near consistent
+joint errors :math:`e_a \approx J e_t`, so :math:`J^TSe_a \approx (J^TSJ)e_t` and the
+integral state obeys :math:`\zeta' = G(e_{cc} - R\zeta)`, :math:`G = J^TSJ`, whose
+eigenvalues here are tens per m² (about 43 ± 19j): at R = 30 the pole
+:math:`R\lambda(G)` is near 1300 rad/s, beyond what a 2 ms loop can integrate
+(λ·dt ≈ 2.6, the literal law diverges at the paper's gains). With :math:`J^{+}`,
+:math:`G^{+} = J^{+}SJ` is dimensionless (a pseudo-inverse maps joint errors back to
+task errors, so :math:`s_{e1}^{+}` is in metres like :math:`e_t`), with eigenvalues
+of order one and positive real part over the workspace (:math:`S` has eigenvalues
+0 and 1.5 ± 0.87j; the zero one belongs to the common mode :math:`[1,1,1]`, almost
+orthogonal to the range of :math:`J`). Lyapunov argument: with the model exact the
+law gives :math:`M_e s' + C_e s + K_d s = 0`, so
+:math:`V_1 = \tfrac12 s^TM_es`, :math:`V_1' = -s^TK_ds`, :math:`s \to 0`
+exponentially (:math:`M_e' - 2C_e` skew). Then :math:`e_{cc}' = -Pe_{cc} + s`,
+:math:`e_{cc} \to 0`, and the integral state obeys
+:math:`\zeta' = G^{+}(e_{cc} - R\zeta) + O(|e|^2)`; since :math:`-G^{+}` is Hurwitz
+there is :math:`\Pi = \Pi^T > 0` with :math:`G^{+T}\Pi + \Pi G^{+} = Q > 0`, and
+:math:`V_2 = \zeta^T\Pi\zeta` gives :math:`V_2' = -R\zeta^TQ\zeta + 2\zeta^T\Pi G^{+}e_{cc}`,
+an input-to-state stable system driven by the vanishing :math:`e_{cc}`: :math:`\zeta
+\to 0`, hence :math:`e_t = e_{cc} - R\zeta \to 0` and :math:`S e_a \to 0` (locally,
+with :math:`G^{+}` frozen along slow paths; the same argument for the literal
+:math:`G` holds in continuous time but its pole is beyond the sampling rate).
+``R`` of this form is its own gain (tuned on its own; the paper's R = 30 is the start).
+
+``cc-se2-path`` — the contour integral in the path frame. With the path normal
+:math:`n(\theta) = [-\sin\theta,\ \cos\theta]^T`, tangent :math:`t`, scalar contour
+error :math:`\varepsilon_c = n^Te_t` (so :math:`s_{e2} = n\varepsilon_c = \Pi e_t`):
+
+.. math::
+
+    \zeta_c' = \varepsilon_c,\quad e_{cc} = e_t + R\,n\,\zeta_c,\quad
+    e_{cc}' = e_t' + R g,\quad g = n\varepsilon_c - t\,\zeta_c\theta',
+
+    q_r' = q_d' - Rg - Pe_{cc},\quad q_r'' = q_d'' - Rg' - Pe_{cc}',\quad
+    g' = n\varepsilon_c' - 2t\varepsilon_c\theta' - n\zeta_c\theta'^2
+    \ (\theta'' \text{ neglected: zero at constant speed}).
+
+Why: the paper-literal :math:`\int \Pi e_t\,dt` is accumulated in the fixed frame; on a
+circle whose normal turns at 8.3 rad/s the accumulated normal error rotates into the
+tangential direction (a lag ≈ R/ω of the contour error). Lyapunov: the same
+:math:`V_1` gives :math:`s \to 0`, :math:`e_{cc} \to 0`; then :math:`n^Te_t = -R\zeta_c`
+(normal row) and :math:`t^Te_t \to 0` (tangential row), so
+:math:`\zeta_c' = -R\zeta_c`: the integral converges and never creates a tangential
+error.
+
 Redundancy resolution (three torques, two task DOF): the minimum-norm
 :math:`\tau_a = J (J^T J)^{-1} F` (pseudo-inverse); ``optctl.allocation.QPAllocator``
 solves the torque-limited version of the same equality (compared in the seed-004
