@@ -93,12 +93,15 @@ def plant_step_function(model: Planar3RRR, dt_s: float, substeps: int) -> ca.Fun
 
 def _rk4_steps(f, x, u, w, dt_s, substeps, nx, post=None):
     h = dt_s / substeps
-    k1 = f(x)
-    k2 = f(x + h / 2 * k1)
-    k3 = f(x + h / 2 * k2)
-    k4 = f(x + h * k3)
-    rk4 = ca.Function("p3rrr_rk4", [x, u, w], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    # the substeps call one RK4 step function (small generated C, fast compile)
+    # the right-hand side is one SX function called four times per RK4 step, and the
+    # substeps call one RK4 step function (small generated C, fast compile)
+    rhs = ca.Function("p3rrr_rhs", [x, u, w], [f(x)])
+    xs, us, ws = ca.MX.sym("x", nx), ca.MX.sym("u", 3), ca.MX.sym("w", 3)
+    k1 = rhs(xs, us, ws)
+    k2 = rhs(xs + h / 2 * k1, us, ws)
+    k3 = rhs(xs + h / 2 * k2, us, ws)
+    k4 = rhs(xs + h * k3, us, ws)
+    rk4 = ca.Function("p3rrr_rk4", [xs, us, ws], [xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
     xm, um, wm = ca.MX.sym("x", nx), ca.MX.sym("u", 3), ca.MX.sym("w", 3)
     xk = xm
     for _ in range(substeps):
