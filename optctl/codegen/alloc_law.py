@@ -57,6 +57,7 @@ from optctl.allocation import (
     null_space_qp_function,
     reference_null_basis,
 )
+from optctl.codegen.alloc_fast import FAST_N_ITER, basic_partition, fast_qp_graph
 from optctl.exceptions import ConfigError
 from optctl.protocol import CasadiLaw
 
@@ -381,6 +382,7 @@ def allocation_law(
     smooth: float = 0.0,
     dt_s: float = ALLOC_DT_S,
     name: str = "alloc8",
+    n_iter: int = FAST_N_ITER,
 ) -> CasadiLaw:
     r"""Bounded allocation QP law (module docstring) for an ``n x k`` actuator Jacobian.
 
@@ -397,6 +399,10 @@ def allocation_law(
         Rate limit per sample [N] (``1e12`` = none).
     smooth : float
         :math:`\sigma` in ``f_ref = (1 - sigma) f_pref + sigma f_prev``.
+    n_iter : int
+        Iterations of the certified 2-D dual active set
+        (:mod:`optctl.codegen.alloc_fast`) tried first; ``0`` = always the exhaustive
+        closed form (the result is the same, to rounding).
     """
     J0 = home_jacobian() if J_home is None else np.asarray(J_home, float)
     n, k = J0.shape
@@ -434,6 +440,14 @@ def allocation_law(
     xi, found = _qp_feasible(E, xp, H, g, lo_s, hi_s)
     stage = ca.Function(f"{name}_qp", [x, y, p, Eal, Lsym],
                         [sc * (xp + E @ xi), found, E, al, xp, sc, lb, ub, lo, hi], {"cse": True})
+    # the certified 2-D dual active set (optctl.codegen.alloc_fast): the exhaustive
+    # stage above and the fallback run only when its KKT certificate fails
+    basic, free, rows = basic_partition(J0)
+    f_fast, ok_fast, _ = fast_qp_graph(J, F, lo, hi, wv, rho_, f_ref, basic, free, rows, max(int(n_iter), 0))
+    if int(n_iter) <= 0:
+        ok_fast = SX(0.0)
+    fast = ca.Function(f"{name}_fast", [x, y, p], [f_fast, ok_fast], {"cse": True})
+    eal_E = ca.Function(f"{name}_eal", [Eal], [E, al])
     fallback = _fallback_function(n, name)
     X, Y, R, P = ca.MX.sym("x", n * m + n), ca.MX.sym("y", y.numel()), ca.MX.sym("r", 0), ca.MX.sym("p", p.numel())
     # explicit conditionals whose branches see only their arguments (an MX if_else
@@ -456,9 +470,22 @@ def allocation_law(
     # the tracked basis; re-anchored on the home basis only when it lost alignment
     Et, Lm = basis(X, Y)
     Eal_m = anchor(Et[n * m] >= 1e-6, Et, Y, Lm)
-    f_ok, fnd, Em, alm, xpm, sm, lbm, ubm, lom, him = stage(X, Y, P, Eal_m, Lm)
-    # the fallback runs only when the demand is unreachable
-    out = choose(fnd, f_ok, Em, xpm, lbm, ubm, sm, lom, him)
+    # exhaustive path: closed-form stage, and the fallback only when the demand is unreachable
+    xs_, ys_, ps_ = ca.MX.sym("x", X.numel()), ca.MX.sym("y", Y.numel()), ca.MX.sym("p", P.numel())
+    ff_ = ca.MX.sym("f_fast", n)
+    f_ok, fnd, _, _, xpm, sm, lbm, ubm, lom, him = stage(xs_, ys_, ps_, ea_, l_)
+    Es_, _ = eal_E(ea_)
+    slow_out = choose(fnd, f_ok, Es_, xpm, lbm, ubm, sm, lom, him)
+    sel_args = [ff_, xs_, ys_, ps_, ea_, l_]
+    pick = ca.Function.if_else(
+        f"{name}_pick",
+        ca.Function(f"{name}_certified", sel_args, [ca.vertcat(ff_, 1.0, 1.0)]),
+        ca.Function(f"{name}_exhaustive", sel_args, [ca.vertcat(slow_out, fnd)]),
+    )
+    ffm, okm = fast(X, Y, P)
+    res = pick(okm, ffm, X, Y, P, Eal_m, Lm)
+    Em, alm = eal_E(Eal_m)
+    out, fnd = res[: n + 1], res[n + 1]
     fv, alpha = SX.sym("f", n), SX.sym("alpha")
     Ep, alp, fdp = SX.sym("E", n, m), SX.sym("al"), SX.sym("found")
     post = ca.Function(f"{name}_post", [y, fv, Ep, alp, alpha, fdp], [
