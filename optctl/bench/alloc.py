@@ -15,6 +15,16 @@ times one allocation per backend:
 * OSQP native warm-started vs cold (iterations).
 
 Usage: ``optctl bench alloc [--samples 2000] [--seed 0] [--rho 0.1] [--tight]``.
+
+``--fast [--daqp-src DIR] [--solves 20000]`` times, in one C process on the 2000
+reachable instances of :func:`optctl.codegen.alloc_law.alloc_trajectory`, the certified
+2-D dual active set of ``alloc8`` (:mod:`optctl.codegen.alloc_fast`, its generated C)
+against DAQP's C (``daqp_quadprog`` per step, and one workspace updated with
+``daqp_update_ldp`` + ``daqp_solve``, warm), both DAQP forms including forming
+``H = I + 2 rho P_N`` from ``J`` in C; the solver order rotates every step and steps with
+an involuntary context switch (``getrusage``) are also reported separately. quadprog has
+no C entry point here: it is timed from Python against the same generated C called
+through ctypes (both with the Python-call overhead).
 ``--tight`` uses feasible wrenches :math:`J^T f` with ``f`` near the bounds, so
 that bounds are active in many samples (:func:`tight_wrenches`).
 """
@@ -63,8 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rho", type=float, default=0.1, help="internal-force penalty")
     ap.add_argument("--tight", action="store_true", help="feasible wrenches that saturate actuators (active bounds)")
+    ap.add_argument("--fast", action="store_true",
+                    help="time alloc8's certified 2-D solver (C) against DAQP (C, --daqp-src) and quadprog, interleaved")
+    ap.add_argument("--daqp-src", type=str, default=None,
+                    help="csrc folder of the DAQP sdist (pip download --no-binary daqp --no-deps daqp)")
+    ap.add_argument("--solves", type=int, default=20000, help="--fast: timed solves per solver")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # qpsolvers/osqp deprecation chatter
+    if a.fast:
+        return _main_fast(a)
 
     N = int(a.samples)
     t = np.arange(N) * 1e-3  # [s] 1 kHz
@@ -165,3 +182,172 @@ def _run(a, N, Js, Fs, f_min, f_max) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
+
+
+_FAST_BENCH_C = r"""/* alloc8's certified 2-D solver vs DAQP (C), interleaved, order rotated every step */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <math.h>
+#include <string.h>
+#include <time.h>
+#include <sys/resource.h>
+#include "api.h"
+#include "afq.h"
+static double now_ns(void){struct timespec t;clock_gettime(CLOCK_MONOTONIC,&t);return (double)t.tv_sec*1e9+(double)t.tv_nsec;}
+static long nivcsw(void){struct rusage r;getrusage(RUSAGE_SELF,&r);return r.ru_nivcsw;}
+static int cmp(const void*a,const void*b){double x=*(const double*)a,y=*(const double*)b;return (x>y)-(x<y);}
+#define NL 8
+#define NK 6
+static double RHO;
+/* DAQP's data: H = I + 2 rho P_N, P_N = I - J (J^T J)^{-1} J^T (Cholesky), bounds / s */
+static void form_daqp(const double*y,double*H,double*A,double*bl,double*bu){
+  const double*JT=y; const double*F=y+48,*lo=y+54,*hi=y+62; double G[NK][NK],L[NK][NK],K[NK][NL]; int i,j,q;
+  double s=1.0; for(i=0;i<NL;i++){ if(fabs(lo[i])>s)s=fabs(lo[i]); if(fabs(hi[i])>s)s=fabs(hi[i]); }
+  for(i=0;i<NK;i++)for(j=0;j<=i;j++){double v=0;for(q=0;q<NL;q++)v+=JT[i*NL+q]*JT[j*NL+q];G[i][j]=v;}
+  for(j=0;j<NK;j++){double d=G[j][j];for(q=0;q<j;q++)d-=L[j][q]*L[j][q];L[j][j]=sqrt(d);
+    for(i=j+1;i<NK;i++){double v=G[i][j];for(q=0;q<j;q++)v-=L[i][q]*L[j][q];L[i][j]=v/L[j][j];}}
+  for(q=0;q<NL;q++)for(i=0;i<NK;i++){double v=JT[i*NL+q];for(j=0;j<i;j++)v-=L[i][j]*K[j][q];K[i][q]=v/L[i][i];}
+  for(i=0;i<NL;i++)for(j=0;j<NL;j++){double v=0;for(q=0;q<NK;q++)v+=K[q][i]*K[q][j];
+    H[i*NL+j]=(i==j?1.0:0.0)+2*RHO*((i==j?1.0:0.0)-v);}
+  memcpy(A,JT,sizeof(double)*48);
+  for(i=0;i<NL;i++){bl[i]=lo[i]/s;bu[i]=hi[i]/s;} for(i=0;i<NK;i++){bl[NL+i]=F[i]/s;bu[NL+i]=F[i]/s;}
+}
+static void report(const char*nm,double*t,const int*sw,long N){
+  long i,m=0; double*c=malloc(sizeof(double)*N); for(i=0;i<N;i++) if(!sw[i]) c[m++]=t[i];
+  qsort(t,N,sizeof(double),cmp); qsort(c,m,sizeof(double),cmp);
+  printf("\"%s\": {\"median_ns\": %.1f, \"p99_ns\": %.1f, \"p999_ns\": %.1f, \"max_ns\": %.1f, "
+         "\"clean_steps\": %ld, \"clean_p99_ns\": %.1f, \"clean_max_ns\": %.1f}, ",
+         nm,t[N/2],t[(long)(0.99*N)],t[(long)(0.999*N)],t[N-1],m,m?c[(long)(0.99*m)]:-1.0,m?c[m-1]:-1.0);
+  free(c);}
+int main(int argc,char**argv){
+  long N=atol(argv[1]); FILE*f=fopen(argv[2],"rb"); int S,i,m; RHO=atof(argv[3]);
+  if(!f||fread(&S,sizeof(int),1,f)!=1) return 1;
+  double*D=malloc(sizeof(double)*70*S); if(fread(D,sizeof(double),70*(size_t)S,f)!=(size_t)(70*S)) return 1;
+  double*T[3]; int*SW[3]; for(m=0;m<3;m++){T[m]=malloc(sizeof(double)*N);SW[m]=malloc(sizeof(int)*N);}
+  double H[64],A[48],bl[14],bu[14],fvec[8],x[8],lam[14],xw[8],lamw[14]; int sense[14];
+  double w1[8],z8[8],rho=RHO; for(i=0;i<8;i++){w1[i]=1;z8[i]=0;fvec[i]=0;}
+  double fo[8],ok,it; double wk[1024]; casadi_int iw[8]; const double* arg[7]; double* res[3];
+  DAQPSettings st; daqp_default_settings(&st);
+  DAQPProblem qw; DAQPWorkspace work; DAQPResult rw; int sensew[14]; double Hw[64],Aw[48],blw[14],buw[14];
+  for(i=0;i<14;i++) sensew[i]= i>=8 ? 5 : 0;  /* rows 8..13: J^T x = F (active, immutable) */
+  form_daqp(D,Hw,Aw,blw,buw);
+  qw.n=8;qw.m=14;qw.ms=8;qw.H=Hw;qw.f=fvec;qw.A=Aw;qw.blower=blw;qw.bupper=buw;qw.sense=sensew;
+  qw.break_points=NULL;qw.nh=0;qw.problem_type=0;
+  memset(&work,0,sizeof(work)); double setup_t; if(setup_daqp(&qw,&work,&setup_t)<0) return 2;
+  rw.x=xw; rw.lam=lamw;
+  double dev_cold=0,dev_warm=0; int bad[3]={0,0,0}, maxit=0;
+  for(long k=0;k<N;k++){
+    const double*y=D+(k%S)*70; int r;
+    for(r=0;r<3;r++){ int which=(int)((k+r)%3); double t0,t1; long c0=nivcsw();
+      if(which==0){ arg[0]=y;arg[1]=y+48;arg[2]=y+54;arg[3]=y+62;arg[4]=w1;arg[5]=&rho;arg[6]=z8;
+        res[0]=fo;res[1]=&ok;res[2]=&it;
+        t0=now_ns(); alloc_fast_qp(arg,res,iw,wk,0); t1=now_ns();
+        if(ok!=1.0) bad[0]++; if((int)it>maxit) maxit=(int)it;
+      } else if(which==1){ DAQPProblem qp; DAQPResult rs;
+        t0=now_ns(); form_daqp(y,H,A,bl,bu);
+        for(i=0;i<14;i++) sense[i]= i>=8 ? 5 : 0;
+        qp.n=8;qp.m=14;qp.ms=8;qp.H=H;qp.f=fvec;qp.A=A;qp.blower=bl;qp.bupper=bu;qp.sense=sense;
+        qp.break_points=NULL;qp.nh=0;qp.problem_type=0; rs.x=x;rs.lam=lam;
+        daqp_quadprog(&rs,&qp,&st); t1=now_ns(); if(rs.exitflag<1) bad[1]++;
+      } else {
+        t0=now_ns(); form_daqp(y,Hw,Aw,blw,buw);
+        daqp_update_ldp(DAQP_UPDATE_Rinv+DAQP_UPDATE_M+DAQP_UPDATE_v+DAQP_UPDATE_d,&work,&qw);
+        daqp_solve(&rw,&work); t1=now_ns(); if(rw.exitflag<1) bad[2]++;
+      }
+      T[which][k]=t1-t0; SW[which][k]=(nivcsw()!=c0);
+    }
+    double s=1.0; for(i=0;i<8;i++){ if(fabs(y[54+i])>s)s=fabs(y[54+i]); if(fabs(y[62+i])>s)s=fabs(y[62+i]); }
+    for(i=0;i<8;i++){ double d=fabs(fo[i]/s-x[i]); if(d>dev_cold)dev_cold=d; d=fabs(fo[i]/s-xw[i]); if(d>dev_warm)dev_warm=d; }
+  }
+  printf("{\"n\": %ld, ", N); report("fast",T[0],SW[0],N); report("daqp_cold",T[1],SW[1],N); report("daqp_warm",T[2],SW[2],N);
+  printf("\"not_ok\": [%d, %d, %d], \"max_iter_fast\": %d, \"dev_cold\": %.3g, \"dev_warm\": %.3g}\n",
+         bad[0],bad[1],bad[2],maxit,dev_cold,dev_warm);
+  return 0;}
+"""
+
+
+def _main_fast(a) -> int:
+    """``--fast``: the module docstring's interleaved comparison (prints a table of ratios)."""
+    import json
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import casadi as ca
+
+    from optctl.codegen.alloc_fast import FAST_N_ITER, fast_qp_function
+    from optctl.codegen.alloc_law import alloc_trajectory, allocation_law, home_jacobian
+
+    fn = fast_qp_function(home_jacobian())
+    law = allocation_law()
+    Y, _ = alloc_trajectory(law, 2000, seed=a.seed, infeasible_every=0)
+    print(f"# optctl bench alloc --fast: {len(Y)} reachable instances (seed {a.seed}), rho {a.rho}, "
+          f"{a.solves} solves per solver, n_iter {FAST_N_ITER}; timed under the load of the machine "
+          f"(compare ratios, not absolute numbers)")
+    rows = []
+    if a.daqp_src is None:
+        print("DAQP C: skipped (pass --daqp-src DIR, the csrc folder of "
+              "`pip download --no-binary daqp --no-deps daqp`)")
+    else:
+        src = Path(a.daqp_src)
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            cg = ca.CodeGenerator("afq.c", {"with_header": True, "prefix": "afq_"})
+            cg.add(fn)
+            cg.generate(str(d) + "/")
+            with open(d / "seq.bin", "wb") as fh:
+                np.array([len(Y)], np.int32).tofile(fh)
+                for yk in Y:
+                    np.asarray(yk[:70], float).tofile(fh)
+            (d / "bench_fast.c").write_text(_FAST_BENCH_C)
+            cmd = ["gcc", "-std=c99", "-O2", "-w", f"-I{src / 'include'}", f"-I{d}", str(d / "bench_fast.c"),
+                   str(d / "afq.c"), *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_fast")]
+            subprocess.run(cmd, check=True, capture_output=True)
+            r = subprocess.run([str(d / "bench_fast"), str(a.solves), str(d / "seq.bin"), repr(float(a.rho))],
+                               capture_output=True, text=True, check=True)
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        print(f"C, one process, order rotated: not certified {out['not_ok'][0]}, DAQP not optimal "
+              f"{out['not_ok'][1]}/{out['not_ok'][2]}, fast max iterations {out['max_iter_fast']}, "
+              f"max |x_fast - x_daqp| {max(out['dev_cold'], out['dev_warm']):.2g} (scaled)")
+        print(f"{'solver (C)':<34} {'median_us':>9} {'p99_us':>8} {'p99.9_us':>8} {'max_us':>8} "
+              f"{'p99_clean_us':>12} {'ratio_med':>9} {'ratio_p99':>9}")
+        base = out["fast"]
+        for key, label in (("fast", "alloc8 certified 2-D (CasADi C)"), ("daqp_cold", "DAQP daqp_quadprog + form H"),
+                           ("daqp_warm", "DAQP update_ldp+solve + form H")):
+            v = out[key]
+            print(f"{label:<34} {v['median_ns'] / 1e3:9.2f} {v['p99_ns'] / 1e3:8.2f} {v['p999_ns'] / 1e3:8.2f} "
+                  f"{v['max_ns'] / 1e3:8.1f} {v['clean_p99_ns'] / 1e3:12.2f} "
+                  f"{base['median_ns'] / v['median_ns']:9.2f} {base['p99_ns'] / v['p99_ns']:9.2f}")
+            rows.append({"solver": key, **v})
+        print("ratio = alloc8 certified / solver (<= 0.5: at least twice as fast)")
+    # quadprog from Python vs the same generated C through ctypes (both pay the call overhead)
+    try:
+        import quadprog
+
+        from optctl.codegen.build import compile_function
+
+        cf = compile_function(fn)
+        w1, z8 = np.ones(8), np.zeros(8)
+        tq, tf, dev = [], [], 0.0
+        for i in range(min(a.solves, 4000)):
+            yk = Y[i % len(Y)]
+            J, F, lo, hi = yk[:48].reshape(6, 8).T, yk[48:54], yk[54:62], yk[62:70]
+            for which in ((0, 1) if i % 2 == 0 else (1, 0)):
+                t0 = time.perf_counter()
+                if which == 0:
+                    f = np.asarray(cf(J, F, lo, hi, w1, a.rho, z8)[0]).ravel()
+                    tf.append(time.perf_counter() - t0)
+                else:
+                    s = max(np.max(np.abs(lo)), np.max(np.abs(hi)), 1.0)
+                    PN = np.eye(8) - J @ np.linalg.solve(J.T @ J, J.T)
+                    xq = quadprog.solve_qp(np.eye(8) + 2 * a.rho * PN, z8, np.hstack([J, np.eye(8), -np.eye(8)]),
+                                           np.r_[F / s, lo / s, -hi / s], meq=6)[0]
+                    tq.append(time.perf_counter() - t0)
+            dev = max(dev, float(np.max(np.abs(f / s - xq))))
+        (fm, fp), (qm, qp) = _stats(tf), _stats(tq)
+        print(f"Python calls: alloc8 certified (ctypes) median {fm:.1f} us p99 {fp:.1f} us; quadprog + form H "
+              f"median {qm:.1f} us p99 {qp:.1f} us (ratio {fm / qm:.2f}); max |x - x_quadprog| {dev:.2g} (scaled)")
+    except Exception as exc:  # noqa: BLE001 - a benchmark reports, it does not crash
+        print(f"quadprog comparison unavailable: {exc}")
+    return 0
