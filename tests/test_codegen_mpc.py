@@ -11,6 +11,7 @@ guarantee against any other OSQP configuration is the solver tolerance
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 
@@ -236,7 +237,9 @@ def test_cmake_build_and_ctest(leg, tmp_path):
     r = _run(["cmake", "--build", str(b)])
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     r = _run(["ctest", "--test-dir", str(b), "--output-on-failure"])
-    assert r.returncode == 0 and "0 tests failed out of 1" in r.stdout, r.stdout
+    # CTest 3.x: "100% tests passed, 0 tests failed out of 1"; CTest 4 (the PyPI cmake FMPy pulls
+    # into the venv): "100% tests passed out of 1"
+    assert r.returncode == 0 and re.search(r"100% tests passed(, 0 tests failed)? out of [1-9]", r.stdout), r.stdout
     t = _run([str(b / "test_mpc20leg"), str(d / "mpc20leg_seq.bin"), str(d / "mpc20leg_ref.bin")])
     assert "PASS steps 150" in t.stdout, t.stdout
     assert (b / "example_mpc20leg").exists() and (b / "libmpc20leg.a").exists()
