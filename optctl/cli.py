@@ -4,7 +4,7 @@ Subcommands::
 
     optctl list                                  experiments, one per line: name, description
     optctl run NAME [--out DIR] [--duration S] [--seed N] [--backend casadi|c]
-                    [--rig FILE] [--retune] [--force] [--quiet] [--no-plots] [--debug]
+                    [--rig FILE] [--retune] [--tune-budget N] [--force] [--quiet] [--no-plots] [--debug]
     optctl run NAME --campaign DIR --sample I [--out DIR]   one campaign sample alone
     optctl sweep NAME --samples N --out DIR [--rig FILE] [--vary SPEC]... [--duration S]
                     [--seed N] [--workers K | --scheduler ADDRESS] [--gains FILE.json]
@@ -245,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", type=Path, default=None, metavar="FILE",
                    help="run on this rig (TOML) instead of the built-in one; see `optctl rig check`")
     r.add_argument("--retune", action="store_true", help="re-run the tuning procedure (ignore cached gains)")
+    r.add_argument("--tune-budget", type=int, default=None, metavar="N",
+                   help="cap each tuning search at N evaluations (a quick look on a new rig; cached apart "
+                   "from the full procedure's gains)")
     r.add_argument("--campaign", type=Path, default=None, metavar="DIR",
                    help="with --sample: the campaign folder (optctl sweep --out DIR) whose sample to rerun")
     r.add_argument("--sample", type=_sample_index, default=None, metavar="I",
@@ -321,12 +324,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return _cmd_run_sample(args)
     exp = resolve_experiment(args.name)  # usage errors before any work
     rig = _load_rig(args.rig)
-    validate_run_options(exp, args.duration, args.seed, args.backend, rig, args.retune)
+    validate_run_options(exp, args.duration, args.seed, args.backend, rig, args.retune, args.tune_budget)
     out = args.out if args.out is not None else Path("runs") / exp.name
     check_output_dir(out, args.force)
     res = run_experiment(
         exp, out, duration_s=args.duration, seed=args.seed, progress=not args.quiet,
         plot=not args.no_plots, backend=args.backend, rig=rig, retune=args.retune, force=args.force,
+        tune_budget=args.tune_budget,
     )
     print(res.table())
     print(f"\nwrote {out}/: metrics.json, timeseries.npz, report.md, manifest.json"

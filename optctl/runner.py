@@ -480,6 +480,7 @@ def validate_run_options(
     backend: str = "casadi",
     rig: Any = None,
     retune: bool = False,
+    tune_budget: Any = None,
 ) -> tuple[float, int]:
     """Check every run option of ``exp`` before any work.
 
@@ -505,6 +506,11 @@ def validate_run_options(
     legs = getattr(exp, "rig_legs", None)
     if retune and legs is None:
         raise ExperimentError(f"experiment {exp.name} does not take --retune: it runs on its built-in plant only")
+    if tune_budget is not None:
+        if legs is None:
+            raise ExperimentError(f"experiment {exp.name} does not take --tune-budget: it runs on its built-in plant only")
+        if isinstance(tune_budget, bool) or not isinstance(tune_budget, (int, np.integer)) or not 1 <= tune_budget <= 100000:
+            raise ConfigError(f"--tune-budget must be an integer in [1, 100000] evaluations, got {tune_budget!r}")
     if rig is not None:
         if legs is None:
             raise ExperimentError(
@@ -816,6 +822,7 @@ def run_experiment(
     rig: Any = None,
     retune: bool = False,
     force: bool = False,
+    tune_budget: int | None = None,
 ) -> ExperimentResult:
     """Run an experiment and write its run folder to ``out_dir`` (if given).
 
@@ -847,6 +854,10 @@ def run_experiment(
         Re-run the experiment's tuning procedure instead of using cached gains.
     force : bool
         Replace an ``out_dir`` that holds a previous run.
+    tune_budget : int, optional
+        Cap each tuning search of the experiment at this many evaluations (a quick look
+        on a new rig; the result is cached under its own procedure hash, never in place
+        of the full procedure's, and ``settings.json`` records the budget).
 
     Raises
     ------
@@ -858,17 +869,21 @@ def run_experiment(
 
     exp = resolve_experiment(exp_or_name)
     rig = _load_rig(rig)
-    dur, seed = validate_run_options(exp, duration_s, seed, backend, rig, retune)
+    dur, seed = validate_run_options(exp, duration_s, seed, backend, rig, retune, tune_budget)
     if backend == "c":
         import optctl.codegen.sil  # noqa: F401  (registers the "c" controller backend, optctl.runtime)
     if out_dir is not None:
         check_output_dir(out_dir, force)
     token = CONTROLLER_BACKEND.set(backend)
     try:
-        if rig is None and not retune:
+        if rig is None and not retune and tune_budget is None:
             result = exp.run(dur, seed, Progress(progress))
-        else:
+        elif tune_budget is None:
             result = exp.run(dur, seed, Progress(progress), rig=rig, retune=bool(retune))
+        else:
+            result = exp.run(dur, seed, Progress(progress), rig=rig, retune=bool(retune),
+                             tune_budget=int(tune_budget))
+            result.extra.setdefault("tune_budget", int(tune_budget))
     finally:
         CONTROLLER_BACKEND.reset(token)
     result.extra.setdefault("backend", backend)

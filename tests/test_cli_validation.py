@@ -137,6 +137,10 @@ def test_run_seed_rejected_before_work(value, no_work, files):
     (["run", EXP, "--rig", str(PARAMS / "shaking_table.toml")], ("6-leg", "8 legs")),
     (["run", "seed003-ajs-line", "--rig", str(PARAMS / "zju6dof.toml")], ("does not take --rig",)),
     (["run", "seed003-ajs-line", "--retune"], ("does not take --retune",)),
+    (["run", "seed003-ajs-line", "--tune-budget", "5"], ("does not take --tune-budget",)),
+    (["run", EXP, "--tune-budget", "0"], ("--tune-budget", "[1, 100000]")),
+    (["run", EXP, "--tune-budget", "1000001"], ("--tune-budget", "[1, 100000]")),
+    (["run", EXP, "--tune-budget", "x"], ("--tune-budget",)),
     (["run", EXP, "--no-such-option"], ("unrecognized",)),
 ])
 def test_run_odd_values_rejected_before_work(argv, words, no_work, files):
