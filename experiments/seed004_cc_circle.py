@@ -40,9 +40,10 @@ tuning noise seed ``seed + 1000``; the paper-gain run of every law is reported b
 the tuned one (``extra["paper_gain_runs"]``).
 
 Measured (default duration 0.95 s, default ``tune_budget=30``, noise seed 0, tuning
-seed 1000; the same tuned gains on noise seeds 7 and 11 change the metrics by at most
-0.002 mm and the ranking not at all), ``rmse_task`` / ``rmse_contour`` / max per-axis
-[mm]:
+seed 1000; the same tuned gains on noise seeds 7 and 11 change the RMS metrics by at
+most 0.002 mm, the maximum per-axis errors by at most 0.03 mm and the ranking not at
+all), tuned: ``rmse_task`` / ``rmse_contour`` / maximum per-axis error; paper gains:
+``rmse_task`` / ``rmse_contour`` / ``max_task_mm`` [mm]:
 
 ==============  ===========================  ==========================
 law             tuned                        paper gains (R 30, P 100, K_d 210)
@@ -56,8 +57,8 @@ apd             0.491 / 0.305 / 0.69         0.572 / 0.318 / 1.03
 
 Agreement and disagreement with the paper (stated, not enforced beyond the tests):
 
-* APD's maximum per-axis error 0.69 mm tuned, 1.03 mm at the paper's gains: the
-  paper's order (Fig. 4: about +-1 mm / +-0.8 mm). Most of it is the calibration
+* APD's maximum per-axis error 0.69 mm tuned (0.69 mm X / 0.49 mm Y at the paper's
+  gains, ``max_task`` 1.03 mm): the paper's order (Fig. 4: about +-1 mm / +-0.8 mm). Most of it is the calibration
   error, which no law that trusts its nominal kinematics can remove: with a perfect
   servo on the encoders the true end effector is still off by about the same.
 * ``cc-se1-jpinv`` tracks better than APD (0.471 vs 0.491 mm). The literal
