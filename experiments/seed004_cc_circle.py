@@ -57,8 +57,8 @@ apd             0.491 / 0.305 / 0.69         0.572 / 0.318 / 1.03
 
 Agreement and disagreement with the paper (stated, not enforced beyond the tests):
 
-* APD's maximum per-axis error 0.69 mm tuned (0.69 mm X / 0.49 mm Y at the paper's
-  gains, ``max_task`` 1.03 mm): the paper's order (Fig. 4: about +-1 mm / +-0.8 mm). Most of it is the calibration
+* APD's maximum per-axis error: 0.69 mm X / 0.49 mm Y tuned, 0.99 mm X / 0.59 mm Y
+  at the paper's gains (seeds 0, 7, 11 within 0.01 mm): the paper's order (Fig. 4: about +-1 mm / +-0.8 mm). Most of it is the calibration
   error, which no law that trusts its nominal kinematics can remove: with a perfect
   servo on the encoders the true end effector is still off by about the same.
 * ``cc-se1-jpinv`` tracks better than APD (0.471 vs 0.491 mm). The literal
