@@ -30,6 +30,17 @@ changes) the caller runs the exhaustive closed form
 (:func:`optctl.codegen.alloc_law._qp_feasible` and the fallback), so the worst case is
 ``n_iter`` iterations plus that bounded enumeration. Whenever ``ok`` is 1 the result is
 the unique minimiser (strictly convex QP) to rounding.
+
+Measured (``optctl bench alloc --fast --daqp-src DIR``, 2000 reachable shaking-table
+instances, 20000 solves per solver interleaved in one C process, order rotated every
+step; absolute numbers taken with the 2 cores under a load average of 8-13, so compare
+the ratios): this solver's C median 1.90 µs / p99 7.3 µs; DAQP 0.11's C with ``H``
+formed from ``J`` in C, ``daqp_quadprog`` per step 7.50 / 23.9 µs, one workspace
+updated (``daqp_update_ldp`` + ``daqp_solve``, warm) 6.51 / 19.7 µs: ratio 0.25-0.29
+in the median, 0.31-0.37 at p99; every instance certified, at most 2 iterations,
+``|x - x_DAQP| <= 1.5e-15`` (scaled). The unrolled branch-free form
+(:func:`fast_qp_graph`, every iteration evaluated) measured 3.0-3.4 µs in the same run
+conditions (ratio 0.51-0.62 to warm DAQP), hence the short-circuit iterations.
 """
 
 from __future__ import annotations
@@ -41,7 +52,7 @@ import numpy as np
 
 from optctl.exceptions import ConfigError
 
-__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_function", "FAST_N_ITER"]
+__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_mx", "fast_qp_function", "FAST_N_ITER"]
 
 #: Unrolled dual active-set iterations (measured: at most 2 on the 2000 reachable trajectory instances, 4 on
 #: 3000 random saturating ones; more goes to the exhaustive path).
@@ -81,9 +92,8 @@ def _sel(c, a, b):
     return ca.if_else(c, a, b)
 
 
-def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_ITER):
-    r"""SX expressions ``(f, ok, iters)`` of the module's solver for SX inputs ``J``
-    (``n x k``), ``F`` (``k``), ``lo``, ``hi``, ``w``, ``fref`` (``n``), ``rho``."""
+def _pre_graph(J, F, lo, hi, w, rho, fref, basic, free, rows):
+    """Elimination, reduced Hessian, its Cholesky factor and the half-planes in ``u``."""
     n, k = J.shape
     s = ca.fmax(ca.fmax(ca.mmax(ca.fabs(lo)), ca.mmax(ca.fabs(hi))), 1.0)
     inv_s = 1.0 / s
@@ -146,31 +156,58 @@ def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_I
         D.append((ub[i] - xp[i], xp[i] - lb[i]))
     inv_na = [1.0 / ca.sqrt(ca.fmax(a[0] * a[0] + a[1] * a[1], 1e-300)) for a in A_u]
 
-    def most_violated(u):
-        best, ap0, ap1, dp = -_BIG, 0.0, 0.0, 0.0
-        for i in range(n):
-            si = A_u[i][0] * u[0] + A_u[i][1] * u[1]
-            for sg, d in ((1.0, D[i][0]), (-1.0, D[i][1])):
-                v = (sg * si - d) * inv_na[i]
-                c = v > best
-                best = _sel(c, v, best)
-                ap0, ap1, dp = _sel(c, sg * A_u[i][0], ap0), _sel(c, sg * A_u[i][1], ap1), _sel(c, d, dp)
-        return best, (ap0, ap1), dp
+    pre = dict(A_u=A_u, D=D, inv_na=inv_na, u0=u0, r=(r00, r01, r11), xp=xp, Nrow=Nrow, s=s,
+               static_ok=ca.logic_and(h_ok, _all(piv_ok)))
+    return pre
 
-    u = u0
-    one = ca.SX(1.0)
-    zero = ca.SX(0.0)
-    # active slots (normal, rhs, multiplier, on)
-    s1 = [(zero, zero), zero, zero, zero]
-    s2 = [(zero, zero), zero, zero, zero]
-    pend = [(zero, zero), zero, zero, zero]  # pending constraint, its multiplier, pending flag
-    done, fail, iters = zero, zero, zero
-    for _ in range(n_iter):
-        viol, ap, dp = most_violated(u)
+
+def _all(conds):
+    ok = ca.SX(1.0)
+    for c in conds:
+        ok = ca.logic_and(ok, c)
+    return ok
+
+
+def _most_violated(A_u, D, inv_na, u):
+    """Largest normalised violation of the 16 half-planes at ``u``, its normal and rhs."""
+    best, ap0, ap1, dp = -_BIG, 0.0, 0.0, 0.0
+    for i in range(len(A_u)):
+        si = A_u[i][0] * u[0] + A_u[i][1] * u[1]
+        for sg, d in ((1.0, D[i][0]), (-1.0, D[i][1])):
+            v = (sg * si - d) * inv_na[i]
+            c = v > best
+            best = _sel(c, v, best)
+            ap0, ap1, dp = _sel(c, sg * A_u[i][0], ap0), _sel(c, sg * A_u[i][1], ap1), _sel(c, d, dp)
+    return best, (ap0, ap1), dp
+
+
+#: iteration state: u (2), slot 1 and 2 (normal 2, rhs, multiplier, on), pending
+#: constraint (normal 2, rhs, multiplier, flag), fail, iters, most violated (value, normal 2, rhs)
+_NST = 2 + 5 + 5 + 5 + 2 + 4
+
+
+def _initial_state(A_u, D, inv_na, u0):
+    viol, ap, dp = _most_violated(A_u, D, inv_na, u0)
+    return [ca.SX(v) for v in [u0[0], u0[1]] + [0.0] * 15 + [0.0, 0.0, viol, ap[0], ap[1], dp]]
+
+
+def _runs(st):
+    """The next iteration changes the state: not failed, and a pending or violated constraint."""
+    return ca.logic_and(ca.logic_not(st[17]), ca.logic_or(st[16], st[19] > _VTOL))
+
+
+def _iteration(A_u, D, inv_na, st):
+    """One Goldfarb-Idnani iteration (add the most violated / pending constraint by a full
+    step, or drop the blocking active one by a partial step) on the state list ``st``."""
+    zero, one = ca.SX(0.0), ca.SX(1.0)
+    u = (st[0], st[1])
+    s1 = [(st[2], st[3]), st[4], st[5], st[6]]
+    s2 = [(st[7], st[8]), st[9], st[10], st[11]]
+    pend = [(st[12], st[13]), st[14], st[15], st[16]]
+    fail, iters, viol, ap, dp = st[17], st[18], st[19], (st[20], st[21]), st[22]
+    if True:
         need_new = ca.logic_not(pend[3])
-        stop = ca.logic_and(need_new, viol <= _VTOL)
-        done = ca.logic_or(done, ca.logic_and(ca.logic_not(fail), stop))
-        active = ca.logic_and(ca.logic_not(done), ca.logic_not(fail))
+        active = _runs(st)
         a_p = (_sel(need_new, ap[0], pend[0][0]), _sel(need_new, ap[1], pend[0][1]))
         d_p = _sel(need_new, dp, pend[1])
         lam_p = _sel(need_new, 0.0, pend[2])
@@ -209,18 +246,18 @@ def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_I
         # full step: add p to the first free slot; partial step: drop the blocking one
         drop1 = ca.logic_and(ca.logic_not(full), q1 <= q2)
         drop2 = ca.logic_and(ca.logic_not(full), ca.logic_not(drop1))
-        # new slot 1
-        n_s1_a = (_sel(drop1, _sel(on2, a2[0], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), a_p[0], a1[0])),
-                  _sel(drop1, _sel(on2, a2[1], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), a_p[1], a1[1])))
-        n_s1_d = _sel(drop1, _sel(on2, s2[1], 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), d_p, s1[1]))
-        n_s1_l = _sel(drop1, _sel(on2, l2, 0.0), _sel(ca.logic_and(full, ca.logic_not(on1)), lp, l1))
+        first = ca.logic_and(full, ca.logic_not(on1))
+        n_s1_a = (_sel(drop1, _sel(on2, a2[0], 0.0), _sel(first, a_p[0], a1[0])),
+                  _sel(drop1, _sel(on2, a2[1], 0.0), _sel(first, a_p[1], a1[1])))
+        n_s1_d = _sel(drop1, _sel(on2, s2[1], 0.0), _sel(first, d_p, s1[1]))
+        n_s1_l = _sel(drop1, _sel(on2, l2, 0.0), _sel(first, lp, l1))
         n_s1_on = _sel(drop1, on2, _sel(full, one, on1))
         add2 = ca.logic_and(full, on1)
-        n_s2_a = (_sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, a_p[0], a2[0])),
-                  _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, a_p[1], a2[1])))
-        n_s2_d = _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, d_p, s2[1]))
-        n_s2_l = _sel(ca.logic_or(drop1, drop2), 0.0, _sel(add2, lp, l2))
-        n_s2_on = _sel(ca.logic_or(drop1, drop2), zero, _sel(add2, one, on2))
+        dropped = ca.logic_or(drop1, drop2)
+        n_s2_a = (_sel(dropped, 0.0, _sel(add2, a_p[0], a2[0])), _sel(dropped, 0.0, _sel(add2, a_p[1], a2[1])))
+        n_s2_d = _sel(dropped, 0.0, _sel(add2, d_p, s2[1]))
+        n_s2_l = _sel(dropped, 0.0, _sel(add2, lp, l2))
+        n_s2_on = _sel(dropped, zero, _sel(add2, one, on2))
         s1 = [(_sel(go, n_s1_a[0], a1[0]), _sel(go, n_s1_a[1], a1[1])), _sel(go, n_s1_d, s1[1]),
               _sel(go, n_s1_l, s1[2]), _sel(go, n_s1_on, on1)]
         s2 = [(_sel(go, n_s2_a[0], a2[0]), _sel(go, n_s2_a[1], a2[1])), _sel(go, n_s2_d, s2[1]),
@@ -229,31 +266,84 @@ def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_I
         pend = [(_sel(keep, a_p[0], 0.0), _sel(keep, a_p[1], 0.0)), _sel(keep, d_p, 0.0),
                 _sel(keep, lp, 0.0), _sel(keep, one, zero)]
         iters = iters + _sel(go, 1.0, 0.0)
-    viol, _, _ = most_violated(u)
-    lam_ok = ca.logic_and(_sel(s1[3], s1[2], 0.0) >= -_LTOL, _sel(s2[3], s2[2], 0.0) >= -_LTOL)
-    ok = ca.logic_and(ca.logic_and(ca.logic_not(fail), ca.logic_not(pend[3])), viol <= _VTOL)
-    ok = ca.logic_and(ok, lam_ok)
-    for pk in piv_ok:
-        ok = ca.logic_and(ok, pk)
-    ok = ca.logic_and(ok, h_ok)
-    # z = R^{-1} u, x = xp + N z
-    z1_ = u[1] / r11
-    z0_ = (u[0] - r01 * z1_) / r00
+    viol, ap, dp = _most_violated(A_u, D, inv_na, u)
+    return ([u[0], u[1], s1[0][0], s1[0][1], s1[1], s1[2], s1[3], s2[0][0], s2[0][1], s2[1], s2[2], s2[3],
+             pend[0][0], pend[0][1], pend[1], pend[2], pend[3], fail, iters, viol, ap[0], ap[1], dp])
+
+
+def _finish(pre, st):
+    """``(f, ok, iters)`` from the final state: the KKT certificate and ``f = s (x_p + N z)``."""
+    n = len(pre["xp"])
+    r00, r01, r11 = pre["r"]
+    lam_ok = ca.logic_and(_sel(st[6], st[5], 0.0) >= -_LTOL, _sel(st[11], st[10], 0.0) >= -_LTOL)
+    ok = _all([ca.logic_not(st[17]), ca.logic_not(st[16]), st[19] <= _VTOL, lam_ok, pre["static_ok"]])
+    z1_ = st[1] / r11
+    z0_ = (st[0] - r01 * z1_) / r00
+    xp, Nrow, s = pre["xp"], pre["Nrow"], pre["s"]
     f = ca.vertcat(*[s * (xp[i] + Nrow[i][0] * z0_ + Nrow[i][1] * z1_) for i in range(n)])
-    return f, ok, iters
+    return f, ok, st[18]
+
+
+def fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter=FAST_N_ITER):
+    r"""SX expressions ``(f, ok, iters)`` of the module's solver, ``n_iter`` iterations
+    unrolled branch-free, for SX inputs ``J`` (``n x k``), ``F`` (``k``), ``lo``, ``hi``,
+    ``w``, ``fref`` (``n``), ``rho``. (:func:`fast_qp_function` is the same with each
+    iteration behind a short-circuit conditional.)"""
+    pre = _pre_graph(J, F, lo, hi, w, rho, fref, basic, free, rows)
+    A_u, D, inv_na = pre["A_u"], pre["D"], pre["inv_na"]
+    st = _initial_state(A_u, D, inv_na, pre["u0"])
+    for _ in range(n_iter):
+        st = _iteration(A_u, D, inv_na, st)
+    return _finish(pre, st)
+
+
+def fast_qp_mx(n: int, k: int, basic, free, rows, n_iter: int = FAST_N_ITER, name: str = "alloc_fast_qp") -> ca.Function:
+    r"""``(J, F, f_min, f_max, w, rho, f_ref) -> (f, ok, iters)`` as an MX composition:
+    the elimination and the first violation check (SX), then ``n_iter`` iterations each
+    behind ``casadi.Function.if_else`` (the generated C skips an iteration, and every later
+    one, once the state is optimal or failed: a certified step costs what it needs, the
+    worst case ``n_iter`` iterations), then the certificate (SX)."""
+    SX = ca.SX
+    J, F = SX.sym("J", n, k), SX.sym("F", k)
+    lo, hi, w, fref = (SX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref"))
+    rho = SX.sym("rho")
+    pre = _pre_graph(J, F, lo, hi, w, rho, fref, basic, free, rows)
+    dat = ca.vertcat(*[c for a in pre["A_u"] for c in a], *[c for d in pre["D"] for c in d], *pre["inv_na"])
+    fin = ca.vertcat(*pre["r"], *pre["xp"], *[c for r_ in pre["Nrow"] for c in r_], pre["s"], pre["static_ok"])
+    st0 = ca.vertcat(*_initial_state(pre["A_u"], pre["D"], pre["inv_na"], pre["u0"]))
+    pre_fn = ca.Function(f"{name}_pre", [J, F, lo, hi, w, rho, fref], [dat, st0, fin], {"cse": True})
+    d_s, st_s, fin_s = SX.sym("dat", dat.numel()), SX.sym("st", _NST), SX.sym("fin", fin.numel())
+    A_u = [(d_s[2 * i], d_s[2 * i + 1]) for i in range(n)]
+    D = [(d_s[2 * n + 2 * i], d_s[2 * n + 2 * i + 1]) for i in range(n)]
+    inv_na = [d_s[4 * n + i] for i in range(n)]
+    stl = [st_s[i] for i in range(_NST)]
+    it_fn = ca.Function(f"{name}_iter", [d_s, st_s], [ca.vertcat(*_iteration(A_u, D, inv_na, stl))], {"cse": True})
+    keep_fn = ca.Function(f"{name}_hold", [d_s, st_s], [st_s])
+    cond = ca.Function.if_else(f"{name}_step", it_fn, keep_fn)
+    runs_fn = ca.Function(f"{name}_runs", [st_s], [_runs(stl)])
+    fpre = dict(r=(fin_s[0], fin_s[1], fin_s[2]), xp=[fin_s[3 + i] for i in range(n)],
+                Nrow=[(fin_s[3 + n + 2 * i], fin_s[4 + n + 2 * i]) for i in range(n)],
+                s=fin_s[3 + 3 * n], static_ok=fin_s[4 + 3 * n])
+    f_, ok_, it_ = _finish(fpre, stl)
+    fin_fn = ca.Function(f"{name}_cert", [fin_s, st_s], [f_, ok_, it_], {"cse": True})
+    MX = ca.MX
+    Jm, Fm = MX.sym("J", n, k), MX.sym("F", k)
+    lom, him, wm, frm = (MX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref"))
+    rhom = MX.sym("rho")
+    dm, st, fm = pre_fn(Jm, Fm, lom, him, wm, rhom, frm)
+    for _ in range(int(n_iter)):
+        st = cond(runs_fn(st), dm, st)
+    f, ok, it = fin_fn(fm, st)
+    return ca.Function(name, [Jm, Fm, lom, him, wm, rhom, frm], [f, ok, it],
+                       ["J", "F", "f_min", "f_max", "w", "rho", "f_ref"], ["f", "ok", "iters"])
 
 
 def fast_qp_function(J_home: np.ndarray, n_iter: int = FAST_N_ITER, name: str = "alloc_fast_qp") -> ca.Function:
-    r"""The solver as one SX ``casadi.Function`` ``(J, F, f_min, f_max, w, rho, f_ref) ->
+    r"""The solver (:func:`fast_qp_mx`) ``(J, F, f_min, f_max, w, rho, f_ref) ->
     (f, ok, iters)`` (``J`` is ``n x k``), partition from ``J_home``
     (:func:`basic_partition`). ``ok = 1``: certified optimum; ``0``: use the exhaustive
     path (see the module docstring)."""
     J0 = np.asarray(J_home, float)
     n, k = J0.shape
     basic, free, rows = basic_partition(J0)
-    J, F = ca.SX.sym("J", n, k), ca.SX.sym("F", k)
-    lo, hi, w, fref = (ca.SX.sym(nm, n) for nm in ("f_min", "f_max", "w", "f_ref"))
-    rho = ca.SX.sym("rho")
-    f, ok, it = fast_qp_graph(J, F, lo, hi, w, rho, fref, basic, free, rows, n_iter)
-    return ca.Function(name, [J, F, lo, hi, w, rho, fref], [f, ok, it],
-                       ["J", "F", "f_min", "f_max", "w", "rho", "f_ref"], ["f", "ok", "iters"], {"cse": True})
+    return fast_qp_mx(n, k, basic, free, rows, n_iter, name)

@@ -44,6 +44,16 @@ QP (``parameters='matrices'``, refactorisation per step, warm start) 27 µs medi
 83 µs p99 at rho = 1 (32 / 202 µs at rho = 0.1), its solution within 0.08 N of
 ``alloc8`` (OSQP eps 1e-5 of 36.4 kN). The closed form is therefore the default
 allocation artefact; it is exact (no solver tolerance: C vs Python <= 1e-9).
+
+First path (since issue 17): the certified 2-D dual active set of
+:mod:`optctl.codegen.alloc_fast` (static-pivot elimination over six basic legs chosen
+from ``J_home``, at most ``n_iter`` Goldfarb-Idnani iterations each behind a
+short-circuit conditional, KKT certificate); the exhaustive stage above, and the
+fallback, run only when its certificate fails (unreachable demand, ill-conditioned
+basic block or rank-deficient ``J``, more iterations). Same optimum to rounding
+(``tests/test_alloc_fast.py``); the solver alone measured at 0.25-0.29x DAQP's C time
+(median, same instances, forming DAQP's data included, ``optctl bench alloc --fast``).
+The basis tracking (state and ``F_r`` diagnostics) still runs every step.
 """
 
 from __future__ import annotations
@@ -57,7 +67,7 @@ from optctl.allocation import (
     null_space_qp_function,
     reference_null_basis,
 )
-from optctl.codegen.alloc_fast import FAST_N_ITER, basic_partition, fast_qp_graph
+from optctl.codegen.alloc_fast import FAST_N_ITER, basic_partition, fast_qp_mx
 from optctl.exceptions import ConfigError
 from optctl.protocol import CasadiLaw
 
@@ -443,10 +453,8 @@ def allocation_law(
     # the certified 2-D dual active set (optctl.codegen.alloc_fast): the exhaustive
     # stage above and the fallback run only when its KKT certificate fails
     basic, free, rows = basic_partition(J0)
-    f_fast, ok_fast, _ = fast_qp_graph(J, F, lo, hi, wv, rho_, f_ref, basic, free, rows, max(int(n_iter), 0))
-    if int(n_iter) <= 0:
-        ok_fast = SX(0.0)
-    fast = ca.Function(f"{name}_fast", [x, y, p], [f_fast, ok_fast], {"cse": True})
+    qp_in = ca.Function(f"{name}_qp_in", [x, y, p], [J, F, lo, hi, wv, rho_, f_ref], {"cse": True})
+    fast_qp = fast_qp_mx(n, k, basic, free, rows, max(int(n_iter), 0), f"{name}_fastqp")
     eal_E = ca.Function(f"{name}_eal", [Eal], [E, al])
     fallback = _fallback_function(n, name)
     X, Y, R, P = ca.MX.sym("x", n * m + n), ca.MX.sym("y", y.numel()), ca.MX.sym("r", 0), ca.MX.sym("p", p.numel())
@@ -482,7 +490,9 @@ def allocation_law(
         ca.Function(f"{name}_certified", sel_args, [ca.vertcat(ff_, 1.0, 1.0)]),
         ca.Function(f"{name}_exhaustive", sel_args, [ca.vertcat(slow_out, fnd)]),
     )
-    ffm, okm = fast(X, Y, P)
+    ffm, okm, _ = fast_qp(*qp_in(X, Y, P))
+    if int(n_iter) <= 0:
+        okm = ca.MX(0.0)
     res = pick(okm, ffm, X, Y, P, Eal_m, Lm)
     Em, alm = eal_E(Eal_m)
     out, fnd = res[: n + 1], res[n + 1]
