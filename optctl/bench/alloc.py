@@ -194,6 +194,7 @@ _FAST_BENCH_C = r"""/* alloc8's certified 2-D solver vs DAQP (C), interleaved, o
 #include <sys/resource.h>
 #include "api.h"
 #include "afq.h"
+#include "alaw.h"
 static double now_ns(void){struct timespec t;clock_gettime(CLOCK_MONOTONIC,&t);return (double)t.tv_sec*1e9+(double)t.tv_nsec;}
 static long nivcsw(void){struct rusage r;getrusage(RUSAGE_SELF,&r);return r.ru_nivcsw;}
 static int cmp(const void*a,const void*b){double x=*(const double*)a,y=*(const double*)b;return (x>y)-(x<y);}
@@ -224,10 +225,18 @@ int main(int argc,char**argv){
   long N=atol(argv[1]); FILE*f=fopen(argv[2],"rb"); int S,i,m; RHO=atof(argv[3]);
   if(!f||fread(&S,sizeof(int),1,f)!=1) return 1;
   double*D=malloc(sizeof(double)*70*S); if(fread(D,sizeof(double),70*(size_t)S,f)!=(size_t)(70*S)) return 1;
-  double*T[3]; int*SW[3]; for(m=0;m<3;m++){T[m]=malloc(sizeof(double)*N);SW[m]=malloc(sizeof(int)*N);}
+  double*T[5]; int*SW[5]; for(m=0;m<5;m++){T[m]=malloc(sizeof(double)*N);SW[m]=malloc(sizeof(int)*N);}
+  /* the whole alloc8 law step (certified first / exhaustive only) from the recorded states */
+  FILE*fx=fopen(argv[4],"rb"); double*X=malloc(sizeof(double)*24*S), P[19];
+  if(!fx||fread(X,sizeof(double),24*(size_t)S,fx)!=(size_t)(24*S)||fread(P,sizeof(double),19,fx)!=19) return 1;
+  double lu[8],lx[24],lst,ldg[8],lu0[8],lx0[24],lst0,ldg0[8],lawdev=0; const double* larg[256]; double* lres[256];
+  static double lw[40000]; static casadi_int liw[4000];
+  { casadi_int na,nr,ni,nw; alloc_fast_qp_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>64||nw>8192) return 3;
+    alloc8_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>4000||nw>40000) return 3;
+    alloc8x_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>4000||nw>40000) return 3; }
   double H[64],A[48],bl[14],bu[14],fvec[8],x[8],lam[14],xw[8],lamw[14]; int sense[14];
   double w1[8],z8[8],rho=RHO; for(i=0;i<8;i++){w1[i]=1;z8[i]=0;fvec[i]=0;}
-  double fo[8],ok,it; double wk[1024]; casadi_int iw[8]; const double* arg[7]; double* res[3];
+  double fo[8],ok,it; static double wk[8192]; static casadi_int iw[64]; const double* arg[256]; double* res[256];
   DAQPSettings st; daqp_default_settings(&st);
   DAQPProblem qw; DAQPWorkspace work; DAQPResult rw; int sensew[14]; double Hw[64],Aw[48],blw[14],buw[14];
   for(i=0;i<14;i++) sensew[i]= i>=8 ? 5 : 0;  /* rows 8..13: J^T x = F (active, immutable) */
@@ -239,7 +248,7 @@ int main(int argc,char**argv){
   double dev_cold=0,dev_warm=0; int bad[3]={0,0,0}, maxit=0;
   for(long k=0;k<N;k++){
     const double*y=D+(k%S)*70; int r;
-    for(r=0;r<3;r++){ int which=(int)((k+r)%3); double t0,t1; long c0=nivcsw();
+    for(r=0;r<5;r++){ int which=(int)((k+r)%5); double t0,t1; long c0=nivcsw();
       if(which==0){ arg[0]=y;arg[1]=y+48;arg[2]=y+54;arg[3]=y+62;arg[4]=w1;arg[5]=&rho;arg[6]=z8;
         res[0]=fo;res[1]=&ok;res[2]=&it;
         t0=now_ns(); alloc_fast_qp(arg,res,iw,wk,0); t1=now_ns();
@@ -250,6 +259,9 @@ int main(int argc,char**argv){
         qp.n=8;qp.m=14;qp.ms=8;qp.H=H;qp.f=fvec;qp.A=A;qp.blower=bl;qp.bupper=bu;qp.sense=sense;
         qp.break_points=NULL;qp.nh=0;qp.problem_type=0; rs.x=x;rs.lam=lam;
         daqp_quadprog(&rs,&qp,&st); t1=now_ns(); if(rs.exitflag<1) bad[1]++;
+      } else if(which>=3){ larg[0]=X+(k%S)*24; larg[1]=y; larg[2]=NULL; larg[3]=P;
+        if(which==3){ lres[0]=lu;lres[1]=lx;lres[2]=&lst;lres[3]=ldg; t0=now_ns(); alloc8(larg,lres,liw,lw,0); t1=now_ns(); }
+        else { lres[0]=lu0;lres[1]=lx0;lres[2]=&lst0;lres[3]=ldg0; t0=now_ns(); alloc8x(larg,lres,liw,lw,0); t1=now_ns(); }
       } else {
         t0=now_ns(); form_daqp(y,Hw,Aw,blw,buw);
         daqp_update_ldp(DAQP_UPDATE_Rinv+DAQP_UPDATE_M+DAQP_UPDATE_v+DAQP_UPDATE_d,&work,&qw);
@@ -258,9 +270,11 @@ int main(int argc,char**argv){
       T[which][k]=t1-t0; SW[which][k]=(nivcsw()!=c0);
     }
     double s=1.0; for(i=0;i<8;i++){ if(fabs(y[54+i])>s)s=fabs(y[54+i]); if(fabs(y[62+i])>s)s=fabs(y[62+i]); }
-    for(i=0;i<8;i++){ double d=fabs(fo[i]/s-x[i]); if(d>dev_cold)dev_cold=d; d=fabs(fo[i]/s-xw[i]); if(d>dev_warm)dev_warm=d; }
+    for(i=0;i<8;i++){ double d=fabs(fo[i]/s-x[i]); if(d>dev_cold)dev_cold=d; d=fabs(fo[i]/s-xw[i]); if(d>dev_warm)dev_warm=d;
+      d=fabs(lu[i]-lu0[i]); if(d>lawdev) lawdev=d; }
   }
   printf("{\"n\": %ld, ", N); report("fast",T[0],SW[0],N); report("daqp_cold",T[1],SW[1],N); report("daqp_warm",T[2],SW[2],N);
+  report("law",T[3],SW[3],N); report("law_exhaustive",T[4],SW[4],N); printf("\"law_dev_N\": %.3g, ", lawdev);
   printf("\"not_ok\": [%d, %d, %d], \"max_iter_fast\": %d, \"dev_cold\": %.3g, \"dev_warm\": %.3g}\n",
          bad[0],bad[1],bad[2],maxit,dev_cold,dev_warm);
   return 0;}
@@ -296,15 +310,27 @@ def _main_fast(a) -> int:
             cg = ca.CodeGenerator("afq.c", {"with_header": True, "prefix": "afq_"})
             cg.add(fn)
             cg.generate(str(d) + "/")
+            law_x = allocation_law(n_iter=0, name="alloc8x")
+            cg = ca.CodeGenerator("alaw.c", {"with_header": True, "prefix": "alaw_"})
+            cg.add(law.function)
+            cg.add(law_x.function)
+            cg.generate(str(d) + "/")
+            xs, xk = [], law.initial_state(Y[0])
+            for yk in Y:
+                xs.append(xk)
+                _, xk, _ = law.step(xk, yk, np.zeros(0))
+            with open(d / "states.bin", "wb") as fh:
+                np.concatenate([np.ravel(xs), law.default_params()]).astype(float).tofile(fh)
             with open(d / "seq.bin", "wb") as fh:
                 np.array([len(Y)], np.int32).tofile(fh)
                 for yk in Y:
                     np.asarray(yk[:70], float).tofile(fh)
             (d / "bench_fast.c").write_text(_FAST_BENCH_C)
             cmd = ["gcc", "-std=c99", "-O2", "-w", f"-I{src / 'include'}", f"-I{d}", str(d / "bench_fast.c"),
-                   str(d / "afq.c"), *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_fast")]
+                   str(d / "afq.c"), str(d / "alaw.c"), *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_fast")]
             subprocess.run(cmd, check=True, capture_output=True)
-            r = subprocess.run([str(d / "bench_fast"), str(a.solves), str(d / "seq.bin"), repr(float(a.rho))],
+            r = subprocess.run([str(d / "bench_fast"), str(a.solves), str(d / "seq.bin"), repr(float(a.rho)),
+                                str(d / "states.bin")],
                                capture_output=True, text=True, check=True)
         out = json.loads(r.stdout.strip().splitlines()[-1])
         print(f"C, one process, order rotated: not certified {out['not_ok'][0]}, DAQP not optimal "
@@ -314,13 +340,15 @@ def _main_fast(a) -> int:
               f"{'p99_clean_us':>12} {'ratio_med':>9} {'ratio_p99':>9}")
         base = out["fast"]
         for key, label in (("fast", "alloc8 certified 2-D (CasADi C)"), ("daqp_cold", "DAQP daqp_quadprog + form H"),
-                           ("daqp_warm", "DAQP update_ldp+solve + form H")):
+                           ("daqp_warm", "DAQP update_ldp+solve + form H"), ("law", "alloc8 law step (certified first)"),
+                           ("law_exhaustive", "alloc8 law step (exhaustive only)")):
             v = out[key]
             print(f"{label:<34} {v['median_ns'] / 1e3:9.2f} {v['p99_ns'] / 1e3:8.2f} {v['p999_ns'] / 1e3:8.2f} "
                   f"{v['max_ns'] / 1e3:8.1f} {v['clean_p99_ns'] / 1e3:12.2f} "
                   f"{base['median_ns'] / v['median_ns']:9.2f} {base['p99_ns'] / v['p99_ns']:9.2f}")
             rows.append({"solver": key, **v})
-        print("ratio = alloc8 certified / solver (<= 0.5: at least twice as fast)")
+        print("ratio = alloc8 certified / solver (<= 0.5: at least twice as fast); law steps include the "
+              f"basis tracking and diagnostics, max |u_law - u_exhaustive| {out['law_dev_N']:.2g} N")
     # quadprog from Python vs the same generated C through ctypes (both pay the call overhead)
     try:
         import quadprog
