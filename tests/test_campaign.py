@@ -280,7 +280,8 @@ def test_ctrl_c_keeps_finished_rows(tmp_path):
     cmd = [sys.executable, "-m", "optctl", "sweep", "pid-sine", "--samples", "40", "--vary", "none",
            "--duration", str(DUR), "--seed", "5", "--workers", "1", "--gains", str(gf), "--out", str(out),
            "--quiet", "--no-plots"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # cwd away from the source tree: `-m` would otherwise import the unmapped sources
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     t0 = time.time()
     while time.time() - t0 < 180 and p.poll() is None:
         if (out / "samples").is_dir() and any((out / "samples").glob("*.json")):
