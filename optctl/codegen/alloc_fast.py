@@ -32,15 +32,16 @@ changes) the caller runs the exhaustive closed form
 the unique minimiser (strictly convex QP) to rounding.
 
 Measured (``optctl bench alloc --fast --daqp-src DIR``, 2000 reachable shaking-table
-instances, 20000 solves per solver interleaved in one C process, order rotated every
-step; absolute numbers taken with the 2 cores under a load average of 8-13, so compare
-the ratios): this solver's C median 1.90 µs / p99 7.3 µs; DAQP 0.11's C with ``H``
-formed from ``J`` in C, ``daqp_quadprog`` per step 7.50 / 23.9 µs, one workspace
-updated (``daqp_update_ldp`` + ``daqp_solve``, warm) 6.51 / 19.7 µs: ratio 0.25-0.29
-in the median, 0.31-0.37 at p99; every instance certified, at most 2 iterations,
-``|x - x_DAQP| <= 1.5e-15`` (scaled). The unrolled branch-free form
-(:func:`fast_qp_graph`, every iteration evaluated) measured 3.0-3.4 µs in the same run
-conditions (ratio 0.51-0.62 to warm DAQP), hence the short-circuit iterations.
+instances, 20000-40000 solves per solver interleaved in one C process, order rotated
+every step; the 2 cores were shared with other jobs at a load average of 5-13, so the
+absolute numbers are unreliable and only the ratios of one run mean something). Four
+runs: this solver's C median 1.5-2.1 µs; DAQP 0.11's C with ``H = I + 2 rho P_N``
+formed from ``J`` in C, ``daqp_quadprog`` per step: ratio 0.25-0.33 (median),
+0.27-0.31 (p99); one DAQP workspace updated (``daqp_update_ldp`` + ``daqp_solve``, its
+working set warm): ratio 0.29-0.44 (median), 0.33-0.50 (p99). Every instance certified
+(at most 2 iterations on them), ``|x - x_DAQP| <= 1.5e-15`` (scaled). The unrolled
+branch-free form (:func:`fast_qp_graph`, every iteration evaluated) measured 0.51-0.62x
+warm DAQP in the median, hence the short-circuit iterations.
 """
 
 from __future__ import annotations

@@ -51,9 +51,11 @@ from ``J_home``, at most ``n_iter`` Goldfarb-Idnani iterations each behind a
 short-circuit conditional, KKT certificate); the exhaustive stage above, and the
 fallback, run only when its certificate fails (unreachable demand, ill-conditioned
 basic block or rank-deficient ``J``, more iterations). Same optimum to rounding
-(``tests/test_alloc_fast.py``); the solver alone measured at 0.25-0.29x DAQP's C time
-(median, same instances, forming DAQP's data included, ``optctl bench alloc --fast``).
-The basis tracking (state and ``F_r`` diagnostics) still runs every step.
+(``tests/test_alloc_fast.py``); the solver alone measured at 0.29-0.44x DAQP's C time
+(median, warm workspace; 0.25-0.33x per-call ``daqp_quadprog``; same instances, DAQP's
+data formed in C; ``optctl bench alloc --fast``). The basis tracking (state and ``F_r``
+diagnostics) still runs every step: the whole law step measured 0.58-0.71x warm DAQP and
+0.21-0.32x this law with the exhaustive closed form alone (``n_iter=0``), same process.
 """
 
 from __future__ import annotations
@@ -490,9 +492,10 @@ def allocation_law(
         ca.Function(f"{name}_certified", sel_args, [ca.vertcat(ff_, 1.0, 1.0)]),
         ca.Function(f"{name}_exhaustive", sel_args, [ca.vertcat(slow_out, fnd)]),
     )
-    ffm, okm, _ = fast_qp(*qp_in(X, Y, P))
-    if int(n_iter) <= 0:
-        okm = ca.MX(0.0)
+    if int(n_iter) > 0:
+        ffm, okm, _ = fast_qp(*qp_in(X, Y, P))
+    else:  # the exhaustive closed form alone (the law before issue 17)
+        ffm, okm = ca.MX.zeros(n), ca.MX(0.0)
     res = pick(okm, ffm, X, Y, P, Eal_m, Lm)
     Em, alm = eal_E(Eal_m)
     out, fnd = res[: n + 1], res[n + 1]
