@@ -55,7 +55,7 @@ basic block or rank-deficient ``J``, more iterations). Same optimum to rounding
 (median, warm workspace; 0.25-0.33x per-call ``daqp_quadprog``; same instances, DAQP's
 data formed in C; ``optctl bench alloc --fast``). The basis tracking (state and ``F_r``
 diagnostics) still runs every step: the whole law step measured 0.58-0.71x warm DAQP and
-0.21-0.32x this law with the exhaustive closed form alone (``n_iter=0``), same process.
+0.24-0.32x this law with the exhaustive closed form alone (``n_iter=0``), same process.
 """
 
 from __future__ import annotations
