@@ -206,67 +206,66 @@ def _iteration(A_u, D, inv_na, st):
     s2 = [(st[7], st[8]), st[9], st[10], st[11]]
     pend = [(st[12], st[13]), st[14], st[15], st[16]]
     fail, iters, viol, ap, dp = st[17], st[18], st[19], (st[20], st[21]), st[22]
-    if True:
-        need_new = ca.logic_not(pend[3])
-        active = _runs(st)
-        a_p = (_sel(need_new, ap[0], pend[0][0]), _sel(need_new, ap[1], pend[0][1]))
-        d_p = _sel(need_new, dp, pend[1])
-        lam_p = _sel(need_new, 0.0, pend[2])
-        on1, on2 = s1[3], s2[3]
-        a1, a2 = s1[0], s2[0]
-        # direction and multiplier rates for each active-set size
-        n1 = a1[0] * a1[0] + a1[1] * a1[1]
-        inv_n1 = 1.0 / _sel(n1 > 0, n1, 1.0)
-        pr = (a_p[0] * a1[0] + a_p[1] * a1[1]) * inv_n1
-        z1 = (-(a_p[0] - pr * a1[0]), -(a_p[1] - pr * a1[1]))
-        det = a1[0] * a2[1] - a1[1] * a2[0]
-        inv_det = 1.0 / _sel(det != 0, det, 1.0)
-        r2_1 = (a_p[0] * a2[1] - a_p[1] * a2[0]) * inv_det  # [a1 a2] r = a_p
-        r2_2 = (a1[0] * a_p[1] - a1[1] * a_p[0]) * inv_det
-        z = (_sel(on2, 0.0, _sel(on1, z1[0], -a_p[0])), _sel(on2, 0.0, _sel(on1, z1[1], -a_p[1])))
-        r1 = _sel(on2, r2_1, _sel(on1, pr, 0.0))
-        r2 = _sel(on2, r2_2, 0.0)
-        zz = z[0] * z[0] + z[1] * z[1]
-        vp = a_p[0] * u[0] + a_p[1] * u[1] - d_p
-        full_ok = zz > 1e-300
-        t2 = _sel(full_ok, vp / _sel(full_ok, zz, 1.0), _BIG)
-        c1 = ca.logic_and(on1, r1 > 0)
-        c2 = ca.logic_and(on2, r2 > 0)
-        q1 = _sel(c1, s1[2] / _sel(c1, r1, 1.0), _BIG)
-        q2 = _sel(c2, s2[2] / _sel(c2, r2, 1.0), _BIG)
-        t1 = ca.fmin(q1, q2)
-        t = ca.fmin(t1, t2)
-        infeasible = ca.logic_and(active, t >= 0.5 * _BIG)
-        fail = ca.logic_or(fail, infeasible)
-        go = ca.logic_and(active, ca.logic_not(infeasible))
-        u = (_sel(go, u[0] + t * z[0], u[0]), _sel(go, u[1] + t * z[1], u[1]))
-        l1 = s1[2] - t * r1
-        l2 = s2[2] - t * r2
-        lp = lam_p + t
-        full = t2 <= t1
-        # full step: add p to the first free slot; partial step: drop the blocking one
-        drop1 = ca.logic_and(ca.logic_not(full), q1 <= q2)
-        drop2 = ca.logic_and(ca.logic_not(full), ca.logic_not(drop1))
-        first = ca.logic_and(full, ca.logic_not(on1))
-        n_s1_a = (_sel(drop1, _sel(on2, a2[0], 0.0), _sel(first, a_p[0], a1[0])),
-                  _sel(drop1, _sel(on2, a2[1], 0.0), _sel(first, a_p[1], a1[1])))
-        n_s1_d = _sel(drop1, _sel(on2, s2[1], 0.0), _sel(first, d_p, s1[1]))
-        n_s1_l = _sel(drop1, _sel(on2, l2, 0.0), _sel(first, lp, l1))
-        n_s1_on = _sel(drop1, on2, _sel(full, one, on1))
-        add2 = ca.logic_and(full, on1)
-        dropped = ca.logic_or(drop1, drop2)
-        n_s2_a = (_sel(dropped, 0.0, _sel(add2, a_p[0], a2[0])), _sel(dropped, 0.0, _sel(add2, a_p[1], a2[1])))
-        n_s2_d = _sel(dropped, 0.0, _sel(add2, d_p, s2[1]))
-        n_s2_l = _sel(dropped, 0.0, _sel(add2, lp, l2))
-        n_s2_on = _sel(dropped, zero, _sel(add2, one, on2))
-        s1 = [(_sel(go, n_s1_a[0], a1[0]), _sel(go, n_s1_a[1], a1[1])), _sel(go, n_s1_d, s1[1]),
-              _sel(go, n_s1_l, s1[2]), _sel(go, n_s1_on, on1)]
-        s2 = [(_sel(go, n_s2_a[0], a2[0]), _sel(go, n_s2_a[1], a2[1])), _sel(go, n_s2_d, s2[1]),
-              _sel(go, n_s2_l, s2[2]), _sel(go, n_s2_on, on2)]
-        keep = ca.logic_and(go, ca.logic_not(full))
-        pend = [(_sel(keep, a_p[0], 0.0), _sel(keep, a_p[1], 0.0)), _sel(keep, d_p, 0.0),
-                _sel(keep, lp, 0.0), _sel(keep, one, zero)]
-        iters = iters + _sel(go, 1.0, 0.0)
+    need_new = ca.logic_not(pend[3])
+    active = _runs(st)
+    a_p = (_sel(need_new, ap[0], pend[0][0]), _sel(need_new, ap[1], pend[0][1]))
+    d_p = _sel(need_new, dp, pend[1])
+    lam_p = _sel(need_new, 0.0, pend[2])
+    on1, on2 = s1[3], s2[3]
+    a1, a2 = s1[0], s2[0]
+    # direction and multiplier rates for each active-set size
+    n1 = a1[0] * a1[0] + a1[1] * a1[1]
+    inv_n1 = 1.0 / _sel(n1 > 0, n1, 1.0)
+    pr = (a_p[0] * a1[0] + a_p[1] * a1[1]) * inv_n1
+    z1 = (-(a_p[0] - pr * a1[0]), -(a_p[1] - pr * a1[1]))
+    det = a1[0] * a2[1] - a1[1] * a2[0]
+    inv_det = 1.0 / _sel(det != 0, det, 1.0)
+    r2_1 = (a_p[0] * a2[1] - a_p[1] * a2[0]) * inv_det  # [a1 a2] r = a_p
+    r2_2 = (a1[0] * a_p[1] - a1[1] * a_p[0]) * inv_det
+    z = (_sel(on2, 0.0, _sel(on1, z1[0], -a_p[0])), _sel(on2, 0.0, _sel(on1, z1[1], -a_p[1])))
+    r1 = _sel(on2, r2_1, _sel(on1, pr, 0.0))
+    r2 = _sel(on2, r2_2, 0.0)
+    zz = z[0] * z[0] + z[1] * z[1]
+    vp = a_p[0] * u[0] + a_p[1] * u[1] - d_p
+    full_ok = zz > 1e-300
+    t2 = _sel(full_ok, vp / _sel(full_ok, zz, 1.0), _BIG)
+    c1 = ca.logic_and(on1, r1 > 0)
+    c2 = ca.logic_and(on2, r2 > 0)
+    q1 = _sel(c1, s1[2] / _sel(c1, r1, 1.0), _BIG)
+    q2 = _sel(c2, s2[2] / _sel(c2, r2, 1.0), _BIG)
+    t1 = ca.fmin(q1, q2)
+    t = ca.fmin(t1, t2)
+    infeasible = ca.logic_and(active, t >= 0.5 * _BIG)
+    fail = ca.logic_or(fail, infeasible)
+    go = ca.logic_and(active, ca.logic_not(infeasible))
+    u = (_sel(go, u[0] + t * z[0], u[0]), _sel(go, u[1] + t * z[1], u[1]))
+    l1 = s1[2] - t * r1
+    l2 = s2[2] - t * r2
+    lp = lam_p + t
+    full = t2 <= t1
+    # full step: add p to the first free slot; partial step: drop the blocking one
+    drop1 = ca.logic_and(ca.logic_not(full), q1 <= q2)
+    drop2 = ca.logic_and(ca.logic_not(full), ca.logic_not(drop1))
+    first = ca.logic_and(full, ca.logic_not(on1))
+    n_s1_a = (_sel(drop1, _sel(on2, a2[0], 0.0), _sel(first, a_p[0], a1[0])),
+              _sel(drop1, _sel(on2, a2[1], 0.0), _sel(first, a_p[1], a1[1])))
+    n_s1_d = _sel(drop1, _sel(on2, s2[1], 0.0), _sel(first, d_p, s1[1]))
+    n_s1_l = _sel(drop1, _sel(on2, l2, 0.0), _sel(first, lp, l1))
+    n_s1_on = _sel(drop1, on2, _sel(full, one, on1))
+    add2 = ca.logic_and(full, on1)
+    dropped = ca.logic_or(drop1, drop2)
+    n_s2_a = (_sel(dropped, 0.0, _sel(add2, a_p[0], a2[0])), _sel(dropped, 0.0, _sel(add2, a_p[1], a2[1])))
+    n_s2_d = _sel(dropped, 0.0, _sel(add2, d_p, s2[1]))
+    n_s2_l = _sel(dropped, 0.0, _sel(add2, lp, l2))
+    n_s2_on = _sel(dropped, zero, _sel(add2, one, on2))
+    s1 = [(_sel(go, n_s1_a[0], a1[0]), _sel(go, n_s1_a[1], a1[1])), _sel(go, n_s1_d, s1[1]),
+          _sel(go, n_s1_l, s1[2]), _sel(go, n_s1_on, on1)]
+    s2 = [(_sel(go, n_s2_a[0], a2[0]), _sel(go, n_s2_a[1], a2[1])), _sel(go, n_s2_d, s2[1]),
+          _sel(go, n_s2_l, s2[2]), _sel(go, n_s2_on, on2)]
+    keep = ca.logic_and(go, ca.logic_not(full))
+    pend = [(_sel(keep, a_p[0], 0.0), _sel(keep, a_p[1], 0.0)), _sel(keep, d_p, 0.0),
+            _sel(keep, lp, 0.0), _sel(keep, one, zero)]
+    iters = iters + _sel(go, 1.0, 0.0)
     viol, ap, dp = _most_violated(A_u, D, inv_na, u)
     return ([u[0], u[1], s1[0][0], s1[0][1], s1[1], s1[2], s1[3], s2[0][0], s2[0][1], s2[1], s2[2], s2[3],
              pend[0][0], pend[0][1], pend[1], pend[2], pend[3], fail, iters, viol, ap[0], ap[1], dp])
