@@ -445,7 +445,7 @@ class Platform:
         return lo, hi
 
     def fk_classify(self, X: np.ndarray) -> tuple[np.ndarray, int]:
-        """Wrap a pose's angles to the principal range and classify its branch.
+        r"""Wrap a pose's angles to the principal range and classify its branch.
 
         Returns ``(X_wrapped, status)``: ``FK_OK`` (above the base, not flipped, the
         neutral pose's assembly mode, inside the workspace box), ``FK_OTHER_MODE`` or

@@ -74,6 +74,7 @@ _EXACT = {
     "optctl.rig": 4,
     "optctl.sequencer": 3,
     "optctl.codegen.alloc_law": 3,
+    "optctl.codegen.alloc_fast": 3,  # the certified 2-D allocation solver graph alloc_law builds on
     "optctl.runner": 4,
     "optctl.tuning": 4,
     "optctl.tuning_policy": 4,  # the one tuning policy: builds rig/sim plant variants, searches
