@@ -55,7 +55,7 @@ import numpy as np
 from optctl.exceptions import CodegenError, ConfigError
 from optctl.protocol import CasadiLaw, Status, StepInfo
 
-__all__ = ["OSQPMPCLaw", "osqp_mpc_law", "cascade_mpc_law", "mpc_targets", "DEFAULT_RHO"]
+__all__ = ["OSQPMPCLaw", "osqp_mpc_law", "cascade_mpc_law", "mpc_targets", "RIG_AWARE", "DEFAULT_RHO"]
 
 #: Embedded step size when none is given: the median of the adaptive rule's values
 #: along the recorded loop of the masked MPC (rho sweep in :mod:`optctl.codegen.mpc_osqp`).
@@ -167,11 +167,21 @@ class OSQPMPCLaw(CasadiLaw):
             return (*nan, -3 if code >= -3 else code, int(r.info.iter))
         return np.array(r.x, float), np.array(r.y, float), code, int(r.info.iter)
 
-    def step(self, state, y, ref, params=None):
-        x = np.asarray(state, float).ravel()
-        yy = np.asarray(y, float).ravel()
-        rr = np.asarray(ref, float).ravel()
-        p = self._p0 if params is None else np.asarray(params, float).ravel()
+    # The step is CasadiLaw.step (its bad-input policy: hold on non-finite input or result,
+    # recover on sane input -- the policy of the generated C wrapper) around this OSQP
+    # period instead of ``function``. A property, not an instance attribute: the law is
+    # built by copying a QPCasadiLaw's __dict__ (whose ``_call`` is the qrqp stand-in),
+    # and copies (with_params) must run their own object's pre/post and solver.
+    @property
+    def _call(self):
+        return self._osqp_period
+
+    @_call.setter
+    def _call(self, _f) -> None:  # CasadiLaw.compiled() would install ``function``: never
+        pass
+
+    def _osqp_period(self, x, yy, rr, p):
+        """``(u, x_next, status, diag)`` of one period: ``post(.., OSQP(pre(..)))``."""
         pre = self._pre_c or self.pre
         post = self._post_c or self.post
         q, l, u, z0, y0 = (np.asarray(v, float).ravel() for v in pre(x, yy, rr, p))
@@ -179,10 +189,10 @@ class OSQPMPCLaw(CasadiLaw):
         uk, xn, st, dg = (np.asarray(v, float).ravel() for v in post(x, yy, rr, p, z, lam))
         dg = dg.copy()
         dg[0] = iters
-        status = int(st[0])
+        status = float(st[0])
         if status == Status.OK and code > 0:  # accepted, but OSQP stopped short of eps
-            status = int(Status.MAX_ITER)
-        return uk, xn, StepInfo(status, dg)
+            status = float(Status.MAX_ITER)
+        return uk, xn, np.array([status]), dg
 
     def compiled(self) -> "OSQPMPCLaw":
         """The same law with ``pre`` and ``post`` as generated C (OSQP from Python)."""
@@ -342,13 +352,47 @@ def osqp_mpc_law(mpc, rho: float = DEFAULT_RHO, name: str | None = None, setting
 # registered targets (optctl codegen --list)
 
 
+#: The MPC targets that accept any 6-leg rig (:func:`mpc_targets`).
+RIG_AWARE = ("mpc20_leg", "mpc20_leg_osqp", "mpc20", "ccmpc20", "ofmpc20_leg")
+
+
 def _leg_setup(n: int, nr: int):
     """Nominal operating point for OSQP's scaling: 2 kN load per leg, zero reference."""
     return np.r_[np.zeros(3 * n), np.full(n, 2000.0)], np.zeros(nr)
 
 
+def _rig_design(rig, leg):
+    """The public MPC recipe for ``rig`` (:func:`optctl.mpc.builders.linear_mpc_for_rig`,
+    ``N = 20``, the rig's control period) and the model dict ``A, B, E, C`` its replay
+    trajectory closes the loop on."""
+    from optctl.mpc.builders import linear_mpc_for_rig
+
+    design = linear_mpc_for_rig(rig, leg=leg, N=20)
+    model = {"A": design.A, "B": design.B, "E": design.kwargs["E"], "C": design.kwargs["C"]}
+    return design, model
+
+
+def _rig_amp_scale(rig) -> float:
+    """Reference amplitude scale for ``rig``: the multi-sine's largest amplitude (0.15 m)
+    stays within half the stroke room left at the neutral pose (less the 10 mm margin of
+    :func:`~optctl.mpc.builders.linear_mpc_for_rig`); never above 1."""
+    d = rig.platform()
+    qn = np.asarray(d.lengths(d.X0), float)
+    room = float(np.min(np.minimum(qn - d.params.q_min_m, d.params.q_min_m + d.params.stroke_m - qn))) - 0.010
+    return float(min(1.0, max(room, 1e-3) * 0.5 / 0.15))
+
+
 def mpc_targets() -> list[tuple]:
-    """``(name, description, factory, trajectory)`` of the complete MPC laws."""
+    """``(name, description, factory, trajectory)`` of the complete MPC laws.
+
+    ``mpc20_leg``, ``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20`` and ``ofmpc20_leg`` accept
+    a 6-leg rig (:data:`RIG_AWARE`): ``factory(rig=None)`` is the generic masked leg
+    (500 kg, 30 /s, +-0.22 m) as always; with a rig the law is the public recipe
+    :func:`optctl.mpc.builders.linear_mpc_for_rig` (leg 0 alone for the one-leg laws,
+    all legs coupled through :math:`M_q` otherwise) and ``trajectory(law, rig)``
+    closes the loop on that design's model (the law's inputs are the masked model's
+    state, not the plant's raw sensors), reference amplitude scaled to the rig's
+    stroke (:func:`_rig_amp_scale`)."""
     from optctl.codegen import trajectories as tj
 
     def platform(n):
@@ -356,21 +400,39 @@ def mpc_targets() -> list[tuple]:
 
         return platform_mpc(N=20, n=n)
 
-    def linear_qrqp():
-        mpc, _ = platform(1)
+    def leg_of(n):
+        return 0 if n == 1 else None
+
+    def linear_qrqp(rig=None):
+        if rig is None:
+            mpc, _ = platform(1)
+        else:
+            mpc = _rig_design(rig, 0)[0].build("linear", name="mpc20_leg")
         return mpc.casadi_law(name="mpc20_leg")
 
     def linear_osqp(n, name):
-        def make():
-            mpc, _ = platform(n)
+        def make(rig=None):
+            if rig is None:
+                mpc, _ = platform(n)
+            else:
+                mpc = _rig_design(rig, leg_of(n))[0].build("linear", name=name)
             return osqp_mpc_law(mpc, name=name, setup=_leg_setup(n, mpc.nr))
 
         return make
 
     def masked(n, **kw):
-        return lambda law: tj.masked_mpc_closed_loop(law, platform(n)[1], steps=150, **kw)
+        def traj(law, rig=None):
+            if rig is None:
+                return tj.masked_mpc_closed_loop(law, platform(n)[1], steps=150, **kw)
+            return tj.masked_mpc_closed_loop(law, _rig_design(rig, leg_of(n))[1], steps=150,
+                                             amp_scale=_rig_amp_scale(rig), **kw)
 
-    def crosscoupled():
+        return traj
+
+    def crosscoupled(rig=None):
+        if rig is not None:
+            cc = _rig_design(rig, None)[0].build("crosscoupled", name="ccmpc20")
+            return osqp_mpc_law(cc, name="ccmpc20", setup=_leg_setup(6, cc.nr))
         from optctl.mpc.crosscoupled import CrossCoupledMPC
 
         from optctl.codegen.mpc_osqp import platform_mpc_kwargs
@@ -384,13 +446,16 @@ def mpc_targets() -> list[tuple]:
                              T_update="nominal", name="ccmpc20", **kw)
         return osqp_mpc_law(cc, name="ccmpc20", setup=_leg_setup(6, cc.nr))
 
-    def offset_free():
-        from optctl.mpc.offset_free import OffsetFreeMPC
+    def offset_free(rig=None):
+        if rig is not None:
+            of = _rig_design(rig, 0)[0].build("offset-free", name="ofmpc20_leg", estimator="internal", ell=0.2)
+        else:
+            from optctl.mpc.offset_free import OffsetFreeMPC
 
-        from optctl.codegen.mpc_osqp import platform_mpc_kwargs
+            from optctl.codegen.mpc_osqp import platform_mpc_kwargs
 
-        mdl, kw = platform_mpc_kwargs(20, 1)
-        of = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", ell=0.2, name="ofmpc20_leg", **kw)
+            mdl, kw = platform_mpc_kwargs(20, 1)
+            of = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", ell=0.2, name="ofmpc20_leg", **kw)
         x_s = of.initial_state(np.zeros(3))
         x_s[of._sl_d] = 2000.0  # nominal estimate [N]: the QP scaling of a loaded leg
         return osqp_mpc_law(of, name="ofmpc20_leg", setup=(np.zeros(3), np.zeros(of.nr), x_s))

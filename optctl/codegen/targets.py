@@ -27,8 +27,10 @@ factory is then ``factory(rig=None)`` and its maker ``trajectory(law, rig=None)`
 records its replay trajectory on that rig's simulated plant
 (:func:`optctl.codegen.package.generate`). :func:`rig_legs` tells which targets
 accept a rig (today: ``pid6``, ``cascade6``, ``cascade_ik6``, ``sync_cascade6``,
-``dob6``, ``diff_lpf6``, ``kalman6``); :data:`TIED_TO` names the rig of the others
-that are known to be tied to one.
+``dob6``, ``diff_lpf6``, ``kalman6`` and the linear MPC laws ``mpc20_leg``,
+``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20``, ``ofmpc20_leg``, built by the public recipe
+:func:`optctl.mpc.builders.linear_mpc_for_rig`); :data:`TIED_TO` names the rig of the
+others that are known to be tied to one.
 """
 
 from __future__ import annotations
@@ -266,9 +268,10 @@ def _team() -> None:
                     "2-D null-space solve, direction-preserving fallback, tracked null-space basis, 1 kHz",
                     alloc8, alloc8_traj))
 
-    from optctl.codegen.mpc_law import mpc_targets
+    from optctl.codegen.mpc_law import RIG_AWARE, mpc_targets
 
     entries += mpc_targets()
+    any_rig |= set(RIG_AWARE)
     for name, desc, factory, traj in entries:
         register(name, desc, factory, traj, rig_legs=6 if name in any_rig else None)
 

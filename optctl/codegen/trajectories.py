@@ -232,7 +232,7 @@ def platform_compliant_inputs(law: CasadiLaw, kind: str, *, seconds: float = 0.4
 
 def masked_mpc_closed_loop(
     law: Controller, model: dict, *, steps: int = 150, seed: int = 0, d_max: float = 3000.0,
-    internal_d: bool = False,
+    internal_d: bool = False, amp_scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     r"""Inputs ``(Y, R)`` of a linear MPC law closing the loop on its own discrete model.
 
@@ -242,13 +242,14 @@ def masked_mpc_closed_loop(
     :func:`optctl.codegen.mpc_osqp.record_qp_sequence`). ``y = [x, d]`` (a measured
     disturbance, as from the seed-001 DOB) or ``y = x`` when ``internal_d`` (the
     law estimates ``d`` itself). A previewing law (``law.nr`` a multiple of the
-    output count) gets the reference over its horizon.
+    output count) gets the reference over its horizon. ``amp_scale`` multiplies the
+    reference amplitudes (a rig with a shorter stroke; 1 = the family above).
     """
     A, B, E = (np.asarray(model[k], float) for k in ("A", "B", "E"))
     C = np.asarray(model["C"], float)
     rng = np.random.default_rng(seed)
     n_out = C.shape[0]
-    amp = rng.uniform(0.05, 0.15, n_out)
+    amp = rng.uniform(0.05, 0.15, n_out) * float(amp_scale)
     fr = rng.uniform(0.5, 3.0, n_out)
     ph = rng.uniform(0, 2 * np.pi, n_out)
     d = rng.uniform(-d_max, d_max, E.shape[1])
