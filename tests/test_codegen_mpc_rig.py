@@ -38,7 +38,10 @@ def test_mpc20_leg_package_for_lab6(tmp_path, monkeypatch):
     monkeypatch.setenv("OPTCTL_CACHE_DIR", str(tmp_path / "cache"))
     lab6 = Rig.from_toml(RIGS / "lab6.toml")
     d = pkg.generate("mpc20_leg", tmp_path / "lab6", rig=lab6)
-    r = subprocess.run(["make", "-s", "-C", str(d), "test"], capture_output=True, text=True, timeout=300)
+    # -O0: the same C as the -O2 build of tests/test_codegen_mpc_law.py, only other numbers;
+    # half the compile time of the 400 kB core and 670 kB test data
+    r = subprocess.run(["make", "-s", "-j2", "-C", str(d), "test", "OPT=-O0"], capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0 and "PASS" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
 
     # the law is lab6's recipe (leg 0's mass, lab6's force range and stroke, preview)
