@@ -107,9 +107,7 @@ def _check(law, x, y, r, p):
 
 # Defects these properties found (owners notified in the report of issue #14); strict:
 # the test fails as soon as one is fixed, so the mark is removed with the fix.
-KNOWN_DEFECTS = {
-    "ofmpc20_leg": "OSQPMPCLaw.step returns a non-finite state for y = 1e308 (no hold on non-finite results)",
-}
+KNOWN_DEFECTS: dict[str, str] = {}  # name -> reason, run as strict xfail (none left)
 EXAMPLES = {"docking_hybrid": 3}  # its CasADi-VM step costs ~0.5 s
 
 
