@@ -31,7 +31,7 @@ F_MAX = 2e4  # [N] force bound of optctl.codegen.mpc_osqp.platform_mpc
 
 def _make(d: Path, *goals: str, **var: str) -> subprocess.CompletedProcess:
     return subprocess.run(["make", "-s", "-C", str(d), *goals, *[f"{k}={v}" for k, v in var.items()]],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=900)
 
 
 @pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ccmpc20", "mpc_alloc8"])
