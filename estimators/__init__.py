@@ -6,6 +6,8 @@ Every estimator follows the step protocol of :mod:`optctl.protocol`:
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "lowpass_alpha": "differentiator", "lowpass_expr": "differentiator", "diff_lpf_expr": "differentiator",
     "build_differentiator_law": "differentiator",
@@ -17,17 +19,4 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

@@ -7,6 +7,8 @@ MPC differentiates and :mod:`optctl.codegen` emits as C. Parameter files live in
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "shaking_table_geometry": "alloc_geometry", "leg_jacobian": "alloc_geometry",
     "pose_trajectory": "alloc_geometry", "wrench_trajectory": "alloc_geometry", "tight_wrenches": "alloc_geometry",
@@ -36,17 +38,4 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

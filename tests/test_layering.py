@@ -68,6 +68,7 @@ _EXACT = {
     "optctl.fsutil": 0,
     "optctl.protocol": 0,
     "optctl.runtime": 0,
+    "optctl._lazy": 0,  # lazy package exports (stdlib only)
     "optctl.codegen.build": 0,
     "optctl.codegen.cache": 0,
     "optctl.filters": 1,

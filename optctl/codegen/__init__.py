@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 from optctl.codegen.build import CompiledFunction, compile_function, find_compiler
 
 _WHERE = {  # public name -> the submodule defining it (imported on first use)
@@ -30,6 +32,12 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "platform_closed_loop": "trajectories", "platform_estimator_inputs": "trajectories",
     "platform_compliant_inputs": "trajectories", "planar_circle": "trajectories",
     "planar_closed_loop": "trajectories", "masked_mpc_closed_loop": "trajectories",
+    "basic_partition": "alloc_fast",
+    "fast_qp_graph": "alloc_fast",
+    "fast_qp_mx": "alloc_fast",
+    "fast_qp_function": "alloc_fast",
+    "FAST_N_ITER": "alloc_fast",
+    "RIG_AWARE": "mpc_law",
 }
 
 #: The C template text modules (``optctl.codegen.templates``, ``.mpc_osqp_templates``)
@@ -37,17 +45,4 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

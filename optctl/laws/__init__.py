@@ -8,6 +8,8 @@ estimator, outer loop and inner loop laws into one law (:mod:`optctl.laws.compos
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "TRACKING_PARAM_NAMES": "slotine_li", "build_tracking_law": "slotine_li",
     "force_limits": "cascade", "g_floor": "cascade", "inner_loop_expr": "cascade", "sliding_outer_expr": "cascade",
@@ -41,22 +43,13 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "joint_reference_function": "synchronous", "outer_force_expr": "synchronous",
     "outer_force_function": "synchronous", "sync_error_length": "synchronous", "SYNC_CASCADE_PARAMS": "synchronous",
     "build_sync_cascade_law": "synchronous",
+    "TRACKING_I_PARAM_NAMES": "ajs",
+    "JOINT_LAW_PARAMS": "ajs",
+    "CC_KINDS": "crosscoupled",
+    "build_tracking_i_law": "slotine_li",
 }
 
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

@@ -13,6 +13,8 @@ Imports are lazy so ``import optctl.mpc`` stays cheap.
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "discretise": "linear", "masked_actuator_model": "linear", "force_limits": "linear", "LinearMPC": "linear",
     "QP_STATUS_CODE": "linear", "allocation_aware_model": "linear", "AllocationAwareMPC": "linear",
@@ -29,13 +31,4 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    if name in _WHERE:
-        import importlib
-
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(name)
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

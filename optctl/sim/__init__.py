@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from optctl._lazy import lazy_exports
+
 from optctl.sim.faults import Fault, FaultyPlant
 from optctl.sim.loop import Plant, Trace, simulate
 
@@ -20,22 +22,12 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "PlanarPlant": "planar_plant", "plant_step_function": "planar_plant",
     "SineAxis": "reference", "sine_pose_trajectory": "reference", "joint_reference": "reference",
     "joint_reference_function": "reference",
+    "realistic_step_function": "planar_plant",
+    "IMPERFECTIONS": "planar_plant",
+    "stribeck_friction": "planar_plant",
 }
 
 __all__ = list(_WHERE)
 
 
-def __getattr__(name: str):
-    # lazy: the submodule is imported on first use of one of its names (module __getattr__)
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
