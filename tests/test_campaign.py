@@ -281,7 +281,10 @@ def test_ctrl_c_keeps_finished_rows(tmp_path):
            "--duration", str(DUR), "--seed", "5", "--workers", "1", "--gains", str(gf), "--out", str(out),
            "--quiet", "--no-plots"]
     # cwd away from the source tree: `-m` would otherwise import the unmapped sources
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    # SIGINT at its default in the child: a test runner started in the background by a
+    # non-interactive shell passes it on ignored, and Python then installs no handler
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     while time.time() - t0 < 180 and p.poll() is None:
         if (out / "samples").is_dir() and any((out / "samples").glob("*.json")):

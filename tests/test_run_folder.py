@@ -224,7 +224,15 @@ def test_stale_siblings_of_dead_processes_are_removed(tmp_path):
 def _start(spec: str, out: Path, phase: Path, *extra: str, **env: str) -> subprocess.Popen:
     e = {**os.environ, "TINY_PHASE_FILE": str(phase), **env}
     return subprocess.Popen([sys.executable, "-m", "optctl", "run", spec, "--out", str(out), "--quiet", *extra],
-                            cwd=out.parent, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=out.parent, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    # a test runner started in the background by a non-interactive shell inherits SIGINT
+    # ignored, and Python then installs no KeyboardInterrupt handler: give the child the
+    # terminal's default, as a user's Ctrl-C has
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_phase(proc: subprocess.Popen, phase: Path, tag: str, timeout_s: float = 60.0) -> None:
