@@ -121,21 +121,10 @@ def available_solvers() -> list[str]:
 
 
 def available_backends() -> list[str]:
-    """Backend names :class:`~optctl.allocation.QPAllocator` accepts on this installation."""
-    out = ["enum"]
-    for mod in ("daqp", "quadprog", "osqp"):
-        try:
-            __import__(mod)
-            out.append(mod)
-        except ImportError:
-            pass
-    try:
-        import qpsolvers
-
-        out += [f"qpsolvers:{s}" for s in qpsolvers.available_solvers]
-    except ImportError:
-        pass
-    return out
+    """Backend names :class:`~optctl.allocation.QPAllocator` accepts on this installation:
+    :func:`available_solvers` without qpsolvers' bare names (the allocator takes them as
+    ``"qpsolvers:<name>"`` only)."""
+    return [s for s in available_solvers() if s in ("enum", "daqp", "quadprog", "osqp") or s.startswith("qpsolvers:")]
 
 
 # ----------------------------------------------------------------------- solve_qp
