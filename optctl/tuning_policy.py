@@ -50,10 +50,18 @@ tau_max`` — the torque is then ``k sat(u)``, the current limit unchanged.
 
 Parallel evaluation: every simulation is an independent job ``(evaluate, gains,
 variant, seed)`` run by :func:`run_job`; :func:`tune` hands batches of jobs to
-``map_fn(run_job, jobs)`` (default the builtin :func:`map`; a Dask client's
-``lambda f, jobs: client.gather(client.map(f, list(jobs)))`` runs them on a cluster).
-``evaluate`` must then be picklable (a module-level function or a
-:func:`functools.partial` of one). Variants are only simulated for candidates whose
+``map_fn(run_job, jobs)``. Without ``map_fn``, :func:`tune` (and :func:`assess`) use
+the map of the innermost :func:`parallel` block (a :mod:`contextvars` variable; the
+builtin :func:`map` outside any block), so a caller routes an experiment's tuning to
+other processes without changing the experiment: ``with tp.parallel(m):
+exp.tune(...)``. A Dask client's ``lambda f, jobs: client.gather(client.map(f,
+list(jobs)))`` runs the jobs on a cluster; ``evaluate`` must then be picklable (a
+module-level function or a :func:`functools.partial` of one). For ``evaluate``
+closures over compiled objects (what the experiments write), the campaign engine
+(:mod:`optctl.campaign.policy`) sends plain data instead: each worker rebuilds the
+closure by running the experiment's ``tune`` under :func:`capture_evaluate`, where
+:func:`tune` raises :class:`EvaluateCaptured` with its ``evaluate`` instead of
+searching. Variants are only simulated for candidates whose
 nominal cost beats the best robust candidate so far (they cannot be chosen
 otherwise): the nominal runs of a batch go out as one map, then the variant runs
 of the promising candidates as a second one.
@@ -94,8 +102,10 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -119,6 +129,10 @@ __all__ = [
     "TuningResult",
     "Assessment",
     "run_job",
+    "parallel",
+    "active_map",
+    "capture_evaluate",
+    "EvaluateCaptured",
     "assess",
     "tune",
     "METHODS",
@@ -715,6 +729,81 @@ def run_job(job: tuple) -> dict[str, Any]:
     return out
 
 
+# -- where the jobs run: the active map, the capture of evaluate ----------------------------
+
+_MAP_FN: ContextVar[Callable | None] = ContextVar("optctl_tuning_policy_map", default=None)
+_CAPTURE: ContextVar[bool] = ContextVar("optctl_tuning_policy_capture", default=False)
+
+
+@contextmanager
+def parallel(map_fn: Callable[[Callable, list[tuple]], Iterable[Mapping[str, Any]]]) -> Iterator[None]:
+    """Inside the block, :func:`tune` and :func:`assess` called without ``map_fn`` run
+    their jobs with ``map_fn(run_job, jobs)`` (results in the order of ``jobs``).
+
+    Blocks nest (the innermost wins) and are local to the thread / task
+    (:mod:`contextvars`). Outside any block the map is the builtin :func:`map`.
+
+    Parameters
+    ----------
+    map_fn : callable
+        ``map_fn(run_job, jobs) -> iterable of results``; jobs are ``(evaluate, gains,
+        variant, seed)`` tuples (:func:`run_job`).
+
+    Raises
+    ------
+    ConfigError
+        ``map_fn`` is not callable.
+    """
+    if not callable(map_fn):
+        raise ConfigError(f"tuning_policy.parallel: map_fn must be callable, got {type(map_fn).__name__}")
+    token = _MAP_FN.set(map_fn)
+    try:
+        yield
+    finally:
+        _MAP_FN.reset(token)
+
+
+def active_map() -> Callable:
+    """The map :func:`tune` uses without ``map_fn``: the innermost :func:`parallel`'s, else :func:`map`."""
+    m = _MAP_FN.get()
+    return map if m is None else m
+
+
+class EvaluateCaptured(Exception):
+    """Raised by :func:`tune` under :func:`capture_evaluate` instead of searching.
+
+    Attributes
+    ----------
+    evaluate : callable
+        The ``evaluate`` the caller passed to :func:`tune`.
+    call : dict
+        The other arguments of that call (``space``, ``initial``, ``uncertainty``,
+        ``budget``, ``seed``, ``error_bound``, ``roughness_budget``, ``method``, ...).
+    """
+
+    def __init__(self, evaluate: Callable, call: dict[str, Any]) -> None:
+        super().__init__("tuning_policy.tune: evaluate captured (tuning_policy.capture_evaluate)")
+        self.evaluate = evaluate
+        self.call = call
+
+
+@contextmanager
+def capture_evaluate() -> Iterator[None]:
+    """Inside the block, :func:`tune` validates its arguments and raises
+    :class:`EvaluateCaptured` (with its ``evaluate`` and arguments) instead of searching.
+
+    A worker process rebuilds an experiment's tuning cost this way from plain data
+    (experiment name, controller, rig, duration, seed), running the experiment's own
+    ``tune`` up to its call of :func:`tune`; the closure with its compiled objects never
+    crosses processes.
+    """
+    token = _CAPTURE.set(True)
+    try:
+        yield
+    finally:
+        _CAPTURE.reset(token)
+
+
 def _finite(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -963,13 +1052,17 @@ class Assessment:
 
 
 def assess(evaluate: Callable, gains: Mapping[str, float], uncertainty: UncertaintySet, *, seed: int,
-           error_bound: float, roughness_budget: float = ROUGHNESS_BUDGET, map_fn: Callable = map) -> Assessment:
+           error_bound: float, roughness_budget: float = ROUGHNESS_BUDGET,
+           map_fn: Callable | None = None) -> Assessment:
     """Run ``gains`` on every plant of ``uncertainty`` (one map of independent jobs).
 
     For the paper's gains beside the tuned ones, and to re-check tuned gains on the
     reported seed. ``robust_ok`` is true when every plant stayed stable with error
-    within ``error_bound``; ``roughness_ok`` judges the nominal run.
+    within ``error_bound``; ``roughness_ok`` judges the nominal run. ``map_fn``:
+    as in :func:`tune` (default :func:`active_map`).
     """
+    if map_fn is None:
+        map_fn = active_map()
     g = {k: float(v) for k, v in gains.items()}
     res = list(map_fn(run_job, [(evaluate, g, v, int(seed)) for v in uncertainty.variants]))
     variants = {v.name: r for v, r in zip(uncertainty.variants, res)}
@@ -1075,7 +1168,7 @@ def tune(
     error_bound: float,
     roughness_budget: float = ROUGHNESS_BUDGET,
     method: str = "auto",
-    map_fn: Callable = map,
+    map_fn: Callable | None = None,
     extend_edges: bool = True,
     edge_tol: float = 0.02,
     extend_factor: float = 4.0,
@@ -1119,8 +1212,10 @@ def tune(
         one batch); ``coordinate``: the hand-written
         :func:`optctl.tuning.coordinate_search` on the same cost (for comparison).
         ``auto``: :data:`DEFAULT_METHOD` (chosen by the measurement in ``docs/tuning.md``).
-    map_fn : callable
+    map_fn : callable, optional
         ``map_fn(run_job, jobs)``; jobs are ``(evaluate, gains, variant, seed)``.
+        Default: :func:`active_map` (the innermost :func:`parallel` block's map, else
+        the builtin :func:`map`), looked up once per call.
     extend_edges, edge_tol, extend_factor, max_extensions
         Range extension: an optimum within ``edge_tol`` (normalised) of an edge that is
         not a hard limit moves that edge by ``extend_factor`` and searches again.
@@ -1135,6 +1230,13 @@ def tune(
         Never raises for a bad candidate: if none meets the policy, ``robust_ok`` is
         False, ``cost`` is ``inf`` and the least violating gains are returned with
         the reason in the procedure text.
+
+    Raises
+    ------
+    ConfigError
+        Invalid arguments.
+    EvaluateCaptured
+        Under :func:`capture_evaluate`, after validation, instead of searching.
     """
     t0 = time.perf_counter()
     method = DEFAULT_METHOD if method == "auto" else method
@@ -1160,6 +1262,15 @@ def tune(
             raise ConfigError(f"tune: initial gains must name exactly the gains of the space {names} "
                               f"(unknown: {unknown}, missing: {missing})")
         start = {n: ranges[n].from_unit(ranges[n].to_unit(float(initial[n]))) for n in names}
+    if _CAPTURE.get():
+        raise EvaluateCaptured(evaluate, {
+            "space": dict(space), "initial": None if initial is None else dict(initial),
+            "uncertainty": uncertainty, "budget": budget, "seed": int(seed), "error_bound": error_bound,
+            "roughness_budget": roughness_budget, "method": method, "extend_edges": extend_edges,
+            "edge_tol": edge_tol, "extend_factor": extend_factor, "max_extensions": max_extensions,
+            "popsize": popsize, "description": description})
+    if map_fn is None:
+        map_fn = active_map()
     tseed = int(seed) + TUNING_SEED_OFFSET
     obj = PolicyObjective(evaluate, uncertainty, seed=tseed, error_bound=error_bound,
                           roughness_budget=roughness_budget, map_fn=map_fn, names=names)
