@@ -132,6 +132,7 @@ __all__ = [
     "parallel",
     "active_map",
     "capture_evaluate",
+    "current_tune",
     "EvaluateCaptured",
     "assess",
     "tune",
@@ -733,6 +734,8 @@ def run_job(job: tuple) -> dict[str, Any]:
 
 _MAP_FN: ContextVar[Callable | None] = ContextVar("optctl_tuning_policy_map", default=None)
 _CAPTURE: ContextVar[bool] = ContextVar("optctl_tuning_policy_capture", default=False)
+_CURRENT: ContextVar[tuple[Callable, dict[str, Any]] | None] = ContextVar("optctl_tuning_policy_current",
+                                                                          default=None)
 
 
 @contextmanager
@@ -767,6 +770,16 @@ def active_map() -> Callable:
     """The map :func:`tune` uses without ``map_fn``: the innermost :func:`parallel`'s, else :func:`map`."""
     m = _MAP_FN.get()
     return map if m is None else m
+
+
+def current_tune() -> tuple[Callable, dict[str, Any]] | None:
+    """``(evaluate, call)`` of the :func:`tune` searching in this context, else ``None``.
+
+    ``call`` holds the other arguments of that call (as :attr:`EvaluateCaptured.call`).
+    A map given to :func:`parallel` uses it to tell the jobs of the search (whose
+    ``evaluate`` is this one) from other jobs mapped in the same block.
+    """
+    return _CURRENT.get()
 
 
 class EvaluateCaptured(Exception):
@@ -1262,15 +1275,28 @@ def tune(
             raise ConfigError(f"tune: initial gains must name exactly the gains of the space {names} "
                               f"(unknown: {unknown}, missing: {missing})")
         start = {n: ranges[n].from_unit(ranges[n].to_unit(float(initial[n]))) for n in names}
-    if _CAPTURE.get():
-        raise EvaluateCaptured(evaluate, {
-            "space": dict(space), "initial": None if initial is None else dict(initial),
+    call = {"space": dict(space), "initial": None if initial is None else dict(initial),
             "uncertainty": uncertainty, "budget": budget, "seed": int(seed), "error_bound": error_bound,
             "roughness_budget": roughness_budget, "method": method, "extend_edges": extend_edges,
             "edge_tol": edge_tol, "extend_factor": extend_factor, "max_extensions": max_extensions,
-            "popsize": popsize, "description": description})
+            "popsize": popsize, "description": description}
+    if _CAPTURE.get():
+        raise EvaluateCaptured(evaluate, call)
     if map_fn is None:
         map_fn = active_map()
+    token = _CURRENT.set((evaluate, call))
+    try:
+        return _tune_search(evaluate, uncertainty, seed, error_bound, roughness_budget, map_fn, names, ranges,
+                            first_ranges, start, initial, method, budget, popsize, extend_edges, edge_tol,
+                            extend_factor, max_extensions, description, t0)
+    finally:
+        _CURRENT.reset(token)
+
+
+def _tune_search(evaluate, uncertainty, seed, error_bound, roughness_budget, map_fn, names, ranges, first_ranges,
+                 start, initial, method, budget, popsize, extend_edges, edge_tol, extend_factor, max_extensions,
+                 description, t0) -> TuningResult:
+    """The search of :func:`tune` (arguments validated there)."""
     tseed = int(seed) + TUNING_SEED_OFFSET
     obj = PolicyObjective(evaluate, uncertainty, seed=tseed, error_bound=error_bound,
                           roughness_budget=roughness_budget, map_fn=map_fn, names=names)

@@ -91,3 +91,17 @@ def test_parallel_rejects_a_non_callable():
     with pytest.raises(ConfigError, match="callable"):
         with tp.parallel(3):
             pass
+
+
+def test_current_tune_names_the_search_in_progress():
+    seen = []
+
+    def spy(f, jobs):
+        jobs = list(jobs)
+        cur = tp.current_tune()
+        seen.append(cur is not None and all(j[0] is cur[0] for j in jobs) and cur[1]["budget"] == 12)
+        return [f(j) for j in jobs]
+
+    assert tp.current_tune() is None
+    _tune(map_fn=spy)
+    assert seen and all(seen) and tp.current_tune() is None
