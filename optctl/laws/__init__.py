@@ -48,6 +48,7 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "JOINT_LAW_PARAMS": "ajs",
     "CC_KINDS": "crosscoupled",
     "build_tracking_i_law": "slotine_li",
+    "p_ff_dir_law": "pff_directional", "p_ff_dir_params": "pff_directional", "PFF_DIR_GAINS": "pff_directional",
 }
 
 __all__ = list(_WHERE)
