@@ -53,7 +53,8 @@ import numpy as np
 
 from optctl.exceptions import ConfigError
 
-__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_mx", "fast_qp_function", "FAST_N_ITER"]
+__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_mx", "fast_qp_function", "fast_core_c", "FAST_CORE_C",
+           "FAST_N_ITER"]
 
 #: Unrolled dual active-set iterations (measured: at most 2 on the 2000 reachable trajectory instances, 4 on
 #: 3000 random saturating ones; more goes to the exhaustive path).
@@ -347,3 +348,257 @@ def fast_qp_function(J_home: np.ndarray, n_iter: int = FAST_N_ITER, name: str = 
     n, k = J0.shape
     basic, free, rows = basic_partition(J0)
     return fast_qp_mx(n, k, basic, free, rows, n_iter, name)
+
+
+# ----------------------------------------------------------------------------- hand-written C
+#: The whole alloc8 step's hot path in plain C (:func:`fast_core_c`): the same arithmetic as
+#: the SX graphs above and :func:`optctl.codegen.alloc_law.allocation_law` (basis tracking
+#: sharing the Cholesky factor of ``J^T J``, the static-pivot elimination, the dual active
+#: set, the certificate, the diagnostics), with locals the compiler keeps in registers
+#: instead of CasADi's work array. Uncertified steps call ``@P@_slow``: the CasADi-generated
+#: law without this path (the exhaustive closed form and the fallback), so the worst case
+#: is this path plus that bounded enumeration. Stack: about 1.5 KB of local arrays.
+FAST_CORE_C = r"""
+/* ---- optctl alloc8 core: hand-written hot path (optctl.codegen.alloc_fast.fast_core_c) ----
+ * arg[0..3] = x [vec(E_prev) (@N@ x 2, column-major), f_prev], y [vec(J^T) row-major, F,
+ * f_min, f_max], r (none), p [w, rho, f_pref, smooth, df_max]; res[0..3] = u, x_next,
+ * status, diag. The certified 2-D dual active set runs first (at most @NIT@ iterations);
+ * when its KKT certificate fails the whole step is @P@_slow (CasADi: exhaustive closed
+ * form, direction-preserving fallback). */
+static const int @P@_af_basic[@K@] = {@BASIC@};
+static const int @P@_af_free[2] = {@FREE@};
+static const int @P@_af_rows[@K@] = {@ROWS@};
+static const casadi_real @P@_af_ehome[2 * @N@] = {@EHOME@};
+
+/* E = M (M^T M)^{-1/2}, M = E_a - J (J^T J)^{-1} J^T E_a with J^T J = L L^T; returns det(M^T M) */
+static casadi_real @P@_af_track(const casadi_real *JT, casadi_real L[@K@][@K@], const casadi_real *Ea,
+                                casadi_real *E) {
+  casadi_real B[@K@][2], M0[@N@], M1[@N@], S00 = 0, S01 = 0, S11 = 0, det, sd, t, R00, R01, R11, Rd;
+  int i, j, c;
+  for (j = 0; j < @K@; ++j) {
+    casadi_real b0 = 0, b1 = 0;
+    for (i = 0; i < @N@; ++i) { b0 += JT[j * @N@ + i] * Ea[i]; b1 += JT[j * @N@ + i] * Ea[@N@ + i]; }
+    B[j][0] = b0; B[j][1] = b1;
+  }
+  for (c = 0; c < 2; ++c) {  /* L L^T X = B, in place */
+    for (i = 0; i < @K@; ++i) {
+      casadi_real v = B[i][c];
+      for (j = 0; j < i; ++j) v -= L[i][j] * B[j][c];
+      B[i][c] = v / L[i][i];
+    }
+    for (i = @K@ - 1; i >= 0; --i) {
+      casadi_real v = B[i][c];
+      for (j = i + 1; j < @K@; ++j) v -= L[j][i] * B[j][c];
+      B[i][c] = v / L[i][i];
+    }
+  }
+  for (i = 0; i < @N@; ++i) {
+    casadi_real m0 = Ea[i], m1 = Ea[@N@ + i];
+    for (j = 0; j < @K@; ++j) { m0 -= JT[j * @N@ + i] * B[j][0]; m1 -= JT[j * @N@ + i] * B[j][1]; }
+    M0[i] = m0; M1[i] = m1;
+    S00 += m0 * m0; S01 += m0 * m1; S11 += m1 * m1;
+  }
+  det = S00 * S11 - S01 * S01;
+  sd = sqrt(fmax(det, 0.0));
+  t = sqrt(S00 + S11 + 2 * sd);
+  R00 = (S00 + sd) / t; R01 = S01 / t; R11 = (S11 + sd) / t;
+  Rd = R00 * R11 - R01 * R01;
+  R00 /= Rd; R01 /= Rd; R11 /= Rd;  /* R^{-1} = [R11 -R01; -R01 R00] / Rd */
+  for (i = 0; i < @N@; ++i) {
+    E[i] = M0[i] * R11 - M1[i] * R01;
+    E[@N@ + i] = -M0[i] * R01 + M1[i] * R00;
+  }
+  return det;
+}
+
+/* the most violated of the 2n half-planes a.u <= d at u (normalised; first of ties) */
+static casadi_real @P@_af_viol(casadi_real A[@N@][2], casadi_real D[@N@][2], const casadi_real *ina,
+                               casadi_real u0, casadi_real u1, casadi_real *a0, casadi_real *a1, casadi_real *dv) {
+  casadi_real best = -1e300, b0 = 0, b1 = 0, bd = 0;
+  int i;
+  for (i = 0; i < @N@; ++i) {
+    casadi_real si = A[i][0] * u0 + A[i][1] * u1, v;
+    v = (si - D[i][0]) * ina[i];
+    if (v > best) { best = v; b0 = A[i][0]; b1 = A[i][1]; bd = D[i][0]; }
+    v = (-si - D[i][1]) * ina[i];
+    if (v > best) { best = v; b0 = -A[i][0]; b1 = -A[i][1]; bd = D[i][1]; }
+  }
+  *a0 = b0; *a1 = b1; *dv = bd;
+  return best;
+}
+
+int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  const casadi_real *x = arg[0], *y = arg[1], *p = arg[3];
+  const casadi_real *JT, *Fd, *fmn, *fmx, *wv, *fpf, *fpv;
+  casadi_real L[@K@][@K@], Mx[@K@][@K@ + 3], E[2 * @N@], Nr[@N@][2], xp[@N@], lo[@N@], hi[@N@];
+  casadi_real A[@N@][2], D[@N@][2], ina[@N@], f[@N@];
+  casadi_real al, rho, sig, dfm, s = 1.0, inv_s, amax = 0, H00 = 0, H01 = 0, H11 = 0, g0 = 0, g1 = 0;
+  casadi_real G00 = 0, G01 = 0, G11 = 0, c0 = 0, c1 = 0, r00, r01, r11, hd, z0, z1, resid;
+  /* dual active set state: u, two active slots (normal, multiplier, on), pending */
+  casadi_real u0, u1, s1a0 = 0, s1a1 = 0, s1l = 0, s2a0 = 0, s2a1 = 0, s2l = 0;
+  casadi_real pa0 = 0, pa1 = 0, pd = 0, pl = 0, viol, va0, va1, vd;
+  int on1 = 0, on2 = 0, pend = 0, fail = 0, ok = 1, i, j, q, c, it;
+  if (!x || !y || !p) return @P@_slow(arg, res, iw, w, mem);
+  JT = y; Fd = y + @N@ * @K@; fmn = Fd + @K@; fmx = fmn + @N@;
+  wv = p; rho = p[@N@]; fpf = p + @N@ + 1; sig = p[2 * @N@ + 1]; dfm = p[2 * @N@ + 2]; fpv = x + 2 * @N@;
+  /* Cholesky factor of J^T J (shared with the basis step) */
+  for (i = 0; i < @K@; ++i)
+    for (j = 0; j <= i; ++j) {
+      casadi_real v = 0;
+      for (q = 0; q < @N@; ++q) v += JT[i * @N@ + q] * JT[j * @N@ + q];
+      L[i][j] = v;
+    }
+  for (j = 0; j < @K@; ++j) {
+    casadi_real d = L[j][j];
+    for (q = 0; q < j; ++q) d -= L[j][q] * L[j][q];
+    L[j][j] = sqrt(fmax(d, 1e-300));
+    for (i = j + 1; i < @K@; ++i) {
+      casadi_real v = L[i][j];
+      for (q = 0; q < j; ++q) v -= L[i][q] * L[j][q];
+      L[i][j] = v / L[j][j];
+    }
+  }
+  /* the tracked null-space basis; re-anchored on the home basis when it lost alignment */
+  al = @P@_af_track(JT, L, x, E);
+  if (!(al >= 1e-6)) al = @P@_af_track(JT, L, @P@_af_ehome, E);
+  /* rate-limited bounds, scaling */
+  for (i = 0; i < @N@; ++i) {
+    lo[i] = fmin(fmax(fmn[i], fpv[i] - dfm), fmx[i]);
+    hi[i] = fmax(fmin(fmx[i], fpv[i] + dfm), fmn[i]);
+    s = fmax(s, fmax(fabs(lo[i]), fabs(hi[i])));
+  }
+  inv_s = 1.0 / s;
+  /* static-pivot elimination of [A | F B] (A = the basic legs' columns of J^T) */
+  for (c = 0; c < @K@; ++c) {
+    const casadi_real *row = JT + @P@_af_rows[c] * @N@;
+    for (q = 0; q < @K@; ++q) { Mx[c][q] = row[@P@_af_basic[q]]; amax = fmax(amax, fabs(Mx[c][q])); }
+    Mx[c][@K@] = Fd[@P@_af_rows[c]]; Mx[c][@K@ + 1] = row[@P@_af_free[0]]; Mx[c][@K@ + 2] = row[@P@_af_free[1]];
+  }
+  for (c = 0; c < @K@; ++c) {
+    casadi_real pv = Mx[c][c], ip;
+    if (!(fabs(pv) >= 1e-6 * amax)) ok = 0;
+    ip = 1.0 / (pv != 0 ? pv : 1.0);
+    for (q = c + 1; q < @K@ + 3; ++q) Mx[c][q] *= ip;
+    for (i = c + 1; i < @K@; ++i) {
+      casadi_real fct = Mx[i][c];
+      for (q = c + 1; q < @K@ + 3; ++q) Mx[i][q] -= fct * Mx[c][q];
+    }
+  }
+  for (c = @K@ - 1; c >= 0; --c)  /* back substitution: columns K.. of Mx become V */
+    for (q = @K@; q < @K@ + 3; ++q) {
+      casadi_real v = Mx[c][q];
+      for (j = c + 1; j < @K@; ++j) v -= Mx[c][j] * Mx[j][q];
+      Mx[c][q] = v;
+    }
+  for (c = 0; c < @K@; ++c) {
+    i = @P@_af_basic[c];
+    Nr[i][0] = -Mx[c][@K@ + 1]; Nr[i][1] = -Mx[c][@K@ + 2]; xp[i] = Mx[c][@K@] * inv_s;
+  }
+  i = @P@_af_free[0]; Nr[i][0] = 1.0; Nr[i][1] = 0.0; xp[i] = 0.0;
+  i = @P@_af_free[1]; Nr[i][0] = 0.0; Nr[i][1] = 1.0; xp[i] = 0.0;
+  /* reduced Hessian and gradient, H = R^T R */
+  for (i = 0; i < @N@; ++i) {
+    casadi_real w2 = wv[i] * wv[i], n0 = Nr[i][0], n1 = Nr[i][1], e = xp[i] - ((1 - sig) * fpf[i] + sig * fpv[i]) * inv_s;
+    G00 += n0 * n0; G01 += n0 * n1; G11 += n1 * n1; c0 += n0 * xp[i]; c1 += n1 * xp[i];
+    H00 += w2 * n0 * n0; H01 += w2 * n0 * n1; H11 += w2 * n1 * n1; g0 += w2 * n0 * e; g1 += w2 * n1 * e;
+  }
+  H00 += 2 * rho * G00; H01 += 2 * rho * G01; H11 += 2 * rho * G11; g0 += 2 * rho * c0; g1 += 2 * rho * c1;
+  r00 = sqrt(fmax(H00, 1e-300));
+  r01 = H01 / r00;
+  hd = H11 - r01 * r01;
+  r11 = sqrt(fmax(hd, 1e-300));
+  if (!(hd > 1e-14 * (H00 + H11))) ok = 0;
+  /* half-planes in u = R z: a_i = R^{-T} N_i, a_i.u <= ub_i - xp_i, -a_i.u <= xp_i - lb_i */
+  u0 = -g0 / r00; u1 = (-g1 - r01 * u0) / r11;
+  for (i = 0; i < @N@; ++i) {
+    casadi_real a0 = Nr[i][0] / r00, a1 = (Nr[i][1] - r01 * a0) / r11;
+    A[i][0] = a0; A[i][1] = a1;
+    D[i][0] = hi[i] * inv_s - xp[i]; D[i][1] = xp[i] - lo[i] * inv_s;
+    ina[i] = 1.0 / sqrt(fmax(a0 * a0 + a1 * a1, 1e-300));
+  }
+  viol = @P@_af_viol(A, D, ina, u0, u1, &va0, &va1, &vd);
+  /* Goldfarb-Idnani dual active set (at most two active half-planes in 2-D), @NIT@ iterations at most */
+  for (it = 0; ok && it < @NIT@ && (pend || viol > 1e-10); ++it) {
+    casadi_real ap0 = pend ? pa0 : va0, ap1 = pend ? pa1 : va1, dp = pend ? pd : vd, lp = pend ? pl : 0.0;
+    casadi_real zd0, zd1, r1 = 0, r2 = 0, zz, t1, t2, t, q1 = 1e300, q2 = 1e300, l1n, l2n;
+    int full;
+    if (on2) {  /* [a1 a2] r = a_p, no direction left */
+      casadi_real det = s1a0 * s2a1 - s1a1 * s2a0, idt = 1.0 / (det != 0 ? det : 1.0);
+      r1 = (ap0 * s2a1 - ap1 * s2a0) * idt; r2 = (s1a0 * ap1 - s1a1 * ap0) * idt;
+      zd0 = 0; zd1 = 0;
+    } else if (on1) {  /* step along the active line */
+      casadi_real n1 = s1a0 * s1a0 + s1a1 * s1a1, pr = (ap0 * s1a0 + ap1 * s1a1) * (1.0 / (n1 > 0 ? n1 : 1.0));
+      r1 = pr; zd0 = -(ap0 - pr * s1a0); zd1 = -(ap1 - pr * s1a1);
+    } else {
+      zd0 = -ap0; zd1 = -ap1;
+    }
+    zz = zd0 * zd0 + zd1 * zd1;
+    t2 = zz > 1e-300 ? (ap0 * u0 + ap1 * u1 - dp) / zz : 1e300;
+    if (on1 && r1 > 0) q1 = s1l / r1;
+    if (on2 && r2 > 0) q2 = s2l / r2;
+    t1 = fmin(q1, q2);
+    t = fmin(t1, t2);
+    if (t >= 0.5e300) { fail = 1; break; }  /* dual unbounded: empty polygon */
+    u0 += t * zd0; u1 += t * zd1;
+    l1n = s1l - t * r1; l2n = s2l - t * r2; lp += t;
+    full = t2 <= t1;
+    if (full) {  /* full step: p joins the active set */
+      if (!on1) { s1a0 = ap0; s1a1 = ap1; s1l = lp; on1 = 1; s2l = l2n; }
+      else { s1l = l1n; s2a0 = ap0; s2a1 = ap1; s2l = lp; on2 = 1; }
+    } else if (q1 <= q2) {  /* partial step blocked by slot 1: drop it, slot 2 moves up */
+      s1a0 = on2 ? s2a0 : 0.0; s1a1 = on2 ? s2a1 : 0.0; s1l = on2 ? l2n : 0.0; on1 = on2;
+      s2a0 = s2a1 = s2l = 0.0; on2 = 0;
+    } else {  /* partial step blocked by slot 2: drop it */
+      s1l = l1n;
+      s2a0 = s2a1 = s2l = 0.0; on2 = 0;
+    }
+    pend = !full;  /* partial step: p stays pending with its multiplier */
+    pa0 = ap0; pa1 = ap1; pd = dp; pl = lp;
+    viol = @P@_af_viol(A, D, ina, u0, u1, &va0, &va1, &vd);
+  }
+  ok = ok && !fail && !pend && viol <= 1e-10 && (on1 ? s1l : 0.0) >= -1e-12 && (on2 ? s2l : 0.0) >= -1e-12;
+  if (!ok) return @P@_slow(arg, res, iw, w, mem);  /* exhaustive closed form / fallback */
+  z1 = u1 / r11;
+  z0 = (u0 - r01 * z1) / r00;
+  resid = 0;
+  for (i = 0; i < @N@; ++i) f[i] = s * (xp[i] + Nr[i][0] * z0 + Nr[i][1] * z1);
+  for (j = 0; j < @K@; ++j) {
+    casadi_real v = 0;
+    for (i = 0; i < @N@; ++i) v += JT[j * @N@ + i] * f[i];
+    resid = fmax(resid, fabs(v - Fd[j]));
+  }
+  if (res[0]) for (i = 0; i < @N@; ++i) res[0][i] = f[i];
+  if (res[1]) {
+    for (i = 0; i < 2 * @N@; ++i) res[1][i] = E[i];
+    for (i = 0; i < @N@; ++i) res[1][2 * @N@ + i] = f[i];
+  }
+  if (res[2]) res[2][0] = 0.0;  /* Status.OK */
+  if (res[3]) {
+    casadi_real fr0 = 0, fr1 = 0;
+    for (i = 0; i < @N@; ++i) { fr0 += E[i] * f[i]; fr1 += E[@N@ + i] * f[i]; }
+    res[3][0] = 1.0; res[3][1] = al; res[3][2] = fr0; res[3][3] = fr1; res[3][4] = resid;
+  }
+  return 0;
+}
+"""
+
+
+def fast_core_c(P: str, J_home: np.ndarray, E_home: np.ndarray, n_iter: int = FAST_N_ITER) -> str:
+    """C text of ``<P>_core`` (:data:`FAST_CORE_C`) for the ``n x k`` law with home Jacobian
+    ``J_home`` (static partition, :func:`basic_partition`) and home null-space basis
+    ``E_home`` (``n x 2``, the re-anchoring basis). Needs ``<P>_slow`` (the law without
+    this path) defined before it."""
+    J0 = np.asarray(J_home, float)
+    n, k = J0.shape
+    basic, free, rows = basic_partition(J0)
+    Eh = np.asarray(E_home, float).reshape(n, 2)
+    if int(n_iter) < 1:
+        raise ConfigError("fast_core_c: n_iter must be >= 1 (n_iter = 0 is the plain CasADi core)")
+    vals = {"P": P, "N": str(n), "K": str(k), "NIT": str(int(n_iter)),
+            "BASIC": ", ".join(map(str, basic)), "FREE": ", ".join(map(str, free)),
+            "ROWS": ", ".join(map(str, rows)),
+            "EHOME": ", ".join(repr(float(v)) for v in Eh.reshape(-1, order="F"))}
+    out = FAST_CORE_C
+    for key, v in vals.items():
+        out = out.replace(f"@{key}@", v)
+    return out

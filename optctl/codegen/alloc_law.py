@@ -69,11 +69,11 @@ from optctl.allocation import (
     null_space_qp_function,
     reference_null_basis,
 )
-from optctl.codegen.alloc_fast import FAST_N_ITER, basic_partition, fast_qp_mx
+from optctl.codegen.alloc_fast import FAST_CORE_C, FAST_N_ITER, basic_partition, fast_core_c, fast_qp_mx
 from optctl.exceptions import ConfigError
 from optctl.protocol import CasadiLaw
 
-__all__ = ["allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S"]
+__all__ = ["AllocationLaw", "allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S"]
 
 ALLOC_DT_S = 1e-3  # [s] 1 kHz shaking-table allocation rate (seed 002(b))
 
@@ -385,6 +385,53 @@ def _fallback_function(n: int, name: str = "alloc") -> ca.Function:
                        [reduce(hv, xa, Em, xpm, sm, lom, him)])
 
 
+class AllocationLaw(CasadiLaw):
+    r"""The alloc8 law (:func:`allocation_law`, ``n_iter >= 1``) whose generated C core is
+    hand-written for the hot path (:func:`optctl.codegen.alloc_fast.fast_core_c`: basis
+    tracking, the certified 2-D dual active set, the diagnostics, in plain C with register
+    locals) and calls the CasADi-generated law without the fast path (``slow_function``,
+    the exhaustive closed form and the fallback) only when the certificate fails. The
+    Python step is ``function`` (the CasADi graph with both paths); the package's replay
+    test and ``tests/test_alloc8_core.py`` check that the C equals it."""
+
+    slow_function: ca.Function
+    J_home: np.ndarray
+    E_home: np.ndarray
+    n_iter: int
+
+    def codegen_hash_parts(self) -> list[bytes]:
+        return [self.slow_function.serialize().encode(), FAST_CORE_C.encode(),
+                np.ascontiguousarray(self.J_home, float).tobytes(), np.ascontiguousarray(self.E_home, float).tobytes(),
+                repr(int(self.n_iter)).encode()]
+
+    def codegen_core(self, P: str, note: str) -> dict:
+        """``<P>_core`` = the hand-written hot path, ``<P>_slow`` (CasADi) on uncertified steps."""
+        import os
+        import tempfile
+        from pathlib import Path
+
+        from optctl.codegen.csource import strip_unused_stdio
+
+        f = self.slow_function
+        xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
+        ys = [ca.densify(ca.reshape(v, v.numel(), 1)) for v in f.call(xs)]
+        slow = ca.Function(f"{P}_slow", xs, ys, ["x", "y", "r", "p"], ["u", "x_next", "status", "diag"])
+        with tempfile.TemporaryDirectory() as tmp:
+            cg = ca.CodeGenerator(f"{P}_core", {"with_header": True, "prefix": f"{P}_cs_",
+                                                "casadi_int": "long long", "avoid_stack": True})
+            cg.add(slow)
+            cg.generate(tmp + os.sep)
+            gen_c = strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
+            gen_h = (Path(tmp) / f"{P}_core.h").read_text()
+        core_c = note + gen_c + fast_core_c(P, self.J_home, self.E_home, self.n_iter)
+        core_h = note + gen_h + (
+            f"\n/* optctl: the alloc8 step, hand-written hot path + {P}_slow (optctl.codegen.alloc_fast) */\n"
+            f"int {P}_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);\n")
+        sizes = (max(4, int(slow.sz_arg())), max(4, int(slow.sz_res())), int(slow.sz_iw()), int(slow.sz_w()))
+        return {"core_c": core_c, "core_h": core_h, "sizes": sizes, "files": {},
+                "vendor_srcs": [], "vendor_wrapper": None}
+
+
 def allocation_law(
     J_home: np.ndarray | None = None,
     *,
@@ -520,7 +567,7 @@ def allocation_law(
         E0, _ = nb(E_home, J_0)
         return np.concatenate([np.asarray(E0).reshape(-1, order="F"), np.zeros(n)])
 
-    law = CasadiLaw(
+    law = (AllocationLaw if int(n_iter) > 0 else CasadiLaw)(
         name, fn, dt_s, x0, p0, init=init,
         y_names=[f"JT_{i}_{j}" for i in range(k) for j in range(n)] + [f"F{i}" for i in range(k)]
         + [f"f_min{i}" for i in range(n)] + [f"f_max{i}" for i in range(n)],
@@ -531,6 +578,10 @@ def allocation_law(
         x_names=[f"E_{i}_{j}" for j in range(m) for i in range(n)] + [f"f_prev{i}_N" for i in range(n)],
     )
     law.codegen_expand = False  # keep the short-circuit fallback in the generated C
+    if int(n_iter) > 0:  # the generated C: hand-written hot path, this law without it when uncertified
+        law.slow_function = allocation_law(J0, rho=rho, w=w, df_max_N=df_max_N, smooth=smooth, dt_s=dt_s,
+                                           name=name, n_iter=0).function
+        law.J_home, law.E_home, law.n_iter = J0, np.asarray(E_home, float), int(n_iter)
     return law
 
 
