@@ -329,8 +329,12 @@ def _casadi_core(law: CasadiLaw, P: str, note: str):
 def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
     """Makefile/CMake fragments for vendored solver sources (empty without, or when the
     custom core carries its solver inline: ``vendor_wrapper`` None, e.g. mpc_dense)."""
+    # a custom core may add Makefile rules / CMake lines of its own extra files
+    # (``make_extra`` / ``cmake_extra``, e.g. the split-RTI replay and phase bench of
+    # optctl.codegen.nmpc_dense)
+    mk_x, cm_x = ((cc or {}).get("make_extra", ""), (cc or {}).get("cmake_extra", ""))
     if cc is None or not cc.get("vendor_wrapper"):
-        return {"VENDOR_MK": "VENDOR_OBJS =\nVENDOR_SAN_OBJS =\nVENDOR_TSAN_OBJS =\n", "VENDOR_CMAKE": "",
+        return {"VENDOR_MK": "VENDOR_OBJS =\nVENDOR_SAN_OBJS =\nVENDOR_TSAN_OBJS =\n" + mk_x, "VENDOR_CMAKE": cm_x,
                 "VENDOR_CMAKE_OBJS": "", "VENDOR_FILES": ""}
     srcs = list(cc["vendor_srcs"])
     wrap = cc["vendor_wrapper"]
@@ -368,7 +372,7 @@ def _vendor_blocks(P: str, cc: dict | None) -> dict[str, str]:
     )
     man = {"srcs": srcs, "wrapper": wrap, "inc": ["osqp", "osqp/inc/public", "osqp/inc/private"],
            "include": f"osqp/{P}_osqp_names.h"}
-    return {"_manifest": man, "VENDOR_MK": mk, "VENDOR_CMAKE": cm,
+    return {"_manifest": man, "VENDOR_MK": mk + mk_x, "VENDOR_CMAKE": cm + cm_x,
             "VENDOR_CMAKE_OBJS": " $<TARGET_OBJECTS:" + P + "_vendor> $<TARGET_OBJECTS:" + P + "_qpw>",
             "VENDOR_FILES": " ".join(srcs + [wrap])}
 

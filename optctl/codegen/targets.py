@@ -30,7 +30,8 @@ records its replay trajectory on that rig's simulated plant
 accept a rig (today: ``pid6``, ``cascade6``, ``cascade_ik6``, ``sync_cascade6``,
 ``dob6``, ``diff_lpf6``, ``kalman6`` and the linear MPC laws ``mpc20_leg``,
 ``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20``, ``ofmpc20_leg``, built by the public recipe
-:func:`optctl.mpc.builders.linear_mpc_for_rig`, and the nonlinear ``nmpc_rti``); a
+:func:`optctl.mpc.builders.linear_mpc_for_rig`, and the nonlinear ``nmpc_rti`` (split RTI,
+:mod:`optctl.codegen.nmpc_dense`) and ``nmpc_rti_qrqp``); a
 discovered ``CODEGEN_TARGETS`` entry declares it with a fourth item ``n_legs``.
 :data:`TIED_TO` names the rig of the others that are known to be tied to one.
 """
@@ -276,6 +277,23 @@ def _team() -> None:
 
     entries += mpc_targets()
     any_rig |= set(RIG_AWARE)
+
+    def nmpc_rti(rig=None):
+        from optctl.codegen.nmpc_dense import nmpc_rti_target
+
+        return nmpc_rti_target(rig)
+
+    def nmpc_rti_traj(law, rig=None):
+        from optctl.mpc.nonlinear import nmpc_cylinder_trajectory
+
+        return nmpc_cylinder_trajectory(law, rig)
+
+    entries.append(("nmpc_rti", "nonlinear MPC (split RTI, Gauss-Newton, multiple shooting, N = 20, RK4) of one "
+                    "valve-controlled cylinder (seed 001 model): preparation linearises and condenses to a dense "
+                    "N-input QP, feedback solves it by the warm-started dense dual active set (iteration cap, "
+                    "shifted-plan fallback); <prefix>_prepare / <prefix>_feedback, 500 Hz",
+                    nmpc_rti, nmpc_rti_traj))
+    any_rig.add("nmpc_rti")
     for name, desc, factory, traj in entries:
         register(name, desc, factory, traj, rig_legs=6 if name in any_rig else None)
 

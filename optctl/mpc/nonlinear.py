@@ -67,7 +67,7 @@ from optctl.mpc.qp import DEFAULT_OSQP_SETTINGS
 from optctl.protocol import Controller, Status, StepInfo
 
 __all__ = ["NMPCWeights", "cylinder_ode", "rk4_map", "HydraulicNMPC", "CODEGEN_TARGETS", "nmpc_rti_target",
-           "nmpc_cylinder_trajectory"]
+           "nmpc_cylinder_trajectory", "nmpc_rti_design"]
 
 
 @dataclass(frozen=True)
@@ -794,8 +794,18 @@ def _rig_leg(rig, leg: int = 0) -> dict[str, float]:
 
 
 def nmpc_rti_target(rig=None, *, N: int = 20, dt_s: float | None = None, m_kg: float | None = None):
-    """The codegen target ``nmpc_rti``: the RTI law of one cylinder (``N = 20``, preview
-    reference, the bench's settings in :mod:`optctl.bench.mpc`).
+    """The codegen target ``nmpc_rti_qrqp``: the RTI law of one cylinder with its QP solved
+    by qrqp inside the graph (``N = 20``, preview reference, the bench's settings in
+    :mod:`optctl.bench.mpc`); the design of :func:`nmpc_rti_design`. The ``nmpc_rti``
+    target itself is the split RTI on the condensed dense QP
+    (:mod:`optctl.codegen.nmpc_dense`, registered by :mod:`optctl.codegen.targets`).
+    """
+    return nmpc_rti_design(rig, N=N, dt_s=dt_s, m_kg=m_kg).casadi_law(name="nmpc_rti_qrqp")
+
+
+def nmpc_rti_design(rig=None, *, N: int = 20, dt_s: float | None = None, m_kg: float | None = None):
+    """The :class:`HydraulicNMPC` (RTI) of the ``nmpc_rti`` targets: one cylinder
+    (``N = 20``, preview reference, the bench's settings in :mod:`optctl.bench.mpc`).
 
     Parameters
     ----------
@@ -818,8 +828,7 @@ def nmpc_rti_target(rig=None, *, N: int = 20, dt_s: float | None = None, m_kg: f
         cyl, dt, m = rig.cylinder, op["dt_s"], op["m_kg"]
     dt = dt if dt_s is None else float(dt_s)
     m = m if m_kg is None else float(m_kg)
-    nmpc = HydraulicNMPC(cyl, m_kg=m, dt_s=dt, N=N, solver="rti", preview=True)
-    return nmpc.casadi_law(name="nmpc_rti")
+    return HydraulicNMPC(cyl, m_kg=m, dt_s=dt, N=N, solver="rti", preview=True)
 
 
 def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, amp_m: float | None = None,
@@ -880,9 +889,10 @@ def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, 
 
 #: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
 CODEGEN_TARGETS = {
-    "nmpc_rti": (
+    "nmpc_rti_qrqp": (
         "nonlinear MPC (RTI, Gauss-Newton, multiple shooting, N = 20, RK4) of one valve-controlled cylinder "
-        "(seed 001 model), one qrqp QP per step, shifted-plan fallback, 500 Hz",
+        "(seed 001 model), one sparse qrqp QP per step inside the graph, shifted-plan fallback, 500 Hz "
+        "(the former nmpc_rti; nmpc_rti is now the split RTI on the condensed dense QP)",
         nmpc_rti_target,
         nmpc_cylinder_trajectory,
         6,  # rig_legs: ``optctl codegen nmpc_rti --rig`` takes a 6-leg rig (leg 0's cylinder)
