@@ -370,43 +370,35 @@ static const int @P@_af_free[2] = {@FREE@};
 static const int @P@_af_rows[@K@] = {@ROWS@};
 static const casadi_real @P@_af_ehome[2 * @N@] = {@EHOME@};
 
-/* E = M (M^T M)^{-1/2}, M = E_a - J (J^T J)^{-1} J^T E_a with J^T J = L L^T; returns det(M^T M) */
-static casadi_real @P@_af_track(const casadi_real *JT, casadi_real L[@K@][@K@], const casadi_real *Ea,
-                                casadi_real *E) {
-  casadi_real B[@K@][2], M0[@N@], M1[@N@], S00 = 0, S01 = 0, S11 = 0, det, sd, t, R00, R01, R11, Rd;
-  int i, j, c;
-  for (j = 0; j < @K@; ++j) {
-    casadi_real b0 = 0, b1 = 0;
-    for (i = 0; i < @N@; ++i) { b0 += JT[j * @N@ + i] * Ea[i]; b1 += JT[j * @N@ + i] * Ea[@N@ + i]; }
-    B[j][0] = b0; B[j][1] = b1;
+#define @P@_AF_MAX(a, b) ((a) > (b) ? (a) : (b)) /* operands finite here (libm's fmax is a call) */
+#define @P@_AF_MIN(a, b) ((a) < (b) ? (a) : (b))
+
+/* E = M (M^T M)^{-1/2}, M = P_N E_a the projection of the anchor on null(J^T). With the
+ * null-space basis N of the elimination (rows Nr), P_N = N G^{-1} N^T, G = N^T N = [g00 g01;
+ * g01 g11], so M = N Y, Y = G^{-1} N^T E_a (2x2) and M^T M = (N^T E_a)^T Y. Returns det(M^T M). */
+static casadi_real @P@_af_track(casadi_real Nr[@N@][2], casadi_real g00, casadi_real g01, casadi_real g11,
+                                const casadi_real *Ea, casadi_real *E) {
+  casadi_real C00 = 0, C01 = 0, C10 = 0, C11 = 0, ig, Y00, Y01, Y10, Y11, S00, S01, S11, det, sd, t;
+  casadi_real R00, R01, R11, Rd, Z00, Z01, Z10, Z11;
+  int i;
+  for (i = 0; i < @N@; ++i) {  /* C = N^T E_a */
+    C00 += Nr[i][0] * Ea[i]; C01 += Nr[i][0] * Ea[@N@ + i];
+    C10 += Nr[i][1] * Ea[i]; C11 += Nr[i][1] * Ea[@N@ + i];
   }
-  for (c = 0; c < 2; ++c) {  /* L L^T X = B, in place */
-    for (i = 0; i < @K@; ++i) {
-      casadi_real v = B[i][c];
-      for (j = 0; j < i; ++j) v -= L[i][j] * B[j][c];
-      B[i][c] = v / L[i][i];
-    }
-    for (i = @K@ - 1; i >= 0; --i) {
-      casadi_real v = B[i][c];
-      for (j = i + 1; j < @K@; ++j) v -= L[j][i] * B[j][c];
-      B[i][c] = v / L[i][i];
-    }
-  }
-  for (i = 0; i < @N@; ++i) {
-    casadi_real m0 = Ea[i], m1 = Ea[@N@ + i];
-    for (j = 0; j < @K@; ++j) { m0 -= JT[j * @N@ + i] * B[j][0]; m1 -= JT[j * @N@ + i] * B[j][1]; }
-    M0[i] = m0; M1[i] = m1;
-    S00 += m0 * m0; S01 += m0 * m1; S11 += m1 * m1;
-  }
+  ig = 1.0 / (g00 * g11 - g01 * g01);
+  Y00 = (g11 * C00 - g01 * C10) * ig; Y01 = (g11 * C01 - g01 * C11) * ig;
+  Y10 = (g00 * C10 - g01 * C00) * ig; Y11 = (g00 * C11 - g01 * C01) * ig;
+  S00 = C00 * Y00 + C10 * Y10; S01 = C00 * Y01 + C10 * Y11; S11 = C01 * Y01 + C11 * Y11;
   det = S00 * S11 - S01 * S01;
-  sd = sqrt(fmax(det, 0.0));
+  sd = sqrt(@P@_AF_MAX(det, 0.0));
   t = sqrt(S00 + S11 + 2 * sd);
-  R00 = (S00 + sd) / t; R01 = S01 / t; R11 = (S11 + sd) / t;
-  Rd = R00 * R11 - R01 * R01;
-  R00 /= Rd; R01 /= Rd; R11 /= Rd;  /* R^{-1} = [R11 -R01; -R01 R00] / Rd */
-  for (i = 0; i < @N@; ++i) {
-    E[i] = M0[i] * R11 - M1[i] * R01;
-    E[@N@ + i] = -M0[i] * R01 + M1[i] * R00;
+  R00 = (S00 + sd) / t; R01 = S01 / t; R11 = (S11 + sd) / t;  /* (M^T M)^{1/2} */
+  Rd = 1.0 / (R00 * R11 - R01 * R01);
+  Z00 = (Y00 * R11 - Y01 * R01) * Rd; Z01 = (Y01 * R00 - Y00 * R01) * Rd;  /* Z = Y R^{-1} */
+  Z10 = (Y10 * R11 - Y11 * R01) * Rd; Z11 = (Y11 * R00 - Y10 * R01) * Rd;
+  for (i = 0; i < @N@; ++i) {  /* E = N Z */
+    E[i] = Nr[i][0] * Z00 + Nr[i][1] * Z10;
+    E[@N@ + i] = Nr[i][0] * Z01 + Nr[i][1] * Z11;
   }
   return det;
 }
@@ -430,7 +422,7 @@ static casadi_real @P@_af_viol(casadi_real A[@N@][2], casadi_real D[@N@][2], con
 int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   const casadi_real *x = arg[0], *y = arg[1], *p = arg[3];
   const casadi_real *JT, *Fd, *fmn, *fmx, *wv, *fpf, *fpv;
-  casadi_real L[@K@][@K@], Mx[@K@][@K@ + 3], E[2 * @N@], Nr[@N@][2], xp[@N@], lo[@N@], hi[@N@];
+  casadi_real Mx[@K@][@K@ + 3], E[2 * @N@], Nr[@N@][2], xp[@N@], lo[@N@], hi[@N@];
   casadi_real A[@N@][2], D[@N@][2], ina[@N@], f[@N@];
   casadi_real al, rho, sig, dfm, s = 1.0, inv_s, amax = 0, H00 = 0, H01 = 0, H11 = 0, g0 = 0, g1 = 0;
   casadi_real G00 = 0, G01 = 0, G11 = 0, c0 = 0, c1 = 0, r00, r01, r11, hd, z0, z1, resid;
@@ -441,37 +433,17 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
   if (!x || !y || !p) return @P@_slow(arg, res, iw, w, mem);
   JT = y; Fd = y + @N@ * @K@; fmn = Fd + @K@; fmx = fmn + @N@;
   wv = p; rho = p[@N@]; fpf = p + @N@ + 1; sig = p[2 * @N@ + 1]; dfm = p[2 * @N@ + 2]; fpv = x + 2 * @N@;
-  /* Cholesky factor of J^T J (shared with the basis step) */
-  for (i = 0; i < @K@; ++i)
-    for (j = 0; j <= i; ++j) {
-      casadi_real v = 0;
-      for (q = 0; q < @N@; ++q) v += JT[i * @N@ + q] * JT[j * @N@ + q];
-      L[i][j] = v;
-    }
-  for (j = 0; j < @K@; ++j) {
-    casadi_real d = L[j][j];
-    for (q = 0; q < j; ++q) d -= L[j][q] * L[j][q];
-    L[j][j] = sqrt(fmax(d, 1e-300));
-    for (i = j + 1; i < @K@; ++i) {
-      casadi_real v = L[i][j];
-      for (q = 0; q < j; ++q) v -= L[i][q] * L[j][q];
-      L[i][j] = v / L[j][j];
-    }
-  }
-  /* the tracked null-space basis; re-anchored on the home basis when it lost alignment */
-  al = @P@_af_track(JT, L, x, E);
-  if (!(al >= 1e-6)) al = @P@_af_track(JT, L, @P@_af_ehome, E);
   /* rate-limited bounds, scaling */
   for (i = 0; i < @N@; ++i) {
-    lo[i] = fmin(fmax(fmn[i], fpv[i] - dfm), fmx[i]);
-    hi[i] = fmax(fmin(fmx[i], fpv[i] + dfm), fmn[i]);
-    s = fmax(s, fmax(fabs(lo[i]), fabs(hi[i])));
+    lo[i] = @P@_AF_MIN(@P@_AF_MAX(fmn[i], fpv[i] - dfm), fmx[i]);
+    hi[i] = @P@_AF_MAX(@P@_AF_MIN(fmx[i], fpv[i] + dfm), fmn[i]);
+    s = @P@_AF_MAX(s, @P@_AF_MAX(fabs(lo[i]), fabs(hi[i])));
   }
   inv_s = 1.0 / s;
   /* static-pivot elimination of [A | F B] (A = the basic legs' columns of J^T) */
   for (c = 0; c < @K@; ++c) {
     const casadi_real *row = JT + @P@_af_rows[c] * @N@;
-    for (q = 0; q < @K@; ++q) { Mx[c][q] = row[@P@_af_basic[q]]; amax = fmax(amax, fabs(Mx[c][q])); }
+    for (q = 0; q < @K@; ++q) { Mx[c][q] = row[@P@_af_basic[q]]; amax = @P@_AF_MAX(amax, fabs(Mx[c][q])); }
     Mx[c][@K@] = Fd[@P@_af_rows[c]]; Mx[c][@K@ + 1] = row[@P@_af_free[0]]; Mx[c][@K@ + 2] = row[@P@_af_free[1]];
   }
   for (c = 0; c < @K@; ++c) {
@@ -502,11 +474,14 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
     G00 += n0 * n0; G01 += n0 * n1; G11 += n1 * n1; c0 += n0 * xp[i]; c1 += n1 * xp[i];
     H00 += w2 * n0 * n0; H01 += w2 * n0 * n1; H11 += w2 * n1 * n1; g0 += w2 * n0 * e; g1 += w2 * n1 * e;
   }
+  /* the tracked null-space basis; re-anchored on the home basis when it lost alignment */
+  al = @P@_af_track(Nr, G00, G01, G11, x, E);
+  if (!(al >= 1e-6)) al = @P@_af_track(Nr, G00, G01, G11, @P@_af_ehome, E);
   H00 += 2 * rho * G00; H01 += 2 * rho * G01; H11 += 2 * rho * G11; g0 += 2 * rho * c0; g1 += 2 * rho * c1;
-  r00 = sqrt(fmax(H00, 1e-300));
+  r00 = sqrt(@P@_AF_MAX(H00, 1e-300));
   r01 = H01 / r00;
   hd = H11 - r01 * r01;
-  r11 = sqrt(fmax(hd, 1e-300));
+  r11 = sqrt(@P@_AF_MAX(hd, 1e-300));
   if (!(hd > 1e-14 * (H00 + H11))) ok = 0;
   /* half-planes in u = R z: a_i = R^{-T} N_i, a_i.u <= ub_i - xp_i, -a_i.u <= xp_i - lb_i */
   u0 = -g0 / r00; u1 = (-g1 - r01 * u0) / r11;
@@ -514,7 +489,7 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
     casadi_real a0 = Nr[i][0] / r00, a1 = (Nr[i][1] - r01 * a0) / r11;
     A[i][0] = a0; A[i][1] = a1;
     D[i][0] = hi[i] * inv_s - xp[i]; D[i][1] = xp[i] - lo[i] * inv_s;
-    ina[i] = 1.0 / sqrt(fmax(a0 * a0 + a1 * a1, 1e-300));
+    ina[i] = 1.0 / sqrt(@P@_AF_MAX(a0 * a0 + a1 * a1, 1e-300));
   }
   viol = @P@_af_viol(A, D, ina, u0, u1, &va0, &va1, &vd);
   /* Goldfarb-Idnani dual active set (at most two active half-planes in 2-D), @NIT@ iterations at most */
@@ -536,8 +511,8 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
     t2 = zz > 1e-300 ? (ap0 * u0 + ap1 * u1 - dp) / zz : 1e300;
     if (on1 && r1 > 0) q1 = s1l / r1;
     if (on2 && r2 > 0) q2 = s2l / r2;
-    t1 = fmin(q1, q2);
-    t = fmin(t1, t2);
+    t1 = @P@_AF_MIN(q1, q2);
+    t = @P@_AF_MIN(t1, t2);
     if (t >= 0.5e300) { fail = 1; break; }  /* dual unbounded: empty polygon */
     u0 += t * zd0; u1 += t * zd1;
     l1n = s1l - t * r1; l2n = s2l - t * r2; lp += t;
@@ -565,7 +540,7 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
   for (j = 0; j < @K@; ++j) {
     casadi_real v = 0;
     for (i = 0; i < @N@; ++i) v += JT[j * @N@ + i] * f[i];
-    resid = fmax(resid, fabs(v - Fd[j]));
+    resid = @P@_AF_MAX(resid, fabs(v - Fd[j]));
   }
   if (res[0]) for (i = 0; i < @N@; ++i) res[0][i] = f[i];
   if (res[1]) {
