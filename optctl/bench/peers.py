@@ -263,16 +263,18 @@ def _optctl_slot(target: str, pkg: Path, ny: int, nr: int, yid: int, rid: int) -
 
 # ----------------------------------------------------------------------------- alloc8
 _ALLOC_FORM = r"""
-/* H = I + 2 rho P_N, P_N = I - J (J^T J)^{-1} J^T (Cholesky), A = J^T, bounds / s */
+/* H = I + 2 rho P_N, P_N = I - J (J^T J)^{-1} J^T = I - K^T K, K = L^{-1} J^T (Cholesky J^T J = L L^T;
+   the upper triangle of H computed and mirrored), A = J^T, bounds / s */
 static double a_form(const double*y,double*H,double*A,double*bl,double*bu){
-  const double*JT=y; const double*F=y+48,*lo=y+54,*hi=y+62; double G[6][6],L[6][6],K[6][8]; int i,j,q;
+  const double*JT=y; const double*F=y+48,*lo=y+54,*hi=y+62; double G[6][6],L[6][6],K[6][8],iL[6]; int i,j,q;
   double s=1.0; for(i=0;i<8;i++){ if(fabs(lo[i])>s)s=fabs(lo[i]); if(fabs(hi[i])>s)s=fabs(hi[i]); }
   for(i=0;i<6;i++)for(j=0;j<=i;j++){double v=0;for(q=0;q<8;q++)v+=JT[i*8+q]*JT[j*8+q];G[i][j]=v;}
   for(j=0;j<6;j++){double d=G[j][j];for(q=0;q<j;q++)d-=L[j][q]*L[j][q];L[j][j]=sqrt(d);
     for(i=j+1;i<6;i++){double v=G[i][j];for(q=0;q<j;q++)v-=L[i][q]*L[j][q];L[i][j]=v/L[j][j];}}
-  for(q=0;q<8;q++)for(i=0;i<6;i++){double v=JT[i*8+q];for(j=0;j<i;j++)v-=L[i][j]*K[j][q];K[i][q]=v/L[i][i];}
-  for(i=0;i<8;i++)for(j=0;j<8;j++){double v=0;for(q=0;q<6;q++)v+=K[q][i]*K[q][j];
-    H[i*8+j]=(i==j?1.0:0.0)+2*A_RHO*((i==j?1.0:0.0)-v);}
+  for(i=0;i<6;i++)iL[i]=1.0/L[i][i];
+  for(q=0;q<8;q++)for(i=0;i<6;i++){double v=JT[i*8+q];for(j=0;j<i;j++)v-=L[i][j]*K[j][q];K[i][q]=v*iL[i];}
+  for(i=0;i<8;i++)for(j=i;j<8;j++){double v=0;for(q=0;q<6;q++)v+=K[q][i]*K[q][j];
+    H[i*8+j]=H[j*8+i]=(i==j?1.0:0.0)+2*A_RHO*((i==j?1.0:0.0)-v);}
   memcpy(A,JT,sizeof(double)*48);
   for(i=0;i<8;i++){bl[i]=lo[i]/s;bu[i]=hi[i]/s;} for(i=0;i<6;i++){bl[8+i]=F[i]/s;bu[8+i]=F[i]/s;}
   return s;
