@@ -182,10 +182,10 @@ def test_infeasible_qp_falls_back_like_the_python_rti(setup, fast):
 
 
 def test_codegen_target_and_trajectory_maker(setup):
-    """The ``nmpc_rti`` target: factory + seeded closed-loop maker returning (Y, R)."""
+    """The ``nmpc_rti_qrqp`` target (the former ``nmpc_rti``): factory + seeded closed-loop maker returning (Y, R)."""
     from optctl.mpc import nonlinear
 
-    desc, factory, maker, n_legs = nonlinear.CODEGEN_TARGETS["nmpc_rti"]
+    desc, factory, maker, n_legs = nonlinear.CODEGEN_TARGETS["nmpc_rti_qrqp"]
     assert callable(factory) and "RTI" in desc and n_legs == 6  # a 6-leg rig target (--rig)
     _, law, _, _ = setup
     Y, R = maker(law, steps=30, seed=3)

@@ -283,10 +283,7 @@ def _team() -> None:
 
         return nmpc_rti_target(rig)
 
-    def nmpc_rti_traj(law, rig=None):
-        from optctl.mpc.nonlinear import nmpc_cylinder_trajectory
-
-        return nmpc_cylinder_trajectory(law, rig)
+    from optctl.mpc.nonlinear import nmpc_cylinder_trajectory as nmpc_rti_traj
 
     entries.append(("nmpc_rti", "nonlinear MPC (split RTI, Gauss-Newton, multiple shooting, N = 20, RK4) of one "
                     "valve-controlled cylinder (seed 001 model): preparation linearises and condenses to a dense "
