@@ -109,6 +109,16 @@ Agreement and disagreement with the paper (stated, not enforced beyond the tests
   is best (0.778 at 120): ``cc-se2`` buys its lower contour error with tracking
   error, which the paper's claim (both cross-coupled laws below APD in tracking) does
   not allow. DISAGREEMENT kept.
+* Is it the cost? The policy's rule 1 says "the experiment's tracking metric"; this
+  experiment's cost adds the contour error. Measured (2026-12-24, scratch script, not
+  shipped: the same :meth:`CCCircleExperiment.tune` with the cost ``rmse_task_mm``
+  alone, everything else equal, ``tune_budget=30``, duration 0.95 s, tuning seed
+  1000; every result ``robust_ok``), ``rmse_task`` / ``rmse_contour`` / ``max_task_mm``
+  [mm] on noise seed 0 (seeds 7 and 11 within 0.008 mm in RMS): APD 0.489 / 0.304 /
+  0.75, ``cc-se1-jpinv`` 0.474 / 0.316 / 0.74, ``cc-se2-path`` 0.509 / 0.323 / 0.91,
+  ``cc-se2`` 0.512 / 0.304 / 0.73. Tuned for tracking alone, the contour forms still
+  trail APD in tracking (by 4-5 %), so the cost is not what keeps the paper's ranking
+  away, and the recorded cost stays ``rmse_task + rmse_contour``.
 * The geometry/encoder-offset block of ``[imperfections]`` was scaled x 2 (the
   parameter file) after a full run had been seen. The ranking does not depend on that
   factor: with the block at x 1 (a copy of the file, same code, ``tune_budget=30``,
