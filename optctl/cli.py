@@ -197,7 +197,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     print(f"{args.name} / {args.controller}: {res.evaluations} evaluations on {res.workers} worker(s), "
           f"{res.wall_s:.1f} s; cost {res.cost:.6g}")
     print("gains: " + json.dumps(res.gains))
-    print(f"cache entry: {res.cache_file}" + ("" if res.out is None else f"\nwrote {res.out}"))
+    if res.cache_file is not None:
+        print(f"cache entry: {res.cache_file}")
+    else:  # a policy experiment (optctl.tuning_policy.tune): tuned on every run, no cache entry
+        print(f"robust_ok: {res.record.get('robust_ok')}, {res.record.get('simulations')} simulations "
+              "(tuning policy; the experiment tunes on every run)")
+    if res.out is not None:
+        print(f"wrote {res.out}")
     return 0
 
 
@@ -381,7 +387,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from optctl.campaign.tune import engine_tuning
 
         tw = engine_tuning(exp.name if ":" not in args.name else args.name, rig=rig, duration_s=dur, seed=args.seed,
-                           retune=args.retune, tune_budget=args.tune_budget, workers=args.tune_workers)
+                           retune=args.retune, tune_budget=args.tune_budget, workers=args.tune_workers, exp=exp)
     with tw:
         res = run_experiment(
             exp, out, duration_s=args.duration, seed=args.seed, progress=not args.quiet,

@@ -1,6 +1,10 @@
-r"""``optctl tune``: one controller's recorded tuning procedure on the campaign engine.
+r"""``optctl tune``: one controller's tuning on the campaign engine.
 
-An experiment tunes a controller by its recorded search (:mod:`optctl.tuning`:
+Two kinds of experiment. One that tunes by the shared policy
+(:func:`optctl.tuning_policy.tune`, through its ``tune(name, duration_s, seed, **kw)``
+method) is served by :mod:`optctl.campaign.policy` (the search here, its simulations
+as Dask tasks, each worker rebuilding the experiment's ``evaluate`` itself). The rest
+of this docstring is the other kind: an experiment that tunes a controller by its recorded search (:mod:`optctl.tuning`:
 grid, then coordinate stages) through :func:`optctl.tuning.tuned_gains`, cached by
 rig content hash and procedure hash. :func:`tune_controller` runs that procedure for
 one controller, its evaluations as batches on the engine:
@@ -58,9 +62,9 @@ class TuneOutcome:
         Its cost.
     evaluations : int
         Distinct cost evaluations made.
-    cache_file : Path
+    cache_file : Path or None
         The experiment's tuning cache entry written (what ``optctl run NAME --rig``
-        then uses).
+        then uses); ``None`` for a policy experiment (it tunes on every run).
     out : Path or None
         The gains file written (``--out``).
     wall_s : float
@@ -68,13 +72,14 @@ class TuneOutcome:
     workers : int
         Processes that evaluated candidates (1: in this process).
     record : dict
-        The cache entry's tuning summary.
+        The cache entry's tuning summary (a policy experiment:
+        :meth:`optctl.tuning_policy.TuningResult.to_dict`).
     """
 
     gains: dict[str, float]
     cost: float
     evaluations: int
-    cache_file: Path
+    cache_file: Path | None
     out: Path | None
     wall_s: float
     workers: int
@@ -182,6 +187,17 @@ class _EngineMap:
         return out
 
 
+def _check_out(out: str | os.PathLike[str] | None) -> Path | None:
+    if out is None:
+        return None
+    out_path = Path(os.path.abspath(os.fspath(out)))
+    if out_path.is_dir():
+        raise ConfigError(f"--out {out_path}: is a folder; give a file name (gains.json)")
+    if not out_path.parent.is_dir():
+        raise ConfigError(f"--out {out_path}: folder {out_path.parent} does not exist; create it first")
+    return out_path
+
+
 def tune_controller(
     experiment: str,
     controller: str,
@@ -196,13 +212,15 @@ def tune_controller(
     out: str | os.PathLike[str] | None = None,
     progress: bool = True,
 ) -> TuneOutcome:
-    """Run ``experiment``'s recorded tuning procedure for ``controller`` (module docstring).
+    """Run ``experiment``'s tuning of ``controller`` (module docstring).
 
     Parameters
     ----------
     experiment : str
-        Experiment name or ``module:factory`` (its tuning must go through
-        :func:`optctl.tuning.tuned_gains`, i.e. it takes ``rig=``).
+        Experiment name or ``module:factory``: a policy experiment (a ``tune`` method,
+        :mod:`optctl.campaign.policy`; ``rig`` and ``budget`` only if its ``tune``
+        takes ``rig=`` / ``tune_budget=``), or one whose tuning goes through
+        :func:`optctl.tuning.tuned_gains` (it takes ``rig=``).
     controller : str
         The controller to tune.
     rig : optctl.Rig or path, optional
@@ -245,6 +263,15 @@ def tune_controller(
         raise ConfigError(f"--workers must be an integer >= 1, got {workers!r}")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int) or budget < 1):
         raise ConfigError(f"--budget must be an integer >= 1, got {budget!r}")
+    out_path = _check_out(out)
+    from optctl.campaign.policy import is_policy_experiment, tune_policy_controller
+
+    if is_policy_experiment(exp):  # tunes by optctl.tuning_policy.tune (optctl.campaign.policy)
+        if rig is not None and not isinstance(rig, _rig_class()):
+            rig = _rig_class().coerce(rig)
+        return tune_policy_controller(exp, exp.name if ":" not in experiment else experiment, controller, rig=rig,
+                                      duration_s=duration_s, seed=seed, budget=budget, workers=workers,
+                                      scheduler=scheduler, client=client, out_path=out_path, progress=progress)
     if not _accepts(exp.run, "rig"):
         raise ExperimentError(f"experiment {exp.name}: its run() takes no rig=, so it has no cached tuning "
                               "procedure to run; tune it with optctl run --retune")
@@ -259,13 +286,6 @@ def tune_controller(
         rig = _rig_class().coerce(rig)
     dur = float(getattr(exp, "default_duration_s", 0.0) or 0.0) if duration_s is None else duration_s
     dur, seed = validate_run_options(exp, dur if dur > 0 else None, seed, "casadi", rig)
-    out_path = None
-    if out is not None:
-        out_path = Path(os.path.abspath(os.fspath(out)))
-        if out_path.is_dir():
-            raise ConfigError(f"--out {out_path}: is a folder; give a file name (gains.json)")
-        if not out_path.parent.is_dir():
-            raise ConfigError(f"--out {out_path}: folder {out_path.parent} does not exist; create it first")
     name = exp.name if ":" not in experiment else experiment
     job = {"experiment": name, "rig_name": str(rig.name), "rig_sections": rig.sections, "controller": controller,
            "duration_s": float(dur), "seed": int(seed), "tune_budget": budget}
@@ -319,17 +339,22 @@ def tune_controller(
 @contextmanager
 def engine_tuning(experiment: str, *, rig: Any = None, duration_s: float, seed: int, retune: bool = False,
                   tune_budget: int | None = None, workers: int | None = 1,
-                  scheduler: str | None = None) -> Iterator[None]:
-    """An ordinary run's tuning (:func:`optctl.tuning.tuned_gains`) through the engine.
+                  scheduler: str | None = None, exp: Any = None) -> Iterator[None]:
+    """An ordinary run's tuning through the engine.
 
-    Inside the block, every search an experiment runs through ``tuned_gains`` sends its
-    batches (:func:`optctl.tuning.batch_evaluations`) to ``workers`` local Dask worker
+    Inside the block, every search an experiment runs through
+    :func:`optctl.tuning.tuned_gains` sends its batches
+    (:func:`optctl.tuning.batch_evaluations`) to ``workers`` local Dask worker
     processes (or ``scheduler``), each rebuilding the cost from the run's own options
     (the same ``experiment``, ``rig``, ``duration_s``, ``seed``, ``retune``,
-    ``tune_budget`` as the run in the block). ``workers=1`` and no scheduler: nothing
-    changes (the run tunes sequentially in this process, as always).
+    ``tune_budget`` as the run in the block); and, given the experiment object ``exp``
+    the block's run uses, every ``exp.tune(...)`` call of a policy experiment
+    (:func:`optctl.tuning_policy.tune`) sends its simulations there too
+    (:func:`optctl.campaign.policy.route_policy_tuning`). ``workers=1`` and no
+    scheduler: nothing changes (the run tunes sequentially in this process, as always).
     """
     from optctl.campaign.engine import _make_client
+    from optctl.campaign.policy import route_policy_tuning
     from optctl.tuning import batch_evaluations, record_tuning
 
     if scheduler is None and (workers is None or workers == 1):
@@ -342,7 +367,8 @@ def engine_tuning(experiment: str, *, rig: Any = None, duration_s: float, seed: 
            "duration_s": float(duration_s), "seed": int(seed), "tune_budget": tune_budget, "retune": bool(retune)}
     client, cluster = _make_client(workers, scheduler)
     try:
-        with record_tuning() as rec, batch_evaluations(_EngineMap(job, rec, client, None)):
+        with record_tuning() as rec, batch_evaluations(_EngineMap(job, rec, client, None)), \
+                route_policy_tuning(exp, experiment, client):
             yield
     finally:
         client.close()
