@@ -78,10 +78,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--daqp-src", type=str, default=None,
                     help="csrc folder of the DAQP sdist (pip download --no-binary daqp --no-deps daqp)")
     ap.add_argument("--solves", type=int, default=20000, help="--fast: timed solves per solver")
+    ap.add_argument("--callgrind", action="store_true",
+                    help="instruction counts (valgrind callgrind, load-independent) of the alloc8 package's step and "
+                         "of DAQP warm incl. forming H, on the `optctl bench peers` alloc8 instances")
+    ap.add_argument("--keep", type=str, default=None, help="--callgrind: build in this folder and keep it")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # qpsolvers/osqp deprecation chatter
     if a.fast:
         return _main_fast(a)
+    if a.callgrind:
+        return _main_callgrind(a)
 
     N = int(a.samples)
     t = np.arange(N) * 1e-3  # [s] 1 kHz
@@ -177,6 +183,105 @@ def _run(a, N, Js, Fs, f_min, f_max) -> int:
         med, p99 = _stats(ts)
         print(f"osqp {'warm' if warm else 'cold'}: iterations median {np.median(its):.0f}, "
               f"p99 {np.percentile(its, 99):.0f}, max {max(its)}; time median {med:.1f} us, p99 {p99:.1f} us")
+    return 0
+
+
+#: the process valgrind runs for ``--callgrind``: loads the harness built by the parent and
+#: runs it once over the instances (numpy, ctypes and DAQP's extension only: no CasADi)
+_CG_CHILD = r"""
+import ctypes, sys
+import numpy as np
+sys.path.insert(0, sys.argv[2])
+from optctl.bench.peers import _daqp_ptrs
+d = sys.argv[1]
+Y = np.ascontiguousarray(np.load(d + "/Y.npy"))
+R = np.zeros(1)
+h = ctypes.CDLL(d + "/harness_alloc8/harness.so")
+dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+h.hb_set(0, Y.ctypes.data_as(dp)); h.hb_set(1, R.ctypes.data_as(dp))
+fn, why = _daqp_ptrs()
+for i, p in fn.items():
+    h.hb_fn(ctypes.c_int(i), ctypes.c_void_p(p))
+S, NS = Y.shape[0], int(sys.argv[3])
+T = np.zeros((NS, S)); SW = np.zeros((NS, S), np.int32); U = np.zeros((NS, S, 8)); FL = np.zeros((NS, S), np.int32)
+PH = np.zeros((NS, S)); h.hb_phase(PH.ctypes.data_as(dp), ctypes.c_long(S))
+rc = h.hb_run(ctypes.c_long(S), ctypes.c_long(1), T.ctypes.data_as(dp), SW.ctypes.data_as(ip), U.ctypes.data_as(dp),
+              FL.ctypes.data_as(ip))
+print("rc", rc, "fails", int(FL.sum()), "max_du", float(np.max(np.abs(U[1] - U[0]))))
+"""
+
+
+def _callgrind_inclusive(out_file: str) -> dict[str, int]:
+    """Inclusive instruction counts per function name from ``callgrind_annotate``."""
+    import re
+    import subprocess
+
+    txt = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", out_file],
+                         capture_output=True, text=True, check=True).stdout
+    counts: dict[str, int] = {}
+    for ln in txt.splitlines():
+        m = re.match(r"^\s*([\d,]+)\s+\(\s*[\d.]+%\)\s+\*?\s*(\S*?):(\w+)(\.\S+)?\s", ln)
+        if m:
+            k, v = m.group(3), int(m.group(1).replace(",", ""))
+            counts[k] = max(counts.get(k, 0), v)
+    return counts
+
+
+def _main_callgrind(a) -> int:
+    """``--callgrind``: the alloc8 instances of ``optctl bench peers`` (optctl's package step and
+    DAQP warm with H formed in C, the same harness and data) run once under callgrind; prints
+    instructions per step and their ratio."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from optctl.bench import peers
+
+    if shutil.which("valgrind") is None or shutil.which("callgrind_annotate") is None:
+        print("# optctl bench alloc --callgrind: skipped (valgrind not on PATH)")
+        return 0
+    work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="optctl_cg_"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        S = int(a.samples)
+        pb = peers._alloc8(S, a.seed, work, keep_osqp=False)
+        if len(pb.slots) < 2 or not pb.slots[1].name.startswith("DAQP warm"):
+            print(f"# optctl bench alloc --callgrind: skipped (DAQP unavailable: {pb.skipped})")
+            return 0
+        pb.slots = pb.slots[:2]  # optctl, DAQP warm: nothing else calls DAQP or forms H
+        res = peers._build_and_run(pb, work, 1)  # builds the harness (and times it once, natively)
+        np.save(work / "Y.npy", pb.data[0])
+        (work / "cg_child.py").write_text(_CG_CHILD)
+        out = str(work / "callgrind.out")
+        root = str(Path(peers.__file__).resolve().parents[2])
+        r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable,
+                            str(work / "cg_child.py"), str(work), root, "2"], capture_output=True, text=True)
+        if r.returncode != 0:
+            print(f"# optctl bench alloc --callgrind: valgrind failed:\n{r.stderr[-2000:]}")
+            return 1
+        c = _callgrind_inclusive(out)
+        parts = {k: c.get(k, 0) / S for k in ("alloc8_step", "alloc8_core", "a_form", "daqp_update_ldp", "daqp_solve")}
+        if not all(parts.values()):  # e.g. a_form inlined into the harness: the DAQP side is not separable
+            print(f"# optctl bench alloc --callgrind: functions not found in the profile: {parts}")
+            return 1
+        o = parts["alloc8_step"]
+        dq = parts["a_form"] + parts["daqp_update_ldp"] + parts["daqp_solve"]  # DAQP warm's step (slot 1 only)
+        print(f"# optctl bench alloc --callgrind: {S} reachable instances (alloc_trajectory seed {a.seed}), "
+              f"one pass, instructions per step (valgrind callgrind; load-independent)")
+        print(f"alloc8_step (package, incl. input checks and copies of the wrapper): {o:,.0f} "
+              f"(core {parts['alloc8_core']:,.0f})")
+        print(f"DAQP warm incl. forming H in C: {dq:,.0f} (a_form {parts['a_form']:,.0f}, "
+              f"daqp_update_ldp {parts['daqp_update_ldp']:,.0f}, daqp_solve {parts['daqp_solve']:,.0f})")
+        print(f"ratio alloc8 / DAQP warm: {o / dq:.3f}")
+        t = res["T_ns"] / 1e3
+        print(f"native timing of the same build (one pass, load-dependent): medians {np.median(t[0]):.2f} / "
+              f"{np.median(t[1]):.2f} us, ratio {np.median(t[0]) / np.median(t[1]):.2f}")
+        print(r.stdout.strip().splitlines()[-1] if r.stdout.strip() else "")
+    finally:
+        if not a.keep:
+            shutil.rmtree(work, ignore_errors=True)
     return 0
 
 

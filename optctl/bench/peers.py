@@ -39,12 +39,18 @@ Problems (issue #17, item 5):
   bound makes some recorded QPs infeasible (the piston arrives too fast to stop in
   time): every exact solver reports them (``failures``) and optctl's law falls back;
   command differences are compared only on the steps a peer solved.
-* ``nmpc-saturating``: the ``nmpc_rti`` package (one zju6dof cylinder, RTI, ``N = 20``)
-  along the closed loop of the Python :class:`~optctl.mpc.nonlinear.HydraulicNMPC`
-  (RTI) on its RK4 plant for ``0.25 + 0.1 sin(2 pi 3 t)`` m (the valve saturates). acados
-  gets the law's OCP (:func:`_acados_nmpc_slots`): RTI with full-condensing HPIPM, the
-  same solver split (preparation before ``x0`` is known, the feedback phase timed alone)
-  and the default partial-condensing HPIPM.
+* ``nmpc-saturating``: the ``nmpc_rti`` package (one zju6dof cylinder, split RTI on the
+  condensed dense QP, ``N = 20``, :mod:`optctl.codegen.nmpc_dense`) along the closed loop
+  of the Python :class:`~optctl.mpc.nonlinear.HydraulicNMPC` (RTI) on its RK4 plant for
+  ``0.25 + 0.1 sin(2 pi 3 t)`` m (the valve saturates): ``nmpc_rti_step`` (the row's
+  optctl side) and, as a second timed slot of the same package, ``nmpc_rti_prepare``
+  then ``nmpc_rti_feedback`` with the feedback timed alone (rows carry
+  ``optctl_feedback_*``, ``optctl_prepare_*`` = that step minus its feedback, and
+  ``optctl_total_split_*``; an extra row puts optctl's feedback against acados'
+  feedback phase); the former ``nmpc_rti_qrqp`` package (qrqp inside the graph) is a
+  labelled peer. acados gets the law's OCP (:func:`_acados_nmpc_slots`): RTI with
+  full-condensing HPIPM, the same solver split (preparation before ``x0`` is known, the
+  feedback phase timed alone) and the default partial-condensing HPIPM.
 
 Timing: one C harness per problem (``gcc -O2``), loaded with :mod:`ctypes` into this
 process; DAQP and quadprog are the installed wheels' C (``daqp_quadprog``, ``qpgen2_``
@@ -282,6 +288,10 @@ static double a_form(const double*y,double*H,double*A,double*bl,double*bu){
 """
 
 
+class _NotRequested(Exception):
+    """A peer left out on request (``_alloc8(keep_osqp=False)``)."""
+
+
 def _alloc8(S: int, seed: int, work: Path, keep_osqp: bool = True) -> _Problem:
     from optctl.codegen.alloc_law import alloc_trajectory, allocation_law
     from optctl.codegen.package import generate
@@ -337,6 +347,8 @@ def _alloc8(S: int, seed: int, work: Path, keep_osqp: bool = True) -> _Problem:
     else:
         skipped["quadprog"] = why
     try:
+        if not keep_osqp:
+            raise _NotRequested
         from optctl.codegen.mpc_osqp import alloc_qp_sequence, generate_qp_matrices
 
         Pp, Ap, seq = alloc_qp_sequence(S, seed)
@@ -355,6 +367,8 @@ def _alloc8(S: int, seed: int, work: Path, keep_osqp: bool = True) -> _Problem:
                                 " for(q=0;q<8;q++){ if(fabs(yy[54+q])>s)s=fabs(yy[54+q]); if(fabs(yy[62+q])>s)s=fabs(yy[62+q]); }"
                                 " for(q=0;q<8;q++) uo[q]=z[q]*s; }",
                            srcs=srcs, incs=incs))
+    except _NotRequested:
+        skipped["OSQP"] = "skipped: not requested"
     except Exception as exc:  # noqa: BLE001 - a benchmark reports, it does not crash
         skipped["OSQP"] = f"skipped: OSQP generation failed ({type(exc).__name__}: {exc})"
     pre = f"#define A_RHO {rho!r}\n#define A_NY {ny}\n" + _ALLOC_FORM
@@ -678,8 +692,28 @@ def _nmpc(S: int, seed: int, work: Path) -> _Problem:
     Y, R = _arr(Y), _arr(R)
     pkg = generate("nmpc_rti", work / "nmpc_rti")
     data: dict = {0: Y, 1: R}
-    slots = [_optctl_slot("nmpc_rti", pkg, Y.shape[1], R.shape[1], 0, 1)]
+    ny, nr = Y.shape[1], R.shape[1]
+    slots = [_optctl_slot("nmpc_rti", pkg, ny, nr, 0, 1)]
+    # the same package through its split API: nmpc_rti_prepare, then nmpc_rti_feedback timed alone (PH)
+    slots.append(_Slot("nmpc_rti split (prepare + feedback)", "optctl",
+                       decl='#include "nmpc_rti_core.h"\nstatic nmpc_rti_ws os_ws; static nmpc_rti_params os_par;\n',
+                       reset="nmpc_rti_params_default(&os_par); if (nmpc_rti_init(&os_ws, &os_par)) return 1;",
+                       step=f"{{ nmpc_rti_info inf; double tf0; const double *yy = D[0] + (size_t)i*{ny};"
+                            f" nmpc_rti_prepare(&os_ws, yy, D[1] + (size_t)i*{nr}); tf0 = now_ns();"
+                            " nmpc_rti_feedback(&os_ws, yy, uo, &inf); if (PH) PH[(size_t)SLOT*PHS + i] = now_ns() - tf0;"
+                            " if (inf.status != 0) HB_FAIL(); }",
+                       note="split"))
     skipped: dict[str, str] = {}
+    try:  # the former law (qrqp on the sparse KKT inside the graph), as a labelled alternative
+        pq = generate("nmpc_rti_qrqp", work / "nmpc_rti_qrqp")
+        sq = _optctl_slot("nmpc_rti_qrqp", pq, ny, nr, 0, 1)
+        sq.role, sq.name = "peer", "optctl nmpc_rti_qrqp_step (old: qrqp in the graph)"
+        sq.decl = sq.decl.replace("o_ws", "oq_ws").replace("o_par", "oq_par").replace("o_r0", "oq_r0")
+        sq.reset = sq.reset.replace("o_ws", "oq_ws").replace("o_par", "oq_par")
+        sq.step = sq.step.replace("o_ws", "oq_ws").replace("o_r0", "oq_r0")
+        slots.append(sq)
+    except Exception as exc:  # noqa: BLE001 - a benchmark reports, it does not crash
+        skipped["nmpc_rti_qrqp"] = f"skipped: {type(exc).__name__}: {str(exc)[-300:]}"
     slots += _acados_nmpc_slots(ctrl, Y, R, data, skipped, work)
     return _Problem("nmpc-saturating", S, 1, data, slots, skipped,
                     info=f"{S} steps of the Python HydraulicNMPC (RTI) closed loop on its RK4 plant (10 sub-steps, air "
@@ -922,7 +956,20 @@ def run_peers(problems=PROBLEMS, steps: int = 2000, instances: int = 2000, reps:
             st = [_stats(res["T_ns"][j], res["SW"][j]) for j in range(len(pb.slots))]
             o = st[0]
             u0 = res["U"][0]
+            split = {}  # optctl's split API (NMPC): feedback alone, preparation = step - feedback
             for j, s in enumerate(pb.slots[1:], start=1):
+                if s.role == "optctl" and s.note == "split":
+                    f = _stats(res["PH_ns"][j], res["SW"][j][-pb.S:])
+                    pr = _stats(res["T_ns"][j][-pb.S:] - res["PH_ns"][j], res["SW"][j][-pb.S:])
+                    split = {"optctl_total_split_median_us": st[j]["median_us"],
+                             "optctl_total_split_p99_us": st[j]["p99_us"], "optctl_total_split_max_us": st[j]["max_us"],
+                             **{f"optctl_feedback_{k}": v for k, v in f.items()},
+                             **{f"optctl_prepare_{k}": v for k, v in pr.items()},
+                             "optctl_split_failures": res["fails"][j],
+                             "optctl_split_max_abs_u_diff": float(np.max(np.abs(res["U"][j] - u0)))}
+            for j, s in enumerate(pb.slots[1:], start=1):
+                if s.role == "optctl":
+                    continue
                 ok = res["FL"][j] == 0  # compare commands only where the peer reported a solution
                 dev = np.max(np.abs(res["U"][j][ok] - u0[ok]), axis=1) if np.any(ok) else np.full(1, np.nan)
                 du = float(np.max(dev))
@@ -935,13 +982,20 @@ def run_peers(problems=PROBLEMS, steps: int = 2000, instances: int = 2000, reps:
                              "optctl_clean_steps": o["clean_steps"], "peer_clean_steps": st[j]["clean_steps"],
                              "peer_failures": res["fails"][j], "max_abs_u_diff": du,
                              "median_abs_u_diff": float(np.median(dev)),
-                             "note": pb.info})
+                             "note": pb.info, **split})
                 if s.note == "split":  # its feedback phase alone (last pass over the instances)
                     f = _stats(res["PH_ns"][j], res["SW"][j][-pb.S:])
                     rows.append({**rows[-1], "peer": s.name.replace("(prep + feedback)", "feedback phase alone"),
                                  "peer_median_us": f["median_us"], "peer_p99_us": f["p99_us"],
                                  "peer_max_us": f["max_us"], "peer_clean_p99_us": f["clean_p99_us"],
                                  "peer_p999_us": f["p999_us"], "peer_clean_steps": f["clean_steps"]})
+                    if split:  # optctl's feedback phase against this one (same run, same instances)
+                        rows.append({**rows[-1], "optctl": "nmpc_rti_feedback (split)",
+                                     "optctl_median_us": split["optctl_feedback_median_us"],
+                                     "optctl_p99_us": split["optctl_feedback_p99_us"],
+                                     "optctl_max_us": split["optctl_feedback_max_us"],
+                                     "optctl_clean_p99_us": split["optctl_feedback_clean_p99_us"],
+                                     "optctl_p999_us": split["optctl_feedback_p999_us"]})
             for peer, why in pb.skipped.items():
                 rows.append({"problem": name, "optctl": pb.slots[0].name,
                              "optctl_median_us": o["median_us"], "optctl_p99_us": o["p99_us"], "optctl_max_us": o["max_us"],
@@ -973,6 +1027,18 @@ def print_table(rows: list[dict], out=print) -> None:
             f"({_fmt(r['peer_clean_p99_us'])}){' ' + str(r['peer_failures']) + ' failures' if r['peer_failures'] else ''} | "
             f"{r['optctl_median_us'] / r['peer_median_us']:.2f} | {r['optctl_p99_us'] / r['peer_p99_us']:.2f} | "
             f"{r['max_abs_u_diff']:.3g} |")
+    for r in rows:  # the split RTI phases (NMPC)
+        if r.get("optctl_feedback_median_us") is not None and r.get("peer_median_us") is not None \
+                and "FC HPIPM split (prep" in str(r.get("peer")) and r.get("optctl") == "nmpc_rti_step":
+            out(f"| {r['problem']} split phases | optctl feedback {_fmt(r['optctl_feedback_median_us'])} / "
+                f"{_fmt(r['optctl_feedback_p99_us'])} / {_fmt(r['optctl_feedback_max_us'])}, preparation "
+                f"{_fmt(r['optctl_prepare_median_us'])} / {_fmt(r['optctl_prepare_p99_us'])} / "
+                f"{_fmt(r['optctl_prepare_max_us'])}, total {_fmt(r['optctl_total_split_median_us'])} / "
+                f"{_fmt(r['optctl_total_split_p99_us'])} / {_fmt(r['optctl_total_split_max_us'])} | {r['peer']} total | "
+                f"{_fmt(r['peer_median_us'])} / {_fmt(r['peer_p99_us'])} / {_fmt(r['peer_max_us'])} | "
+                f"{r['optctl_total_split_median_us'] / r['peer_median_us']:.2f} | "
+                f"{r['optctl_total_split_p99_us'] / r['peer_p99_us']:.2f} | "
+                f"{r['optctl_split_max_abs_u_diff']:.3g} (split vs step) |")
     out("ratio = optctl / peer (> 1: optctl slower); p99 clean: steps without an involuntary context switch; "
         "max |du|: largest difference of the first command from optctl's over the steps the peer solved "
         "(N; valve units for the NMPC)")
