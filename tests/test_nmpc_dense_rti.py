@@ -208,3 +208,28 @@ def test_package_replays_through_step_and_split_api(n8, tmp_path, monkeypatch):
     assert all(s.startswith("nmpc_rti8_") for s in syms), syms
     writable = subprocess.run(["nm", lib], capture_output=True, text=True).stdout
     assert not [ln for ln in writable.splitlines() if len(ln.split()) == 3 and ln.split()[1] in "bBdD"]
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="needs gcc and make")
+def test_bench_peers_nmpc_rows_carry_the_split_phases(tmp_path, monkeypatch):
+    """``optctl bench peers`` nmpc-saturating (12 steps, -O0, no timing asserted): the
+    split slot's command equals the step's bit for bit, its phases are reported
+    (feedback <= total), and the old qrqp package, a labelled peer, gives the same
+    commands within the equivalence tolerance (1e-6)."""
+    import json
+
+    from optctl.bench.peers import ROW_KEYS, main
+
+    monkeypatch.setenv("OPTCTL_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "peers.json"
+    assert main(["--problems", "nmpc-saturating", "--steps", "12", "--pkg-opt=-O0", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert rows and all(r["problem"] == "nmpc-saturating" and set(ROW_KEYS) <= set(r) for r in rows)
+    timed = [r for r in rows if r["peer_median_us"] is not None]
+    old = [r for r in timed if "nmpc_rti_qrqp" in r["peer"]]
+    assert len(old) == 1 and old[0]["peer_failures"] == 0 and old[0]["max_abs_u_diff"] < 1e-6
+    r = old[0]
+    assert r["optctl"] == "nmpc_rti_step" and r["optctl_split_max_abs_u_diff"] == 0.0
+    assert r["optctl_split_failures"] == 0
+    assert 0 < r["optctl_feedback_median_us"] < r["optctl_total_split_median_us"]
+    assert r["optctl_prepare_median_us"] > 0
