@@ -300,22 +300,24 @@ _FAST_BENCH_C = r"""/* alloc8's certified 2-D solver vs DAQP (C), interleaved, o
 #include "api.h"
 #include "afq.h"
 #include "alaw.h"
+#include "alloc8_core.h"
 static double now_ns(void){struct timespec t;clock_gettime(CLOCK_MONOTONIC,&t);return (double)t.tv_sec*1e9+(double)t.tv_nsec;}
 static long nivcsw(void){struct rusage r;getrusage(RUSAGE_SELF,&r);return r.ru_nivcsw;}
 static int cmp(const void*a,const void*b){double x=*(const double*)a,y=*(const double*)b;return (x>y)-(x<y);}
 #define NL 8
 #define NK 6
 static double RHO;
-/* DAQP's data: H = I + 2 rho P_N, P_N = I - J (J^T J)^{-1} J^T (Cholesky), bounds / s */
+/* DAQP's data: H = I + 2 rho P_N, P_N = I - J (J^T J)^{-1} J^T (Cholesky; upper triangle mirrored), bounds / s */
 static void form_daqp(const double*y,double*H,double*A,double*bl,double*bu){
-  const double*JT=y; const double*F=y+48,*lo=y+54,*hi=y+62; double G[NK][NK],L[NK][NK],K[NK][NL]; int i,j,q;
+  const double*JT=y; const double*F=y+48,*lo=y+54,*hi=y+62; double G[NK][NK],L[NK][NK],K[NK][NL],iL[NK]; int i,j,q;
   double s=1.0; for(i=0;i<NL;i++){ if(fabs(lo[i])>s)s=fabs(lo[i]); if(fabs(hi[i])>s)s=fabs(hi[i]); }
   for(i=0;i<NK;i++)for(j=0;j<=i;j++){double v=0;for(q=0;q<NL;q++)v+=JT[i*NL+q]*JT[j*NL+q];G[i][j]=v;}
   for(j=0;j<NK;j++){double d=G[j][j];for(q=0;q<j;q++)d-=L[j][q]*L[j][q];L[j][j]=sqrt(d);
     for(i=j+1;i<NK;i++){double v=G[i][j];for(q=0;q<j;q++)v-=L[i][q]*L[j][q];L[i][j]=v/L[j][j];}}
-  for(q=0;q<NL;q++)for(i=0;i<NK;i++){double v=JT[i*NL+q];for(j=0;j<i;j++)v-=L[i][j]*K[j][q];K[i][q]=v/L[i][i];}
-  for(i=0;i<NL;i++)for(j=0;j<NL;j++){double v=0;for(q=0;q<NK;q++)v+=K[q][i]*K[q][j];
-    H[i*NL+j]=(i==j?1.0:0.0)+2*RHO*((i==j?1.0:0.0)-v);}
+  for(i=0;i<NK;i++)iL[i]=1.0/L[i][i];
+  for(q=0;q<NL;q++)for(i=0;i<NK;i++){double v=JT[i*NL+q];for(j=0;j<i;j++)v-=L[i][j]*K[j][q];K[i][q]=v*iL[i];}
+  for(i=0;i<NL;i++)for(j=i;j<NL;j++){double v=0;for(q=0;q<NK;q++)v+=K[q][i]*K[q][j];
+    H[i*NL+j]=H[j*NL+i]=(i==j?1.0:0.0)+2*RHO*((i==j?1.0:0.0)-v);}
   memcpy(A,JT,sizeof(double)*48);
   for(i=0;i<NL;i++){bl[i]=lo[i]/s;bu[i]=hi[i]/s;} for(i=0;i<NK;i++){bl[NL+i]=F[i]/s;bu[NL+i]=F[i]/s;}
 }
@@ -337,7 +339,7 @@ int main(int argc,char**argv){
   double lu[8],lx[24],lst,ldg[8],lu0[8],lx0[24],lst0,ldg0[8],lawdev=0; const double* larg[256]; double* lres[256];
   static double lw[40000]; static casadi_int liw[4000];
   { casadi_int na,nr,ni,nw; alloc_fast_qp_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>64||nw>8192) return 3;
-    alloc8_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>4000||nw>40000) return 3;
+    alloc8_slow_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>4000||nw>40000) return 3; /* the package core's sizes */
     alloc8x_work(&na,&nr,&ni,&nw); if(na>256||nr>256||ni>4000||nw>40000) return 3; }
   double H[64],A[48],bl[14],bu[14],fvec[8],x[8],lam[14],xw[8],lamw[14]; int sense[14];
   double w1[8],z8[8],rho=RHO; for(i=0;i<8;i++){w1[i]=1;z8[i]=0;fvec[i]=0;}
@@ -365,7 +367,7 @@ int main(int argc,char**argv){
         qp.break_points=NULL;qp.nh=0;qp.problem_type=0; rs.x=x;rs.lam=lam;
         daqp_quadprog(&rs,&qp,&st); t1=now_ns(); if(rs.exitflag<1) bad[1]++;
       } else if(which>=3){ larg[0]=X+(k%S)*24; larg[1]=y; larg[2]=NULL; larg[3]=P;
-        if(which==3){ lres[0]=lu;lres[1]=lx;lres[2]=&lst;lres[3]=ldg; t0=now_ns(); alloc8(larg,lres,liw,lw,0); t1=now_ns(); }
+        if(which==3){ lres[0]=lu;lres[1]=lx;lres[2]=&lst;lres[3]=ldg; t0=now_ns(); alloc8_core(larg,lres,liw,lw,0); t1=now_ns(); }
         else { lres[0]=lu0;lres[1]=lx0;lres[2]=&lst0;lres[3]=ldg0; t0=now_ns(); alloc8x(larg,lres,liw,lw,0); t1=now_ns(); }
       } else {
         t0=now_ns(); form_daqp(y,Hw,Aw,blw,buw);
@@ -417,9 +419,11 @@ def _main_fast(a) -> int:
             cg.generate(str(d) + "/")
             law_x = allocation_law(n_iter=0, name="alloc8x")
             cg = ca.CodeGenerator("alaw.c", {"with_header": True, "prefix": "alaw_"})
-            cg.add(law.function)
             cg.add(law_x.function)
             cg.generate(str(d) + "/")
+            from optctl.codegen.package import generate
+
+            pkg = generate("alloc8", d / "alloc8")  # the shipped core: hand-written hot path + alloc8_slow
             xs, xk = [], law.initial_state(Y[0])
             for yk in Y:
                 xs.append(xk)
@@ -432,7 +436,8 @@ def _main_fast(a) -> int:
                     np.asarray(yk[:70], float).tofile(fh)
             (d / "bench_fast.c").write_text(_FAST_BENCH_C)
             cmd = ["gcc", "-std=c99", "-O2", "-w", f"-I{src / 'include'}", f"-I{d}", str(d / "bench_fast.c"),
-                   str(d / "afq.c"), str(d / "alaw.c"), *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_fast")]
+                   f"-I{pkg}", str(d / "afq.c"), str(d / "alaw.c"), str(pkg / "alloc8_core.c"),
+                   *map(str, sorted((src / "src").glob("*.c"))), "-lm", "-o", str(d / "bench_fast")]
             subprocess.run(cmd, check=True, capture_output=True)
             r = subprocess.run([str(d / "bench_fast"), str(a.solves), str(d / "seq.bin"), repr(float(a.rho)),
                                 str(d / "states.bin")],
@@ -445,8 +450,8 @@ def _main_fast(a) -> int:
               f"{'p99_clean_us':>12} {'ratio_med':>9} {'ratio_p99':>9}")
         base = out["fast"]
         for key, label in (("fast", "alloc8 certified 2-D (CasADi C)"), ("daqp_cold", "DAQP daqp_quadprog + form H"),
-                           ("daqp_warm", "DAQP update_ldp+solve + form H"), ("law", "alloc8 law step (certified first)"),
-                           ("law_exhaustive", "alloc8 law step (exhaustive only)")):
+                           ("daqp_warm", "DAQP update_ldp+solve + form H"), ("law", "alloc8 package core (hand C)"),
+                           ("law_exhaustive", "alloc8 law, exhaustive only (CasADi)")):
             v = out[key]
             print(f"{label:<34} {v['median_ns'] / 1e3:9.2f} {v['p99_ns'] / 1e3:8.2f} {v['p999_ns'] / 1e3:8.2f} "
                   f"{v['max_ns'] / 1e3:8.1f} {v['clean_p99_ns'] / 1e3:12.2f} "
