@@ -7,9 +7,14 @@ Problems (issue #17, item 5):
   :func:`optctl.codegen.alloc_law.alloc_trajectory` (seeded, no infeasible demands):
   ``min 1/2 x' (I + 2 rho P_N) x  s.t.  J^T x = F/s,  lo/s <= x <= hi/s`` with
   :math:`P_N = I - J (J^T J)^{-1} J^T`, ``rho = 0.1``, ``s`` the largest bound; the
-  optctl side is the ``alloc8`` package's ``alloc8_step``. Peers: DAQP warm (one
+  optctl side is the ``alloc8`` package's ``alloc8_step``. Every solver gets the same
+  ``y = [vec(J^T), F, f_min, f_max]`` (``J`` ready-made: no kinematics on either side).
+  ``alloc8_step`` does more than a QP solve: the wrapper's input checks and copies, the
+  tracked null-space basis, the rate limit and smoothing, the state update and the
+  diagnostics ``E^T f`` and ``|J^T f - F|``. Peers: DAQP warm (one
   workspace, ``daqp_update_ldp`` + ``daqp_solve``) and cold (``daqp_quadprog``), both
-  forming ``H`` from ``J`` in C; quadprog's C (``qpgen2_``, forming ``G`` and the
+  forming ``H`` (upper triangle, mirrored) from ``J`` in C and scaling the bounds;
+  quadprog's C (``qpgen2_``, forming ``G`` and the
   constraint matrix in C); OSQP's generated C in ``matrices`` mode
   (:func:`optctl.codegen.mpc_osqp.generate_qp_matrices`; ``P`` and ``A`` formed in Python
   beforehand, so its time excludes forming them).

@@ -42,6 +42,14 @@ working set warm): ratio 0.29-0.44 (median), 0.33-0.50 (p99). Every instance cer
 (at most 2 iterations on them), ``|x - x_DAQP| <= 1.5e-15`` (scaled). The unrolled
 branch-free form (:func:`fast_qp_graph`, every iteration evaluated) measured 0.51-0.62x
 warm DAQP in the median, hence the short-circuit iterations.
+
+The alloc8 package does not ship the CasADi code of these graphs: :func:`fast_core_c`
+writes the whole law step (:class:`optctl.codegen.alloc_law.AllocationLaw`) as plain C
+with the same arithmetic (register locals instead of CasADi's work array; the tracked
+basis from this elimination's null-space basis ``N``; uncertified steps call the
+CasADi-generated exhaustive law ``<prefix>_slow``). Measured: the whole step 5.5k
+instructions (callgrind) against DAQP warm's 25.2k with ``H`` formed; 0.26x (median) /
+0.30x (p99) its time in ``optctl bench peers`` (see :mod:`optctl.codegen.alloc_law`).
 """
 
 from __future__ import annotations

@@ -31,7 +31,8 @@ instead) and the previous force (rate limit, smoothing). Parameters ``p = [w (n)
 f_pref (n), smooth, df_max_N]`` (``df_max_N = 1e12`` disables the rate limit).
 Diagnostics ``[alpha, alignment2, Fr_1..Fr_m, |J^T f - F|_inf]``.
 
-Structure of the generated C (``codegen_expand = False`` keeps this MX graph): the
+Structure of the CasADi-generated C of this graph (the ``n_iter = 0`` law; ``<prefix>_slow``
+of the default one; ``codegen_expand = False`` keeps the MX graph): the
 basis step, the feasible-branch QP (:func:`_qp_feasible`, :math:`1 + 2n` exact
 candidates) and the post-processing are flat SX routines; two explicit conditionals
 (``casadi.Function.if_else``) run the home re-anchoring and the fallback
@@ -51,11 +52,29 @@ from ``J_home``, at most ``n_iter`` Goldfarb-Idnani iterations each behind a
 short-circuit conditional, KKT certificate); the exhaustive stage above, and the
 fallback, run only when its certificate fails (unreachable demand, ill-conditioned
 basic block or rank-deficient ``J``, more iterations). Same optimum to rounding
-(``tests/test_alloc_fast.py``); the solver alone measured at 0.29-0.44x DAQP's C time
-(median, warm workspace; 0.25-0.33x per-call ``daqp_quadprog``; same instances, DAQP's
-data formed in C; ``optctl bench alloc --fast``). The basis tracking (state and ``F_r``
-diagnostics) still runs every step: the whole law step measured 0.58-0.71x warm DAQP and
-0.24-0.32x this law with the exhaustive closed form alone (``n_iter=0``), same process.
+(``tests/test_alloc_fast.py``).
+
+Generated C (:class:`AllocationLaw`, ``n_iter >= 1``): the package's core is not the
+CasADi code of this graph but a hand-written C step
+(:func:`optctl.codegen.alloc_fast.fast_core_c`): the same elimination, dual active set
+and certificate, the tracked basis computed from the elimination's null-space basis
+(:math:`P_N = N (N^TN)^{-1} N^T`, 2x2 algebra instead of a Cholesky factor of
+:math:`J^TJ`), the rate limit, smoothing and diagnostics, all in register locals; when
+the certificate fails the core calls ``<prefix>_slow``, the CasADi code of this law with
+``n_iter = 0`` (the exhaustive closed form and the fallback: the Python result on those
+steps exactly). The CasADi code of the whole graph had cost 11.8k instructions per step
+at a low instruction rate (every intermediate a store to its 24 KB work array, every
+input read behind a NULL test, 230 KB of code, ``fmin``/``fmax`` library calls, MX glue
+between ten sub-functions): 0.81x DAQP's time (warm, ``H`` formed in C; 0.45x its
+instructions). The hand-written step: 5.5k instructions per step including the
+package wrapper's input checks (DAQP warm with ``H`` formed: 25.2k), 0.22x by
+``optctl bench alloc --callgrind``; 0.26x (median) / 0.30x (p99) DAQP warm's time by
+``optctl bench peers --problems alloc8`` at a load average of 5.7 on 2 cores. The C
+equals the Python law (``tests/test_alloc8_core.py``: certified, exhaustive, fallback and
+re-anchored steps from random states; the package replay) and quadprog to 1e-9 (scaled)
+on the 2000 reachable benchmark instances and on random saturating ones. Worst case:
+an uncertified step is the hot path plus ``<prefix>_slow``, about 100k instructions
+(measured on unreachable demands, where the fallback's 28 leg pairs run).
 """
 
 from __future__ import annotations
