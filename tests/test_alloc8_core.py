@@ -146,3 +146,29 @@ def test_core_exact_vs_quadprog_random_saturating(cctl, law, overshoot, seed):
         assert np.max(np.abs(uc / s - x)) <= 1e-9
         n_sol += 1
     assert n_sol >= 300
+
+
+def test_core_singular_basic_block_and_rank_deficient_J_take_the_exhaustive_path(law, cctl):
+    """A singular basic block (two equal basic legs) and a rank-deficient J (no wrench
+    component 2): the certificate fails in C, the step is alloc8_slow's, equal to Python."""
+    from optctl.codegen.alloc_fast import basic_partition
+
+    J0 = home_jacobian()
+    basic, _, _ = basic_partition(J0)
+    lo, hi = np.full(N, -36400.0), np.full(N, 36400.0)
+    Jd = J0.copy()
+    Jd[basic[1]] = Jd[basic[0]]
+    Jz = J0.copy()
+    Jz[:, 2] = 0.0
+    fast = fast_qp_function(J0)
+    for J in (Jd, Jz):
+        F = J.T @ np.full(N, 1000.0)
+        y = _y(J, F, lo, hi)
+        _, ok, _ = fast(J, F, lo, hi, np.ones(N), 0.1, np.zeros(N))
+        assert float(ok) == 0.0
+        x = law.initial_state(_y(J0, F, lo, hi))  # the home basis (init from a rank-deficient J is NaN)
+        u, xn, info = law.step(x, y, np.zeros(0))
+        uc, sc, ic = cctl.step(np.r_[x, np.zeros(N), 0.0], y, np.zeros(0))
+        assert ic.status == info.status and np.all(np.isfinite(u))
+        assert np.max(np.abs(uc - u)) <= 1e-9 * 36400.0
+        assert np.max(np.abs(cctl.law_state(sc) - xn) / np.r_[np.ones(2 * N), np.full(N, 36400.0)]) <= 1e-9

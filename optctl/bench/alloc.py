@@ -25,6 +25,10 @@ against DAQP's C (``daqp_quadprog`` per step, and one workspace updated with
 an involuntary context switch (``getrusage``) are also reported separately. quadprog has
 no C entry point here: it is timed from Python against the same generated C called
 through ctypes (both with the Python-call overhead).
+``--callgrind [--samples 2000] [--keep DIR]`` counts instructions per step instead
+(valgrind callgrind, independent of the machine's load): the alloc8 package's
+``alloc8_step`` and DAQP warm with ``H`` formed in C, in the ``optctl bench peers``
+harness on its reachable instances (:func:`callgrind_counts`).
 ``--tight`` uses feasible wrenches :math:`J^T f` with ``f`` near the bounds, so
 that bounds are active in many samples (:func:`tight_wrenches`).
 """
@@ -57,7 +61,7 @@ from optctl.models.alloc_geometry import (  # noqa: E402
     wrench_trajectory,
 )
 
-__all__ = ["DESCRIPTION", "main", "shaking_table_geometry", "leg_jacobian", "pose_trajectory", "wrench_trajectory", "tight_wrenches"]
+__all__ = ["DESCRIPTION", "main", "callgrind_counts", "shaking_table_geometry", "leg_jacobian", "pose_trajectory", "wrench_trajectory", "tight_wrenches"]
 
 DESCRIPTION = "QP force allocation (8x6): time per backend (median, p99) and OSQP warm/cold iterations"
 
@@ -227,10 +231,14 @@ def _callgrind_inclusive(out_file: str) -> dict[str, int]:
     return counts
 
 
-def _main_callgrind(a) -> int:
-    """``--callgrind``: the alloc8 instances of ``optctl bench peers`` (optctl's package step and
-    DAQP warm with H formed in C, the same harness and data) run once under callgrind; prints
-    instructions per step and their ratio."""
+def callgrind_counts(samples: int = 2000, seed: int = 0, keep: str | None = None) -> dict | None:
+    """Instructions per step (valgrind callgrind, load-independent) of the alloc8 package's
+    ``alloc8_step`` and of DAQP warm with ``H`` formed in C, on the reachable instances of
+    ``optctl bench peers`` (same harness: :func:`optctl.bench.peers._alloc8`, optctl's and
+    DAQP warm's slots only), one pass. ``None`` without valgrind or DAQP. Keys:
+    ``alloc8_step``, ``alloc8_core``, ``a_form``, ``daqp_update_ldp``, ``daqp_solve``,
+    ``daqp_warm`` (the last three summed), ``ratio``, ``native`` (medians [us] of the same
+    build, one pass), ``child`` (the valgrind run's last line: failures, max |du|)."""
     import shutil
     import subprocess
     import sys
@@ -238,18 +246,17 @@ def _main_callgrind(a) -> int:
     from pathlib import Path
 
     from optctl.bench import peers
+    from optctl.exceptions import OptctlError
 
     if shutil.which("valgrind") is None or shutil.which("callgrind_annotate") is None:
-        print("# optctl bench alloc --callgrind: skipped (valgrind not on PATH)")
-        return 0
-    work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="optctl_cg_"))
+        return None
+    work = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="optctl_cg_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
-        S = int(a.samples)
-        pb = peers._alloc8(S, a.seed, work, keep_osqp=False)
+        S = int(samples)
+        pb = peers._alloc8(S, seed, work, keep_osqp=False)
         if len(pb.slots) < 2 or not pb.slots[1].name.startswith("DAQP warm"):
-            print(f"# optctl bench alloc --callgrind: skipped (DAQP unavailable: {pb.skipped})")
-            return 0
+            return None
         pb.slots = pb.slots[:2]  # optctl, DAQP warm: nothing else calls DAQP or forms H
         res = peers._build_and_run(pb, work, 1)  # builds the harness (and times it once, natively)
         np.save(work / "Y.npy", pb.data[0])
@@ -259,29 +266,37 @@ def _main_callgrind(a) -> int:
         r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable,
                             str(work / "cg_child.py"), str(work), root, "2"], capture_output=True, text=True)
         if r.returncode != 0:
-            print(f"# optctl bench alloc --callgrind: valgrind failed:\n{r.stderr[-2000:]}")
-            return 1
+            raise OptctlError(f"bench alloc --callgrind: valgrind failed:\n{r.stderr[-2000:]}")
         c = _callgrind_inclusive(out)
         parts = {k: c.get(k, 0) / S for k in ("alloc8_step", "alloc8_core", "a_form", "daqp_update_ldp", "daqp_solve")}
         if not all(parts.values()):  # e.g. a_form inlined into the harness: the DAQP side is not separable
-            print(f"# optctl bench alloc --callgrind: functions not found in the profile: {parts}")
-            return 1
-        o = parts["alloc8_step"]
-        dq = parts["a_form"] + parts["daqp_update_ldp"] + parts["daqp_solve"]  # DAQP warm's step (slot 1 only)
-        print(f"# optctl bench alloc --callgrind: {S} reachable instances (alloc_trajectory seed {a.seed}), "
-              f"one pass, instructions per step (valgrind callgrind; load-independent)")
-        print(f"alloc8_step (package, incl. input checks and copies of the wrapper): {o:,.0f} "
-              f"(core {parts['alloc8_core']:,.0f})")
-        print(f"DAQP warm incl. forming H in C: {dq:,.0f} (a_form {parts['a_form']:,.0f}, "
-              f"daqp_update_ldp {parts['daqp_update_ldp']:,.0f}, daqp_solve {parts['daqp_solve']:,.0f})")
-        print(f"ratio alloc8 / DAQP warm: {o / dq:.3f}")
+            raise OptctlError(f"bench alloc --callgrind: functions not found in the profile: {parts}")
+        parts["daqp_warm"] = parts["a_form"] + parts["daqp_update_ldp"] + parts["daqp_solve"]
+        parts["ratio"] = parts["alloc8_step"] / parts["daqp_warm"]
         t = res["T_ns"] / 1e3
-        print(f"native timing of the same build (one pass, load-dependent): medians {np.median(t[0]):.2f} / "
-              f"{np.median(t[1]):.2f} us, ratio {np.median(t[0]) / np.median(t[1]):.2f}")
-        print(r.stdout.strip().splitlines()[-1] if r.stdout.strip() else "")
+        parts["native"] = (float(np.median(t[0])), float(np.median(t[1])))
+        parts["child"] = r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ""
+        return parts
     finally:
-        if not a.keep:
+        if not keep:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _main_callgrind(a) -> int:
+    """``--callgrind``: prints :func:`callgrind_counts`."""
+    c = callgrind_counts(a.samples, a.seed, a.keep)
+    if c is None:
+        print("# optctl bench alloc --callgrind: skipped (valgrind or DAQP 0.11 not available)")
+        return 0
+    print(f"# optctl bench alloc --callgrind: {a.samples} reachable instances (alloc_trajectory seed {a.seed}), "
+          f"one pass, instructions per step (valgrind callgrind; load-independent)")
+    print(f"alloc8_step (package, incl. input checks and copies of the wrapper): {c['alloc8_step']:,.0f} "
+          f"(core {c['alloc8_core']:,.0f})")
+    print(f"DAQP warm incl. forming H in C: {c['daqp_warm']:,.0f} (a_form {c['a_form']:,.0f}, "
+          f"daqp_update_ldp {c['daqp_update_ldp']:,.0f}, daqp_solve {c['daqp_solve']:,.0f})")
+    print(f"ratio alloc8 / DAQP warm: {c['ratio']:.3f}")
+    print(f"native timing of the same build (one pass, load-dependent): medians {c['native'][0]:.2f} / "
+          f"{c['native'][1]:.2f} us, ratio {c['native'][0] / c['native'][1]:.2f}; {c['child']}")
     return 0
 
 

@@ -92,7 +92,7 @@ from optctl.codegen.alloc_fast import FAST_CORE_C, FAST_N_ITER, basic_partition,
 from optctl.exceptions import ConfigError
 from optctl.protocol import CasadiLaw
 
-__all__ = ["AllocationLaw", "allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S"]
+__all__ = ["allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S"]  # AllocationLaw: import directly
 
 ALLOC_DT_S = 1e-3  # [s] 1 kHz shaking-table allocation rate (seed 002(b))
 
@@ -429,7 +429,7 @@ class AllocationLaw(CasadiLaw):
         import tempfile
         from pathlib import Path
 
-        from optctl.codegen.csource import strip_unused_stdio
+        from optctl.exceptions import CodegenError
 
         f = self.slow_function
         xs = [ca.MX.sym(f.name_in(i), f.size1_in(i), 1) for i in range(4)]
@@ -440,8 +440,10 @@ class AllocationLaw(CasadiLaw):
                                                 "casadi_int": "long long", "avoid_stack": True})
             cg.add(slow)
             cg.generate(tmp + os.sep)
-            gen_c = strip_unused_stdio((Path(tmp) / f"{P}_core.c").read_text())
+            gen_c = (Path(tmp) / f"{P}_core.c").read_text()
             gen_h = (Path(tmp) / f"{P}_core.h").read_text()
+        if "malloc" in gen_c or "stdio" in gen_c:  # no heap, no stdio in the package (no qrqp here)
+            raise CodegenError(f"{self.name}: the CasADi part of the core uses the heap or stdio")
         core_c = note + gen_c + fast_core_c(P, self.J_home, self.E_home, self.n_iter)
         core_h = note + gen_h + (
             f"\n/* optctl: the alloc8 step, hand-written hot path + {P}_slow (optctl.codegen.alloc_fast) */\n"
