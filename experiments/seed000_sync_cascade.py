@@ -24,34 +24,41 @@ Controllers:
   synchronous outer loop (coupled error ``E = e + beta T^T int(eps)``, sliding variable,
   model-based desired leg forces with ``F_ip`` along the desired motion) composed with
   the seed-001 force inner loop (:func:`optctl.laws.cascade.inner_loop_expr`).
-- ``cascade-nosync``: the same law and every gain the same, ``beta = 0``.
+- ``cascade-nosync``: the same law with ``beta = 0``, tuned by the same policy (so the
+  sync gain is not judged against a cascade tuned for it).
 - ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.baselines.pid_law`),
   no feed-forward (the paper's baseline).
 
-Tuning (the recorded procedure; results in ``seed000_sync_cascade_gains.json`` next to
-this file, loaded by :meth:`run`; searches by :func:`optctl.tuning.coordinate_search`; rerun with
-``python -m optctl.experiments.seed000_sync_cascade --tune``): on a ``TUNE_S`` run of
-the same trajectory and plant with noise seed ``TUNE_SEED`` (never a reported seed),
+Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
+:func:`optctl.tuning_policy.tune` per controller; package results in
+``seed000_sync_cascade_gains.json`` next to this file, regenerated with
+``python -m optctl.experiments.seed000_sync_cascade --tune``):
 
-- ``pid``: coordinate search over Kp, Ki, Kd with the multiples 0.5, 0.7, 1.4, 2,
-  sweeps repeated until one brings no improvement (at most ``MAX_SWEEPS``), from two
-  starts (the pid-sine start; a design start: 30 rad/s crossover on the valve's
-  velocity gain, integral corner at a quarter of it); the better result is kept;
-- ``sync-cascade``: (a) from the paper's gains (beta 0.2, Lam 0.5, K1 6, K2 10, k 20 —
-  hardware units, so a coarse stage first: two sweeps over the multiples 0.1 … 10^5 of
-  each of k, K2, K1, Lam), then fine sweeps (0.5, 0.7, 1.4, 2, also over the
-  velocity-filter cut-off) to convergence; (b) fine sweeps from a design start (inner
-  loop at a quarter of the valve bandwidth, outer loop five times slower, critically
-  damped on the mean effective leg mass); both with beta held at the paper's 0.2; the
-  better one is kept. Then beta alone over ``BETA_GRID``, choosing the value with the
-  smallest ``rmse_sync_mm`` whose cost is within 5 % of the best; then fine sweeps
-  again at that beta.
-
-Cost for both = ``max_task_mm`` x (1 + 10 x fraction of samples with a saturated
-valve command or force demand) x (1 + 10 x max(0, rms(du) / ``DU_BUDGET`` - 1)), the
-last factor a valve-command roughness budget (sensor noise must not dither the valve);
-a diverged run costs infinity. The same cost and the
-same budget of evaluations per gain keep the comparison fair.
+- cost: ``max_task_mm`` (after the fade-in, FK every ``TUNE_STRIDE``-th sample) of a
+  ``TUNE_S`` run on the nominal plant (mismatch seed 0, the payload offset), noise seed
+  ``POLICY_SEED + 1000`` = 1000: one tuning for every reported seed (never a reported
+  seed; a reported seed 1000 is tuned for reported seed 1 instead);
+- subject to: stable with ``max_task_mm <= ERROR_BOUND_MM`` (20 mm) on every plant of
+  ``tp.HYDRAULIC_SET`` (payload +50 %, bulk modulus x 0.6, flow gain +-15 %, loop gain
+  x 2) and valve-command roughness ``<= tp.ROUGHNESS_BUDGET`` (0.02 above 100 Hz, the
+  one budget of every controller);
+- search: the policy's ``qmc-nm`` (scipy Sobol design + bounded Nelder-Mead) in log
+  gain coordinates over :func:`gain_space` (fixed factors around a rig-relative design
+  start: PID crossover 30 rad/s on the valve velocity gain; cascades' inner loop at a
+  quarter of the valve bandwidth, outer loop 5 x slower, critically damped on the mean
+  effective leg mass), ``TUNE_BUDGET`` candidates per round, ranges extended where the
+  optimum reaches an edge; ``sync-cascade`` searches beta (0.01-10 m^2/s, start the
+  paper's 0.2) with its other gains;
+- every tuned controller's metrics carry :meth:`~optctl.tuning_policy.TuningResult.metrics`
+  (``robust_ok``, ``roughness`` and budget, ``tune_<variant>_metric``) and
+  ``roughness_run`` (the reported run's roughness); ``extra["paper_gain_runs"]`` has
+  each law at the paper's gains (``PAPER_GAINS``, printed without units: taken as SI,
+  no rescaling — the outer gains are then ~4-5 orders of magnitude below what the plant
+  needs; PID: the paper prints none, so the design start);
+- ``extra["beta_sweep"]``: the tuned sync-cascade gains with beta over ``BETA_SWEEP`` (0
+  up), ``min(SWEEP_S, duration)`` = 4 s runs on the reported seed, until the first run
+  diverges or leaves the 20 mm bound; part of every run (CI duration included: ~20
+  short runs).
 
 Metrics (after the ``RAMP_S`` fade-in): ``max_task_mm`` / ``rmse_task_mm`` (norm of the
 position part of the task-space error, pose from forward kinematics of the *measured*
@@ -107,15 +114,18 @@ the cost is paid once per rig.
 
 from __future__ import annotations
 
+import functools
 import json
+import math
+import os
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from optctl.exceptions import ExperimentError
+from optctl import tuning_policy as tp
+from optctl.exceptions import ConfigError, ExperimentError
 from optctl.laws.baselines import pid_baseline_params, pid_law
 from optctl.laws.synchronous import SYNC_CASCADE_PARAMS, PAPER_GAINS, build_sync_cascade_law, sync_matrices
 from optctl.models.stewart import load_platform
@@ -124,12 +134,11 @@ from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
-from optctl.tuning import coordinate_search
 
 from optctl.experiments._rig import check_rig, gains_for, is_package_rig, reference_scale, rig_record, scale_axes
 
-__all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune", "tune_pid", "tune_sync",
-           "GAINS_FILE"]
+__all__ = ["EXPERIMENT", "SyncCascadeExperiment", "AXES", "PAYLOAD_COM_M", "tune_package", "gain_space",
+           "policy_metrics", "GAINS_FILE", "TUNED", "ERROR_BOUND_MM", "TUNE_BUDGET", "BETA_SWEEP"]
 
 DT = 0.002  # [s] control period (500 Hz, as the paper)
 RAMP_S = 1.0  # [s] sin^2 fade-in of the reference; metrics start after it
@@ -145,23 +154,107 @@ AXES = (
 #: True payload COM in the platform frame [m]; the design file has (0, 0, 0.25).
 PAYLOAD_COM_M = (0.25, 0.15, 0.25)
 MISMATCH_SEED = 0
-TUNE_S = 8.0  # [s] tuning run length
-TUNE_SEED = 1000  # noise seed of the tuning runs
+TUNE_S = 8.0  # [s] tuning run length (min(TUNE_S, duration) on a run)
+#: Reported seed the gains are tuned for (one tuning for every reported seed): the tuning
+#: runs use noise seed ``POLICY_SEED + tp.TUNING_SEED_OFFSET`` = 1000. For a reported
+#: seed equal to that noise seed, the experiment tunes for ``POLICY_SEED + 1`` instead.
+POLICY_SEED = 0
 GAINS_FILE = Path(__file__).with_name("seed000_sync_cascade_gains.json")
-#: Valve-command roughness budget: RMS of u_k - u_{k-1} (normalised) the tuning allows
-#: before penalising. Without it the search drives the velocity filter open and the
-#: gains up until sensor noise dithers the valve (rms du ~ 0.013, 9x the PID's); 0.005
-#: is 0.5 % of full opening per 2 ms sample.
-DU_BUDGET = 0.005
-MAX_SWEEPS = 8  # coordinate-search sweeps (stops earlier when a sweep brings no improvement)
-FINE = (0.5, 0.7, 1.4, 2.0)  # fine multiplicative steps
-COARSE = (0.1, 0.3, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5)  # from the paper's (hardware-unit) gains
-BETA_GRID = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)  # [m^2/s]
+#: [mm] "bounded" of the tuning policy: peak task-position error (``max_task_mm``) on
+#: every plant of ``tp.HYDRAULIC_SET``. 40 % of the largest translation amplitude (heave
+#: 50 mm) and 1.5 x the upper end of the calibration band (13.2 mm): a limit cycle or a
+#: saturating run (41.3 mm measured for the old PID at loop gain x 2) fails it.
+ERROR_BOUND_MM = 20.0
+#: Candidates per search round of :func:`optctl.tuning_policy.tune` (a range extension
+#: starts a new round); ``tune_budget`` overrides it (at least 2).
+TUNE_BUDGET = {"pid": 80, "sync-cascade": 150, "cascade-nosync": 120}
+#: The tuned controllers (all by the one policy).
+TUNED = ("sync-cascade", "cascade-nosync", "pid")
+#: Task-error sample stride of the tuning runs' forward kinematics (cost and bound).
+TUNE_STRIDE = 5
+#: Sync-gain sweep (``extra["beta_sweep"]``): the tuned sync-cascade gains with these
+#: beta [m^2/s] (and the tuned one), on ``min(SWEEP_S, duration)`` runs of the
+#: reported seed, in increasing order until a run diverges or leaves ERROR_BOUND_MM.
+BETA_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0,
+              5000.0, 1e4)
+SWEEP_S = 4.0  # [s]
 LEGS = 6
+SYNC_GAINS = ("k_inner_per_s", "K2_N_per_m", "K1_Ns_per_m", "Lam_per_s", "wc_v_rad_s")
 
 
 def _sat_fraction(status: np.ndarray) -> float:
     return float(np.mean(status == 1)) if status.size else 0.0
+
+
+def gain_space(name: str, rig=None) -> tuple[dict[str, tp.GainRange], dict[str, float]]:
+    """``(space, start)`` of the policy search of controller ``name`` on ``rig``.
+
+    The start is the design start (rig-relative, see :func:`_design_numbers`), every
+    range a fixed factor around it (log scale); the policy extends a range whose edge
+    the optimum reaches. ``pid``: Kp, Ki, Kd each x/÷ 30 around a 30 rad/s crossover
+    on the valve's velocity gain (integral corner at a quarter of it). Cascades: the
+    inner loop at a quarter of the valve bandwidth (k x 1/10 .. 4), the outer loop five
+    times slower, critically damped on the mean effective leg mass (K2 x/÷ 100, K1
+    x/÷ 30, Lam x/÷ 10), the velocity filter 4 x the outer bandwidth (x 1/10 .. 4, hard
+    limit 0.75 x Nyquist); ``sync-cascade`` adds beta 0.01-10 m^2/s from the paper's 0.2
+    (``cascade-nosync``: beta = 0, not searched).
+    """
+    b = EXPERIMENT.setup(rig)
+    k_v, m_eff = _design_numbers(rig)
+    if name == "pid":
+        w_c = 30.0
+        start = {"Kp": w_c / k_v, "Ki": w_c**2 / (4 * k_v), "Kd": 1e-3 * w_c / k_v}
+        space = {k: tp.GainRange(v / 30.0, v * 30.0) for k, v in start.items()}
+        return space, start
+    if name not in ("sync-cascade", "cascade-nosync"):
+        raise ConfigError(f"seed000-sync-cascade tunes {list(TUNED)}, not {name!r}")
+    cyl = b["design"].cylinder
+    k0 = cyl.omega_v_rad_s / 4
+    w_o = k0 / 5
+    start = {"k_inner_per_s": k0, "K2_N_per_m": 0.25 * m_eff * w_o**2, "K1_Ns_per_m": 1.5 * m_eff * w_o,
+             "Lam_per_s": w_o / 2, "wc_v_rad_s": 4 * w_o}
+    nyq = math.pi / b["dt"]
+    space = {"k_inner_per_s": tp.GainRange(k0 / 10, 4 * k0),
+             "K2_N_per_m": tp.GainRange(start["K2_N_per_m"] / 100, start["K2_N_per_m"] * 100),
+             "K1_Ns_per_m": tp.GainRange(start["K1_Ns_per_m"] / 30, start["K1_Ns_per_m"] * 30),
+             "Lam_per_s": tp.GainRange(start["Lam_per_s"] / 10, start["Lam_per_s"] * 10),
+             "wc_v_rad_s": tp.GainRange(start["wc_v_rad_s"] / 10, min(4 * start["wc_v_rad_s"], 0.7 * nyq),
+                                        hard_hi=0.75 * nyq)}
+    if name == "sync-cascade":
+        start["beta_m2_s"] = PAPER_GAINS.beta
+        space["beta_m2_s"] = tp.GainRange(0.01, 10.0)
+    return space, start
+
+
+def _evaluate(gains: dict, variant: "tp.PlantVariant", seed: int, *, name: str, duration_s: float, rig=None) -> dict:
+    """The policy's ``evaluate`` (:func:`optctl.tuning_policy.tune`): controller ``name``
+    with ``gains`` on ``variant``'s plant (built from the rig, the experiment's mismatch
+    draw and payload offset), ``duration_s`` run, noise ``seed``; metric and bounded
+    error both ``max_task_mm`` (FK every ``TUNE_STRIDE``-th sample). Module level and
+    keyword-bound by :func:`functools.partial`: picklable with a picklable rig."""
+    ex = EXPERIMENT
+    b = ex.setup(rig)
+    r = _builtin_rig() if rig is None else rig
+    plant = variant.cached_hydraulic_plant(r, mismatch=True, mismatch_seed=MISMATCH_SEED,
+                                           payload_com_m=tuple(b["payload_com_m"]))
+    tr, X, jref = ex.simulate_one(name, ex.params_of(name, gains, rig=rig), duration_s, seed, rig=rig, plant=plant)
+    if tr.diverged:
+        return tp.summarise(tr, metric=math.inf, error=math.inf)
+    m = ex.metrics(name, tr, X, jref, stride=TUNE_STRIDE, rig=rig).metrics
+    return tp.summarise(tr, metric=m["max_task_mm"], error=m["max_task_mm"], sat_fraction=m["sat_fraction"],
+                        rmse_sync_mm=m["rmse_sync_mm"], rmse_task_mm=m["rmse_task_mm"])
+
+
+def policy_metrics(record: dict) -> dict:
+    """:meth:`optctl.tuning_policy.TuningResult.metrics` of a saved
+    :meth:`~optctl.tuning_policy.TuningResult.to_dict` record (package file or cache):
+    ``robust_ok``, ``roughness`` (tuning run), the budget, each variant's metric."""
+    res = tp.TuningResult(gains=dict(record["gains"]), cost=math.inf if record.get("cost") is None
+                          else float(record["cost"]), robust_ok=bool(record.get("robust_ok", False)),
+                          variants=dict(record.get("variants") or {}),
+                          roughness=math.nan if record.get("roughness") is None else float(record["roughness"]),
+                          policy=dict(record.get("policy") or {}))
+    return res.metrics()
 
 
 class SyncCascadeExperiment(Experiment):
@@ -253,15 +346,29 @@ class SyncCascadeExperiment(Experiment):
     def pid_params(g: dict[str, float]) -> np.ndarray:
         return pid_baseline_params(LEGS, g["Kp"], g["Ki"], g["Kd"])
 
+    def params_of(self, name: str, gains: dict[str, float], rig=None) -> np.ndarray:
+        """Parameter vector of controller ``name`` (``pid``, ``sync-cascade``,
+        ``cascade-nosync``: beta forced to 0) with ``gains``."""
+        if name == "pid":
+            return self.pid_params(gains)
+        if name == "sync-cascade":
+            return self.sync_params(gains, rig=rig)
+        if name == "cascade-nosync":
+            return self.sync_params({k: v for k, v in gains.items() if k != "beta_m2_s"}, beta=0.0, rig=rig)
+        raise ConfigError(f"{self.name}: no controller {name!r}; controllers: {list(TUNED)}")
+
     # -- one run and its metrics -----------------------------------------------------------
-    def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None, rig=None):
+    def simulate_one(self, name: str, params: np.ndarray, duration_s: float, seed: int, progress=None, rig=None,
+                     plant=None):
+        """One closed-loop run of ``name`` with ``params`` (on ``plant``; default the rig's
+        nominal plant)."""
         b = self.setup(rig)
         t, X, Xd, Xdd, jref = self.reference(duration_s, rig)
         if name == "pid":
             law, ref = b["pid"], jref
         else:
             law, ref = b["sync"], np.hstack([X, Xd, Xdd])
-        tr = simulate(b["plant"], law, ref, seed=seed, params=params, progress=progress)
+        tr = simulate(b["plant"] if plant is None else plant, law, ref, seed=seed, params=params, progress=progress)
         return tr, X, jref
 
     def metrics(self, name: str, tr, X_ref: np.ndarray, jref: np.ndarray, stride: int = 1, rig=None) -> ControllerRun:
@@ -312,19 +419,67 @@ class SyncCascadeExperiment(Experiment):
             metrics["max_task_mm"] = float("inf")
         return ControllerRun(name, metrics, tr.diverged, tr.message, series, units)
 
-    def cost(self, name: str, params: np.ndarray, duration_s: float = TUNE_S, seed: int = TUNE_SEED,
-             rig=None) -> dict:
-        """Tuning cost of one parameter vector (and the metrics behind it)."""
-        tr, X, jref = self.simulate_one(name, params, duration_s, seed, rig=rig)
-        if tr.diverged:
-            return {"cost": float("inf"), "diverged": True}
-        r = self.metrics(name, tr, X, jref, stride=5, rig=rig)
-        rough = r.metrics["rms_du"]
-        c = r.metrics["max_task_mm"] * (1.0 + 10.0 * r.metrics["sat_fraction"])
-        c *= 1.0 + 10.0 * max(0.0, rough / DU_BUDGET - 1.0)
-        return {"cost": float(c), **{k: float(v) for k, v in r.metrics.items()}}
+    # -- tuning (optctl.tuning_policy) ---------------------------------------------------------
+    @staticmethod
+    def policy_seed(seed: int) -> int:
+        """The reported seed the gains are tuned for: :data:`POLICY_SEED` (noise seed
+        1000), or ``POLICY_SEED + 1`` when ``seed`` is that noise seed itself."""
+        return POLICY_SEED if int(seed) != POLICY_SEED + tp.TUNING_SEED_OFFSET else POLICY_SEED + 1
 
-    # -- the experiment --------------------------------------------------------------------
+    def tune(self, name: str, duration_s: float, seed: int, **kw) -> "tp.TuningResult":
+        """Tune controller ``name`` by the one policy (:func:`optctl.tuning_policy.tune`).
+
+        Cost: ``max_task_mm`` on the nominal plant, ``duration_s`` run, noise seed
+        ``seed + tp.TUNING_SEED_OFFSET``; every candidate stable with ``max_task_mm <=``
+        :data:`ERROR_BOUND_MM` on every plant of ``tp.HYDRAULIC_SET`` and within the one
+        roughness budget ``tp.ROUGHNESS_BUDGET``; search ``qmc-nm`` in
+        :func:`gain_space` from its design start. ``sync-cascade`` searches beta with
+        the other gains; ``cascade-nosync`` the same gains at beta = 0.
+
+        Parameters
+        ----------
+        name : {"sync-cascade", "cascade-nosync", "pid"}
+        duration_s : float
+            Tuning run length [s] (> the 1 s fade-in).
+        seed : int
+            The reported seed (the tuning runs use ``seed + 1000``).
+        **kw
+            ``rig`` (:class:`optctl.rig.Rig`, default the built-in ``zju6dof``),
+            ``tune_budget`` (candidates per round, default ``TUNE_BUDGET[name]``, at
+            least 2).
+
+        Returns
+        -------
+        optctl.tuning_policy.TuningResult
+        """
+        rig = kw.pop("rig", None)
+        budget = kw.pop("tune_budget", None)
+        if kw:
+            raise ConfigError(f"{self.name}.tune: unknown keywords {sorted(kw)} (rig=, tune_budget=)")
+        if name not in TUNED:
+            raise ConfigError(f"{self.name}: no controller {name!r}; controllers: {list(TUNED)}")
+        if not float(duration_s) > RAMP_S:
+            raise ConfigError(f"{self.name}.tune: duration_s must exceed the {RAMP_S} s fade-in, got {duration_s!r}")
+        budget = TUNE_BUDGET[name] if budget is None else max(2, int(budget))
+        space, start = gain_space(name, rig)
+        evaluate = functools.partial(_evaluate, name=name, duration_s=float(duration_s), rig=rig)
+        return tp.tune(evaluate, space, initial=start, uncertainty=tp.HYDRAULIC_SET, budget=budget, seed=int(seed),
+                       error_bound=ERROR_BOUND_MM,
+                       description=f"seed000 {name}: max_task_mm after the {RAMP_S} s fade-in, {duration_s} s run, "
+                                   f"mismatch seed {MISMATCH_SEED}; bounded: max_task_mm [mm]")
+
+    def procedure(self, name: str, tune_s: float, seed: int, budget: int | None, rig=None) -> dict:
+        """What defines ``name``'s tuning on ``rig`` (hashed into its cache entry)."""
+        space, start = gain_space(name, rig)
+        b = self.setup(rig)
+        return {"policy": "optctl.tuning_policy.tune", "method": tp.DEFAULT_METHOD, "tune_s": float(tune_s),
+                "reported_seed": int(seed), "tuning_seed": int(seed) + tp.TUNING_SEED_OFFSET,
+                "budget": TUNE_BUDGET[name] if budget is None else max(2, int(budget)),
+                "error_bound_mm": ERROR_BOUND_MM, "roughness_budget": tp.ROUGHNESS_BUDGET,
+                "uncertainty_set": tp.HYDRAULIC_SET.to_dict(), "space": {k: v.to_dict() for k, v in space.items()},
+                "start": start, "mismatch_seed": MISMATCH_SEED, "stride": TUNE_STRIDE,
+                "axes": [[a.axis, a.A, a.f, a.phase] for a in b["axes"]], "payload_com_m": list(b["payload_com_m"])}
+
     def load_gains(self) -> dict:
         if not GAINS_FILE.is_file():
             raise ExperimentError(
@@ -334,79 +489,127 @@ class SyncCascadeExperiment(Experiment):
         return json.loads(GAINS_FILE.read_text())
 
     def resolve_gains(self, rig=None, retune: bool = False, tune_budget: int | None = None,
-                      tune_s: float = TUNE_S, progress=None) -> dict:
-        """``{"pid": CachedGains, "sync-cascade": CachedGains}`` on ``rig``: the package's
-        gains file on ``zju6dof``, else the recorded procedure (:func:`tune_pid`,
-        :func:`tune_sync`), cached by rig content hash."""
-        saved = self.load_gains() if is_package_rig(rig, "zju6dof") and not retune else None
-        common = {"tune_s": tune_s, "tune_seed": TUNE_SEED, "mismatch_seed": MISMATCH_SEED, "du_budget": DU_BUDGET,
-                  "max_sweeps": MAX_SWEEPS, "fine": FINE, "max_evaluations": tune_budget,
-                  "axes": [[a.axis, a.A, a.f, a.phase] for a in self.setup(rig)["axes"]],
-                  "payload_com_m": self.setup(rig)["payload_com_m"]}
+                      tune_s: float = TUNE_S, progress=None, seed: int = 0) -> dict:
+        """``{controller: CachedGains}`` for :data:`TUNED` on ``rig``: the package's gains
+        file on ``zju6dof`` (no ``retune``, no ``tune_budget``), else :meth:`tune`,
+        cached by rig content hash (:func:`optctl.tuning.tuned_gains`); each
+        ``CachedGains.tuning`` is the :class:`~optctl.tuning_policy.TuningResult` record."""
+        from optctl.tuning import CachedGains
+
+        pseed = self.policy_seed(seed)
+        if is_package_rig(rig, "zju6dof") and not retune and tune_budget is None and pseed == POLICY_SEED:
+            saved = self.load_gains()
+            return {k: CachedGains({g: float(v) for g, v in saved[k]["gains"].items()}, "package",
+                                   tuning=saved[k]) for k in TUNED}
         out = {}
-        out["pid"] = gains_for(
-            self.name, "pid", rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune,
-            package=None if saved is None else (lambda: saved["pid"]["gains"]),
-            procedure={**common, "starts": "pid-sine + design (30 rad/s crossover)"},
-            tune=lambda on_eval: tune_pid(rig, tune_s, tune_budget, on_eval), expected=["Kp", "Ki", "Kd"],
-            progress=progress)
-        out["sync-cascade"] = gains_for(
-            self.name, "sync-cascade", rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune,
-            package=None if saved is None else (lambda: saved["sync-cascade"]["gains"]),
-            procedure={**common, "coarse": COARSE, "beta_grid": BETA_GRID, "paper": asdict(PAPER_GAINS)},
-            tune=lambda on_eval: tune_sync(rig, tune_s, tune_budget, on_eval),
-            expected=["k_inner_per_s", "K2_N_per_m", "K1_Ns_per_m", "Lam_per_s", "wc_v_rad_s", "beta_m2_s"],
-            progress=progress)
-        if saved is not None:
-            for k in out:
-                out[k].tuning = {"procedure": saved.get("procedure", ""), "file": GAINS_FILE.name}
+        for name in TUNED:
+            space, _ = gain_space(name, rig)
+            out[name] = gains_for(
+                self.name, name, rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune, package=None,
+                procedure=self.procedure(name, tune_s, pseed, tune_budget, rig),
+                tune=lambda on_eval, name=name: self.tune(name, tune_s, pseed, rig=rig, tune_budget=tune_budget),
+                expected=list(space), progress=progress)
         return out
+
+    def paper_gains(self, name: str) -> dict[str, float]:
+        """The paper's gains of ``name`` (:data:`optctl.laws.synchronous.PAPER_GAINS`,
+        printed without units: taken as SI, no rescaling; the law's default velocity
+        filter; ``cascade-nosync`` at beta = 0). ``pid``: the paper prints no PID gains,
+        so its design start (:func:`gain_space`)."""
+        if name == "pid":
+            return gain_space("pid")[1]
+        g = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
+             "Lam_per_s": PAPER_GAINS.Lam}
+        if name == "sync-cascade":
+            g["beta_m2_s"] = PAPER_GAINS.beta
+        return g
+
+    def beta_sweep(self, gains: dict[str, float], duration_s: float, seed: int, rig=None) -> list[dict]:
+        """The tuned sync-cascade ``gains`` with beta over :data:`BETA_SWEEP` (and the tuned
+        beta) in increasing order, stopping after the first run that diverges or whose
+        ``max_task_mm`` exceeds :data:`ERROR_BOUND_MM`; one row per beta."""
+        b = self.setup(rig)
+        betas = sorted(set(BETA_SWEEP) | {float(gains["beta_m2_s"])})
+        rows = []
+        for beta in betas:
+            p = self.sync_params({k: v for k, v in gains.items() if k != "beta_m2_s"}, beta=beta, rig=rig)
+            tr, X, jref = self.simulate_one("sync-cascade", p, duration_s, seed, rig=rig)
+            row = {"beta_m2_s": float(beta), "diverged": bool(tr.diverged),
+                   "roughness": tp.roughness(tr.u, b["dt"])}
+            if not tr.diverged:
+                m = self.metrics("sync-cascade", tr, X, jref, stride=TUNE_STRIDE, rig=rig).metrics
+                row.update({k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "max_joint_mm",
+                                                     "sat_fraction")})
+            rows.append(row)
+            if tr.diverged or not row.get("max_task_mm", math.inf) <= ERROR_BOUND_MM:
+                break
+        return rows
 
     def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
             tune_budget: int | None = None) -> ExperimentResult:
         """Run the three controllers on ``rig`` (``None``: ``zju6dof`` with the package gains).
 
-        ``retune``: run the tuning procedure even where saved or cached gains exist;
-        ``tune_budget``: at most that many distinct evaluations per search.
+        ``retune``: run the tuning policy even where saved or cached gains exist;
+        ``tune_budget``: candidates per search round (a quick look; cached apart).
+        Beside the tuned runs: each law at the paper's gains (``extra["paper_gain_runs"]``)
+        and the sync-gain sweep (``extra["beta_sweep"]``, ``min(SWEEP_S, duration)`` runs).
         """
         check_rig(self.name, self.rig_legs, rig)
         b = self.setup(rig)
-        legacy = rig is None and not retune and tune_budget is None
-        if legacy:
-            gains = self.load_gains()
-            G = {k: gains[k]["gains"] for k in ("pid", "sync-cascade")}
-            records = {k: {"gains": G[k], "source": "package", "file": GAINS_FILE.name} for k in G}
-        else:
-            cg = self.resolve_gains(rig, retune, tune_budget, min(TUNE_S, float(duration_s)), progress)
-            G = {k: v.gains for k, v in cg.items()}
-            records = {k: v.to_dict() for k, v in cg.items()}
-            gains = {"procedure": "see tuning"}
-        t, X, Xd, Xdd, jref = self.reference(duration_s, rig)
-        plans = (
-            ("sync-cascade", self.sync_params(G["sync-cascade"], rig=rig)),
-            ("cascade-nosync", self.sync_params(G["sync-cascade"], beta=0.0, rig=rig)),
-            ("pid", self.pid_params(G["pid"])),
-        )
+        tune_s = min(TUNE_S, float(duration_s))
+        cg = self.resolve_gains(rig, retune, tune_budget, tune_s, progress, seed=seed)
+        if all(v.source == "package" for v in cg.values()):
+            tune_s = float(self.load_gains().get("tune_s", TUNE_S))
+        G = {k: v.gains for k, v in cg.items()}
+        records = {k: v.to_dict() for k, v in cg.items()}
         runs = []
-        for name, p in plans:
+        for name in TUNED:
             progress.start(name)
-            tr, Xr, jr = self.simulate_one(name, p, duration_s, seed, progress=progress.update, rig=rig)
+            tr, Xr, jr = self.simulate_one(name, self.params_of(name, G[name], rig=rig), duration_s, seed,
+                                           progress=progress.update, rig=rig)
             progress.done()
-            runs.append(self.metrics(name, tr, Xr, jr, rig=rig))
+            r = self.metrics(name, tr, Xr, jr, rig=rig)
+            r.metrics["roughness_run"] = tp.roughness(tr.u, b["dt"])
+            r.metrics.update(policy_metrics(cg[name].tuning))
+            if not r.metrics["robust_ok"]:
+                r.message = " ".join(x for x in (r.message, "tuning found no gain set meeting the policy: "
+                                                 "least-violating gains") if x)
+            runs.append(r)
+        paper = {}
+        for name in TUNED:
+            g = self.paper_gains(name)
+            tr, Xr, jr = self.simulate_one(name, self.params_of(name, g, rig=rig), duration_s, seed, rig=rig)
+            m = self.metrics(name, tr, Xr, jr, rig=rig).metrics
+            paper[name] = {"gains": g, "diverged": bool(tr.diverged), "roughness": tp.roughness(tr.u, b["dt"]),
+                           **{k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "sat_fraction")}}
+        sweep_s = min(SWEEP_S, float(duration_s))
+        sweep = self.beta_sweep(G["sync-cascade"], sweep_s, seed, rig=rig) if sweep_s > RAMP_S else []
         extra = {
             "mismatch": b["plant"].mismatch_report,
             "payload_com_m": list(b["payload_com_m"]),
             "axes": [{"axis": a.axis, "amplitude": a.A, "freq_hz": a.f, "phase_rad": a.phase} for a in b["axes"]],
             "gains": G,
             "gain_sources": records,
-            "tuning_procedure": gains.get("procedure", ""),
+            "tuning_policy": "optctl.tuning_policy.tune",
+            "tuning_reported_seed": self.policy_seed(seed),
+            "tuning_seed": self.policy_seed(seed) + tp.TUNING_SEED_OFFSET,
+            "tune_s": tune_s,
+            "uncertainty": tp.HYDRAULIC_SET.to_dict(),
+            "roughness_budget": tp.ROUGHNESS_BUDGET,
+            "error_bound_mm": ERROR_BOUND_MM,
+            "paper_gain_runs": paper,
+            "paper_gains_note": "PAPER_GAINS printed without units, taken as SI (no rescaling); pid: the design "
+                                "start (the paper prints no PID gains)",
+            "beta_sweep": sweep,
+            "beta_sweep_s": sweep_s,
             "sync_param_names": list(SYNC_CASCADE_PARAMS),
             "rig": rig_record(rig, "zju6dof"),
             "rig_scale": b["scale"].to_dict(),
         }
-        pid_max = runs[2].metrics["max_task_mm"]
-        sync_max = runs[0].metrics["max_task_mm"]
+        by = {r.name: r.metrics for r in runs}
+        pid_max, sync_max, nosync_max = (by[k]["max_task_mm"] for k in ("pid", "sync-cascade", "cascade-nosync"))
         extra["ratio_pid_over_sync_max_task"] = pid_max / sync_max if sync_max > 0 else float("nan")
+        extra["sync_below_nosync_percent"] = 100.0 * (1.0 - sync_max / nosync_max) if nosync_max > 0 else float("nan")
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     # -- plots (paper Figs. 5-10) -----------------------------------------------------------
@@ -484,26 +687,6 @@ def _builtin_rig():
     return Rig.builtin("zju6dof")
 
 
-def _cost_text(tune_s: float) -> str:
-    return f"max_task_mm*(1+10*sat)*(1+10*max(0, rms_du/{DU_BUDGET}-1)), {tune_s} s run, noise seed {TUNE_SEED}"
-
-
-class _Counter:
-    """Progress over several searches: one running count of distinct evaluations."""
-
-    def __init__(self, on_evaluation, bound: int) -> None:
-        self.on_evaluation, self.bound, self.base, self.last = on_evaluation, bound, 0, 0
-
-    def __call__(self, k: int, _bound: int) -> None:
-        self.last = k
-        if self.on_evaluation is not None:
-            self.on_evaluation(self.base + k, max(self.bound, self.base + k))
-
-    def next_search(self) -> None:
-        self.base += self.last
-        self.last = 0
-
-
 def _design_numbers(rig=None) -> tuple[float, float]:
     """``(k_v, m_eff)``: a leg's valve velocity gain [m/s per unit command] at half the
     supply drop per land, and the mean effective platform mass per leg [kg] (rodless)."""
@@ -516,131 +699,34 @@ def _design_numbers(rig=None) -> tuple[float, float]:
     return float(k_v), float(np.mean(np.diag(M_q)))
 
 
-def tune_pid(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = None, on_evaluation=None,
-             say=lambda msg: None) -> dict:
-    """The ``pid`` part of the procedure on ``rig``: fine coordinate sweeps to convergence
-    from two starts (the pid-sine start; a design start: crossover 30 rad/s on the valve's
-    velocity gain, integral corner at a quarter of it); the better result is kept.
-    ``max_evaluations`` caps each search."""
+def tune_package(write: bool = True, verbose: bool = True, budget: int | None = None) -> dict:
+    """Tune every controller of :data:`TUNED` on the built-in ``zju6dof`` by
+    :meth:`SyncCascadeExperiment.tune` (``TUNE_S`` runs, reported seed ``POLICY_SEED``)
+    and write :data:`GAINS_FILE` (the package gains) with the procedure record: each
+    controller's :meth:`~optctl.tuning_policy.TuningResult.to_dict`, wall time and load."""
     ex = EXPERIMENT
-    text = _cost_text(tune_s)
-    k_v, _ = _design_numbers(rig)
-    w_c = 30.0
-    starts = {"pid-sine": {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05},
-              "design": {"Kp": w_c / k_v, "Ki": w_c**2 / (4 * k_v), "Kd": 1e-3 * w_c / k_v}}
-    cnt = _Counter(on_evaluation, 2 * (1 + MAX_SWEEPS * 3 * len(FINE)) if max_evaluations is None
-                   else 2 * max_evaluations)
-    searches = {}
-    for sname, x0 in starts.items():
-        searches[sname] = coordinate_search(
-            lambda g: ex.cost("pid", ex.pid_params(g), tune_s, rig=rig)["cost"], x0, factors=FINE,
-            sweeps=MAX_SWEEPS, description=f"pid from {sname}: {text}", max_evaluations=max_evaluations,
-            on_evaluation=cnt)
-        cnt.next_search()
-        say(f"pid from {sname}: {searches[sname].gains} cost {searches[sname].cost:.3f}")
-    best = min(searches.values(), key=lambda r: r.cost)
-    return {"gains": best.gains, "cost": best.cost, "starts": starts,
-            "searches": {k: v.to_dict() for k, v in searches.items()}}
-
-
-def tune_sync(rig=None, tune_s: float = TUNE_S, max_evaluations: int | None = None, on_evaluation=None,
-              say=lambda msg: None) -> dict:
-    """The ``sync-cascade`` part of the procedure on ``rig`` (module docstring): (a) from
-    the paper's gains, coarse then fine; (b) fine from a design start (inner loop at a
-    quarter of the valve bandwidth, outer loop 5x slower, critically damped on the mean
-    effective leg mass); the better one continues; then beta over ``BETA_GRID`` and fine
-    sweeps at the chosen beta. ``max_evaluations`` caps each search (and the beta grid
-    to the paper's 0.2 plus its first ``max_evaluations`` values)."""
-    ex = EXPERIMENT
-    text = _cost_text(tune_s)
-    b = ex.setup(rig)
-    cyl = b["design"].cylinder
-    _, m_eff = _design_numbers(rig)
-    paper = {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2, "K1_Ns_per_m": PAPER_GAINS.K1,
-             "Lam_per_s": PAPER_GAINS.Lam}
-    per = (1 + MAX_SWEEPS * 5 * len(FINE)) if max_evaluations is None else max_evaluations
-    cnt = _Counter(on_evaluation, 4 * per + (len(BETA_GRID) if max_evaluations is None else 1 + max_evaluations))
-
-    def cs(g, beta=PAPER_GAINS.beta):
-        return ex.cost("sync-cascade", ex.sync_params(g, beta=beta, rig=rig), tune_s, rig=rig)["cost"]
-
-    def fine_search(cost, x0, name):
-        r = coordinate_search(cost, x0, factors=FINE, sweeps=MAX_SWEEPS, description=f"{name}: {text}",
-                              max_evaluations=max_evaluations, on_evaluation=cnt)
-        cnt.next_search()
-        return r
-
-    wc_v0 = float(b["sync"].default_params()[SYNC_CASCADE_PARAMS.index("wc_v_rad_s")])
-    ss = {}
-    ss["paper-coarse"] = coordinate_search(cs, paper, stages=[(COARSE, 2)], description=f"sync coarse: {text}",
-                                           max_evaluations=max_evaluations, on_evaluation=cnt)
-    cnt.next_search()
-    say(f"sync coarse from paper gains: {ss['paper-coarse'].gains} cost {ss['paper-coarse'].cost:.3f}")
-    ss["paper-fine"] = fine_search(cs, {**ss["paper-coarse"].gains, "wc_v_rad_s": wc_v0}, "sync fine from paper")
-    say(f"sync fine from paper gains: {ss['paper-fine'].gains} cost {ss['paper-fine'].cost:.3f}")
-    k0 = cyl.omega_v_rad_s / 4
-    w_o = k0 / 5
-    design_start = {"k_inner_per_s": k0, "K2_N_per_m": 0.25 * m_eff * w_o**2, "K1_Ns_per_m": 1.5 * m_eff * w_o,
-                    "Lam_per_s": w_o / 2, "wc_v_rad_s": 4 * w_o}
-    ss["design-fine"] = fine_search(cs, design_start, "sync fine from design start")
-    say(f"sync fine from design start: {ss['design-fine'].gains} cost {ss['design-fine'].cost:.3f}")
-    best = min((ss["paper-fine"], ss["design-fine"]), key=lambda r: r.cost)
-
-    # beta: smallest synchronisation error within 5 % of the best cost (beta > 0)
-    log_b = []
-    # a budget caps this grid too: its first max_evaluations values (the paper's 0.2 kept)
-    grid = BETA_GRID if max_evaluations is None else tuple(
-        dict.fromkeys((PAPER_GAINS.beta,) + BETA_GRID[:max(1, int(max_evaluations))]))
-    for beta in grid:
-        r = ex.cost("sync-cascade", ex.sync_params(best.gains, beta=beta, rig=rig), tune_s, rig=rig)
-        log_b.append({"beta_m2_s": beta, **r})
-        cnt(len(log_b), 0)
-        say(f"beta {beta}: cost {r['cost']:.3f} sync {r.get('rmse_sync_mm', float('nan')):.3f}")
-    cnt.next_search()
-    finite = [r for r in log_b if r["beta_m2_s"] > 0 and np.isfinite(r["cost"])]
-    if finite:
-        c_best = min(r["cost"] for r in finite)
-        ok = [r for r in finite if r["cost"] <= 1.05 * c_best]
-        beta_star = min(ok, key=lambda r: r["rmse_sync_mm"])["beta_m2_s"]
-    else:  # every beta diverged: keep the paper's
-        beta_star = PAPER_GAINS.beta
-    # final fine sweeps of the other gains at the chosen beta
-    ss["fine-at-beta"] = fine_search(lambda g: cs(g, beta_star), best.gains, f"sync fine at beta {beta_star}")
-    fin = ss["fine-at-beta"]
-    say(f"sync fine at beta {beta_star}: {fin.gains} cost {fin.cost:.3f}")
-    return {
-        "gains": {**fin.gains, "beta_m2_s": beta_star},
-        "cost": fin.cost,
-        "starts": {"paper": {**paper, "beta_m2_s": PAPER_GAINS.beta}, "design": design_start},
-        "m_eff_kg": m_eff,
-        "searches": {k: v.to_dict() for k, v in ss.items()},
-        "beta_search": log_b,
-    }
-
-
-def tune(write: bool = True, verbose: bool = True) -> dict:
-    """Run the tuning procedure described in the module docstring on ``zju6dof``; write
-    :data:`GAINS_FILE` (the package gains). :func:`tune_pid` and :func:`tune_sync` are
-    its two parts (the same on any rig).
-
-    Searches are :func:`optctl.tuning.coordinate_search` (memoised, every evaluation
-    logged); each search's :meth:`~optctl.tuning.TuningResult.to_dict` is saved.
-    """
     t0 = time.perf_counter()
     out: dict = {
-        "procedure": (
-            f"optctl.tuning.coordinate_search, cost {_cost_text(TUNE_S)}, mismatch seed {MISMATCH_SEED}; "
-            "see experiments/seed000_sync_cascade.py"
-        )
+        "procedure": (f"optctl.tuning_policy.tune per controller (SyncCascadeExperiment.tune): cost max_task_mm, "
+                      f"{TUNE_S} s run, reported seed {POLICY_SEED} -> noise seed "
+                      f"{POLICY_SEED + tp.TUNING_SEED_OFFSET}, mismatch seed {MISMATCH_SEED}, bounded max_task_mm <= "
+                      f"{ERROR_BOUND_MM} mm on {[v.name for v in tp.HYDRAULIC_SET.variants]}, roughness <= "
+                      f"{tp.ROUGHNESS_BUDGET}; see experiments/seed000_sync_cascade.py"),
+        "rig": "zju6dof (built-in, [imperfections] enabled = false)",
+        "tune_s": TUNE_S, "reported_seed": POLICY_SEED, "error_bound_mm": ERROR_BOUND_MM,
     }
 
     def say(msg):
         if verbose:
-            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+            print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    out["pid"] = tune_pid(say=say)
-    out["sync-cascade"] = tune_sync(say=say)
+    for name in TUNED:
+        res = ex.tune(name, TUNE_S, POLICY_SEED, tune_budget=budget)
+        out[name] = res.to_dict()
+        say(f"{name}: {res.gains} cost {res.cost:.4g} robust_ok {res.robust_ok} ({len(res.log)} candidates, "
+            f"{res.simulations} simulations, {res.seconds:.0f} s)")
     out["elapsed_s"] = time.perf_counter() - t0
+    out["load_average"] = list(os.getloadavg())
     if write:
         from optctl.fsutil import atomic_write_text
 
@@ -651,6 +737,6 @@ def tune(write: bool = True, verbose: bool = True) -> dict:
 
 if __name__ == "__main__":
     if "--tune" in sys.argv:
-        tune()
+        tune_package()
     else:
         print(__doc__)

@@ -18,25 +18,6 @@ def result():
     return EXPERIMENT, EXPERIMENT.run(EXPERIMENT.ci_duration_s, seed=0, progress=Progress(enabled=False))
 
 
-def test_gains_file_records_the_search():
-    from optctl.experiments.seed000_sync_cascade import GAINS_FILE
-
-    g = json.loads(GAINS_FILE.read_text())
-    for name, final in (("pid", None), ("sync-cascade", "fine-at-beta")):
-        searches = g[name]["searches"]
-        logs = [e for k, s in searches.items() if final is None or k == final for e in s["log"]]
-        assert sum(len(s["log"]) for s in searches.values()) > 30  # a real search, every evaluation logged
-        best = min((e for e in logs if e["cost"] is not None), key=lambda e: e["cost"])
-        # the saved gains are the best evaluated (for sync: in the final search, at the chosen beta)
-        assert g[name]["cost"] == pytest.approx(best["cost"])
-        gains = {k: v for k, v in g[name]["gains"].items() if k != "beta_m2_s"}
-        assert gains == pytest.approx(best["gains"])
-    assert g["sync-cascade"]["gains"]["beta_m2_s"] > 0
-    assert {"Kp", "Ki", "Kd"} == set(g["pid"]["gains"])
-    # the search started from the paper's gains (hardware units) among others
-    assert g["sync-cascade"]["starts"]["paper"]["K1_Ns_per_m"] == 6.0
-
-
 def test_all_controllers_run_and_metrics_are_finite(result):
     ex, res = result
     assert [r.name for r in res.runs] == ["sync-cascade", "cascade-nosync", "pid"]
@@ -47,6 +28,59 @@ def test_all_controllers_run_and_metrics_are_finite(result):
     for name in ("sync-cascade", "cascade-nosync"):
         assert math.isfinite(res.run(name).metrics["rmse_force_N"])
     assert "rmse_force_N" not in res.run("pid").metrics
+
+
+def test_every_tuned_controller_reports_the_policy(result):
+    """robust_ok and the rest of TuningResult.metrics() beside each tuned controller's
+    metrics, from the package file's policy record; the package gains are robust."""
+    from optctl import tuning_policy as tp
+    from optctl.experiments.seed000_sync_cascade import policy_metrics
+
+    _, res = result
+    for r in res.runs:
+        rec = res.extra["gain_sources"][r.name]
+        assert rec["source"] == "package"
+        pm = policy_metrics(rec["tuning"])
+        assert {k: r.metrics[k] for k in pm} == pm
+        assert r.metrics["robust_ok"] is True, r.name
+        assert r.metrics["roughness_budget"] == tp.ROUGHNESS_BUDGET
+        assert 0 < r.metrics["roughness_run"] <= tp.ROUGHNESS_BUDGET, r.name
+        for v in tp.HYDRAULIC_SET.variants:
+            assert r.metrics[f"tune_{v.name}_metric"] <= res.extra["error_bound_mm"], (r.name, v.name)
+    assert res.extra["tuning_seed"] == 1000 and res.extra["tuning_policy"] == "optctl.tuning_policy.tune"
+    assert res.extra["gains"]["cascade-nosync"].keys() == res.extra["gains"]["sync-cascade"].keys() - {"beta_m2_s"}
+
+
+def test_paper_gains_are_reported_beside_the_tuned(result):
+    from optctl.laws.synchronous import PAPER_GAINS
+
+    _, res = result
+    pg = res.extra["paper_gain_runs"]
+    assert set(pg) == {"sync-cascade", "cascade-nosync", "pid"}
+    assert pg["sync-cascade"]["gains"] == {"k_inner_per_s": PAPER_GAINS.k_inner, "K2_N_per_m": PAPER_GAINS.K2,
+                                          "K1_Ns_per_m": PAPER_GAINS.K1, "Lam_per_s": PAPER_GAINS.Lam,
+                                          "beta_m2_s": PAPER_GAINS.beta}
+    assert "beta_m2_s" not in pg["cascade-nosync"]["gains"]
+    for name, r in pg.items():
+        assert r["diverged"] or math.isfinite(r["max_task_mm"]), name
+        # the tuning is visible: the tuned law is better than at the paper's (start) gains
+        assert r["diverged"] or res.run(name).metrics["max_task_mm"] < r["max_task_mm"], name
+
+
+def test_beta_sweep_runs_from_zero_until_it_diverges(result):
+    from optctl.experiments.seed000_sync_cascade import BETA_SWEEP, ERROR_BOUND_MM
+
+    _, res = result
+    rows = res.extra["beta_sweep"]
+    betas = [r["beta_m2_s"] for r in rows]
+    tuned = res.extra["gains"]["sync-cascade"]["beta_m2_s"]
+    grid = sorted(set(BETA_SWEEP) | {tuned})
+    assert betas == grid[: len(betas)] and betas[0] == 0.0
+    bad = [not (not r["diverged"] and r["max_task_mm"] <= ERROR_BOUND_MM) for r in rows]
+    assert not any(bad[:-1])  # it stops at the first diverged / unbounded run
+    assert bad[-1] or len(rows) == len(grid)
+    assert tuned in betas  # the tuned beta is inside the bounded part of the sweep
+    assert res.extra["beta_sweep_s"] == min(4.0, res.duration_s)
 
 
 def test_sync_cascade_beats_pid_on_max_task_error(result):
