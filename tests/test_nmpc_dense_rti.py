@@ -73,6 +73,29 @@ def test_target_is_the_dense_split_rti():
 
 
 @needs_cc
+def test_c_condensing_and_post_equal_their_casadi_references(n8):
+    """The generated C of the phases (``<P>_rti_condense``: condensing, Cholesky, R^-1, M;
+    ``<P>_rti_post``: plan update / fallback) against the all-CasADi graphs of the same
+    math (``prep_fn`` with its unrolled SX Cholesky, ``post_fn``) along a saturating loop
+    with a reference step: equal to rounding (1e-12 relative per block of ``pd``)."""
+    from optctl.mpc.nonlinear import nmpc_cylinder_trajectory
+
+    nm, law, _ = n8
+    Y, R = nmpc_cylinder_trajectory(law, steps=60, seed=4, step_m=0.02)
+    s = law.initial_state()
+    keys = list(law.off)
+    for k in range(len(Y)):
+        a, b = law.prepare(s, Y[k], R[k]), law.prepare_reference(s, Y[k], R[k])
+        for i, key in enumerate(keys):
+            o, e = law.off[key], (law.off[keys[i + 1]] if i + 1 < len(keys) else law.npd)
+            np.testing.assert_allclose(a[o:e], b[o:e], rtol=0, atol=1e-12 * max(1.0, np.abs(b[o:e]).max()),
+                                       err_msg=f"step {k}: {key}")
+        for x_, y_ in zip(law.feedback(s, Y[k], a), law.feedback_reference(s, Y[k], a)):
+            np.testing.assert_allclose(x_, y_, rtol=1e-12, atol=1e-12)
+        _, s, _ = law.step(s, Y[k], R[k])
+
+
+@needs_cc
 def test_condensed_step_equals_the_sparse_rti_qp(n8):
     """At instances of a saturating closed loop (active valve bounds), the dense law's step
     (preparation + feedback QP + plan update) equals the sparse Gauss-Newton QP of

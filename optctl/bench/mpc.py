@@ -204,6 +204,14 @@ def run(steps: int = 300, quick: bool = False) -> list[dict]:
                 costs = {"closed_loop_cost": J, "rti_cost_same_steps": J_rti, "rti_over_ipopt": J_rti / J}
             rows.append(_row(f"nmpc cylinder N=20 {solver} ({amp * 1e3:.0f} mm, {f} Hz)", t_us, its, sts,
                              **(costs if solver == "ipopt" else {"closed_loop_cost": J})))
+        # the split RTI on the condensed dense QP (the nmpc_rti target's law; Python form:
+        # CasADi VM phases around the generated C QP)
+        from optctl.codegen.nmpc_dense import DenseRTILaw
+
+        c = DenseRTILaw(HydraulicNMPC(cyl, m_kg=120.0, dt_s=DT, N=20, solver="rti", preview=True))
+        t_us, its, sts, J = _cyl_loop(c, steps, amp, f)
+        rows.append(_row(f"nmpc cylinder N=20 dense split RTI, Python form ({amp * 1e3:.0f} mm, {f} Hz)", t_us, its,
+                         sts, closed_loop_cost=J))
         if amp < 0.1:  # RTI with the QP data and integrator as generated C
             c = HydraulicNMPC(cyl, m_kg=120.0, dt_s=DT, N=20, solver="rti", preview=True, compiled=True)
             t_us, its, sts, J = _cyl_loop(c, steps, amp, f)

@@ -148,6 +148,19 @@ class DenseRTILaw(CasadiLaw):
         self.codegen_tolerance = (1e-9, 1e-10)
         _ = N
 
+    # the design's plant data and cost, for closed loops and benches
+    @property
+    def cyl(self):
+        return self.nmpc.cyl
+
+    @property
+    def m_kg(self) -> float:
+        return self.nmpc.m_kg
+
+    def stage_cost(self, x, u: float, u_prev: float, r: float, vr: float) -> float:
+        """:meth:`HydraulicNMPC.stage_cost` of the design."""
+        return self.nmpc.stage_cost(x, u, u_prev, r, vr)
+
     # ------------------------------------------------------------------ graphs
     def _build(self) -> None:
         nm = self.nmpc
@@ -187,6 +200,16 @@ class DenseRTILaw(CasadiLaw):
         s_, u_, d_ = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d")
         phi = nm.Phi(S * s_, u_, d_) / S
         lin = ca.Function("rti_lin", [s_, u_, d_], [phi, ca.jacobian(phi, s_), ca.jacobian(phi, u_)])
+        #    the package's form: one stage function called in a loop (map), abc = per stage
+        #    [vec(A_k), B_k, c_k] with c_k = phi_k - s_{k+1} (compact code: the condensing
+        #    itself is the C of dense_qp/nmpc_rti.c)
+        wm, dm = ca.MX.sym("wbar", nw), ca.MX.sym("Fd")
+        Wn = ca.reshape(wm[: N * st], st, N)
+        Snext = ca.horzcat(Wn[:4, 1:], wm[N * st : N * st + 4])
+        phi_m, A_m, B_m = lin.map(N, "serial")(Wn[:4, :], Wn[4, :], ca.repmat(dm, 1, N))
+        self.lin_all_fn = ca.Function("rti_lin_all", [wm, dm],
+                                      [ca.vec(ca.vertcat(ca.reshape(A_m, 16, N), B_m, phi_m - Snext))],
+                                      ["wbar", "Fd"], ["abc"])
         Pk, Gk, ek = ca.SX.eye(4), ca.SX(4, N), ca.SX(4, 1)
         T0, Tu, te = [], [], []
         abc, gaps, crow, krow, bl, bu = [], [], [], [], [], []
@@ -340,39 +363,62 @@ class DenseRTILaw(CasadiLaw):
         nv, mr, ns = self.nv, self.mr, self.ns
         return ns + 3 * nv + 3 * mr + nv * nv + 5 * nv, nv + 2 * mr
 
+    @property
+    def sz_wc(self) -> int:
+        """Doubles of ``<P>_rti_condense``'s work."""
+        nv = self.nv
+        return 32 + 8 * nv + 8 + 2 * nv * nv + nv
+
     def qp_c_source(self, P: str) -> str:
         """``dqp.c`` + ``nmpc_rti.c`` for prefix ``P`` (``int <P>_rti_qp(y, pd, qpres, w, iw)``)."""
         U = P.upper()
         src = (_DIR / "dqp.c").read_text() + (_DIR / "nmpc_rti.c").read_text()
         sz_w, sz_iw = self.sizes()
+        nm, Wt = self.nmpc, self.nmpc.W
         rep = {"P": P, "U": U, "NS": self.ns, "NV": self.nv, "MR": self.mr, "CAP": self.cap,
-               "NPD_QP": self.npd_qp, "SCALE": ", ".join(repr(float(s)) for s in self.nmpc.sx)}
+               "NPD_QP": self.npd_qp, "SCALE": ", ".join(repr(float(s)) for s in nm.sx),
+               "IUPREV": nm._sl["u_prev"], "PREVIEW": int(nm.preview), "DT": repr(float(nm.dt_s)),
+               "SQX": repr(float(np.sqrt(Wt.q_x))), "SQXN": repr(float(np.sqrt(Wt.q_xN))),
+               "SQV": repr(float(np.sqrt(Wt.q_v))), "SQVN": repr(float(np.sqrt(Wt.q_vN))),
+               "SQU": repr(float(np.sqrt(Wt.r_u))), "SQDU": repr(float(np.sqrt(Wt.r_du))),
+               "UMAX": repr(float(nm.u_max)), "LOX": repr(float(nm.lbw[nm._ix[1]])),
+               "HIX": repr(float(nm.ubw[nm._ix[1]])), "NG": nm.n_g, "NWV": nm.nw, "IU0": nm._iu[0],
+               "IVALID": nm._sl["valid"], "IFAILS": nm._sl["fails"], "IK": nm._sl["k"], "IRHO": nm._sl["rho"],
+               "ST_OK": f"{float(Status.OK)!r}", "ST_FALLBACK": f"{float(Status.FALLBACK)!r}"}
         rep.update({f"OFF_{k.upper()}": v for k, v in self.off.items()})
         rep["OFF_BL"], rep["OFF_BU"] = self.off["bl"], self.off["bu"]
         for k, v in rep.items():
             src = src.replace(f"@{k}@", str(v))
         if "@" in src:
             raise CodegenError("nmpc_rti.c: unreplaced placeholder")
-        return src + f"\n#define {U}_RTI_SZ_W {sz_w}\n#define {U}_RTI_SZ_IW {sz_iw}\n"
+        return src + f"\n#define {U}_RTI_SZ_W {sz_w}\n#define {U}_RTI_SZ_IW {sz_iw}\n#define {U}_RTI_SZ_WC {self.sz_wc}\n"
 
     def _qp(self):
         if self._solver is None:
             from optctl.codegen.build import build_cached_library
 
             P = "optctl_rti"
-            so, _ = build_cached_library(self.qp_c_source(P), f"{P}_qp", (f"{P}_rti_qp",))
+            so, _ = build_cached_library(self.qp_c_source(P), f"{P}_qp",
+                                         (f"{P}_rti_qp", f"{P}_rti_condense", f"{P}_rti_post"))
             lib = ctypes.CDLL(str(so))
             f = getattr(lib, f"{P}_rti_qp")
             dp = ctypes.POINTER(ctypes.c_double)
             f.argtypes = [dp, dp, dp, dp, ctypes.POINTER(ctypes.c_longlong)]
             f.restype = ctypes.c_int
+            c = getattr(lib, f"{P}_rti_condense")
+            c.argtypes = [dp, dp, dp, dp]
+            c.restype = ctypes.c_int
+            po = getattr(lib, f"{P}_rti_post")
+            po.argtypes = [dp] * 8
+            po.restype = ctypes.c_int
+            self._post_c = po
             sz_w, sz_iw = self.sizes()
-            self._solver = (lib, f, np.zeros(sz_w), np.zeros(sz_iw, dtype=np.int64))
+            self._solver = (lib, f, c, np.zeros(sz_w), np.zeros(sz_iw, dtype=np.int64), np.zeros(self.sz_wc))
         return self._solver
 
     def solve_qp(self, y, pd) -> np.ndarray:
         """``qpres = [du, lam, code, iters]`` of the generated feedback QP."""
-        _, f, w, iw = self._qp()
+        _, f, _, w, iw, _ = self._qp()
         dp = ctypes.POINTER(ctypes.c_double)
         y = np.ascontiguousarray(y, dtype=float)
         pd = np.ascontiguousarray(pd, dtype=float)
@@ -383,16 +429,49 @@ class DenseRTILaw(CasadiLaw):
 
     # ------------------------------------------------------------------ phases
     def prepare(self, x, y, r) -> np.ndarray:
-        """Preparation phase: ``pd`` (shift/initial plan, linearise, condense, factorise)."""
+        """Preparation phase: ``pd`` (shift/initial plan and linearisation in CasADi, then
+        condensing and factorisation by the generated C, ``<P>_rti_condense``)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        y = np.asarray(y, float).ravel()
+        fn = self.shift_fn if x[self.nmpc._sl["valid"]] > 0.5 else self.init_fn
+        wb, ys = fn(x, y)
+        o = self.off
+        pd = np.zeros(self.npd)
+        pd[o["wbar"] : o["wbar"] + self.nmpc.nw] = np.asarray(wb, float).ravel()
+        pd[o["ys"] : o["ys"] + self.mr] = np.asarray(ys, float).ravel()
+        pd[o["abc"] : o["abc"] + 24 * self.N] = np.asarray(self.lin_all_fn(wb, y[4]), float).ravel()
+        _, _, cond, _, _, wc = self._qp()
+        dp = ctypes.POINTER(ctypes.c_double)
+        r = np.ascontiguousarray(np.asarray(r, float).ravel())
+        cond(x.ctypes.data_as(dp), r.ctypes.data_as(dp), pd.ctypes.data_as(dp), wc.ctypes.data_as(dp))
+        return pd
+
+    def prepare_reference(self, x, y, r) -> np.ndarray:
+        """The same ``pd`` from the all-SX graph ``prep_fn`` (CasADi's own condensing and
+        unrolled Cholesky; the reference of the C condensing in the tests)."""
         x = np.asarray(x, float)
         fn = self.shift_fn if x[self.nmpc._sl["valid"]] > 0.5 else self.init_fn
         wb, ys = fn(x, y)
         return np.asarray(self.prep_fn(x, y, r, wb, ys), float).ravel()
 
     def feedback(self, x, y, pd):
-        """Feedback phase: the QP on the measurement ``y``, command and next state."""
+        """Feedback phase: the QP on the measurement ``y``, then command, plan update or
+        fallback (``<P>_rti_post``, the generated C; :attr:`post_fn` is its CasADi
+        reference): ``(u, x_next, status, diag)``."""
+        y = np.ascontiguousarray(np.asarray(y, float).ravel())
+        qr = self.solve_qp(y[:4], pd)
+        self._qp()
+        x = np.ascontiguousarray(x, dtype=float)
+        pd = np.ascontiguousarray(pd, dtype=float)
+        u, xn, st, dg = np.zeros(1), np.zeros(self.nx), np.zeros(1), np.zeros(5)
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._post_c(*(a.ctypes.data_as(dp) for a in (x, y, pd, qr, u, xn, st, dg)))
+        return u, xn, st, dg
+
+    def feedback_reference(self, x, y, pd):
+        """:meth:`feedback` with the CasADi ``post_fn`` after the same QP (tests)."""
         qr = self.solve_qp(np.asarray(y, float).ravel()[:4], pd)
-        return self.post_fn(x, y, pd, qr)
+        return tuple(np.asarray(v, float).ravel() for v in self.post_fn(x, y, pd, qr))
 
     @property
     def _call(self):
@@ -408,7 +487,7 @@ class DenseRTILaw(CasadiLaw):
 
     # ------------------------------------------------------------------ package
     def codegen_hash_parts(self) -> list[bytes]:
-        return [f.serialize().encode() for f in (self.shift_fn, self.init_fn, self.prep_fn, self.post_fn)] + [
+        return [f.serialize().encode() for f in (self.shift_fn, self.init_fn, self.lin_all_fn, self.post_fn)] + [
             (_DIR / "dqp.c").read_bytes(), (_DIR / "nmpc_rti.c").read_bytes(), _SPLIT_C.encode(),
             repr((self.cap, self.off)).encode()]
 
@@ -417,8 +496,9 @@ class DenseRTILaw(CasadiLaw):
         plus the split API ``<P>_prepare`` / ``<P>_feedback``."""
         nm = self.nmpc
         fns = [ca.Function(f"{P}_rti_{k}", f.sx_in(), f.call(f.sx_in()), {"cse": True})
-               for k, f in (("shift", self.shift_fn), ("init", self.init_fn), ("prep", self.prep_fn),
-                            ("post", self.post_fn))]
+               for k, f in (("shift", self.shift_fn), ("init", self.init_fn))]
+        mi = self.lin_all_fn.mx_in()
+        fns.insert(2, ca.Function(f"{P}_rti_lin", mi, self.lin_all_fn.call(mi)))  # MX: the stage loop stays a loop
         with tempfile.TemporaryDirectory() as tmp:
             cg = ca.CodeGenerator(f"{P}_core", {"with_header": True, "prefix": f"{P}_cs_",
                                                 "casadi_int": "long long", "avoid_stack": True})
@@ -435,10 +515,11 @@ class DenseRTILaw(CasadiLaw):
         sz_res = 4 + max(int(f.sz_res()) for f in fns)
         sz_iw = max([int(f.sz_iw()) for f in fns] + [sz_qiw])
         nqr = self.nv + self.mr + 2
-        fix = self.npd + nqr + nm.nw + self.mr + 1 + nm.nx
-        sz_w = fix + sz_qw + max(int(f.sz_w()) for f in fns)
-        vals = {"P": P, "U": P.upper(), "NPD": self.npd, "NQR": nqr, "NW": nm.nw, "MR": self.mr, "NXS": nm.nx,
-                "SZQ": sz_qw, "VALID": nm._sl["valid"]}
+        fix = self.npd + nqr + 1 + nm.nx
+        sz_w = fix + sz_qw + max([int(f.sz_w()) for f in fns] + [self.sz_wc])
+        o = self.off
+        vals = {"P": P, "U": P.upper(), "NPD": self.npd, "NQR": nqr, "NXS": nm.nx,
+                "SZQ": sz_qw, "VALID": nm._sl["valid"], "OFF_WBAR": o["wbar"], "OFF_YS": o["ys"], "OFF_ABC": o["abc"]}
         split = _SPLIT_C
         for k, v in vals.items():
             split = split.replace(f"@{k}@", str(v))
@@ -485,41 +566,38 @@ int @P@_feedback(@P@_ws *ws, const double *y, double *u, @P@_info *info);
 
 _SPLIT_C = r"""
 /* ---- optctl split RTI: preparation and feedback as separate calls ---------------------
- * w = [pd (@NPD@) | qpres (@NQR@) | wbar (@NW@) | ys (@MR@) | prepared flag | x at prepare (@NXS@) |
- *      QP work (@SZQ@) | CasADi work]. */
+ * w = [pd (@NPD@) | qpres (@NQR@) | prepared flag | x at prepare (@NXS@) | QP work (@SZQ@) |
+ *      CasADi / condensing work]. */
 #include <stddef.h>
 #include "@P@.h"
 #define @U@_RTI_MAGIC 0x6f70746c
 static int @P@_prepare_w(const casadi_real *x, const casadi_real *y, const casadi_real *r,
                          const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w) {
-  casadi_real *pd = w, *qpres = pd + @NPD@, *wb = qpres + @NQR@, *ys = wb + @NW@;
-  casadi_real *wk = ys + @MR@ + 1 + @NXS@ + @SZQ@;
+  casadi_real *pd = w, *wk = pd + @NPD@ + @NQR@ + 1 + @NXS@ + @SZQ@;
   const casadi_real **a = arg + 6;
   casadi_real **rr = res + 4;
   a[0] = x; a[1] = y;
-  rr[0] = wb; rr[1] = ys;
+  rr[0] = pd + @OFF_WBAR@; rr[1] = pd + @OFF_YS@;  /* shifted plan (or the initial one), warm start */
   if (x[@VALID@] > 0.5 ? @P@_rti_shift(a, rr, iw, wk, 0) : @P@_rti_init(a, rr, iw, wk, 0)) return 1;
-  a[0] = x; a[1] = y; a[2] = r; a[3] = wb; a[4] = ys;
-  rr[0] = pd;
-  return @P@_rti_prep(a, rr, iw, wk, 0);
+  a[0] = pd + @OFF_WBAR@; a[1] = y + 4;  /* linearisation along it (F_d = y[4]) */
+  rr[0] = pd + @OFF_ABC@;
+  if (@P@_rti_lin(a, rr, iw, wk, 0)) return 1;
+  (void)@P@_rti_condense(x, r, pd, wk);  /* a non-PD Hessian leaves NaN: the QP falls back */
+  return 0;
 }
 
 static int @P@_feedback_w(const casadi_real *x, const casadi_real *y, const casadi_real **arg, casadi_real **res,
                           casadi_real **out, casadi_int *iw, casadi_real *w) {
-  casadi_real *pd = w, *qpres = pd + @NPD@, *qpw = qpres + @NQR@ + @NW@ + @MR@ + 1 + @NXS@;
-  casadi_real *wk = qpw + @SZQ@;
-  const casadi_real **a = arg + 6;
-  casadi_real **rr = res + 4;
+  casadi_real *pd = w, *qpres = pd + @NPD@, *qpw = qpres + @NQR@ + 1 + @NXS@;
+  (void)arg; (void)res;
   (void)@P@_rti_qp(y, pd, qpres, qpw, iw);
-  a[0] = x; a[1] = y; a[2] = pd; a[3] = qpres;
-  rr[0] = out[0]; rr[1] = out[1]; rr[2] = out[2]; rr[3] = out[3];
-  return @P@_rti_post(a, rr, iw, wk, 0);
+  return @P@_rti_post(x, y, pd, qpres, out[0], out[1], out[2], out[3]);
 }
 
 /* the combined step (the package's @P@_step calls it through its wrapper) */
 int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
-  w[@NPD@ + @NQR@ + @NW@ + @MR@] = 0.0;  /* a step consumes any pending preparation */
+  w[@NPD@ + @NQR@] = 0.0;  /* a step consumes any pending preparation */
   if (@P@_prepare_w(arg[0], arg[1], arg[2], arg, res, iw, w)) return 1;
   return @P@_feedback_w(arg[0], arg[1], arg, res, res, iw, w);
 }
@@ -547,7 +625,7 @@ int @P@_prepare(@P@_ws *ws, const double *y, const double *r) {
   int i;
   if (ws == NULL || y == NULL || r == NULL) return @U@_E_ARG;
   if (ws->magic != @U@_RTI_MAGIC) return @U@_E_NOT_INIT;
-  flag = ws->w + @NPD@ + @NQR@ + @NW@ + @MR@;
+  flag = ws->w + @NPD@ + @NQR@;
   xc = flag + 1;
   *flag = 0.0;
   if (!@P@_rti_finite(y, @U@_NY) || !@P@_rti_finite(r, @U@_NR)) return @U@_E_NONFINITE;
@@ -570,7 +648,7 @@ int @P@_feedback(@P@_ws *ws, const double *y, double *u, @P@_info *info) {
     if (info != NULL) info->status = @U@_E_NOT_INIT;
     return @U@_E_NOT_INIT;
   }
-  flag = ws->w + @NPD@ + @NQR@ + @NW@ + @MR@;
+  flag = ws->w + @NPD@ + @NQR@;
   xc = flag + 1;
   if (y == NULL) return @P@_rti_hold(ws, u, info, @U@_E_ARG);
   if (*flag != 1.0) return @P@_rti_hold(ws, u, info, @U@_E_ARG);
