@@ -77,17 +77,51 @@ valve null bias 1 % (sd) + drift 0.5 %, hysteresis 3 %, lap 3 %, flow-gain asymm
 96 L/min pump + 10 L accumulator with 1 % ripple, leg/pressure sensor offsets and span
 errors, joint-centre kinematic error 0.3 mm (sd per coordinate) — ship with
 ``enabled = false``: the package run (and its gains file) is on the ideal servo plant.
-Calibration target: PID ``max_task_mm`` in 0.5-2 x the paper's 6.6 mm. With the
-section on (a copy of the file with ``enabled = true``, every gain retuned by the
-procedure above) PID ``max_task_mm`` is 3.27 / 3.15 / 3.27 mm on noise seeds 0 / 7 / 11,
-1-4.5 % below the 3.3 mm bound, so the section is not on by default; sync-cascade
-0.99 / 1.02 / 1.04, cascade-nosync 1.51 / 1.49 / 1.46 mm: PID/sync 3.1-3.3 (paper 3.0),
-synchronisation 29-35 % below no-sync. Remaining disagreements: the joint-centre error
-is invisible to ``max_task_mm`` (forward kinematics of measured lengths with the design
-geometry); on the true pose (``max_task_true_mm``) it adds ~1 mm to every controller
-(sync 2.02-2.08 mm, near the paper's 2.2 mm; PID 3.63-3.67 mm), PID/sync is 1.8 and
-synchronisation gains 0-3 % only. Tuning is still this module's coordinate search, not
-:mod:`optctl.tuning_policy`.
+Calibration target: PID ``max_task_mm`` in 0.5-2 x the paper's 6.6 mm.
+
+Measured on the package plant (section off; package gains of this policy, tuning noise
+seed 1000, mismatch seed 0, 20 s, noise seeds 0 / 7 / 11): ``max_task_mm`` sync-cascade
+0.119 / 0.122 / 0.128, cascade-nosync 0.117 / 0.130 / 0.122, pid 1.495 / 1.498 / 1.491;
+PID/sync 11.6-12.5; sync vs nosync -2.3 / +6.2 / -5.0 % (no gain from synchronisation
+on the ideal plant); all ``robust_ok``, none saturates. The robustness set detunes the
+PID (Kp 13.0, Ki 1329, Kd 0.040; the coordinate-search gains 23.8 / 2037 / 0.017 reach
+80 mm at bulk modulus x 0.6 and 66 mm at loop gain x 2 there, 8 s, noise seed 1000)
+from 0.97 to 1.50 mm.
+
+With the section on (a copy of the file with ``enabled = true`` as ``--rig``; every
+controller tuned once by the policy on that plant, reported seed 0 -> noise seed 1000,
+8 s runs; gains: pid Kp 18.26, Ki 852.8, Kd 0.00337 (Kd range extended down once);
+sync-cascade k 333.7, K2 4.88e6, K1 3927, Lam 62.0, wc_v 33.5, beta 1.092; cascade-nosync
+k 427.7, K2 4.91e6, K1 9279, Lam 27.9, wc_v 165.6), 20 s runs on noise seeds 0 / 7 / 11:
+
+============  ========================  ====================  ==========  ==================
+noise seed    max_task_mm sync/nosync   max_task_mm pid       PID/sync    sync below nosync
+============  ========================  ====================  ==========  ==================
+0             0.506 / 0.564             4.413                 8.72        10.3 %
+7             0.496 / 0.585             4.453                 8.97        15.2 %
+11            0.525 / 0.533             4.418                 8.41        1.5 %
+============  ========================  ====================  ==========  ==================
+
+every controller ``robust_ok`` (its worst plant: bulk modulus x 0.6, 13.5 mm for both
+cascades, 5.1 mm for the PID), no saturation, roughness 0.0046 / 0.0060 / 0.0001.
+Issue 15's done-when: PID in [3.3, 13.2] mm holds on all three seeds (the policy
+detuned it: the coordinate-search PID was 3.15-3.27 mm and limit-cycled at loop gain
+x 2); PID/sync >= 2.5 holds; **sync >= 15 % below nosync fails on seeds 0 and 11**
+(10.3 %, 1.5 %): with cascade-nosync tuned by the same policy (not the sync gains with
+beta = 0) synchronisation buys little. On the tuning seed the sync search ended above
+nosync (0.418 vs 0.403 mm) although beta -> 0.01 nearly contains nosync: its 6-gain
+search at 150 candidates is not converged (budget study below). Within the tuned sync
+gains the beta sweep (4 s, seed 0) gives 0.527 mm at beta 0, 0.397 at the tuned 1.09,
+0.523 at 2 and 22.0 mm (unbounded) at 5 m^2/s. Paper gains (``PAPER_GAINS`` as SI) on
+this plant: 78.7 / 78.7 mm (cascades), the PID design start 38.2 mm; on the ideal plant
+the cascades diverge at those gains. Remaining disagreements: PID/sync 8.4-9.0 is ~3 x
+the paper's 3.0 (the model-based cascades profit more from the policy's free gains
+than the PID, which the loop-gain x 2 and bulk-modulus runs hold back); cascade-nosync
+has the lower ``rmse_task_mm`` (0.230-0.231 vs 0.256-0.260) and ``rmse_sync_mm`` (0.33-0.34
+vs 0.42-0.44) on every seed; the joint-centre error is invisible to ``max_task_mm`` (forward kinematics
+of measured lengths with the design geometry) and on the true pose
+(``max_task_true_mm``) sync 1.65, nosync 1.52-1.57, pid 4.02-4.05 mm: PID/sync 2.44-2.45,
+synchronisation 5-9 % *worse* than no-sync.
 
 On a user's rig (``optctl run seed000-sync-cascade --rig FILE``, 6 legs;
 :mod:`experiments._rig`): plant ``rig.plant(mismatch=True, mismatch_seed=0,
@@ -96,20 +130,17 @@ one by ``rig.with_(body__m_rod_kg=0)``), reference ``AXES`` about the rig's neut
 pose with translations x ``s`` and rotations x ``s r_b / r`` (rig scale; 1 on
 ``zju6dof``, exactly), same frequencies, phases, fade-in and the same stroke check;
 the payload offset scales with the platform-joint radius. The gains file above is for
-``zju6dof`` only: on any other rig (or with ``retune``) :func:`tune`'s procedure runs
-per controller (``pid``, then ``sync-cascade``) on a ``min(TUNE_S, duration)`` run and
-the gains are cached by rig content hash (:func:`optctl.tuning.tuned_gains`);
-``tune_budget`` caps every search's distinct evaluations (and the beta grid). Tuning
-budget: the full procedure is ~600 closed-loop evaluations of an 8 s run (224 s on
-``zju6dof`` when the gains file was made, ``elapsed_s`` there); on a new rig add the C
-builds of its plant and laws. Measured on ``tests/rigs/lab6.toml`` (2026-12-16, full
-procedure, noise seed 0, tuning seed 1000, 20 s run, 2 shared cores at load ~12): 31.6 min
-wall; the PID search left its start (cost 11.66 -> 0.677 in 95 evaluations from the
-pid-sine start, 0.674 from the design start: Kp 17.97, Ki 1541, Kd 0.0503), 19 of 93
-coarse sync evaluations diverged, beta = 0.5 chosen; ``max_task_mm`` sync-cascade 0.307 /
-cascade-nosync 0.380 / pid 0.772 (the built-in rig's ranking), none diverged.
-``tune_budget=6`` (about 50 evaluations) is the quick setting. The result is cached, so
-the cost is paid once per rig.
+``zju6dof`` only: on any other rig (or with ``retune`` / ``tune_budget``)
+:meth:`SyncCascadeExperiment.tune` runs per controller (``sync-cascade``,
+``cascade-nosync``, ``pid``) on a ``min(TUNE_S, duration)`` run and the gains are
+cached by rig content hash and procedure (:func:`optctl.tuning.tuned_gains`; one tuning
+per rig for every reported seed); ``tune_budget`` sets the candidates per round (at
+least 2). Tuning cost measured (2026-12-24, 2 shared cores, load 5-7): one 8 s
+closed-loop evaluation 0.25-0.29 s (0.08 s simulation, the rest forward kinematics
+every 5th sample), a variant plant's first build 1.3-1.8 s; the package file
+(``TUNE_BUDGET`` 150 / 120 / 80 candidates, one round each, 364 / 289 / 154
+simulations) took 712 s wall; on the imperfect plant 327 / 194 / 260 s (pid two rounds,
+158 candidates). The result is cached, so the cost is paid once per rig.
 """
 
 from __future__ import annotations
