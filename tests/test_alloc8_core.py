@@ -172,3 +172,30 @@ def test_core_singular_basic_block_and_rank_deficient_J_take_the_exhaustive_path
         assert ic.status == info.status and np.all(np.isfinite(u))
         assert np.max(np.abs(uc - u)) <= 1e-9 * 36400.0
         assert np.max(np.abs(cctl.law_state(sc) - xn) / np.r_[np.ones(2 * N), np.full(N, 36400.0)]) <= 1e-9
+
+
+def test_core_with_one_iteration_takes_the_exhaustive_path_on_reachable_instances(tmp_path):
+    """n_iter = 1: reachable instances needing two active-set changes are not certified by
+    the hand-written path; the C then runs alloc8_slow (the exhaustive closed form) and
+    still equals the Python law, status OK."""
+    from optctl.codegen.package import generate_package
+    from optctl.codegen.sil import CController
+
+    law1 = allocation_law(n_iter=1, name="alloc8n1")
+    Y, R = alloc_trajectory(law1, 40, seed=2, infeasible_every=7)
+    pkg = generate_package(law1, tmp_path / "alloc8n1", trajectory=(Y, R))
+    c1 = CController(pkg, law1)
+    fast1 = fast_qp_function(home_jacobian(), n_iter=1)
+    n_exh = 0
+    for J, F, lo, hi, w, rho, fref in _random(300, 7, (0.6, 1.0)):
+        y = _y(J, F, lo, hi)
+        x = law1.initial_state(y)
+        p = _p(w, rho, fref)
+        u, xn, info = law1.step(x, y, np.zeros(0), p)
+        uc, sc, ic = c1.step(np.r_[x, np.zeros(N), 0.0], y, np.zeros(0), p)
+        assert ic.status == info.status
+        assert np.max(np.abs(uc - u)) <= 1e-9 * 36400.0
+        assert np.max(np.abs(ic.diag - info.diag) / np.r_[1, 1, 36400, 36400, 36400]) <= 1e-9
+        _, ok, _ = fast1(J, F, lo, hi, w, rho, fref)
+        n_exh += info.status == Status.OK and float(ok) == 0.0
+    assert n_exh >= 20, n_exh
