@@ -182,11 +182,13 @@ def test_infeasible_qp_falls_back_like_the_python_rti(setup, fast):
 
 
 def test_codegen_target_and_trajectory_maker(setup):
-    """The ``nmpc_rti_qrqp`` target (the former ``nmpc_rti``): factory + seeded closed-loop maker returning (Y, R)."""
+    """The former ``nmpc_rti`` law's factory (no target any more: the dense split RTI
+    measured faster everywhere) + the seeded closed-loop maker returning (Y, R)."""
     from optctl.mpc import nonlinear
 
-    desc, factory, maker, n_legs = nonlinear.CODEGEN_TARGETS["nmpc_rti_qrqp"]
-    assert callable(factory) and "RTI" in desc and n_legs == 6  # a 6-leg rig target (--rig)
+    assert nonlinear.CODEGEN_TARGETS == {}
+    factory, maker = nonlinear.nmpc_rti_target, nonlinear.nmpc_cylinder_trajectory
+    assert callable(factory)
     _, law, _, _ = setup
     Y, R = maker(law, steps=30, seed=3)
     Y2, R2 = maker(law, steps=30, seed=3)

@@ -65,9 +65,9 @@ def test_target_is_the_dense_split_rti():
     from optctl.mpc import nonlinear
 
     t = targets()
-    assert "nmpc_rti" in t and "nmpc_rti_qrqp" in t and rig_legs("nmpc_rti") == rig_legs("nmpc_rti_qrqp") == 6
+    assert "nmpc_rti" in t and "nmpc_rti_qrqp" not in t and rig_legs("nmpc_rti") == 6
     assert "split RTI" in t["nmpc_rti"].description and trajectory_for("nmpc_rti") is not None
-    assert "nmpc_rti" not in nonlinear.CODEGEN_TARGETS  # the discovered qrqp entry no longer shadows it
+    assert nonlinear.CODEGEN_TARGETS == {}  # the qrqp form measured slower everywhere: no target
     law = t["nmpc_rti"].factory()
     assert isinstance(law, DenseRTILaw) and law.name == "nmpc_rti" and law.N == 20 and law.cap >= 1
 

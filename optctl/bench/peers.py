@@ -52,7 +52,8 @@ Problems (issue #17, item 5):
   then ``nmpc_rti_feedback`` with the feedback timed alone (rows carry
   ``optctl_feedback_*``, ``optctl_prepare_*`` = that step minus its feedback, and
   ``optctl_total_split_*``; an extra row puts optctl's feedback against acados'
-  feedback phase); the former ``nmpc_rti_qrqp`` package (qrqp inside the graph) is a
+  feedback phase); the former law (qrqp inside the graph, no target any more:
+  :func:`optctl.mpc.nonlinear.nmpc_rti_target`, package ``nmpc_rti_qrqp``) is a
   labelled peer. acados gets the law's OCP (:func:`_acados_nmpc_slots`): RTI with
   full-condensing HPIPM, the same solver split (preparation before ``x0`` is known, the
   feedback phase timed alone) and the default partial-condensing HPIPM.
@@ -710,7 +711,11 @@ def _nmpc(S: int, seed: int, work: Path) -> _Problem:
                        note="split"))
     skipped: dict[str, str] = {}
     try:  # the former law (qrqp on the sparse KKT inside the graph), as a labelled alternative
-        pq = generate("nmpc_rti_qrqp", work / "nmpc_rti_qrqp")
+        from optctl.codegen.package import generate_package
+        from optctl.mpc.nonlinear import nmpc_cylinder_trajectory, nmpc_rti_target
+
+        law_q = nmpc_rti_target()  # no codegen target any more: its package built here
+        pq = generate_package(law_q, work / "nmpc_rti_qrqp", trajectory=nmpc_cylinder_trajectory(law_q))
         sq = _optctl_slot("nmpc_rti_qrqp", pq, ny, nr, 0, 1)
         sq.role, sq.name = "peer", "optctl nmpc_rti_qrqp_step (old: qrqp in the graph)"
         sq.decl = sq.decl.replace("o_ws", "oq_ws").replace("o_par", "oq_par").replace("o_r0", "oq_r0")

@@ -30,8 +30,8 @@ records its replay trajectory on that rig's simulated plant
 accept a rig (today: ``pid6``, ``cascade6``, ``cascade_ik6``, ``sync_cascade6``,
 ``dob6``, ``diff_lpf6``, ``kalman6`` and the linear MPC laws ``mpc20_leg``,
 ``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20``, ``ofmpc20_leg``, built by the public recipe
-:func:`optctl.mpc.builders.linear_mpc_for_rig`, and the nonlinear ``nmpc_rti`` (split RTI,
-:mod:`optctl.codegen.nmpc_dense`) and ``nmpc_rti_qrqp``); a
+:func:`optctl.mpc.builders.linear_mpc_for_rig`, and the nonlinear ``nmpc_rti``, the split RTI
+of :mod:`optctl.codegen.nmpc_dense`); a
 discovered ``CODEGEN_TARGETS`` entry declares it with a fourth item ``n_legs``.
 :data:`TIED_TO` names the rig of the others that are known to be tied to one.
 """

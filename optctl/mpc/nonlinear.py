@@ -794,11 +794,12 @@ def _rig_leg(rig, leg: int = 0) -> dict[str, float]:
 
 
 def nmpc_rti_target(rig=None, *, N: int = 20, dt_s: float | None = None, m_kg: float | None = None):
-    """The codegen target ``nmpc_rti_qrqp``: the RTI law of one cylinder with its QP solved
-    by qrqp inside the graph (``N = 20``, preview reference, the bench's settings in
-    :mod:`optctl.bench.mpc`); the design of :func:`nmpc_rti_design`. The ``nmpc_rti``
-    target itself is the split RTI on the condensed dense QP
-    (:mod:`optctl.codegen.nmpc_dense`, registered by :mod:`optctl.codegen.targets`).
+    """The former ``nmpc_rti`` law (named ``nmpc_rti_qrqp``): the RTI of one cylinder with its
+    QP solved by qrqp inside the graph (``N = 20``, preview reference, the bench's settings in
+    :mod:`optctl.bench.mpc`), the design of :func:`nmpc_rti_design`. No longer a codegen
+    target (see :data:`CODEGEN_TARGETS`); the reference of the dense split RTI's equivalence
+    tests and a labelled row of ``optctl bench peers``. The ``nmpc_rti`` target is the split
+    RTI on the condensed dense QP (:mod:`optctl.codegen.nmpc_dense`).
     """
     return nmpc_rti_design(rig, N=N, dt_s=dt_s, m_kg=m_kg).casadi_law(name="nmpc_rti_qrqp")
 
@@ -887,14 +888,12 @@ def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, 
     return Y, (R if nmpc.preview else R[:, :1])
 
 
-#: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``).
-CODEGEN_TARGETS = {
-    "nmpc_rti_qrqp": (
-        "nonlinear MPC (RTI, Gauss-Newton, multiple shooting, N = 20, RK4) of one valve-controlled cylinder "
-        "(seed 001 model), one sparse qrqp QP per step inside the graph, shifted-plan fallback, 500 Hz "
-        "(the former nmpc_rti; nmpc_rti is now the split RTI on the condensed dense QP)",
-        nmpc_rti_target,
-        nmpc_cylinder_trajectory,
-        6,  # rig_legs: ``optctl codegen nmpc_rti --rig`` takes a 6-leg rig (leg 0's cylinder)
-    ),
-}
+#: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``). Empty: the
+#: ``nmpc_rti`` target is the split RTI on the condensed dense QP
+#: (:mod:`optctl.codegen.nmpc_dense`, registered there). The former qrqp form
+#: (:func:`nmpc_rti_target`, qrqp on the sparse KKT inside the graph) is no target any more:
+#: measured side by side (``optctl bench peers``, 2000 steps, 2026-12-24, load 5-6) it was
+#: slower on every statistic (median 133 vs 30 us, p99 4.2 ms vs 69 us, p99 without
+#: preempted steps 546 vs 56 us). It stays the reference of the equivalence tests and a
+#: labelled row of the peers bench.
+CODEGEN_TARGETS: dict = {}
