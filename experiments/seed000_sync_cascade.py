@@ -50,15 +50,17 @@ Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
   optimum reaches an edge; ``sync-cascade`` searches beta (0.01-10 m^2/s, start the
   paper's 0.2) with its other gains;
 - every tuned controller's metrics carry :meth:`~optctl.tuning_policy.TuningResult.metrics`
-  (``robust_ok``, ``roughness`` and budget, ``tune_<variant>_metric``) and
+  (``robust_ok``, ``roughness`` and budget, ``tune_<variant>_metric``; a non-finite one,
+  e.g. a diverged variant of a non-robust result, only in ``extra["gain_sources"]``) and
   ``roughness_run`` (the reported run's roughness); ``extra["paper_gain_runs"]`` has
   each law at the paper's gains (``PAPER_GAINS``, printed without units: taken as SI,
   no rescaling — the outer gains are then ~4-5 orders of magnitude below what the plant
   needs; PID: the paper prints none, so the design start);
 - ``extra["beta_sweep"]``: the tuned sync-cascade gains with beta over ``BETA_SWEEP`` (0
   up), ``min(SWEEP_S, duration)`` = 4 s runs on the reported seed, until the first run
-  diverges or leaves the 20 mm bound; part of every run (CI duration included: ~20
-  short runs).
+  diverges or leaves the 20 mm bound; part of every run, CI duration included (10 runs of
+  4 s on the package plant, 9 with the section on; the whole 8 s CI run took 14 s wall
+  at load 6.4).
 
 Metrics (after the ``RAMP_S`` fade-in): ``max_task_mm`` / ``rmse_task_mm`` (norm of the
 position part of the task-space error, pose from forward kinematics of the *measured*
@@ -110,7 +112,12 @@ x 2); PID/sync >= 2.5 holds; **sync >= 15 % below nosync fails on seeds 0 and 11
 (10.3 %, 1.5 %): with cascade-nosync tuned by the same policy (not the sync gains with
 beta = 0) synchronisation buys little. On the tuning seed the sync search ended above
 nosync (0.418 vs 0.403 mm) although beta -> 0.01 nearly contains nosync: its 6-gain
-search at 150 candidates is not converged (budget study below). Within the tuned sync
+search ends in a local optimum. Budget study (same plant, ``tune_budget=300``, same
+Sobol design, Nelder-Mead continued; 249 s wall, load 4.5-6): best tuning cost after
+50 / 100 / 150 / 250 candidates 0.615 / 0.448 / 0.418 / 0.410 mm (gains within 3 % of the
+150-candidate ones, beta 1.081), still above nosync; on the reported seeds 0 / 7 / 11
+sync 0.534 / 0.507 / 0.544 mm, 5.4 / 13.3 / -2.0 % below nosync: more budget does not
+rescue the 15 % criterion (the default stays 150). Within the tuned sync
 gains the beta sweep (4 s, seed 0) gives 0.527 mm at beta 0, 0.397 at the tuned 1.09,
 0.523 at 2 and 22.0 mm (unbounded) at 5 m^2/s. Paper gains (``PAPER_GAINS`` as SI) on
 this plant: 78.7 / 78.7 mm (cascades), the PID design start 38.2 mm; on the ideal plant
@@ -520,20 +527,24 @@ class SyncCascadeExperiment(Experiment):
         return json.loads(GAINS_FILE.read_text())
 
     def resolve_gains(self, rig=None, retune: bool = False, tune_budget: int | None = None,
-                      tune_s: float = TUNE_S, progress=None, seed: int = 0) -> dict:
-        """``{controller: CachedGains}`` for :data:`TUNED` on ``rig``: the package's gains
-        file on ``zju6dof`` (no ``retune``, no ``tune_budget``), else :meth:`tune`,
-        cached by rig content hash (:func:`optctl.tuning.tuned_gains`); each
-        ``CachedGains.tuning`` is the :class:`~optctl.tuning_policy.TuningResult` record."""
+                      tune_s: float = TUNE_S, progress=None, seed: int = 0, names=TUNED) -> dict:
+        """``{controller: CachedGains}`` for ``names`` (default :data:`TUNED`) on ``rig``:
+        the package's gains file on ``zju6dof`` (no ``retune``, no ``tune_budget``), else
+        :meth:`tune`, cached by rig content hash (:func:`optctl.tuning.tuned_gains`); each
+        ``CachedGains.tuning`` is the :class:`~optctl.tuning_policy.TuningResult` record.
+        ``seed``: the reported seed (:meth:`policy_seed` decides the tuning's)."""
         from optctl.tuning import CachedGains
 
+        unknown = [n for n in names if n not in TUNED]
+        if unknown:
+            raise ConfigError(f"{self.name}: no controller {unknown}; controllers: {list(TUNED)}")
         pseed = self.policy_seed(seed)
         if is_package_rig(rig, "zju6dof") and not retune and tune_budget is None and pseed == POLICY_SEED:
             saved = self.load_gains()
             return {k: CachedGains({g: float(v) for g, v in saved[k]["gains"].items()}, "package",
-                                   tuning=saved[k]) for k in TUNED}
+                                   tuning=saved[k]) for k in names}
         out = {}
-        for name in TUNED:
+        for name in names:
             space, _ = gain_space(name, rig)
             out[name] = gains_for(
                 self.name, name, rig if rig is not None else _builtin_rig(), "zju6dof", retune=retune, package=None,
@@ -601,7 +612,9 @@ class SyncCascadeExperiment(Experiment):
             progress.done()
             r = self.metrics(name, tr, Xr, jr, rig=rig)
             r.metrics["roughness_run"] = tp.roughness(tr.u, b["dt"])
-            r.metrics.update(policy_metrics(cg[name].tuning))
+            # non-finite entries (a variant that diverged: None in the record) stay in
+            # extra["gain_sources"] only: run metrics are numbers
+            r.metrics.update({k: v for k, v in policy_metrics(cg[name].tuning).items() if v is not None})
             if not r.metrics["robust_ok"]:
                 r.message = " ".join(x for x in (r.message, "tuning found no gain set meeting the policy: "
                                                  "least-violating gains") if x)

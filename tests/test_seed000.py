@@ -41,7 +41,8 @@ def test_every_tuned_controller_reports_the_policy(result):
         rec = res.extra["gain_sources"][r.name]
         assert rec["source"] == "package"
         pm = policy_metrics(rec["tuning"])
-        assert {k: r.metrics[k] for k in pm} == pm
+        assert {k: r.metrics[k] for k in pm if pm[k] is not None} == {k: v for k, v in pm.items() if v is not None}
+        assert all(isinstance(v, (bool, float)) for v in r.metrics.values()), r.metrics
         assert r.metrics["robust_ok"] is True, r.name
         assert r.metrics["roughness_budget"] == tp.ROUGHNESS_BUDGET
         assert 0 < r.metrics["roughness_run"] <= tp.ROUGHNESS_BUDGET, r.name
