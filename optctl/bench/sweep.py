@@ -3,16 +3,36 @@
 Runs the same campaign (``optctl sweep``) on a local Dask cluster of 1, then 2 worker
 processes (each into its own temporary folder, the nominal gains tuned once and then
 fixed), and reports for each the wall time of the sample phase (cluster start
-included), samples/s and the speed-up of 2 workers over 1. The engine's per-sample
-overhead is the 1-worker wall time per sample against the same samples run bare in
-this process (:func:`optctl.campaign.sample_result`: the experiment's own ``simulate``
-calls, no Dask, no files), ``overhead = t_engine / t_bare - 1``. The two campaigns'
-tables are compared byte for byte (they must be identical). The sampled plants are
-parametric (:mod:`optctl.campaign.engine`): the first sample on each worker loads (or,
-on a cold cache, compiles) one fused loop per controller; the warm-up sample of the
-bare runs does the same in this process, so the overhead compares warm runs. Samples differ
-in cost (sampled plants, saturation), so the bare samples 0..K-1 are also compared with the
-1-worker time of the same samples (``same samples`` line): that is the engine's own overhead.
+included), samples/s and the speed-up of 2 workers over 1. The two campaigns' tables
+are compared byte for byte (they must be identical).
+
+**Engine overhead per sample** (the goal's number), measured warm and interleaved: a
+1-worker Dask cluster and a plain spawned process without Dask (the *bare* side:
+:func:`optctl.campaign.sample_result`, the experiment's own ``simulate`` calls, no
+Dask, no record, no files) each run sample 0 first (its one-time warm-up: imports,
+compiled code loaded, per-process caches — reported apart), then samples ``1..K``
+alternately in ABBA order (bare, engine, engine, bare, ...) so the machine's load
+moves both sides alike. The engine side is the task a campaign submits
+(:func:`optctl.campaign.run_sample`) timed from this process (scheduling, pickling,
+the record included); the bare side is timed the same way (a round trip to its
+process). ``overhead = sum(engine) / sum(bare) - 1`` over the same samples, in wall
+time and in the CPU time of the two processes (all threads: the Dask worker's event
+loop, heartbeats and monitors count). Neither side runs in this process, which hosts
+the cluster's scheduler.
+
+The per-sample times of the campaigns themselves include each worker's first-sample
+warm-up (imports, compiled code loaded: 2.35 s against 1.2 s per warm sample, measured
+below), once per process; this bench compared them with warm bare runs before (+12.1 %
+on 8 samples, session 4), which counted that warm-up as a per-sample cost. The rest was
+Dask's worker defaults (the statistical stack profiler every 10 ms on the worker's
+event loop, 100 ms memory and 500 ms system monitors, ``MALLOC_TRIM_THRESHOLD_``),
+which the engine's local clusters now turn down
+(:data:`optctl.campaign.engine.LOCAL_CLUSTER_CONFIG`). Measured (seed001-dob-cascade,
+``--duration 4``, campaign seed 0, samples 1..8 rotating between a bare process, a
+worker with Dask's defaults and one with the engine's settings, load average 3.0-3.4 on
+2 cores): worker-process CPU per sample +8.6 % with Dask's defaults, +2.7 % with the
+engine's (its event-loop thread 0.76 s -> 0.10 s over the run); ``optctl bench sweep
+--samples 8 --duration 4 --bare 8`` (load 3.9-4.2): wall -1.7 %, CPU +2.7 %.
 
 Goals (issue 16): speed-up >= 1.8 on 2 workers, overhead <= 5 %. On a shared machine
 the numbers include whatever else runs; the load average is printed.
@@ -28,10 +48,114 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Sequence
 
-__all__ = ["DESCRIPTION", "main"]
+__all__ = ["DESCRIPTION", "main", "measure_overhead"]
 
 DESCRIPTION = "campaign engine (optctl sweep on Dask): samples/s on 1 and 2 workers, speed-up, overhead vs bare runs"
+
+
+def _bare_sample(spec_dict: dict, index: int) -> dict:
+    """Bare side: the sample's experiment run alone (no Dask, no record)."""
+    from optctl.campaign import sample_result
+    from optctl.campaign.engine import CampaignSpec
+
+    t0 = time.perf_counter()
+    sample_result(CampaignSpec.from_dict(spec_dict), index)
+    return {"inside_s": time.perf_counter() - t0}
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+def _cpu(pid: int) -> float:
+    import psutil
+
+    t = psutil.Process(pid).cpu_times()
+    return float(t.user + t.system)
+
+
+def measure_overhead(spec_dict: dict, samples: Sequence[int], warm: int = 0) -> dict:
+    """Interleaved same-sample timing of the engine's task against a bare run (module docstring).
+
+    Parameters
+    ----------
+    spec_dict : dict
+        :meth:`optctl.campaign.CampaignSpec.to_dict` of a campaign (gains fixed).
+    samples : sequence of int
+        The samples timed on both sides (each once per side).
+    warm : int
+        The sample each side runs first, untimed (its warm-up is reported).
+
+    Returns
+    -------
+    dict
+        ``engine_s`` / ``bare_s`` (lists, round trips from this process),
+        ``engine_cpu_s`` / ``bare_cpu_s`` (process CPU per sample), ``engine_inside_s``
+        / ``bare_inside_s`` (timed inside the task), ``warm_s`` (first sample, each side),
+        ``overhead_wall`` / ``overhead_cpu`` (fractions), ``load`` (1-min load averages
+        before and after).
+    """
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from optctl.campaign import run_sample
+    from optctl.campaign.engine import _make_client
+
+    from optctl.campaign.engine import LOCAL_CLUSTER_CONFIG
+
+    load0 = os.getloadavg()[0]
+    client, cluster = _make_client(1, None)
+    # the bare process starts with the worker's thread settings (one BLAS thread: the
+    # faster setting for these runs), inherited like the worker's from this process
+    env = {k: str(v) for k, v in LOCAL_CLUSTER_CONFIG["distributed.nanny.pre-spawn-environ"].items()}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+    try:
+        try:
+            bpid = pool.submit(_pid).result()  # spawns the process now, with ``env``
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        wpid = next(iter(client.run(_pid).values()))
+
+        def engine(i):
+            c0 = _cpu(wpid)
+            t0 = time.perf_counter()
+            rec = client.submit(run_sample, spec_dict, i, pure=False).result()
+            return time.perf_counter() - t0, _cpu(wpid) - c0, rec["elapsed_s"]
+
+        def bare(i):
+            c0 = _cpu(bpid)
+            t0 = time.perf_counter()
+            r = pool.submit(_bare_sample, spec_dict, i).result()
+            return time.perf_counter() - t0, _cpu(bpid) - c0, r["inside_s"]
+
+        sides = {"engine": engine, "bare": bare}
+        warm_s = {k: f(warm)[0] for k, f in sides.items()}
+        got: dict[str, list[tuple[float, float, float]]] = {"engine": [], "bare": []}
+        for n, i in enumerate(samples):
+            order = ("bare", "engine") if n % 2 == 0 else ("engine", "bare")
+            for k in order:
+                got[k].append(sides[k](i))
+    finally:
+        pool.shutdown()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    out: dict = {"samples": list(samples), "warm_s": warm_s, "load": [load0, os.getloadavg()[0]]}
+    for k, rows in got.items():
+        out[f"{k}_s"] = [r[0] for r in rows]
+        out[f"{k}_cpu_s"] = [r[1] for r in rows]
+        out[f"{k}_inside_s"] = [r[2] for r in rows]
+    out["overhead_wall"] = sum(out["engine_s"]) / sum(out["bare_s"]) - 1
+    out["overhead_cpu"] = sum(out["engine_cpu_s"]) / sum(out["bare_cpu_s"]) - 1
+    return out
 
 
 def main(argv: list[str]) -> int:
@@ -41,12 +165,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--duration", type=float, default=4.0, help="simulated time per sample [s] (default 4)")
     ap.add_argument("--vary", action="append", default=None,
                     help="--vary of the campaign (default: the experiment's uncertainty set; none: seed only)")
-    ap.add_argument("--bare", type=int, default=3, help="samples run bare in-process for the overhead (default 3)")
+    ap.add_argument("--bare", type=int, default=6,
+                    help="samples timed interleaved, bare and on the engine, for the overhead (default 6)")
     ap.add_argument("--tune-budget", type=int, default=None, help="cap on the nominal rig's gain searches")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed")
     a = ap.parse_args(argv)
 
-    from optctl.campaign import load_spec, run_campaign, sample_result
+    from optctl.campaign import load_spec, run_campaign
 
     vary = None if a.vary is None else ([] if a.vary == ["none"] else a.vary)
     rows = []
@@ -62,18 +187,10 @@ def main(argv: list[str]) -> int:
             gains = res.spec.gains
             tables.append((out / "samples.csv").read_bytes())
             busy = [r["elapsed_s"] for r in res.records if r.get("elapsed_s") is not None]
-            if k == 1:  # per-sample worker time, to compare the bare runs with the SAME samples
-                per_sample = {int(r["sample"]): r["elapsed_s"] for r in res.records if r.get("elapsed_s") is not None}
             rows.append((k, res.wall_s, total, a.samples / res.wall_s, sum(busy) / max(len(busy), 1), res.failed))
         spec, _ = load_spec(Path(tmp) / "w1")
-        n_bare = max(0, min(a.bare, a.samples))
-        bare = []
-        if n_bare:
-            sample_result(spec, 0)  # warm-up (imports, compiled code loaded), not counted
-        for i in range(n_bare):
-            t0 = time.perf_counter()
-            sample_result(spec, i)
-            bare.append(time.perf_counter() - t0)
+    n_ov = max(0, min(a.bare, a.samples - 1))
+    ov = measure_overhead(spec.to_dict(), range(1, n_ov + 1)) if n_ov else None
     print(f"\n{a.experiment}: {a.samples} samples x {a.duration:g} s, vary {list(spec.vary) or 'noise seed only'}, "
           f"{('sampled plants ' + ('parametric, one compiled fused loop per controller for the campaign' if spec.plant_compiled else 'in the CasADi VM')) if spec.vary else 'nominal plant (fused compiled loop)'}; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -82,17 +199,15 @@ def main(argv: list[str]) -> int:
     for k, wall, total, rate, per, failed in rows:
         print(f"{k:>7} {wall:>17.2f} {total:>10.2f} {rate:>10.3f} {per:>18.2f} {failed:>7}")
     print(f"speed-up 2 workers / 1 worker: {rows[1][3] / rows[0][3]:.2f}x (goal >= 1.8x)")
-    if bare:
-        t_bare = sum(bare) / len(bare)
-        t_eng = rows[0][1] / a.samples
-        print(f"bare in-process run of a sample (mean of {len(bare)}, warm): {t_bare:.2f} s; engine, 1 worker: "
-              f"{t_eng:.2f} s wall per sample -> overhead {100 * (t_eng / t_bare - 1):+.1f} % (goal <= 5 %; "
-              f"includes cluster start and worker warm-up); inside the worker {rows[0][4]:.2f} s per sample "
-              f"-> {100 * (rows[0][4] / t_bare - 1):+.1f} %")
-        same = [per_sample[i] for i in range(len(bare)) if i in per_sample]
-        if len(same) == len(bare):  # samples differ in cost (plants, saturation): compare like with like
-            t_same = sum(same) / len(same)
-            print(f"same samples 0..{len(bare) - 1}: inside the worker {t_same:.2f} s vs bare {t_bare:.2f} s "
-                  f"-> engine overhead {100 * (t_same / t_bare - 1):+.1f} % (goal <= 5 %)")
+    if ov is not None:
+        n = len(ov["samples"])
+        print(f"engine overhead, samples 1..{n} interleaved (ABBA), warm, each side in its own process "
+              f"(load {ov['load'][0]:.1f} -> {ov['load'][1]:.1f}):")
+        print(f"  wall per sample: engine {sum(ov['engine_s']) / n:.3f} s vs bare {sum(ov['bare_s']) / n:.3f} s "
+              f"-> {100 * ov['overhead_wall']:+.1f} % (goal <= 5 %)")
+        print(f"  process CPU per sample: engine {sum(ov['engine_cpu_s']) / n:.3f} s vs bare "
+              f"{sum(ov['bare_cpu_s']) / n:.3f} s -> {100 * ov['overhead_cpu']:+.1f} %")
+        print(f"  first sample (one-time warm-up per process, not counted): engine {ov['warm_s']['engine']:.2f} s, "
+              f"bare {ov['warm_s']['bare']:.2f} s")
     print("1-worker and 2-worker tables identical: " + ("yes" if tables[0] == tables[1] else "NO"))
     return 0 if tables[0] == tables[1] else 1

@@ -499,9 +499,38 @@ def _nominal(spec: CampaignSpec, exp: Any, rig: Any, tune_budget: int | None, pr
     return gains, res.metrics_dict()["controllers"]
 
 
+#: Dask settings of the local clusters the engine starts (``--workers K``; a cluster given
+#: by ``--scheduler`` keeps its own). Each worker process runs one task at a time on one
+#: thread; these keep the rest of the process out of its way. Measured with
+#: ``optctl bench sweep``'s interleaved same-sample timing (seed001-dob-cascade, 4 s, 8
+#: samples, load average 5-6 on 2 cores), CPU of the worker process per sample against a
+#: bare process with the same thread settings: +7.2 % with Dask's defaults, +3.0 % with
+#: these; the event-loop thread's CPU over the run fell from 1.05 s to 0.15 s. Per key:
+#:
+#: - ``worker.profile.enabled``: off — the statistical profiler samples the task's stack
+#:   every 10 ms on the worker's event loop (holding the GIL), for a dashboard the
+#:   engine does not start;
+#: - ``admin.system-monitor.interval`` 2 s, ``admin.tick.interval`` 1 s: dashboard
+#:   statistics and blocked-loop warnings, 0.5 s / 20 ms by default;
+#: - ``worker.memory.monitor-interval`` 1 s (default 100 ms): memory limits still
+#:   enforced, checked once a second (a sample holds a few MB);
+#: - ``nanny.pre-spawn-environ``: one BLAS/OpenMP thread per worker as Dask's default
+#:   (K workers on K cores; a second OpenBLAS thread cost +24 % CPU per sample under
+#:   load, same measurement), without ``MALLOC_TRIM_THRESHOLD_=65536`` (returning freed
+#:   memory to the OS on every large free: +1.6 % CPU for these compute-bound tasks).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1},
+}
+
+
 def _make_client(workers: int | None, scheduler: str | None):
     import logging
 
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -511,8 +540,11 @@ def _make_client(workers: int | None, scheduler: str | None):
             raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: {exc}); "
                               "start one with `dask scheduler` or drop --scheduler for a local cluster") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # the workers started now get these; one the nanny restarts (after a crash) starts with
+    # the defaults of this process's config (Dask's): a few per cent slower, same results
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
