@@ -166,7 +166,9 @@ def _add_tune_parser(sub) -> None:
                        "its candidate evaluations as batches on dask.distributed (a local cluster by default; "
                        "--workers 1: in this process); write the experiment's tuning cache entry (what "
                        "`optctl run NAME --rig FILE` then uses) and, with --out, the gains as a JSON object "
-                       "{gain: value} (what `optctl codegen --gains` reads). Same gains whatever the workers.")
+                       "{gain: value} (what `optctl codegen --gains` reads). Same gains whatever the workers. "
+                       "An experiment tuned by the shared policy (optctl.tuning_policy, e.g. seed003/seed004) "
+                       "runs its search here and its simulations on the workers; it has no cache entry.")
     t.add_argument("name", help="experiment name (see `optctl list`) or module:factory")
     t.add_argument("controller", help="the controller to tune (e.g. cascade-dob, p-ff, pid)")
     t.add_argument("--rig", type=Path, default=None, metavar="FILE", help="rig (TOML; default built-in)")

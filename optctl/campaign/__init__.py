@@ -6,7 +6,9 @@ Needs the optional extra ``optctl[campaign]`` (``dask[distributed]``, ``tqdm``).
 See :mod:`optctl.campaign.engine` (execution, output folder, resume),
 :mod:`optctl.campaign.spec` (``--vary`` and reproducible draws) and
 :mod:`optctl.campaign.report` (table, summary, report); :mod:`optctl.campaign.tune`
-(``optctl tune``: one controller's recorded tuning procedure, evaluations as batches).
+(``optctl tune``: one controller's recorded tuning procedure, evaluations as batches);
+:mod:`optctl.campaign.policy` (the tuning policy's searches, ``optctl.tuning_policy.tune``,
+their simulations on the workers).
 """
 
 from __future__ import annotations
