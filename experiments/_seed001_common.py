@@ -21,23 +21,43 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
     load (the paper's 1200 / 1250 / 1300 N pattern, Fig. 12). The mean true load is
     the mean over legs and time of the true lumped disturbance
     :math:`F_d = F_p - m \ddot x_L` (eq. 11) in the ``cascade-dob`` run.
-  - ``p-ff``: P + velocity feed-forward; ``pid``: PID with anti-windup
+  - ``p-ff``: P + velocity feed-forward, one gain (the paper's baseline, literal);
+    ``p-ff-dir``: the same with a separate feed-forward gain for extending and
+    retracting references (:mod:`optctl.laws.pff_directional`: the single-rod
+    cylinder's area ratio 0.53 makes the velocity per command direction-dependent;
+    issue 15 section 4, a labelled extra baseline); ``pid``: PID with anti-windup
     (:mod:`optctl.laws.baselines`).
 
-- **Tuning** (the same recorded procedure for ``cascade-dob``, ``p-ff`` and ``pid``,
-  :func:`optctl.tuning.grid_then_coordinate`): a coarse grid over the most
-  interacting gains (``GRIDS``), then a coordinate search over all gains; cost = RMS true joint error after the
-  fade-in x (1 + 10 x fraction of saturated steps), +inf if diverged, on a tuning run
-  of ``tune_s`` seconds of the *same* trajectory and plant with noise seed
-  ``seed + 1000`` (never the reported seed); each gain in turn multiplied by
-  1/16, 1/4, 4, 16 (<= 2 sweeps), then 0.5, 2 (<= 2 sweeps), then 0.7, 1.4 (1 sweep),
-  a stage ending when a sweep improves nothing. Initial guesses: cascade = the paper's gains (ki = 30,
-  lam = 1, phi = 0.3, eta = k = 10) except the design mass, which starts at the leg's
-  share of the moving mass instead of the piston mass (with the 12 kg piston mass the
-  law drifts to an end stop: see the closing note of issue 3); P-FF ``Kp = 20 /m,
-  Kv = 3 s/m`` (Kv ~ A1 / (kq sqrt(dp)), the cylinder's inverse velocity gain); PID
-  ``Kp = 20, Ki = 10, Kd = 0.05``. The chosen gains and the whole search log are in
-  ``settings.json`` (``result.extra["tuning"]``).
+- **Tuning** (issue 15 section 3: the one policy, :func:`optctl.tuning_policy.tune`,
+  :meth:`Seed001Experiment.tune`, for ``cascade-dob``, ``p-ff``, ``p-ff-dir`` and ``pid``;
+  the fixed-prior cascades keep ``cascade-dob``'s gains: they are the "no DOB"
+  per-term switch). Cost ``rmse_joint_mm`` (RMS true joint error after the fade-in)
+  on the nominal plant (mismatch seed 0) over a tuning run of ``tune_s`` seconds of
+  the same heave on noise seed ``seed + 1000`` (never the reported seed), subject to:
+  stable with peak joint error <= :data:`ERROR_BOUND_FRACTION` x the heave amplitude
+  (10 mm at 50 mm: "bounded", not "good"; the reason is at the constant) on every plant of :data:`optctl.tuning_policy.HYDRAULIC_SET` (payload
+  +50 %, bulk modulus x 0.6, valve flow gain +-15 %, loop gain x 2), and the one
+  valve-command roughness budget :data:`optctl.tuning_policy.ROUGHNESS_BUDGET` (0.02 RMS
+  above 100 Hz, full scale 1), which ``cascade-dob`` was not held to before. Search
+  ``qmc-nm`` (scipy) in log-gain coordinates over :meth:`Seed001Experiment.search_space`
+  from :meth:`Seed001Experiment.start_gains`, :data:`TUNE_BUDGET_PER_GAIN` x (number of
+  gains) candidates per round,
+  edges extended x 4 up to 3 times. Starts: cascade = the paper's gains
+  (:data:`PAPER_GAINS`: ki = 30, lam = 1, phi = 0.3, ko = 60 /s; eta = k = 10 fixed)
+  except the design mass, at the leg's share of the moving mass instead of the
+  piston mass (with the 12 kg piston mass the law drifts to an end stop: see the
+  closing note of issue 3); P-FF ``Kp = 20 /m, Kv = 3 s/m`` (Kv ~ A1 / (kq sqrt(dp)),
+  the cylinder's inverse velocity gain; both directions for ``p-ff-dir``); PID
+  ``Kp = 20, Ki = 10, Kd = 0.05``. ``robust_ok`` in the metrics is
+  :func:`optctl.tuning_policy.assess` of the chosen gains on the *reported* seed
+  (tuning-run length), ``robust_ok_tuning_seed`` the tuning result's; each variant's
+  peak error is ``<variant>_error_mm``. The runs at the start gains (the paper's for
+  the cascade; the paper states no baseline gains) are in ``settings.json``
+  ``paper_gain_runs`` with the same checks. The chosen gains, the policy and the whole
+  search log are in ``settings.json`` (``result.extra["tuning"]``). The pre-policy
+  grid/coordinate procedure (:data:`GRIDS`, :data:`STAGES`, :data:`COST_TEXT`,
+  :meth:`Seed001Experiment.cost_function`) is kept only because compare-analytic-mpc's
+  built-in cascade tuning still runs it.
 
 - **Metrics**: ``rmse_joint_mm``, ``max_joint_mm`` (true lengths vs reference),
   ``mean_joint_mm`` (signed mean of ``q_d - q``: the offset a wrong prior causes),
@@ -55,53 +75,81 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
   (1 on ``zju6dof``, exactly: there the reference is today's bit for bit; lab6: 0.70,
   35 mm); the Kalman filter of the cascade uses the rig's leg-sensor variance
   (``[sensors] q_noise_m, q_quant_m``; on ``zju6dof`` the value it always had). The
-  three searches above run on the rig (same grids, stages, starts, tuning-run length
-  ``min(tune_s, duration)``, noise seed ``seed + 1000``) and their results are cached
-  by rig content hash and procedure hash (:func:`optctl.tuning.tuned_gains`; the next
-  run on the same rig uses them, ``retune=True`` / ``--retune`` forces a new search);
-  ``settings.json`` records gains, source (``tuned`` / ``cache``), cache file and rig.
-  Tuning budget: the full procedure (~150 evaluations of a 6 s closed loop: 78 + 22
-  + 50 on lab6); measured on lab6 on this machine (2 cores shared with other jobs,
-  load ~8): 150 s of tuning, 8 min for the whole 32 s run including the C builds of
-  the new rig's plant and laws; a second run is served from the cache. ``tune_budget``
-  (a keyword of :meth:`Seed001Experiment.run`) caps each search's distinct
-  evaluations, for quick checks and CI.
+  policy runs on the rig (its variants built from the rig file) and its results are
+  cached by rig content hash and procedure hash on every rig, the built-in one
+  included (:func:`optctl.tuning.tuned_gains`; the next run on the same rig uses them,
+  ``retune=True`` / ``--retune`` forces a new search); ``settings.json`` records gains,
+  source (``tuned`` / ``cache``), cache file and rig. ``tune_budget`` (a keyword of
+  :meth:`Seed001Experiment.run`) sets the candidates per search round (at least 2),
+  for quick checks and CI; the tuning budget measured is in the ``seed001_dob_cascade``
+  docstring.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from optctl import tuning_policy as tp
+from optctl.exceptions import ConfigError
 from optctl.laws.baselines import p_ff_law, p_ff_params, pid_baseline_params, pid_law
 from optctl.laws.cascade import build_cascade_law
+from optctl.laws.pff_directional import p_ff_dir_law, p_ff_dir_params
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
 from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
-from optctl.tuning import grid_then_coordinate
 
 from optctl.experiments._rig import RigScale, check_rig, gains_for, reference_scale, rig_record
 
-__all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS"]
+__all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS", "TUNED", "TUNE_BUDGET_PER_GAIN", "ERROR_BOUND_FRACTION",
+           "PAPER_GAINS", "evaluate_candidate", "EvalSpec", "pff_dir_gains", "controller_law", "controller_params"]
 
 DT = 0.002  # [s] 500 Hz control (paper: xPC Target at 500 Hz)
 RAMP_S = 1.0  # [s] fade-in of the sinusoid
+VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds' method)
+PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
+#: The controllers tuned by :func:`optctl.tuning_policy.tune` (the priors keep ``cascade-dob``'s gains).
+TUNED = ("cascade-dob", "p-ff", "p-ff-dir", "pid")
+CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "p-ff-dir", "pid")
+#: Candidates per search round of :func:`optctl.tuning_policy.tune`, per searched gain (the
+#: same rule for every controller: P+FF 50, P+FF-dir and PID 75, cascade 125; the measured
+#: cost is in the seed001_dob_cascade docstring).
+TUNE_BUDGET_PER_GAIN = 25
+#: "Bounded" of the policy: peak joint error after the fade-in <= this fraction of the heave
+#: amplitude on every plant of the uncertainty set (10 mm at the paper's 50 mm). An error of a
+#: fifth of the motion is a limit cycle or a lost reference, not degraded tracking: measured on
+#: the imperfect plant (6 s, seed 0), the pre-policy P+FF and PID gains reach 11-22 mm on the
+#: bulk-modulus, flow-gain and loop-gain variants from 1 mm nominal (oscillation), the
+#: pre-policy cascade stays <= 6.2 mm on every variant.
+ERROR_BOUND_FRACTION = 0.2
+#: The policy's cost (the experiment's tracking metric, ``rmse_joint_mm``).
+POLICY_COST_TEXT = "rmse_joint_mm: RMS of q_d - q_true after the 1 s fade-in [mm], nominal plant"
+#: Version of the evaluation (part of the cache's procedure hash).
+EVALUATION_VERSION = "seed001 policy evaluation v1"
+#: Start gains of the P+FF / PID searches (the paper gives no baseline gains: these are the
+#: starts, reported as the "paper" runs of the baselines; the cascade's are the paper's).
+P_FF_START = {"Kp": 20.0, "Kv": 3.0}
+P_FF_DIR_START = {"Kp": 20.0, "Kv": 3.0, "Kv_ratio": 1.0}  # searched as (Kp, Kv, Kv_ratio): see pff_dir_gains
+PID_START = {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}
+#: The paper's cascade gains (Pi & Wang 2010, Section 4; SI already): force-loop ki = 30 /s,
+#: sliding lam = 1 /s, boundary layer phi = 0.3 m/s, observer ko = 60 /s. The design mass is
+#: not the paper's (module docstring): see :meth:`Seed001Experiment.cascade_start`.
+PAPER_GAINS = {"cascade-dob": {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0, "ko_per_s": 60.0}}
+
+# -- the pre-policy procedure (kept: compare-analytic-mpc's built-in cascade tuning runs it) ----
 STAGES = (((1 / 16, 1 / 4, 4.0, 16.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))  # coarse -> fine
-# First a coarse grid over the gains of each law that interact most (log-spaced, a
-# decade or more each side of the initial guess), then the coordinate stages over all.
 GRIDS = {
     "cascade-dob": {"lam_per_s": (1.0, 10.0, 100.0), "phi_m_s": (0.03, 0.3), "ki_per_s": (30.0, 300.0)},
     "p-ff": {"Kp": (5.0, 20.0, 80.0), "Kv": (1.0, 2.0, 4.0)},
     "pid": {"Kp": (5.0, 15.0, 40.0, 100.0), "Ki": (10.0, 100.0, 1000.0)},
 }
-VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds' method)
-PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
-CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "pid")
 COST_TEXT = "rms(q_d - q_true) after the fade-in * (1 + 10 * saturated fraction), inf if diverged"
 
 
@@ -127,6 +175,134 @@ class _Setup:
     t: np.ndarray
     X_ref: np.ndarray
     ref: np.ndarray
+
+
+# -- laws by controller name (shared by the reported runs and the policy's evaluations) -----
+
+_LAWS: dict[tuple, Any] = {}
+
+
+def controller_law(name: str, design, dt_s: float):
+    """The compiled law of controller ``name`` on ``design`` (built once per process and
+    design content): the cascade with DOB (``cascade-dob``) or fixed prior
+    (``cascade-prior-*``), ``p-ff``, ``p-ff-dir``, ``pid``."""
+    if name not in CONTROLLERS:
+        raise ConfigError(f"seed001: unknown controller {name!r}; controllers: {list(CONTROLLERS)}")
+    n = design.n
+    dob = name == "cascade-dob"
+    kind = "cascade-dob" if dob else "cascade-prior" if name.startswith("cascade-prior") else name
+    key = (kind, id(design), float(dt_s))
+    law = _LAWS.get(key)
+    if law is not None and law[0] is design:
+        return law[1]
+    if kind.startswith("cascade"):
+        law = build_cascade_law(design, dob=dob, Fd_prior_N=0.0, velocity=VELOCITY, dt_s=dt_s,
+                                kalman_R_m2=sensor_variance_m2(design),
+                                name="cascade_dob" if dob else "cascade_prior").compiled()
+    elif kind == "p-ff":
+        law = p_ff_law(n, dt_s).compiled()
+    elif kind == "p-ff-dir":
+        law = p_ff_dir_law(n, dt_s).compiled()
+    else:
+        law = pid_law(n, dt_s).compiled()
+    _LAWS[key] = (design, law)  # the design kept alive with its law (id() stays unique)
+    return law
+
+
+def controller_params(name: str, law, gains: dict[str, float], prior_N: float = 0.0) -> np.ndarray:
+    """Parameter vector of controller ``name``'s ``law`` with ``gains`` (by name; the
+    fixed-prior cascades also get ``prior_N`` [N] on every leg)."""
+    n = law.nu
+    if name.startswith("cascade"):
+        p = law.default_params()
+        for k, v in gains.items():
+            p[law.param_names.index(k)] = v
+        if name != "cascade-dob":
+            p[len(law.param_names) - n :] = prior_N
+        return p
+    if name == "p-ff":
+        return p_ff_params(n, gains["Kp"], gains["Kv"])
+    if name == "p-ff-dir":
+        g = pff_dir_gains(gains)
+        return p_ff_dir_params(n, g["Kp"], g["Kv_ext"], g["Kv_ret"])
+    if name == "pid":
+        return pid_baseline_params(n, gains["Kp"], gains["Ki"], gains["Kd"])
+    raise ConfigError(f"seed001: unknown controller {name!r}; controllers: {list(CONTROLLERS)}")
+
+
+def pff_dir_gains(gains: dict[str, float]) -> dict[str, float]:
+    r"""``p-ff-dir``'s law gains ``{Kp, Kv_ext, Kv_ret}`` from its searched ones.
+
+    The search runs over ``Kp``, the geometric-mean feed-forward gain ``Kv`` [s/m] and
+    the ratio ``Kv_ratio`` :math:`= K_v^- / K_v^+` (:math:`K_v^+ = K_v/\sqrt{r}`,
+    :math:`K_v^- = K_v\sqrt{r}`), so the paper-literal P+FF is the line ``Kv_ratio = 1``
+    through the middle of the ratio range (measured: over ``Kv_ext, Kv_ret`` the search
+    of seed001-fast, 74 candidates, found no robust candidate while the one-gain P+FF's
+    search did). ``Kv_ext``/``Kv_ret`` given directly are passed through.
+    """
+    if "Kv_ext" in gains:
+        return {"Kp": float(gains["Kp"]), "Kv_ext": float(gains["Kv_ext"]), "Kv_ret": float(gains["Kv_ret"])}
+    r = math.sqrt(float(gains["Kv_ratio"]))
+    return {"Kp": float(gains["Kp"]), "Kv_ext": float(gains["Kv"]) / r, "Kv_ret": float(gains["Kv"]) * r}
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What one policy evaluation of a seed-001 controller needs (picklable: the
+    evaluations are independent jobs, :func:`optctl.tuning_policy.run_job`).
+
+    Attributes
+    ----------
+    experiment : Seed001Experiment
+        Reference (heave amplitude and frequency).
+    controller : str
+        A name of :data:`CONTROLLERS`.
+    rig : optctl.rig.Rig
+        The nominal rig (every variant is built from it with mismatch seed 0).
+    duration_s : float
+        Length of the evaluation run [s] (the tuning run).
+    scale : RigScale
+        Reference scale on the rig.
+    prior_N : float
+        Fixed prior [N] of the ``cascade-prior-*`` controllers (0 otherwise).
+    """
+
+    experiment: Any
+    controller: str
+    rig: Any
+    duration_s: float
+    scale: Any
+    prior_N: float = 0.0
+
+
+_REFS: dict[tuple, np.ndarray] = {}
+
+
+def evaluate_candidate(spec: EvalSpec, gains: dict[str, float], variant, seed: int) -> dict[str, Any]:
+    r"""One policy evaluation: ``spec.controller`` with ``gains`` on plant ``variant``.
+
+    The plant is ``variant.cached_hydraulic_plant(rig, mismatch=True, mismatch_seed=0)``
+    (the controller keeps the nominal design); the run is the experiment's heave of
+    ``spec.duration_s`` on noise seed ``seed``. Returns :func:`optctl.tuning_policy.summarise`
+    with ``metric`` = ``rmse_joint_mm`` and ``error`` = peak joint error [mm], both over
+    :math:`t \ge` the 1 s fade-in (``inf`` if diverged), plus ``sat_fraction``.
+    """
+    nominal = tp.NOMINAL.cached_hydraulic_plant(spec.rig, mismatch=True, mismatch_seed=0)
+    design = nominal.design
+    plant = variant.cached_hydraulic_plant(spec.rig, mismatch=True, mismatch_seed=0)
+    law = controller_law(spec.controller, design, nominal.dt_s)
+    p = controller_params(spec.controller, law, gains, spec.prior_N)
+    key = (id(spec.experiment), spec.rig.content_hash, round(spec.duration_s, 9), spec.scale)
+    ref = _REFS.get(key)
+    if ref is None:
+        ref = _REFS[key] = spec.experiment.reference(design, nominal.dt_s, spec.duration_s, spec.scale)[2]
+    tr = simulate(plant, law, ref, seed=seed, params=p)
+    n = design.n
+    m = settle_mask(tr.t_s, RAMP_S)
+    if tr.diverged or not m.any():
+        return tp.summarise(tr, metric=math.inf, error=math.inf, sat_fraction=1.0)
+    e = tr.ref[m, :n] - tr.truth["q"][m]
+    return tp.summarise(tr, metric=1e3 * rms(e), error=1e3 * peak(e), sat_fraction=float(np.mean(tr.status[m] == 1)))
 
 
 class Seed001Experiment(Experiment):
@@ -157,6 +333,10 @@ class Seed001Experiment(Experiment):
     def amplitude_for(self, scale: RigScale | None) -> float:
         """Heave amplitude [m] on a rig: :attr:`amplitude_m` x the rig scale (exact on zju6dof)."""
         return self.amplitude_m if scale is None or scale.identity else self.amplitude_m * scale.translation
+
+    def error_bound_mm(self, scale: RigScale | None = None) -> float:
+        """The policy's error bound [mm]: :data:`ERROR_BOUND_FRACTION` x the heave amplitude."""
+        return 1e3 * ERROR_BOUND_FRACTION * self.amplitude_for(scale)
 
     def reference(self, design, dt_s: float, duration_s: float, scale: RigScale | None = None):
         """``(t, X, joint reference)`` of the heave on ``design`` (its neutral pose; amplitude
@@ -191,8 +371,8 @@ class Seed001Experiment(Experiment):
         return self._plant(rig, **kw)
 
     def tuning_setup(self, plant, duration_s: float, scale: RigScale | None = None) -> _Setup:
-        """The heave run of ``duration_s`` on ``plant`` the costs are evaluated on (the
-        experiment's reference, amplitude :meth:`amplitude_for` ``scale``)."""
+        """The heave run of ``duration_s`` on ``plant`` (the experiment's reference,
+        amplitude :meth:`amplitude_for` ``scale``): what the tuning evaluations run."""
         return self._setup(plant, duration_s, scale)
 
     def cascade_law(self, plant, dob: bool = True, prior_N: float = 0.0):
@@ -206,22 +386,13 @@ class Seed001Experiment(Experiment):
         return Seed001Experiment._cascade_params(law, gains)
 
     def cost_function(self, setup: _Setup, law, seed: int):
-        """The recorded tuning cost of ``law`` on ``setup`` (:data:`COST_TEXT`, noise seed
-        ``seed + 1000``): ``params -> cost``."""
+        """The *pre-policy* tuning cost of ``law`` on ``setup`` (:data:`COST_TEXT`, noise seed
+        ``seed + 1000``): ``params -> cost``. No longer seed 001's own cost (that is
+        :meth:`tune`'s, :data:`POLICY_COST_TEXT` under :mod:`optctl.tuning_policy`); kept
+        because compare-analytic-mpc's built-in cascade tuning still runs the old
+        grid/coordinate procedure (:data:`GRIDS`, :data:`STAGES`) on it."""
         return self._cost(setup, law, seed)
 
-    def tuned_gains(self, plant, seed: int, progress: Progress, *, rig, scale: RigScale | None = None,
-                    retune: bool = False, tune_budget: int | None = None, which: tuple[str, ...] | None = None,
-                    tune_s: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        """``({controller: gains}, {controller: settings record})`` by the recorded tuning
-        procedure on ``plant`` (:meth:`run`'s tuning; cached by ``rig``'s content hash unless
-        ``rig`` is ``None``). ``tune_s``: tuning-run length [s], default :attr:`tune_s`;
-        ``which``: the controllers to tune (default all); ``retune`` / ``tune_budget`` as
-        in :meth:`run`."""
-        return self._tune_all(plant, seed, progress, scale, rig, retune, tune_budget, which=which,
-                              tune_s=self.tune_s if tune_s is None else float(tune_s))
-
-    # -- tuning ---------------------------------------------------------------------
     def _cost(self, S: _Setup, law, seed: int):
         n = S.plant.n
 
@@ -237,86 +408,175 @@ class Seed001Experiment(Experiment):
 
     @staticmethod
     def cascade_start(plant) -> dict[str, float]:
-        """Initial guess of the ``cascade-dob`` search (module docstring)."""
+        """Start of the ``cascade-dob`` search and its "paper" run: the paper's gains
+        (:data:`PAPER_GAINS`) with the design mass at the leg's share of the moving mass
+        instead of the 12 kg piston mass (with which the law drifts to an end stop: the
+        closing note of issue 3)."""
         n = plant.n
-        return {"lam_per_s": 1.0, "phi_m_s": 0.3, "ki_per_s": 30.0,
-                "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n), "ko_per_s": 60.0}
+        g = PAPER_GAINS["cascade-dob"]
+        return {"lam_per_s": g["lam_per_s"], "phi_m_s": g["phi_m_s"], "ki_per_s": g["ki_per_s"],  # the order of
+                "m_kg": float(plant.design.params.m_rod_kg + plant.design.params.m_kg / n),  # the pre-policy
+                "ko_per_s": g["ko_per_s"]}  # coordinate search (compare-analytic-mpc runs it)
 
-    def searches(self, plant, S: _Setup, seed: int) -> dict[str, tuple]:
-        """``{controller: (cost(gains), grid, x0)}`` of the recorded procedure on tuning set-up ``S``."""
-        n = plant.n
-        dt = plant.dt_s
-        law = self._cascade(plant, True)
-        run_c = self._cost(S, law, seed)
-        run_p = self._cost(S, p_ff_law(n, dt).compiled(), seed)
-        run_i = self._cost(S, pid_law(n, dt).compiled(), seed)
-        return {
-            "cascade-dob": (lambda g: run_c(self._cascade_params(law, g)), GRIDS["cascade-dob"],
-                            self.cascade_start(plant)),
-            "p-ff": (lambda g: run_p(p_ff_params(n, g["Kp"], g["Kv"])), GRIDS["p-ff"], {"Kp": 20.0, "Kv": 3.0}),
-            "pid": (lambda g: run_i(pid_baseline_params(n, g["Kp"], g["Ki"], g["Kd"])), GRIDS["pid"],
-                    {"Kp": 20.0, "Ki": 10.0, "Kd": 0.05}),
-        }
+    def start_gains(self, name: str, plant) -> dict[str, float]:
+        """Start gains of controller ``name``'s search (also its paper-gain run)."""
+        return {"cascade-dob": lambda: self.cascade_start(plant), "p-ff": lambda: dict(P_FF_START),
+                "p-ff-dir": lambda: dict(P_FF_DIR_START), "pid": lambda: dict(PID_START)}[name]()
 
-    def _tune_all(self, plant, seed: int, progress: Progress, scale: RigScale | None = None, rig=None,
-                  retune: bool = False, tune_budget: int | None = None, which: tuple[str, ...] | None = None,
-                  tune_s: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        """``({controller: gains}, {controller: settings record})`` by the recorded procedure.
+    def search_space(self, name: str, plant) -> dict[str, Any]:
+        """The policy's search ranges of controller ``name`` (log ranges; the design mass
+        within hard physical limits: the piston alone up to 4 x the leg's share)."""
+        if name not in TUNED:
+            raise ConfigError(f"{self.name}: {name!r} is not tuned (tuned: {list(TUNED)}); the fixed-prior "
+                              "cascades keep cascade-dob's gains")
+        if name == "cascade-dob":
+            m0 = self.cascade_start(plant)["m_kg"]
+            m_lo = float(plant.design.params.m_rod_kg)
+            return {"lam_per_s": (0.3, 300.0), "phi_m_s": (0.003, 3.0), "ki_per_s": (3.0, 3000.0),
+                    "ko_per_s": (6.0, 1200.0),
+                    "m_kg": tp.GainRange(max(m_lo, 0.25 * m0), 4.0 * m0, hard_lo=m_lo, hard_hi=8.0 * m0)}
+        if name == "p-ff":
+            return {"Kp": (2.0, 400.0), "Kv": (0.3, 30.0)}
+        if name == "p-ff-dir":
+            return {"Kp": (2.0, 400.0), "Kv": (0.3, 30.0), "Kv_ratio": (0.25, 4.0)}
+        return {"Kp": (2.0, 400.0), "Ki": (1.0, 3000.0), "Kd": (1e-4, 1.0)}
 
-        ``rig=None`` (the built-in rig as the package runs it): tuned now, every run.
-        Otherwise through :func:`experiments._rig.gains_for`: cached by rig content hash
-        and procedure hash, ``retune`` forcing a new search, ``tune_budget`` capping the
-        distinct evaluations of each search (part of the procedure hash). ``which``:
-        the controllers to tune (default all); ``tune_s``: tuning-run length (default
-        ``min(self.tune_s, duration)``).
+    def evaluation(self, name: str, rig, duration_s: float, prior_N: float = 0.0):
+        """``evaluate(gains, variant, seed)`` of the policy for controller ``name`` on ``rig``
+        (a :func:`functools.partial` of :func:`evaluate_candidate`: picklable)."""
+        rig = _builtin_rig() if rig is None else rig
+        scale = reference_scale(rig, "zju6dof", rig.platform())
+        return partial(evaluate_candidate, EvalSpec(self, name, rig, float(duration_s), scale, float(prior_N)))
+
+    def tune(self, name: str, duration_s: float, seed: int, **kw) -> tp.TuningResult:
+        """Tune controller ``name`` by the one policy, :func:`optctl.tuning_policy.tune`.
+
+        Cost ``rmse_joint_mm`` on the nominal plant (mismatch seed 0) over a tuning run of
+        ``min(tune_s, duration_s)`` seconds of the experiment's heave on noise seed
+        ``seed + 1000``; every candidate must stay stable with peak joint error <=
+        :meth:`error_bound_mm` on every plant of :data:`optctl.tuning_policy.HYDRAULIC_SET`
+        and keep the valve-command roughness within the one budget
+        (:data:`optctl.tuning_policy.ROUGHNESS_BUDGET`); search ``qmc-nm`` from
+        :meth:`start_gains` over :meth:`search_space`, :meth:`budget` candidates per
+        round, edges extended.
+
+        Parameters
+        ----------
+        name : str
+            A controller of :data:`TUNED`.
+        duration_s : float
+            The experiment's duration [s] (the tuning run is the shorter of it and ``tune_s``).
+        seed : int
+            The reported noise seed.
+        **kw
+            ``rig`` (default the built-in ``zju6dof``), ``tune_budget`` (candidates per
+            round, default :data:`TUNE_BUDGET_PER_GAIN` x the number of gains; at least 2).
         """
-        tune_len = min(self.tune_s, self._duration) if tune_s is None else float(tune_s)
-        S = self._setup(plant, tune_len, scale)
-        desc = f"{COST_TEXT}; {S.t[-1] + plant.dt_s:g} s tuning run, noise seed {seed + 1000}"
+        unknown = sorted(set(kw) - {"rig", "tune_budget"})
+        if unknown:
+            raise ConfigError(f"{self.name}.tune: unknown keyword(s) {unknown}; takes rig=, tune_budget=")
+        rig = kw.get("rig")
+        rig = _builtin_rig() if rig is None else rig
+        plant = tp.NOMINAL.cached_hydraulic_plant(rig, mismatch=True, mismatch_seed=0)
+        space = self.search_space(name, plant)
+        budget = self.budget(space, kw.get("tune_budget"))
+        tune_len = min(self.tune_s, float(duration_s))
+        scale = reference_scale(rig, "zju6dof", plant.design)
+        return tp.tune(self.evaluation(name, rig, tune_len), space, initial=self.start_gains(name, plant),
+                       uncertainty=tp.HYDRAULIC_SET, budget=budget, seed=int(seed),
+                       error_bound=self.error_bound_mm(scale),
+                       description=f"{self.name}: {POLICY_COST_TEXT}; {tune_len:g} s tuning run; error = peak "
+                                   "joint error after the fade-in [mm]")
+
+    @staticmethod
+    def budget(space, tune_budget: int | None = None) -> int:
+        """Candidates per round: ``tune_budget`` (at least 2) or :data:`TUNE_BUDGET_PER_GAIN`
+        x the number of searched gains."""
+        return TUNE_BUDGET_PER_GAIN * len(space) if tune_budget is None else max(2, int(tune_budget))
+
+    def procedure(self, name: str, rig, seed: int, tune_len: float, tune_budget: int | None) -> dict[str, Any]:
+        """Everything that defines :meth:`tune`'s result for the cache's procedure hash."""
+        plant = tp.NOMINAL.cached_hydraulic_plant(rig, mismatch=True, mismatch_seed=0)
+        scale = reference_scale(rig, "zju6dof", plant.design)
+        space = {k: tp.GainRange.coerce(k, v).to_dict() for k, v in self.search_space(name, plant).items()}
+        return {"policy": "optctl.tuning_policy.tune", "evaluation": EVALUATION_VERSION, "cost": POLICY_COST_TEXT,
+                "space": space, "x0": self.start_gains(name, plant), "tune_s": tune_len,
+                "reported_seed": int(seed), "tuning_seed": int(seed) + tp.TUNING_SEED_OFFSET,
+                "budget": self.budget(space, tune_budget),
+                "error_bound_mm": self.error_bound_mm(scale), "uncertainty": tp.HYDRAULIC_SET.to_dict(),
+                "roughness_budget": tp.ROUGHNESS_BUDGET, "method": tp.DEFAULT_METHOD, "mismatch_seed": 0,
+                "heave_amplitude_m": self.amplitude_for(scale), "omega_rad_s": self.omega_rad_s,
+                "velocity": VELOCITY, "kalman_R_m2": sensor_variance_m2(plant.design)}
+
+    def tuned_gains(self, plant, seed: int, progress: Progress, *, rig, scale: RigScale | None = None,
+                    retune: bool = False, tune_budget: int | None = None, which: tuple[str, ...] | None = None,
+                    tune_s: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``({controller: gains}, {controller: settings record})`` of :meth:`tune` on ``rig``
+        (``None``: the built-in ``zju6dof``), cached by rig content hash and procedure hash
+        (:func:`optctl.tuning.tuned_gains`; ``retune`` forces a new search). ``tune_s``:
+        tuning-run length [s] (default :attr:`tune_s`; at most :attr:`tune_s`); ``which``:
+        the controllers to tune (default :data:`TUNED`); ``tune_budget``: candidates per
+        round. ``plant`` and ``scale`` are accepted for the callers of the pre-policy
+        signature; the policy builds its plants from ``rig`` (mismatch seed 0)."""
+        return self._tune_all(seed, progress, rig, retune, tune_budget, which=which,
+                              tune_s=self.tune_s if tune_s is None else float(tune_s))
+
+    # -- tuning ---------------------------------------------------------------------
+    def _tune_all(self, seed: int, progress: Progress, rig=None, retune: bool = False,
+                  tune_budget: int | None = None, which: tuple[str, ...] | None = None,
+                  tune_s: float | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        rig = _builtin_rig() if rig is None else rig
+        tune_len = min(self.tune_s, self._duration if tune_s is None else float(tune_s))
         gains: dict[str, Any] = {}
         records: dict[str, Any] = {}
-        for name, (cost, grid, x0) in self.searches(plant, S, seed).items():
+        for name in TUNED:
             if which is not None and name not in which:
                 continue
-            def tune(on_eval, cost=cost, grid=grid, x0=x0):
-                return grid_then_coordinate(cost, grid, x0, stages=STAGES, description=desc,
-                                            max_evaluations=tune_budget, on_evaluation=on_eval)
 
-            if rig is None:
-                progress.start(f"{name} (tuning)")
-                r = tune(lambda k, b: progress.update(min(k / b, 0.999)))
-                progress.done()
-                gains[name], records[name] = dict(r.gains), {**r.to_dict(), "source": "tuned (every run)"}
-                continue
-            procedure = {"grid": grid, "x0": x0, "stages": STAGES, "tune_s": tune_len, "noise_seed": seed + 1000,
-                         "cost": COST_TEXT, "max_evaluations": tune_budget, "mismatch_seed": 0,
-                         "heave_amplitude_m": self.amplitude_for(scale), "omega_rad_s": self.omega_rad_s,
-                         "velocity": VELOCITY, "kalman_R_m2": sensor_variance_m2(plant.design)}
-            cg = gains_for(self.name, name, rig, "zju6dof", retune=retune, package=None, procedure=procedure,
-                           tune=tune, expected=list(x0), progress=progress)
+            def run_tune(_on_eval, name=name):
+                return self.tune(name, tune_len, seed, rig=rig, tune_budget=tune_budget)
+
+            proc = self.procedure(name, rig, seed, tune_len, tune_budget)
+            cg = gains_for(self.name, name, rig, "zju6dof", retune=retune, package=None, procedure=proc,
+                           tune=run_tune, expected=list(proc["space"]), progress=progress)
             gains[name], records[name] = cg.gains, cg.to_dict()
         return gains, records
 
     # -- run ------------------------------------------------------------------------
+    def _assess(self, name: str, gains: dict[str, float], rig, seed: int, tune_len: float, scale,
+                prior_N: float = 0.0) -> tp.Assessment:
+        """:func:`optctl.tuning_policy.assess` of ``gains`` on the reported seed (tuning-run length)."""
+        return tp.assess(self.evaluation(name, rig, tune_len, prior_N), gains, tp.HYDRAULIC_SET, seed=seed,
+                         error_bound=self.error_bound_mm(scale))
+
+    @staticmethod
+    def _policy_metrics(a: tp.Assessment, record: dict[str, Any] | None) -> dict[str, Any]:
+        """``robust_ok`` (reported seed) and the tuning record's view of the same gains."""
+        out: dict[str, Any] = {"robust_ok": bool(a.robust_ok), "roughness_ok": bool(a.roughness_ok),
+                               "robust_failures": "; ".join(f"{k}: {v}" for k, v in a.failures.items())}
+        for v, r in a.variants.items():
+            out[f"{v}_error_mm"] = float(r.get("error", math.inf))
+        t = (record or {}).get("tuning") or {}
+        if "robust_ok" in t:
+            out["robust_ok_tuning_seed"] = bool(t["robust_ok"])
+        return out
+
     def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
             tune_budget: int | None = None) -> ExperimentResult:
         """Run every controller on ``rig`` (``None``: the built-in ``zju6dof``).
 
-        ``retune`` re-runs the tuning procedure even when a cached result exists;
-        ``tune_budget`` caps each search at that many distinct evaluations (``None``:
-        the full recorded procedure; a small budget is for quick checks and tests).
+        The tuned controllers' gains come from :meth:`tuned_gains` (cached by rig content
+        hash; ``retune`` re-runs the policy even when a cached result exists;
+        ``tune_budget``: candidates per search round, default :meth:`budget`).
         """
         check_rig(self.name, self.rig_legs, rig)
         self._duration = float(duration_s)
         plant = self._plant(rig)
         n = plant.n
-        dt = plant.dt_s
         scale = reference_scale(rig, "zju6dof", plant.design)
-        if rig is None and not retune and tune_budget is None:
-            tuned, records = self._tune_all(plant, seed, progress)
-        else:
-            tuned, records = self._tune_all(plant, seed, progress, scale, rig if rig is not None else _builtin_rig(),
-                                            retune, tune_budget)
+        rig_ = rig if rig is not None else _builtin_rig()
+        tune_len = min(self.tune_s, float(duration_s))
+        tuned, records = self._tune_all(seed, progress, rig_, retune, tune_budget)
         S = self._setup(plant, duration_s, scale)
         extra: dict[str, Any] = {
             "mismatch": plant.mismatch_report,
@@ -325,54 +585,74 @@ class Seed001Experiment(Experiment):
             "velocity_estimator": VELOCITY,
             "tuning": records,
             "gains": tuned,
+            "p_ff_dir_law_gains": pff_dir_gains(tuned["p-ff-dir"]),
+            "tuning_policy": {"function": "optctl.tuning_policy.tune", "cost": POLICY_COST_TEXT,
+                              "tuning_seed": seed + tp.TUNING_SEED_OFFSET, "tune_s": tune_len,
+                              "error_bound_mm": self.error_bound_mm(scale),
+                              "uncertainty": tp.HYDRAULIC_SET.to_dict(), "roughness_budget": tp.ROUGHNESS_BUDGET,
+                              "budget_per_round": {k: self.budget(self.search_space(k, plant), tune_budget)
+                                                   for k in TUNED},
+                              "robust_ok": "tp.assess of the gains on the reported seed, tuning-run length; "
+                                           "robust_ok_tuning_seed: the tuning result's"},
+            "paper_gain_runs": {},
             "rig": rig_record(rig, "zju6dof"),
         }
         runs: list[ControllerRun] = []
 
+        def one(name: str, g: dict[str, float], prior_N: float = 0.0, label: str | None = None):
+            law = controller_law(name, plant.design, plant.dt_s)
+            p = controller_params(name, law, g, prior_N)
+            progress.start(label or name)
+            tr = simulate(plant, law, S.ref, seed=seed, params=p, progress=progress.update)
+            progress.done()
+            return law, p, tr
+
         # proposed
         g = tuned["cascade-dob"]
-        law = self._cascade(plant, True)
-        p = self._cascade_params(law, g)
-        progress.start("cascade-dob")
-        tr = simulate(plant, law, S.ref, seed=seed, params=p, progress=progress.update)
-        progress.done()
+        law, p, tr = one("cascade-dob", g)
         m_design = g["m_kg"]
         run_dob = self._metrics("cascade-dob", S, tr, cascade=True, m_kg=m_design)
         runs.append(run_dob)
         mask = settle_mask(tr.t_s, RAMP_S)
         Fd_true = tr.truth["Fp"] - m_design * tr.truth["qdd"]
-        mean_load = float(np.mean(Fd_true[mask]))
+        mean_load = float(np.mean(Fd_true[mask])) if mask.any() else float("nan")
         extra["mean_true_load_N"] = mean_load
         extra["cascade_params"] = dict(zip(law.param_names, map(float, p)))
-        extra["velocity_rms_error_m_s"] = vel = self._velocity_comparison(tr, n, dt, sensor_variance_m2(plant.design))
+        extra["velocity_rms_error_m_s"] = vel = self._velocity_comparison(tr, n, plant.dt_s,
+                                                                         sensor_variance_m2(plant.design))
         run_dob.metrics["rmse_vel_kalman_mm_s"] = 1e3 * vel["kalman"]
         run_dob.metrics["rmse_vel_diff_mm_s"] = 1e3 * vel["diff_lpf"]
+        run_dob.metrics.update(self._policy_metrics(self._assess("cascade-dob", g, rig_, seed, tune_len, scale),
+                                                    records["cascade-dob"]))
 
-        # prior-estimate variants: same gains, no observer
+        # prior-estimate variants: same gains, no observer (the "no DOB" per-term switch)
         for name, fac in PRIOR_FACTORS.items():
-            lp_ = self._cascade(plant, False, fac * mean_load)
-            pp = self._cascade_params(lp_, {k: v for k, v in g.items()})
-            pp[len(lp_.param_names) - n :] = fac * mean_load
-            progress.start(name)
-            trp = simulate(plant, lp_, S.ref, seed=seed, params=pp, progress=progress.update)
-            progress.done()
+            prior = fac * mean_load
+            _, _, trp = one(name, g, prior)
             r = self._metrics(name, S, trp, cascade=True, m_kg=m_design)
-            r.metrics["prior_N"] = fac * mean_load
+            r.metrics["prior_N"] = prior
+            r.metrics.update(self._policy_metrics(self._assess(name, g, rig_, seed, tune_len, scale, prior), None))
             runs.append(r)
 
-        # baselines
-        gp = tuned["p-ff"]
-        progress.start("p-ff")
-        trb = simulate(plant, p_ff_law(n, dt).compiled(), S.ref, seed=seed,
-                       params=p_ff_params(n, gp["Kp"], gp["Kv"]), progress=progress.update)
-        progress.done()
-        runs.append(self._metrics("p-ff", S, trb))
-        gi = tuned["pid"]
-        progress.start("pid")
-        trb = simulate(plant, pid_law(n, dt).compiled(), S.ref, seed=seed,
-                       params=pid_baseline_params(n, gi["Kp"], gi["Ki"], gi["Kd"]), progress=progress.update)
-        progress.done()
-        runs.append(self._metrics("pid", S, trb))
+        # baselines: the paper-literal P+FF, the direction-dependent one, PID
+        for name in ("p-ff", "p-ff-dir", "pid"):
+            _, _, trb = one(name, tuned[name])
+            r = self._metrics(name, S, trb)
+            r.metrics.update(self._policy_metrics(self._assess(name, tuned[name], rig_, seed, tune_len, scale),
+                                                  records[name]))
+            runs.append(r)
+
+        # the paper's gains (cascade) and the searches' starts (baselines: the paper gives none)
+        nominal = tp.NOMINAL.cached_hydraulic_plant(rig_, mismatch=True, mismatch_seed=0)
+        for name in TUNED:
+            g0 = self.start_gains(name, nominal)
+            _, _, tr0 = one(name, g0, label=f"{name} (paper gains)")
+            r0 = self._metrics(name, S, tr0, cascade=name == "cascade-dob", m_kg=g0.get("m_kg", 0.0))
+            a0 = self._assess(name, g0, rig_, seed, tune_len, scale)
+            extra["paper_gain_runs"][name] = {
+                "gains": g0, "source": "paper (Pi & Wang 2010, Section 4; design mass: leg share)"
+                if name == "cascade-dob" else "search start (the paper states no baseline gains)",
+                "diverged": bool(tr0.diverged), **r0.metrics, **self._policy_metrics(a0, None)}
 
         if self.valve_attribution:
             extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress, rig, scale)
@@ -435,6 +715,7 @@ class Seed001Experiment(Experiment):
             "mean_joint_mm": 1e3 * float(np.mean(e[m])),
             "max_task_mm": 1e3 * peak(np.linalg.norm(pos[m5], axis=1)),
             "sat_fraction": float(np.mean(tr.status[m] == 1)),
+            "roughness": tp.roughness(tr.u, S.plant.dt_s) if tr.n > 4 else math.inf,
         }
         series = {"t_s": tr.t_s, "q_ref_m": tr.ref[:, :n], "q_true_m": tr.truth["q"], "q_meas_m": tr.y[:, :n],
                   "u": tr.u, "X_true": tr.truth["X"], "X_ref": S.X_ref[: tr.n]}
@@ -464,7 +745,7 @@ class Seed001Experiment(Experiment):
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         s0 = result.run("cascade-dob").series
         ax[0].plot(s0["t_s"], s0["q_ref_m"][:, leg], "k--", label="reference")
-        for name in ("cascade-dob", "p-ff", "pid"):
+        for name in ("cascade-dob", "p-ff", "p-ff-dir", "pid"):
             s = result.run(name).series
             ax[0].plot(s["t_s"], s["q_true_m"][:, leg], label=name)
             ax[1].plot(s["t_s"], 1e3 * (s["q_ref_m"][:, leg] - s["q_true_m"][:, leg]), label=name)

@@ -48,5 +48,5 @@ EXPERIMENT = Seed001Experiment(
     amplitude_m=0.050,
     default_duration_s=32.0,  # two periods
     ci_duration_s=8.0,  # half a period: includes the velocity reversal at t = 4 s
-    tune_s=6.0,  # includes the velocity reversal at t = 4 s
+    tune_s=17.0,  # the 1 s fade-in + one whole period: both directions and both reversals (t = 4, 12 s)
 )

@@ -24,11 +24,13 @@ from optctl.models.hydraulics import load_cylinder, orifice_flows
 from optctl.runner import Progress
 
 
-#: The recorded result of the cascade-dob tuning this experiment runs on zju6dof (seed-001's
-#: procedure: grid then coordinate search, 6 s runs, noise seed 1000; 78 evaluations, cost
-#: 2.606e-5; ``EXPERIMENT.cascade_gains(0, Progress(False))`` on 2026-12-16, identical before
-#: and after the public-API refactor 9605b85). The procedure itself runs in
-#: tests/test_seed001.py; repeating its 78 six-second runs here took most of this file's time.
+#: The recorded result of the cascade-dob tuning this experiment runs on zju6dof
+#: (:meth:`CompareAnalyticMPC.cascade_gains`, built-in rig: seed 001's *pre-policy* procedure,
+#: grid then coordinate search, 6 s runs, noise seed 1000, which compare_analytic_mpc still runs
+#: through ``_seed001_common.GRIDS / STAGES / cost_function``; seed 001 itself now tunes by
+#: ``optctl.tuning_policy``, issue 15); 78 evaluations, cost 2.606e-5;
+#: ``EXPERIMENT.cascade_gains(0, Progress(False))`` on 2026-12-16, identical before and after the
+#: public-API refactor 9605b85. Repeating its 78 six-second runs here took most of this file's time.
 RECORDED_CASCADE_TUNING = {
     "gains": {"lam_per_s": 140.0, "phi_m_s": 0.3, "ki_per_s": 420.0, "m_kg": 132.33333333333331, "ko_per_s": 120.0},
     "cost": 2.6060145816608413e-05,
