@@ -162,6 +162,22 @@ def test_dense_equals_qrqp_law_along_recorded_closed_loops(n20):
         assert np.abs(Y2[:, 0] - Y[:, 0]).max() < 1e-8  # [m]
 
 
+def test_stress_run_stays_below_the_cap_without_fallbacks(n20):
+    """The saturating stress run (square wave through the stroke bound, +4 kN load step;
+    ``nmpc_stress_trajectory``, N = 20, 1200 steps, seed 0): every step solved (status OK,
+    no fallback), the valve saturated on most steps and the stroke bound reached, at most
+    52 iterations measured -- the default cap (100) leaves about 2x."""
+    from optctl.mpc.nonlinear import nmpc_stress_trajectory
+
+    nm, new, _ = n20
+    Y, R = nmpc_stress_trajectory(new, steps=1200, seed=0)
+    U, S, D, _ = _replay(new, Y, R)
+    assert np.all(S == Status.OK) and np.all(D[:, 2] == 0)
+    assert np.mean(np.abs(U) >= 0.999 * nm.u_max) > 0.5
+    assert Y[:, 0].max() > nm.ubw[nm._ix[1]] * nm.sx[0] - 1e-3  # [m] at the stroke bound
+    assert D[:, 0].max() <= 60 and new.cap >= 1.9 * D[:, 0].max()
+
+
 def test_iteration_cap_and_infeasible_qp_fall_back_like_the_qrqp_law(n8):
     """Cap 1 on a saturating loop: capped steps return FALLBACK, diag[2] = 2 and the
     shifted plan's command; an infeasible QP (piston 1 mm from the stroke end moving out

@@ -64,9 +64,14 @@ from optctl.protocol import CasadiLaw, Status
 
 __all__ = ["DenseRTILaw", "dense_rti_law", "nmpc_rti_target", "DEFAULT_RTI_CAP"]
 
-#: Iteration cap of the dense RTI QP (one block: N inputs, 2N two-sided rows). See
-#: :class:`DenseRTILaw` (``cap``) for how it was chosen.
-DEFAULT_RTI_CAP = 60
+#: Iteration cap of the dense RTI QP (one block: N = 20 inputs, 2N two-sided rows).
+#: Measured (N = 20, no cap): the target's 3 Hz sine and the 20 mm step runs need at most 21
+#: (the cold start; p99 10), the stress run (:func:`optctl.mpc.nonlinear.nmpc_stress_trajectory`,
+#: 1200 steps, seeds 0 and 1) at most 52 (p99 14 / 19) with the stroke bound active. The QP
+#: costs 3.5 + 0.41 us per iteration (-O2, best of 30 calls, 900 instances, residual <= 1.1
+#: us), so the cap of 100 (about 2x the worst measured) bounds a capped feedback QP by
+#: about 46 us (feedback goal 80 us). Was 60 (3N; only 8 above the stress run's worst).
+DEFAULT_RTI_CAP = 100
 _DIR = Path(__file__).with_name("dense_qp")
 
 
@@ -109,10 +114,8 @@ class DenseRTILaw(CasadiLaw):
     nmpc : HydraulicNMPC
         ``solver="rti"``.
     cap : int
-        Active-set iteration cap of the QP. Measured on the target's closed loops
-        (:func:`optctl.mpc.nonlinear.nmpc_cylinder_trajectory`, N = 20): see
-        ``tests/test_nmpc_dense_rti.py`` and docs/codegen.md; the default
-        :data:`DEFAULT_RTI_CAP` = 3N leaves margin above the worst step measured.
+        Active-set iteration cap of the QP; the default :data:`DEFAULT_RTI_CAP` (100) is
+        about twice the worst step measured on the stress run (see there).
     name : str
         Law name and C prefix.
 
@@ -816,7 +819,7 @@ bench_rti_@P@: bench_rti_@P@.c @P@_testdata.c @P@_testdata.h $(LIB)
 run_test_rti: test_rti_@P@
 \t./test_rti_@P@
 run_bench_rti: bench_rti_@P@
-\t./bench_rti_@P@
+\t./bench_rti_@P@ $(BENCH_N)
 test: run_test_rti
 bench: run_bench_rti
 .PHONY: run_test_rti run_bench_rti

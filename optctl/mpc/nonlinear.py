@@ -67,7 +67,8 @@ from optctl.mpc.qp import DEFAULT_OSQP_SETTINGS
 from optctl.protocol import Controller, Status, StepInfo
 
 __all__ = ["NMPCWeights", "cylinder_ode", "rk4_map", "HydraulicNMPC", "CODEGEN_TARGETS", "nmpc_rti_target",
-           "nmpc_cylinder_trajectory", "nmpc_rti_design"]
+           "nmpc_cylinder_trajectory", "nmpc_rti_design",
+           "nmpc_stress_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -834,7 +835,8 @@ def nmpc_rti_design(rig=None, *, N: int = 20, dt_s: float | None = None, m_kg: f
 
 def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, amp_m: float | None = None,
                              f_Hz: float = 3.0, step_m: float = 0.0,
-                             Fd_N: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                             Fd_N: float | None = None, square: bool = False,
+                             Fd_step_N: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     r"""Inputs ``(Y, R)`` an NMPC law (or :class:`HydraulicNMPC`) saw on the cylinder plant.
 
     Plant (richer than the design model): the same cylinder with the pressure-dependent
@@ -854,7 +856,10 @@ def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, 
     and unsaturates, so qrqp's active set changes: median 1, p99 9, max 21 iterations
     over the 200 steps); ``a = 0.05, f = 0.6`` is the seed-001 heave (never saturates,
     one qrqp iteration per step). A step ``s`` entering the preview horizon is the
-    hardest case (up to 28 iterations).
+    hardest case (up to 28 iterations). ``square=True``: the sine replaced by its sign (a
+    square wave of half period :math:`1/(2f)`, every edge saturates the valve) and, with
+    ``Fd_step_N``, the load (plant and measurement) stepped by that much from the middle
+    of the run: the stress run of :func:`nmpc_stress_trajectory`.
 
     Returns
     -------
@@ -881,11 +886,24 @@ def nmpc_cylinder_trajectory(law, rig=None, *, steps: int = 200, seed: int = 0, 
     Y, R = np.empty((steps, 5)), np.empty((steps, nmpc.N + 1))
     for k in range(steps):
         t = (k + np.arange(nmpc.N + 1)) * dt
-        R[k] = centre + amp_m * np.sin(2 * np.pi * f_Hz * t) + step_m * (t >= 0.2)
-        Y[k] = np.r_[x, Fd_N] + sig * rng.standard_normal(5)
+        wave = np.sin(2 * np.pi * f_Hz * t)
+        R[k] = centre + amp_m * (np.where(wave >= 0.0, 1.0, -1.0) if square else wave) + step_m * (t >= 0.2)
+        Fk = Fd_N + (Fd_step_N if k >= steps // 2 else 0.0)
+        Y[k] = np.r_[x, Fk] + sig * rng.standard_normal(5)
         u, s, _ = law.step(s, Y[k], R[k] if nmpc.preview else R[k, :1])
-        x = np.asarray(plant(x, float(u[0]), Fd_N)).ravel()
+        x = np.asarray(plant(x, float(u[0]), Fk)).ravel()
     return Y, (R if nmpc.preview else R[:, :1])
+
+
+def nmpc_stress_trajectory(law, *, steps: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    r"""Saturating stress run of the cylinder NMPC (zju6dof cylinder, 0.5 m stroke, bounds
+    5 mm from the ends): a 2 Hz square wave of :math:`\pm 0.23` m about mid-stroke (each
+    edge saturates the valve for tens of samples and drives the plan into the stroke
+    bounds, 5 mm beyond the reference) and a +4 kN load step at mid-run (the design model
+    has no supply pressure; the step takes the force margin a supply drop would take), on
+    the air-release plant with seeded sensor noise (:func:`nmpc_cylinder_trajectory`)."""
+    return nmpc_cylinder_trajectory(law, steps=steps, seed=seed, amp_m=0.26, f_Hz=0.75, square=True,
+                                    Fd_step_N=4000.0)
 
 
 #: Discovered by :mod:`optctl.codegen.targets` (``optctl codegen --list``). Empty: the
