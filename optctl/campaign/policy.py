@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -281,18 +280,16 @@ def route_policy_tuning(exp: Any, experiment: str, client: Any) -> Iterator[None
 
 def tune_policy_controller(exp: Any, experiment: str, controller: str, *, rig: Any, duration_s: float | None,
                            seed: int, budget: int | None, workers: int | None, scheduler: str | None,
-                           client: Any, out_path: Any, progress: bool):
-    """:func:`optctl.campaign.tune.tune_controller` for a policy experiment (module docstring).
+                           client: Any, progress: bool) -> tuple[tp.TuningResult, float, int]:
+    """The search of :func:`optctl.campaign.tune.tune_controller` for a policy experiment
+    (module docstring): ``(result, wall time [s], worker processes)``.
 
     Validates (before any cluster starts): the controller against ``exp.controllers``,
     ``--rig`` and ``--budget`` against what ``exp.tune`` takes, the duration and seed;
     then captures the call once here (the experiment really reaches
-    :func:`optctl.tuning_policy.tune`). No cache entry: policy experiments tune on every
-    run; the gains file (``out_path``) is ``{gain: value}`` of the tuned gains.
+    :func:`optctl.tuning_policy.tune`).
     """
     from optctl.campaign.engine import _make_client
-    from optctl.campaign.tune import TuneOutcome
-    from optctl.fsutil import atomic_write_json
     from optctl.runner import validate_run_options
 
     name = getattr(exp, "name", experiment)
@@ -341,8 +338,4 @@ def tune_policy_controller(exp: Any, experiment: str, controller: str, *, rig: A
     if not isinstance(res, tp.TuningResult):
         raise ExperimentError(f"experiment {name}: tune() returned {type(res).__name__}, "
                               "not an optctl.tuning_policy.TuningResult")
-    gains = {k: float(v) for k, v in res.gains.items()}
-    if out_path is not None:
-        atomic_write_json(out_path, gains, indent=1)
-    return TuneOutcome(gains, float(res.cost) if math.isfinite(res.cost) else math.inf, len(res.log), None,
-                       out_path, wall, n_workers, res.to_dict())
+    return res, wall, n_workers

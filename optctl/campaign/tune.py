@@ -269,9 +269,17 @@ def tune_controller(
     if is_policy_experiment(exp):  # tunes by optctl.tuning_policy.tune (optctl.campaign.policy)
         if rig is not None and not isinstance(rig, _rig_class()):
             rig = _rig_class().coerce(rig)
-        return tune_policy_controller(exp, exp.name if ":" not in experiment else experiment, controller, rig=rig,
-                                      duration_s=duration_s, seed=seed, budget=budget, workers=workers,
-                                      scheduler=scheduler, client=client, out_path=out_path, progress=progress)
+        res, wall, n = tune_policy_controller(exp, exp.name if ":" not in experiment else experiment, controller,
+                                              rig=rig, duration_s=duration_s, seed=seed, budget=budget,
+                                              workers=workers, scheduler=scheduler, client=client, progress=progress)
+        gains = {k: float(v) for k, v in res.gains.items()}
+        if out_path is not None:
+            from optctl.fsutil import atomic_write_json
+
+            atomic_write_json(out_path, gains, indent=1)
+        # no cache entry: a policy experiment tunes on every run
+        return TuneOutcome(gains, float(res.cost) if math.isfinite(res.cost) else math.inf, len(res.log), None,
+                           out_path, wall, n, res.to_dict())
     if not _accepts(exp.run, "rig"):
         raise ExperimentError(f"experiment {exp.name}: its run() takes no rig=, so it has no cached tuning "
                               "procedure to run; tune it with optctl run --retune")
