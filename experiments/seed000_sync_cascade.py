@@ -52,10 +52,13 @@ Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
 - every tuned controller's metrics carry :meth:`~optctl.tuning_policy.TuningResult.metrics`
   (``robust_ok``, ``roughness`` and budget, ``tune_<variant>_metric``; a non-finite one,
   e.g. a diverged variant of a non-robust result, only in ``extra["gain_sources"]``) and
-  ``roughness_run`` (the reported run's roughness); ``extra["paper_gain_runs"]`` has
+  ``roughness_run`` (the reported run's roughness) and ``robust_ok_reported_seed``
+  (:func:`optctl.tuning_policy.assess` of the gains on the reported seed and run length;
+  the record in ``extra["assessment_reported_seed"]``); ``extra["paper_gain_runs"]`` has
   each law at the paper's gains (``PAPER_GAINS``, printed without units: taken as SI,
   no rescaling — the outer gains are then ~4-5 orders of magnitude below what the plant
-  needs; PID: the paper prints none, so the design start);
+  needs; PID: the paper prints none, so the design start), each with its ``assess``
+  ``robust_ok`` and failures;
 - ``extra["beta_sweep"]``: the tuned sync-cascade gains with beta over ``BETA_SWEEP`` (0
   up), ``min(SWEEP_S, duration)`` = 4 s runs on the reported seed, until the first run
   diverges or leaves the 20 mm bound; part of every run, CI duration included (10 runs of
@@ -500,11 +503,15 @@ class SyncCascadeExperiment(Experiment):
             raise ConfigError(f"{self.name}.tune: duration_s must exceed the {RAMP_S} s fade-in, got {duration_s!r}")
         budget = TUNE_BUDGET[name] if budget is None else max(2, int(budget))
         space, start = gain_space(name, rig)
-        evaluate = functools.partial(_evaluate, name=name, duration_s=float(duration_s), rig=rig)
-        return tp.tune(evaluate, space, initial=start, uncertainty=tp.HYDRAULIC_SET, budget=budget, seed=int(seed),
+        return tp.tune(self._evaluator(name, duration_s, rig), space, initial=start, uncertainty=tp.HYDRAULIC_SET, budget=budget, seed=int(seed),
                        error_bound=ERROR_BOUND_MM,
                        description=f"seed000 {name}: max_task_mm after the {RAMP_S} s fade-in, {duration_s} s run, "
                                    f"mismatch seed {MISMATCH_SEED}; bounded: max_task_mm [mm]")
+
+    @staticmethod
+    def _evaluator(name: str, duration_s: float, rig=None):
+        """The policy's ``evaluate`` of ``name`` on ``duration_s`` runs (picklable partial)."""
+        return functools.partial(_evaluate, name=name, duration_s=float(duration_s), rig=rig)
 
     def procedure(self, name: str, tune_s: float, seed: int, budget: int | None, rig=None) -> dict:
         """What defines ``name``'s tuning on ``rig`` (hashed into its cache entry)."""
@@ -604,7 +611,7 @@ class SyncCascadeExperiment(Experiment):
             tune_s = float(self.load_gains().get("tune_s", TUNE_S))
         G = {k: v.gains for k, v in cg.items()}
         records = {k: v.to_dict() for k, v in cg.items()}
-        runs = []
+        runs, assessed = [], {}
         for name in TUNED:
             progress.start(name)
             tr, Xr, jr = self.simulate_one(name, self.params_of(name, G[name], rig=rig), duration_s, seed,
@@ -615,6 +622,11 @@ class SyncCascadeExperiment(Experiment):
             # non-finite entries (a variant that diverged: None in the record) stay in
             # extra["gain_sources"] only: run metrics are numbers
             r.metrics.update({k: v for k, v in policy_metrics(cg[name].tuning).items() if v is not None})
+            # the same checks on the reported seed and run length (docs/tuning.md)
+            a = tp.assess(self._evaluator(name, duration_s, rig), G[name], tp.HYDRAULIC_SET, seed=seed,
+                          error_bound=ERROR_BOUND_MM)
+            r.metrics["robust_ok_reported_seed"] = bool(a.robust_ok)
+            assessed[name] = a.to_dict()
             if not r.metrics["robust_ok"]:
                 r.message = " ".join(x for x in (r.message, "tuning found no gain set meeting the policy: "
                                                  "least-violating gains") if x)
@@ -624,8 +636,11 @@ class SyncCascadeExperiment(Experiment):
             g = self.paper_gains(name)
             tr, Xr, jr = self.simulate_one(name, self.params_of(name, g, rig=rig), duration_s, seed, rig=rig)
             m = self.metrics(name, tr, Xr, jr, rig=rig).metrics
+            pa = tp.assess(self._evaluator(name, duration_s, rig), g, tp.HYDRAULIC_SET, seed=seed,
+                           error_bound=ERROR_BOUND_MM)
             paper[name] = {"gains": g, "diverged": bool(tr.diverged), "roughness": tp.roughness(tr.u, b["dt"]),
-                           **{k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "sat_fraction")}}
+                           **{k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "sat_fraction")},
+                           "robust_ok": bool(pa.robust_ok), "failures": dict(pa.failures)}
         sweep_s = min(SWEEP_S, float(duration_s))
         sweep = self.beta_sweep(G["sync-cascade"], sweep_s, seed, rig=rig) if sweep_s > RAMP_S else []
         extra = {
@@ -642,6 +657,7 @@ class SyncCascadeExperiment(Experiment):
             "roughness_budget": tp.ROUGHNESS_BUDGET,
             "error_bound_mm": ERROR_BOUND_MM,
             "paper_gain_runs": paper,
+            "assessment_reported_seed": assessed,
             "paper_gains_note": "PAPER_GAINS printed without units, taken as SI (no rescaling); pid: the design "
                                 "start (the paper prints no PID gains)",
             "beta_sweep": sweep,

@@ -48,6 +48,12 @@ def test_every_tuned_controller_reports_the_policy(result):
         assert 0 < r.metrics["roughness_run"] <= tp.ROUGHNESS_BUDGET, r.name
         for v in tp.HYDRAULIC_SET.variants:
             assert r.metrics[f"tune_{v.name}_metric"] <= res.extra["error_bound_mm"], (r.name, v.name)
+        # the reported seed's check of the same set: consistent with its failures
+        a = res.extra["assessment_reported_seed"][r.name]
+        assert r.metrics["robust_ok_reported_seed"] is (not a["failures"]) is a["robust_ok"]
+        assert set(a["variants"]) == {v.name for v in tp.HYDRAULIC_SET.variants}
+        # the same run, forward kinematics on every 5th sample: a subset of the reported peak's samples
+        assert 0.8 * r.metrics["max_task_mm"] <= a["variants"]["nominal"]["metric"] <= r.metrics["max_task_mm"]
     assert res.extra["tuning_seed"] == 1000 and res.extra["tuning_policy"] == "optctl.tuning_policy.tune"
     assert res.extra["gains"]["cascade-nosync"].keys() == res.extra["gains"]["sync-cascade"].keys() - {"beta_m2_s"}
 
@@ -64,6 +70,9 @@ def test_paper_gains_are_reported_beside_the_tuned(result):
     assert "beta_m2_s" not in pg["cascade-nosync"]["gains"]
     for name, r in pg.items():
         assert r["diverged"] or math.isfinite(r["max_task_mm"]), name
+        assert r["robust_ok"] is (not r["failures"]), name
+        if r["diverged"]:
+            assert not r["robust_ok"] and "nominal" in r["failures"], name
         # the tuning is visible: the tuned law is better than at the paper's (start) gains
         assert r["diverged"] or res.run(name).metrics["max_task_mm"] < r["max_task_mm"], name
 
