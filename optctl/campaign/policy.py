@@ -191,10 +191,13 @@ def evaluate_policy_job(job: Mapping[str, Any], gains: Mapping[str, float], vari
 class PolicyEngineMap:
     """``map_fn`` for :func:`optctl.tuning_policy.parallel`: a search's jobs as Dask tasks.
 
-    Jobs whose ``evaluate`` is the one of the :func:`~optctl.tuning_policy.tune` call in
-    progress (:func:`~optctl.tuning_policy.current_tune`) become
-    :func:`evaluate_policy_job` tasks on ``client``; any other jobs (another
-    ``evaluate``, no client) run in this process. Results keep the order of the jobs.
+    A batch of two or more jobs whose ``evaluate`` is the one of the
+    :func:`~optctl.tuning_policy.tune` call in progress
+    (:func:`~optctl.tuning_policy.current_tune`) becomes :func:`evaluate_policy_job` tasks
+    on ``client``; any other batch (another ``evaluate``, no client, or a single job —
+    a Nelder–Mead step's nominal run: nothing to run beside it, the workers idle, so it
+    runs here without a round trip) runs in this process. Results keep the order of
+    the jobs.
 
     Parameters
     ----------
@@ -220,7 +223,7 @@ class PolicyEngineMap:
     def __call__(self, fn: Callable, jobs: Sequence[tuple]) -> list[dict[str, Any]]:
         jobs = list(jobs)
         cur = tp.current_tune()
-        if (self.client is None or self.job is None or fn is not tp.run_job or cur is None
+        if (self.client is None or self.job is None or fn is not tp.run_job or cur is None or len(jobs) < 2
                 or any(j[0] is not cur[0] for j in jobs)):
             out = []
             for j in jobs:
