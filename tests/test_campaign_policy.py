@@ -162,3 +162,22 @@ def cli_resolve(name):
     from optctl.runner import resolve_experiment
 
     return resolve_experiment(name)
+
+
+def test_route_policy_tuning_wraps_tune_for_the_block_only():
+    class Exp:
+        name = "x"
+
+        def tune(self, name, duration_s, seed, **kw):
+            return tp.active_map()
+
+    exp = Exp()
+    fake_client = object()  # never reached: the wrapped tune makes no simulation
+    with policy.route_policy_tuning(exp, "x", fake_client):
+        assert "tune" in vars(exp)
+        m = exp.tune("c", 1.0, 0, tune_budget=3)
+        assert isinstance(m, policy.PolicyEngineMap) and m.job["controller"] == "c"
+        assert m.job["kw"] == {"tune_budget": 3} and m.client is fake_client
+    assert "tune" not in vars(exp) and exp.tune("c", 1.0, 0) is map
+    with policy.route_policy_tuning(exp, "x", None):  # no client: nothing changes
+        assert "tune" not in vars(exp)
