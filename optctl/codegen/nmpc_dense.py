@@ -491,7 +491,8 @@ class DenseRTILaw(CasadiLaw):
     # ------------------------------------------------------------------ package
     def codegen_hash_parts(self) -> list[bytes]:
         return [f.serialize().encode() for f in (self.shift_fn, self.init_fn, self.lin_all_fn, self.post_fn)] + [
-            (_DIR / "dqp.c").read_bytes(), (_DIR / "nmpc_rti.c").read_bytes(), _SPLIT_C.encode(),
+            (_DIR / "dqp.c").read_bytes(), (_DIR / "nmpc_rti.c").read_bytes(),
+            *(t.encode() for t in (_SPLIT_C, _SPLIT_H, _TEST_RTI, _BENCH_RTI, _MK_RTI, _CMAKE_RTI)),
             repr((self.cap, self.off)).encode()]
 
     def codegen_core(self, P: str, note: str) -> dict:
@@ -735,6 +736,26 @@ int main(void) {
     if (@P@_feedback(&ws, ynan, u, &info) != @U@_E_NONFINITE || !(u[0] == u[0])) { printf("NaN y\n"); bad = 1; }
     if (@P@_prepare(&ws, ynan, &@P@_td_r[0]) != @U@_E_NONFINITE) { printf("NaN y in prepare\n"); bad = 1; }
   }
+  {  /* adversarial inputs through the split API (seeded LCG): finite command, valid status */
+    double y[@U@_ALLOC(@U@_NY)], r[@U@_ALLOC(@U@_NR)];
+    unsigned long s = 12345UL;
+    static const double odd[6] = {0.0, 1e300, -1e300, 1e-300, 0.0, 0.0};
+    @P@_set_state(&ws, @P@_td_x0);
+    for (k = 0; k < 2000 && !bad; ++k) {
+      long row = k % @U@_TD_N;
+      int st;
+      for (i = 0; i < @U@_NY; ++i) {
+        s = s * 6364136223846793005UL + 1442695040888963407UL;
+        y[i] = @P@_td_y[row * @U@_NY + i] * (1.0 + 0.2 * ((double)((s >> 33) % 1000) / 1000.0 - 0.5));
+        if ((s >> 20) % 97 == 0) y[i] = (s >> 40) % 2 ? NAN : odd[(s >> 45) % 6];
+      }
+      for (i = 0; i < @U@_NR; ++i) r[i] = @P@_td_r[row * @U@_NR + i];
+      if ((s >> 25) % 53 == 0) r[(s >> 30) % @U@_NR] = INFINITY;
+      @P@_prepare(&ws, y, r);
+      st = @P@_feedback(&ws, y, u, &info);
+      if (!(u[0] == u[0]) || fabs(u[0]) > 1e300 || st < -127 || st > 127) { printf("fuzz %ld: u %g st %d\n", k, u[0], st); bad = 1; }
+    }
+  }
   printf(bad ? "test_rti_@P@: FAIL\n" : "test_rti_@P@: %d steps, split == step == recording\n", (int)@U@_TD_N);
   return bad;
 }
@@ -818,17 +839,25 @@ bench_rti_@P@: bench_rti_@P@.c @P@_testdata.c @P@_testdata.h $(LIB)
 \t$(CC) $(CFLAGS) bench_rti_@P@.c @P@_testdata.c $(LIB) $(LDLIBS) -o $@
 run_test_rti: test_rti_@P@
 \t./test_rti_@P@
+# the split-API replay under ASan/UBSan (own objects: the sanitize recipe builds its own later)
+run_test_rti_san: test_rti_@P@.c @P@.c @P@_core.c @P@_testdata.c @P@.h @P@_core.h @P@_testdata.h
+\t$(CC) $(CFLAGS) $(SAN) -c @P@.c -o @P@.rsan.o
+\t$(CC) $(CFLAGS) $(CORE_FLAGS) $(SAN) $(SAN_CORE_OPT) -c @P@_core.c -o @P@_core.rsan.o
+\t$(CC) $(CFLAGS) $(SAN) test_rti_@P@.c @P@_testdata.c @P@.rsan.o @P@_core.rsan.o $(LDLIBS) -o test_rti_@P@_san
+\t./test_rti_@P@_san
+sanitize: run_test_rti_san
 run_bench_rti: bench_rti_@P@
 \t./bench_rti_@P@ $(BENCH_N)
 test: run_test_rti
 bench: run_bench_rti
-.PHONY: run_test_rti run_bench_rti
+.PHONY: run_test_rti run_bench_rti run_test_rti_san
 """
 
 _CMAKE_RTI = """# split RTI: replay through @P@_prepare/@P@_feedback and the phase bench
 add_executable(test_rti_@P@ test_rti_@P@.c @P@_testdata.c)
 target_compile_options(test_rti_@P@ PRIVATE ${OPTCTL_WARN})
 target_link_libraries(test_rti_@P@ PRIVATE @P@)
+add_test(NAME test_rti_@P@ COMMAND test_rti_@P@)
 add_executable(bench_rti_@P@ bench_rti_@P@.c @P@_testdata.c)
 target_link_libraries(bench_rti_@P@ PRIVATE @P@)
 """
