@@ -642,15 +642,14 @@ int @P@_prepare(@P@_ws *ws, const double *y, const double *r) {
 int @P@_feedback(@P@_ws *ws, const double *y, double *u, @P@_info *info) {
   casadi_real *flag, *xc, *out[4];
   int i, status;
-  if (u == NULL) return @U@_E_ARG;
-  if (ws == NULL) {
-    for (i = 0; i < @U@_NU; ++i) u[i] = 0.0;
-    return @U@_E_ARG;
-  }
-  if (ws->magic != @U@_RTI_MAGIC) {
-    for (i = 0; i < @U@_NU; ++i) u[i] = 0.0;
-    if (info != NULL) info->status = @U@_E_NOT_INIT;
-    return @U@_E_NOT_INIT;
+  if (u == NULL || ws == NULL || ws->magic != @U@_RTI_MAGIC) {  /* as @P@_step */
+    status = u == NULL || ws == NULL ? @U@_E_ARG : @U@_E_NOT_INIT;
+    if (u != NULL) for (i = 0; i < @U@_NU; ++i) u[i] = 0.0;
+    if (info != NULL) {
+      info->status = status;
+      for (i = 0; i < @U@_ALLOC(@U@_NDIAG); ++i) info->diag[i] = 0.0;
+    }
+    return status;
   }
   flag = ws->w + @NPD@ + @NQR@;
   xc = flag + 1;
