@@ -127,7 +127,8 @@ TUNE_BUDGET_PER_GAIN = 25
 #: fifth of the motion is a limit cycle or a lost reference, not degraded tracking: measured on
 #: the imperfect plant (6 s, seed 0), the pre-policy P+FF and PID gains reach 11-22 mm on the
 #: bulk-modulus, flow-gain and loop-gain variants from 1 mm nominal (oscillation), the
-#: pre-policy cascade stays <= 6.2 mm on every variant.
+#: pre-policy cascade stays <= 6.2 mm on every variant (14.5 mm on the 17 s tuning run: the
+#: seed001_dob_cascade docstring).
 ERROR_BOUND_FRACTION = 0.2
 #: The policy's cost (the experiment's tracking metric, ``rmse_joint_mm``).
 POLICY_COST_TEXT = "rmse_joint_mm: RMS of q_d - q_true after the 1 s fade-in [mm], nominal plant"

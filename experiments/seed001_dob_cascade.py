@@ -3,31 +3,82 @@
 The paper's slow experiment: heave ``z = 1.540 + 0.050 sin(pi t / 8)`` m, other pose
 coordinates held, 500 Hz control on the realistic 6-DOF hydraulic platform (valve
 dynamics, friction, sensor noise, parameter mismatch). Controllers ``cascade-dob``,
-``cascade-prior-lo/mid/hi``, ``p-ff``, ``pid``; every tuned controller found by the same
-recorded coordinate search (see :mod:`optctl.experiments._seed001_common`, which holds
-the whole procedure, metrics and plots).
+``cascade-prior-lo/mid/hi`` (the "no DOB" switch: cascade-dob's gains, fixed prior),
+``p-ff`` (the paper's P + velocity feed-forward, one gain), ``p-ff-dir`` (issue 15
+section 4: one feed-forward gain per direction for the single-rod cylinder, area ratio
+0.53; :mod:`optctl.laws.pff_directional`) and ``pid``; every tuned controller tuned by
+the one policy :func:`optctl.tuning_policy.tune` (:meth:`Seed001Experiment.tune`; cost
+``rmse_joint_mm`` on the nominal plant over a 17 s tuning run = fade-in + one period, noise
+seed ``seed + 1000``, robust on ``HYDRAULIC_SET`` with peak joint error <= 10 mm, valve
+roughness <= 0.02; see :mod:`optctl.experiments._seed001_common`, which holds the whole
+procedure, metrics and plots). The per-term switch "no feedback linearisation" is not
+implemented (the cascade law has no such option).
+
+Tuning budget (measured, 2026-12-24, this machine: 2 cores shared with four other jobs,
+load average 4-6): one 6 s closed loop costs 0.045 s after compilation (the first run of
+a law on a plant 0.9-1.0 s, compiling the fused loop; unloaded); a candidate costs 1 +
+up to 5 variant runs (2.0-4.0 simulations per candidate measured: variants run only for
+candidates that can become the best). Budget: 25 candidates per searched gain and round
+(P+FF 50, P+FF-dir and PID 75, cascade 125), plus range extensions. Measured on zju6dof
+(17 s tuning run): cascade-dob 124 candidates / 294 simulations / 209 s, p-ff 46 / 151 /
+93 s, p-ff-dir 74 / 194 / 52 s, pid 148 / 243 / 115 s (one Kd extension); the whole
+32 s run 554 s including the tuning; the second run is served from the cache (100 s,
+its assessment and paper-gain runs). On the imperfect plant below: 807 s for the three
+noise seeds including the tuning (717 s seed 0 with tuning).
+
+Measured on the built-in rig (ideal servo plant, ``[imperfections] enabled = false``;
+mismatch seed 0, noise seed 0, 32 s; gains tuned on noise seed 1000), ``rmse_joint_mm``:
+cascade-dob 0.0218, cascade-prior-lo/mid/hi 0.190 / 0.188 / 0.191, p-ff 0.769,
+p-ff-dir 0.124, pid 0.0163; ``robust_ok`` (assessed on the reported seed) true for
+cascade-dob, p-ff, p-ff-dir and pid, false for the fixed priors (loop gain x 2: 12.7-14.3
+mm peak error). The paper's cascade gains (ki 30, lam 1, phi 0.3, ko 60; design mass
+the leg share) do not track (29.5 mm RMS; diverge at flow gain +15 % and loop gain x 2):
+the tuning is what makes the cascade work. The direction-dependent P+FF is 6.2x below
+the paper-literal one (tuned ``Kv_ratio`` = Kv_ret / Kv_ext = 1.45), more than issue 15's
+"halves". Disagreement with the paper: the tuned PID (Ki 1156) beats cascade-dob by
+1.34x at the slow trajectory; the cascade wins only at the faster one
+(``seed001-fast``).
 
 Plant imperfections (issue 15; ``[imperfections]`` of ``models/params/zju6dof.toml``,
-``docs/plant.md``): the built-in rig ships the section with ``enabled = false``, so the
-package run is on the ideal servo plant. The levels stated in that file (one set for
-every experiment and controller: one-sample delay, 16-bit DAC, null bias 1 % + drift
-0.5 %, valve hysteresis 3 %, lap 3 %, flow-gain asymmetry 5 % / nonlinearity 10 %,
-Stribeck breakaway 2 x Coulomb, hose compliance, 96 L/min pump + 10 L accumulator,
-sensor offsets/span errors, joint-centre kinematic error 0.3 mm) were not switched on
-by default because the seed-000 calibration target (PID maximum task error 3.3-13.2 mm,
-from forward kinematics of the measured leg lengths) is not reached with sourced
-levels: 2.5-3.0 mm (``docs/plant.md``, calibration record). On that plant switched on
-(``optctl run seed001-dob-cascade --rig FILE``, a copy of the file with
-``enabled = true``; every controller retuned by the procedure above, mismatch seed 0)
-``rmse_joint_mm`` on noise seeds 0 / 7 / 11: cascade-dob 0.298 / 0.295 / 0.303,
-cascade-prior-lo 0.296 / 0.308 / 0.313, -mid 0.300 / 0.292 / 0.292, -hi 0.367 / 0.336 /
-0.338, p-ff 0.384 / 0.389 / 0.382, pid 0.227 / 0.229 / 0.226; nothing saturates or
-diverges. Disagreement with the paper (and with issue 15's done-when): on the
-imperfect plant the tuned PID beats cascade-dob by 1.29-1.34x in RMS joint error,
-and cascade-dob is 1.26-1.32x, not >= 1.5x, below p-ff. The joint-centre error does not enter
-this metric (true leg lengths against the joint reference). The tuned gains come
-from the grid/coordinate search of :mod:`optctl.tuning`, not yet from
-:mod:`optctl.tuning_policy` (no robustness set, no ``robust_ok``).
+``docs/plant.md``): the built-in rig ships the section with ``enabled = false`` (the
+seed-000 calibration target is not reached with the sourced levels, ``docs/plant.md``).
+Calibration measurement on that plant switched on (a temporary copy of the file with
+``enabled = true`` as ``--rig FILE``; the shipped file unchanged): tuned **once** by
+the policy (reported seed 0 -> tuning seed 1000), the same gains run on noise seeds
+0 / 7 / 11 (32 s, mismatch seed 0), ``rmse_joint_mm``:
+
+- cascade-dob 0.525 / 0.563 / 0.538, ``robust_ok`` false on all three (no candidate
+  met the policy);
+- cascade-prior-lo/mid/hi 60-74 (lose the reference, saturated >= 99 %), false;
+- p-ff 0.530 / 0.531 / 0.530, ``robust_ok`` true / false / false (loop gain x 2: 17 mm);
+- p-ff-dir 0.528 / 0.528 / 0.527, true / true / false (loop gain x 2: 16.9 mm);
+- pid 0.283 / 0.285 / 0.283, true / true / false (loop gain x 2: 14.9 mm).
+
+Tuned gains: cascade-dob the least violating of 125 candidates (lam 48.6, phi 0.0040,
+ki 759, ko 808, m 50.6; its loop-gain x 2 run diverges, flow gain -15 % reaches 11.9 mm;
+roughness 0.018); p-ff Kp 33.0, Kv 4.30; p-ff-dir Kp 32.1, Kv 4.53, ratio 0.88; pid Kp
+34.3, Ki 176, Kd 5.2e-4. **Done-when not met**: cascade-dob is not 1.5x below p-ff
+(1.0x) and is 1.9x *above* the PID. Before (coordinate search, no robustness): pid
+0.227, cascade-dob 0.298, p-ff 0.384 — that cascade (lam 100, phi 0.03, ki 300, ko 21)
+fails the policy's loop-gain x 2 run on this plant (14.5 mm on the 17 s tuning run,
+seed 1000; rmse 0.298, roughness 0.011), and so do the P+FF and PID of then (6 s,
+seed 0: bulk modulus x 0.6 21.2 / 20.4 mm, loop gain x 2 21.8 / 10.8 mm from ~1 mm nominal). Evidence that
+the physics, not only the search, limits the cascade here (17 s tuning runs, seed 1000,
+lam 30-100, phi 0.03-0.1, ko 21, m 132): with force-loop gain ki <= 200 /s the legs do not
+follow at all (15-36 mm RMS, peak error 59-92 mm: the proportional force loop cannot
+drive the valve through the 3 % spool lap against the 2 x Coulomb breakaway), with
+ki = 300 /s they track but have no gain margin of 2 (lam 100 / phi 0.03: 0.298 mm, x 2
+run 14.5 mm; lam 30 / 0.03: 0.628 mm, 77.9 mm; lam 100 / 0.1: 0.585 mm, 12.0 mm). The
+roughness comes from the one-sample computation delay: on 6 s runs (seed 1000), switching
+off only the delay brings gains (lam 20, ki 300, ko 7) from 0.150 to 0.0026 and (lam 40.6,
+ki 560, ko 7.1) from 0.229 to 0.0054; no other single imperfection changes it by more
+than 11 %. The PID's integrator drives through the lap. The fixed-prior cascades, which share cascade-dob's
+gains but lack the observer, lose the reference and saturate on every seed (the
+issue's "knife edge" of noise seed 7 is now on every seed with these gains). The
+direction-dependent P+FF gains nothing on this plant (tuned ratio 0.88; the per-valve
+flow-gain asymmetry of 5 % and the lap dominate). ``robust_ok`` of the marginal
+baselines flips between noise seeds (the loop-gain x 2 runs sit at 10-17 mm against the
+10 mm bound).
 """
 
 from __future__ import annotations

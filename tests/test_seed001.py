@@ -86,7 +86,8 @@ def test_ranking(results, name):
         # (measured 0.0241 vs 0.0235 mm, seed 0, 8 s) — see the issue-3 closing note.
         assert 0.5 < M["pid"]["rmse_joint_mm"] / dob < 2.0
         # separate extending / retracting feed-forward gains: the single-rod cylinder's
-        # area ratio 0.53 (issue 15 s.4: "separate gains halve its error")
+        # area ratio 0.53 (issue 15 s.4: "separate gains halve its error"; measured 0.116
+        # vs 0.752 mm, seed 0, 8 s)
         assert M["p-ff-dir"]["rmse_joint_mm"] < 0.5 * M["p-ff"]["rmse_joint_mm"]
         # without the observer every prior is clearly worse ...
         for p in PRIORS:
