@@ -32,7 +32,8 @@ which the engine's local clusters now turn down
 worker with Dask's defaults and one with the engine's settings, load average 3.0-3.4 on
 2 cores): worker-process CPU per sample +8.6 % with Dask's defaults, +2.7 % with the
 engine's (its event-loop thread 0.76 s -> 0.10 s over the run); ``optctl bench sweep
---samples 8 --duration 4 --bare 8`` (load 3.9-4.2): wall -1.7 %, CPU +2.7 %.
+--samples 8 --duration 4 --bare 8`` (load 3.9-4.2): wall -1.7 %, CPU +2.7 %; at load
+6.3-6.4 (``--bare 7``): wall +2.1 %, inside the task +1.5 %, CPU +2.0 %.
 
 Goals (issue 16): speed-up >= 1.8 on 2 workers, overhead <= 5 %. On a shared machine
 the numbers include whatever else runs; the load average is printed.
@@ -205,6 +206,9 @@ def main(argv: list[str]) -> int:
               f"(load {ov['load'][0]:.1f} -> {ov['load'][1]:.1f}):")
         print(f"  wall per sample: engine {sum(ov['engine_s']) / n:.3f} s vs bare {sum(ov['bare_s']) / n:.3f} s "
               f"-> {100 * ov['overhead_wall']:+.1f} % (goal <= 5 %)")
+        ei, bi = sum(ov["engine_inside_s"]) / n, sum(ov["bare_inside_s"]) / n
+        print(f"  inside the task (a campaign queues tasks ahead: no round trip between samples): "
+              f"engine {ei:.3f} s vs bare {bi:.3f} s -> {100 * (ei / bi - 1):+.1f} %")
         print(f"  process CPU per sample: engine {sum(ov['engine_cpu_s']) / n:.3f} s vs bare "
               f"{sum(ov['bare_cpu_s']) / n:.3f} s -> {100 * ov['overhead_cpu']:+.1f} %")
         print(f"  first sample (one-time warm-up per process, not counted): engine {ov['warm_s']['engine']:.2f} s, "
