@@ -41,6 +41,9 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "CondensedQP": "mpc_dense", "condense_qp": "mpc_dense", "dense_qp_c_source": "mpc_dense",
     "DenseMPCLaw": "mpc_dense", "dense_mpc_law": "mpc_dense", "DEFAULT_CAP": "mpc_dense", "DQP_STATUS": "mpc_dense",
     "stress_closed_loop": "mpc_dense",
+    "DenseRTILaw": "nmpc_dense", "dense_rti_law": "nmpc_dense", "nmpc_rti_target": "nmpc_dense",
+    "DEFAULT_RTI_CAP": "nmpc_dense",
+    "AllocationLaw": "alloc_law", "fast_core_c": "alloc_fast",
 }
 
 #: The C template text modules (``optctl.codegen.templates``, ``.mpc_osqp_templates``)

@@ -63,7 +63,7 @@ from optctl.exceptions import ConfigError
 
 #: (``fast_core_c`` / ``FAST_CORE_C``, the package core of :class:`optctl.codegen.alloc_law.AllocationLaw`, are
 #: imported from this module directly)
-__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_mx", "fast_qp_function", "FAST_N_ITER"]
+__all__ = ["basic_partition", "fast_qp_graph", "fast_qp_mx", "fast_qp_function", "FAST_N_ITER", "fast_core_c"]
 
 #: Unrolled dual active-set iterations (measured: at most 2 on the 2000 reachable trajectory instances, 4 on
 #: 3000 random saturating ones; more goes to the exhaustive path).

@@ -92,7 +92,7 @@ from optctl.codegen.alloc_fast import FAST_CORE_C, FAST_N_ITER, basic_partition,
 from optctl.exceptions import ConfigError
 from optctl.protocol import CasadiLaw
 
-__all__ = ["allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S"]  # AllocationLaw: import directly
+__all__ = ["allocation_law", "alloc_trajectory", "home_jacobian", "ALLOC_DT_S", "AllocationLaw"]
 
 ALLOC_DT_S = 1e-3  # [s] 1 kHz shaking-table allocation rate (seed 002(b))
 

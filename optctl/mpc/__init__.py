@@ -24,6 +24,7 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "CrossCoupledMPC": "crosscoupled",
     "NMPCWeights": "nonlinear", "cylinder_ode": "nonlinear", "rk4_map": "nonlinear", "HydraulicNMPC": "nonlinear",
     "CODEGEN_TARGETS": "nonlinear", "nmpc_rti_target": "nonlinear", "nmpc_cylinder_trajectory": "nonlinear",
+    "nmpc_rti_design": "nonlinear", "nmpc_stress_trajectory": "nonlinear",
     "OffsetFreeMPC": "offset_free",
     "QPResult": "qp", "MPCQP": "qp", "DEFAULT_OSQP_SETTINGS": "qp",
 }
