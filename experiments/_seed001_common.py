@@ -51,9 +51,11 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
   ``Kp = 20, Ki = 10, Kd = 0.05``. ``robust_ok`` in the metrics is
   :func:`optctl.tuning_policy.assess` of the chosen gains on the *reported* seed
   (tuning-run length), ``robust_ok_tuning_seed`` the tuning result's; each variant's
-  peak error is ``<variant>_error_mm``. The runs at the start gains (the paper's for
-  the cascade; the paper states no baseline gains) are in ``settings.json``
-  ``paper_gain_runs`` with the same checks. The chosen gains, the policy and the whole
+  peak error and the failures are in ``settings.json`` ``robustness``. The runs at
+  the start gains (the paper's for the cascade; the paper states no baseline gains)
+  are in ``settings.json`` ``paper_gain_runs`` with the same checks. ``p-ff-dir`` is
+  searched as ``Kp, Kv, Kv_ratio`` (:func:`pff_dir_gains`; its law gains
+  ``Kv_ext, Kv_ret`` are in ``settings.json`` ``p_ff_dir_law_gains``). The chosen gains, the policy and the whole
   search log are in ``settings.json`` (``result.extra["tuning"]``). The pre-policy
   grid/coordinate procedure (:data:`GRIDS`, :data:`STAGES`, :data:`COST_TEXT`,
   :meth:`Seed001Experiment.cost_function`) is kept only because compare-analytic-mpc's
@@ -551,16 +553,19 @@ class Seed001Experiment(Experiment):
                          error_bound=self.error_bound_mm(scale))
 
     @staticmethod
-    def _policy_metrics(a: tp.Assessment, record: dict[str, Any] | None) -> dict[str, Any]:
-        """``robust_ok`` (reported seed) and the tuning record's view of the same gains."""
-        out: dict[str, Any] = {"robust_ok": bool(a.robust_ok), "roughness_ok": bool(a.roughness_ok),
-                               "robust_failures": "; ".join(f"{k}: {v}" for k, v in a.failures.items())}
-        for v, r in a.variants.items():
-            out[f"{v}_error_mm"] = float(r.get("error", math.inf))
+    def _policy_metrics(a: tp.Assessment, record: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(metrics, detail)``: ``robust_ok`` (reported seed), ``roughness_ok`` and the tuning
+        record's ``robust_ok_tuning_seed`` (numbers and booleans, for ``metrics.json``); the
+        failures and each variant's peak error [mm] (``settings.json`` ``robustness``)."""
+        out: dict[str, Any] = {"robust_ok": bool(a.robust_ok), "roughness_ok": bool(a.roughness_ok)}
         t = (record or {}).get("tuning") or {}
         if "robust_ok" in t:
             out["robust_ok_tuning_seed"] = bool(t["robust_ok"])
-        return out
+        detail = {"robust_ok": bool(a.robust_ok), "failures": dict(a.failures), "seed": a.seed,
+                  "error_bound_mm": a.error_bound,
+                  "error_mm": {v: float(r.get("error", math.inf)) for v, r in a.variants.items()},
+                  "rmse_joint_mm": {v: float(r.get("metric", math.inf)) for v, r in a.variants.items()}}
+        return out, detail
 
     def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
             tune_budget: int | None = None) -> ExperimentResult:
@@ -596,6 +601,7 @@ class Seed001Experiment(Experiment):
                               "robust_ok": "tp.assess of the gains on the reported seed, tuning-run length; "
                                            "robust_ok_tuning_seed: the tuning result's"},
             "paper_gain_runs": {},
+            "robustness": {},
             "rig": rig_record(rig, "zju6dof"),
         }
         runs: list[ControllerRun] = []
@@ -623,8 +629,9 @@ class Seed001Experiment(Experiment):
                                                                          sensor_variance_m2(plant.design))
         run_dob.metrics["rmse_vel_kalman_mm_s"] = 1e3 * vel["kalman"]
         run_dob.metrics["rmse_vel_diff_mm_s"] = 1e3 * vel["diff_lpf"]
-        run_dob.metrics.update(self._policy_metrics(self._assess("cascade-dob", g, rig_, seed, tune_len, scale),
-                                                    records["cascade-dob"]))
+        m_, extra["robustness"]["cascade-dob"] = self._policy_metrics(
+            self._assess("cascade-dob", g, rig_, seed, tune_len, scale), records["cascade-dob"])
+        run_dob.metrics.update(m_)
 
         # prior-estimate variants: same gains, no observer (the "no DOB" per-term switch)
         for name, fac in PRIOR_FACTORS.items():
@@ -632,15 +639,18 @@ class Seed001Experiment(Experiment):
             _, _, trp = one(name, g, prior)
             r = self._metrics(name, S, trp, cascade=True, m_kg=m_design)
             r.metrics["prior_N"] = prior
-            r.metrics.update(self._policy_metrics(self._assess(name, g, rig_, seed, tune_len, scale, prior), None))
+            m_, extra["robustness"][name] = self._policy_metrics(
+                self._assess(name, g, rig_, seed, tune_len, scale, prior), None)
+            r.metrics.update(m_)
             runs.append(r)
 
         # baselines: the paper-literal P+FF, the direction-dependent one, PID
         for name in ("p-ff", "p-ff-dir", "pid"):
             _, _, trb = one(name, tuned[name])
             r = self._metrics(name, S, trb)
-            r.metrics.update(self._policy_metrics(self._assess(name, tuned[name], rig_, seed, tune_len, scale),
-                                                  records[name]))
+            m_, extra["robustness"][name] = self._policy_metrics(
+                self._assess(name, tuned[name], rig_, seed, tune_len, scale), records[name])
+            r.metrics.update(m_)
             runs.append(r)
 
         # the paper's gains (cascade) and the searches' starts (baselines: the paper gives none)
@@ -653,7 +663,8 @@ class Seed001Experiment(Experiment):
             extra["paper_gain_runs"][name] = {
                 "gains": g0, "source": "paper (Pi & Wang 2010, Section 4; design mass: leg share)"
                 if name == "cascade-dob" else "search start (the paper states no baseline gains)",
-                "diverged": bool(tr0.diverged), **r0.metrics, **self._policy_metrics(a0, None)}
+                "diverged": bool(tr0.diverged), **r0.metrics, **self._policy_metrics(a0, None)[0],
+                "robustness": self._policy_metrics(a0, None)[1]}
 
         if self.valve_attribution:
             extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress, rig, scale)

@@ -127,8 +127,10 @@ def test_run_reports_robust_ok_and_paper_gains(short_runs):
         m = run.metrics
         assert isinstance(m["robust_ok"], bool), run.name
         assert math.isfinite(m["roughness"]) and m["roughness"] >= 0
-        for v in tp.HYDRAULIC_SET.variants:
-            assert f"{v.name}_error_mm" in m
+        assert all(isinstance(v, (bool, int, float)) for v in m.values()), run.name  # metrics.json: numbers
+        rob = r.extra["robustness"][run.name]
+        assert set(rob["error_mm"]) == {v.name for v in tp.HYDRAULIC_SET.variants}
+        assert rob["robust_ok"] == m["robust_ok"] == (not rob["failures"])
         if run.name in TUNED:
             assert isinstance(m["robust_ok_tuning_seed"], bool)
             t = r.extra["tuning"][run.name]["tuning"]
