@@ -181,3 +181,21 @@ def test_route_policy_tuning_wraps_tune_for_the_block_only():
     assert "tune" not in vars(exp) and exp.tune("c", 1.0, 0) is map
     with policy.route_policy_tuning(exp, "x", None):  # no client: nothing changes
         assert "tune" not in vars(exp)
+
+
+def test_tune_cached_policy_experiment_writes_the_cache_entry_on_two_workers(client, tmp_path, monkeypatch):
+    """seed001 tunes by the policy inside its cached procedure (tuned_gains): ``optctl tune``
+    writes the cache entry as for a recorded search, the policy's simulations on the
+    workers, same gains as in this process (budget 2, 1.5 s tuning run)."""
+    from optctl.campaign.tune import tune_controller
+
+    monkeypatch.setenv("OPTCTL_CACHE_DIR", str(tmp_path / "cache"))
+    kw = dict(duration_s=1.5, budget=2, progress=False)
+    seq = tune_controller("seed001-dob-cascade", "cascade-dob", workers=1, **kw)
+    before = _rebuilt(client)
+    par = tune_controller("seed001-dob-cascade", "cascade-dob", client=client, **kw)
+    assert _rebuilt(client) > before
+    assert seq.gains == par.gains and seq.record["log"] == par.record["log"]
+    assert par.cache_file is not None and par.cache_file.is_file() and par.cache_file == seq.cache_file
+    with pytest.raises(ConfigError, match="'nope'"):  # before any tuning run: the experiment's tune refuses it
+        tune_controller("seed001-dob-cascade", "nope", workers=1, **kw)

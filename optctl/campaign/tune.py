@@ -1,12 +1,17 @@
 r"""``optctl tune``: one controller's tuning on the campaign engine.
 
-Two kinds of experiment. One that tunes by the shared policy
+Two routes. An experiment that tunes by the shared policy
 (:func:`optctl.tuning_policy.tune`, through its ``tune(name, duration_s, seed, **kw)``
-method) is served by :mod:`optctl.campaign.policy` (the search here, its simulations
-as Dask tasks, each worker rebuilding the experiment's ``evaluate`` itself). The rest
-of this docstring is the other kind: an experiment that tunes a controller by its recorded search (:mod:`optctl.tuning`:
-grid, then coordinate stages) through :func:`optctl.tuning.tuned_gains`, cached by
-rig content hash and procedure hash. :func:`tune_controller` runs that procedure for
+method) and whose run takes no rig (seed003/004) tunes on every run: it is served by
+:mod:`optctl.campaign.policy` alone (the search here, its simulations as Dask tasks,
+each worker rebuilding the experiment's ``evaluate`` itself; no cache entry). An
+experiment whose run caches its tuning through :func:`optctl.tuning.tuned_gains` —
+a recorded search of :mod:`optctl.tuning`, or the policy's ``tune`` called inside
+``tuned_gains`` (seed000, seed001) — takes the route below, with
+:func:`optctl.campaign.policy.route_policy_tuning` sending the policy's simulations to
+the workers too. The rest of this docstring is that route: an experiment tunes a
+controller by its procedure through :func:`optctl.tuning.tuned_gains`, cached by rig
+content hash and procedure hash. :func:`tune_controller` runs that procedure for
 one controller, its evaluations as batches on the engine:
 
 - **Client** (this process): runs the experiment under
@@ -266,7 +271,8 @@ def tune_controller(
     out_path = _check_out(out)
     from optctl.campaign.policy import is_policy_experiment, tune_policy_controller
 
-    if is_policy_experiment(exp):  # tunes by optctl.tuning_policy.tune (optctl.campaign.policy)
+    policy = is_policy_experiment(exp)
+    if policy and not _accepts(exp.run, "rig"):  # tunes by the policy on every run: no cache (campaign.policy)
         if rig is not None and not isinstance(rig, _rig_class()):
             rig = _rig_class().coerce(rig)
         res, wall, n = tune_policy_controller(exp, exp.name if ":" not in experiment else experiment, controller,
@@ -280,6 +286,10 @@ def tune_controller(
         # no cache entry: a policy experiment tunes on every run
         return TuneOutcome(gains, float(res.cost) if math.isfinite(res.cost) else math.inf, len(res.log), None,
                            out_path, wall, n, res.to_dict())
+    known = getattr(exp, "controllers", None)
+    if policy and known is not None and controller not in tuple(known):
+        raise ConfigError(f"controller {controller!r}: experiment {exp.name} has {', '.join(known)}; "
+                          "give one of those")
     if not _accepts(exp.run, "rig"):
         raise ExperimentError(f"experiment {exp.name}: its run() takes no rig=, so it has no cached tuning "
                               "procedure to run; tune it with optctl run --retune")
@@ -294,6 +304,11 @@ def tune_controller(
         rig = _rig_class().coerce(rig)
     dur = float(getattr(exp, "default_duration_s", 0.0) or 0.0) if duration_s is None else duration_s
     dur, seed = validate_run_options(exp, dur if dur > 0 else None, seed, "casadi", rig)
+    if policy:  # the policy's tune knows the controller? (cheap: up to its tp.tune call, before any work)
+        from optctl.campaign.policy import capture_policy_evaluate
+
+        ckw = {k: v for k, v in (("rig", rig), ("tune_budget", budget)) if v is not None and _accepts(exp.tune, k)}
+        capture_policy_evaluate(exp, controller, dur, seed, ckw)
     name = exp.name if ":" not in experiment else experiment
     job = {"experiment": name, "rig_name": str(rig.name), "rig_sections": rig.sections, "controller": controller,
            "duration_s": float(dur), "seed": int(seed), "tune_budget": budget}
@@ -317,9 +332,13 @@ def tune_controller(
     t0 = time.perf_counter()
     done = None
     try:
+        # a policy experiment whose run caches its tuning (tp.tune inside tuned_gains): the
+        # cache entry is written here, the policy's simulations go to the workers
+        from optctl.campaign.policy import route_policy_tuning
+
         with tune_only(controller) as rec:
             mf = _EngineMap(job, rec, own, bar)
-            with batch_evaluations(mf):
+            with batch_evaluations(mf), route_policy_tuning(exp, name, own):
                 try:
                     exp.run(float(dur), int(seed), Progress(False), **kw)
                 except TuneDone as d:
