@@ -7,6 +7,22 @@ this frequency and attributes it to the servo-valve dynamics the design model
 neglects; to test that attribution, ``settings.json`` also holds
 ``valve_attribution``: ``cascade-dob`` with the same gains on the same plant with a
 10x faster servo valve.
+
+Measured under the tuning policy (2026-12-24; :meth:`Seed001Experiment.tune`, 4 s tuning
+run on noise seed 1000, 25 candidates per gain and round; built-in rig, ideal servo
+plant, mismatch seed 0; reported 10 s on noise seed 0; 272 s including the tuning on 2
+cores shared with other jobs, load average ~6), ``rmse_joint_mm``: cascade-dob 0.504,
+cascade-prior-lo/mid/hi 55.0 / 57.6 / 63.5 (the fixed priors lose the reference, valve
+saturated 85 % of the time), p-ff 1.63, p-ff-dir 4.30, pid 0.625. ``robust_ok`` on the
+reported seed: cascade-dob and pid true; p-ff false (loop gain x 2: 10.6 mm against the
+10 mm bound, true on the tuning seed); p-ff-dir false — its search (75 candidates) found
+no candidate meeting the policy (a search limit: the one-gain optimum with
+``Kv_ratio`` = 1.25, Kp 23.8, Kv 2.02 is robust at 0.62 mm on the tuning seed;
+``docs/tuning.md``). Tuning: cascade-dob 248 candidates in two rounds (``phi`` range
+extended down) / 548 simulations / 121 s; p-ff 48 / 123 / 20 s; p-ff-dir 74 / 289 / 33 s;
+pid 74 / 249 / 43 s. The cascade beats the PID by 1.24x here (the paper: clearly), and
+the 10x faster valve brings cascade-dob from 0.504 to 0.321 mm: the valve dynamics
+explain about a third of the error at this frequency.
 """
 
 from __future__ import annotations
