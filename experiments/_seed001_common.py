@@ -295,7 +295,8 @@ def evaluate_candidate(spec: EvalSpec, gains: dict[str, float], variant, seed: i
     plant = variant.cached_hydraulic_plant(spec.rig, mismatch=True, mismatch_seed=0)
     law = controller_law(spec.controller, design, nominal.dt_s)
     p = controller_params(spec.controller, law, gains, spec.prior_N)
-    key = (id(spec.experiment), spec.rig.content_hash, round(spec.duration_s, 9), spec.scale)
+    ex = spec.experiment  # by content: an unpickled job carries its own copy
+    key = (ex.name, ex.amplitude_m, ex.omega_rad_s, spec.rig.content_hash, round(spec.duration_s, 9), spec.scale)
     ref = _REFS.get(key)
     if ref is None:
         ref = _REFS[key] = spec.experiment.reference(design, nominal.dt_s, spec.duration_s, spec.scale)[2]
