@@ -61,7 +61,7 @@ from optctl.exceptions import CodegenError, ConfigError
 from optctl.protocol import CasadiLaw, Status
 
 __all__ = ["CondensedQP", "condense_qp", "dense_qp_c_source", "DenseMPCLaw", "dense_mpc_law", "DEFAULT_CAP",
-           "DQP_STATUS", "stress_closed_loop"]
+           "DEFAULT_BUDGET", "DQP_STATUS", "stress_closed_loop"]
 
 #: Iteration cap per decoupled block (one leg of the masked model: 20 inputs, 80 rows).
 #: Chosen by measurement (``optctl bench mpc --stress`` harness, packages built at -O2 with
@@ -78,8 +78,14 @@ __all__ = ["CondensedQP", "condense_qp", "dense_qp_c_source", "DenseMPCLaw", "de
 #: for six (the smallest cap without a cap hit along the cap-200 run), so 70 leaves it
 #: without cap hits. Was 200 (an estimated 540 us capped step for one leg).
 DEFAULT_CAP = 70
-#: Solver return codes.
-DQP_STATUS = {"solved": 0, "max_iter": 1, "infeasible": -1, "nonfinite": -2}
+#: Iteration budget of one step, shared by its blocks in order (a block may run
+#: ``min(cap, budget - iterations used so far)``): bounds a capped step of a many-block
+#: law by ``budget`` iterations instead of ``n_blocks * cap``. Laws with
+#: ``n_blocks * cap <= budget`` (one leg) are unaffected.
+DEFAULT_BUDGET = 400
+#: Solver return codes (``budget``: a block stopped at the step's remaining budget,
+#: below its own cap).
+DQP_STATUS = {"solved": 0, "max_iter": 1, "budget": 2, "infeasible": -1, "nonfinite": -2}
 _BIG = 1e19  # |bound| at or above: no bound (the graph writes 1e20)
 _SRC = Path(__file__).with_name("dense_qp") / "dqp.c"
 
@@ -222,15 +228,19 @@ def _arr(name: str, a, kind: str = "double") -> str:
     return f"static const {kind} {name}[{max(1, a.size)}] = {{{body}}};\n"
 
 
-def dense_qp_c_source(cq: CondensedQP, prefix: str, cap: int = DEFAULT_CAP) -> tuple[str, str]:
+def dense_qp_c_source(cq: CondensedQP, prefix: str, cap: int = DEFAULT_CAP,
+                      budget: int | None = DEFAULT_BUDGET) -> tuple[str, str]:
     """``(c_text, h_text)``: the solver (``dense_qp/dqp.c``) with ``cq``'s data and the entry
 
     ``int <prefix>_dqp_solve(q, l, u, y0, z, y, iters, w, iw)`` (sparse-QP vectors in,
     ``z, y`` out, NaN unless status 0; returns :data:`DQP_STATUS`). ``w`` / ``iw`` hold
-    ``<PREFIX>_DQP_SZ_W`` doubles / ``<PREFIX>_DQP_SZ_IW`` long longs."""
+    ``<PREFIX>_DQP_SZ_W`` doubles / ``<PREFIX>_DQP_SZ_IW`` long longs. ``cap``: iterations
+    per block; ``budget``: iterations per call over all blocks (``None``: ``n_blocks * cap``,
+    i.e. none; it is clipped to that)."""
     P, U = prefix, prefix.upper()
     if int(cap) < 1:
         raise ConfigError(f"dense QP iteration cap must be >= 1, got {cap}")
+    budget = step_budget(cq, cap, budget)
     src = _SRC.read_text().replace("@P@", P).replace("@U@", U)
     ne, ns, ms, nw, mI = len(cq.eq_rows), cq.ns, cq.ms, cq.nw, cq.mI
     sz_w, sz_iw = cq.sizes()
@@ -289,7 +299,7 @@ int {P}_dqp_solve(const double *q, const double *l, const double *u, const doubl
     for (b = 0; b < {len(blk)} && st == 0; ++b) {{
       const int *bt = {P}_dqp_bt + 7 * b;
       {P}_dqp_block blk_, *B = &blk_;
-      int nv, mr, j, k;
+      int nv, mr, j, k, capb;
       blk_.nv = bt[0]; blk_.mr = bt[1]; blk_.v0 = bt[2]; blk_.r0 = bt[3];
       blk_.Rinv = {P}_dqp_bd + bt[4]; blk_.M = {P}_dqp_bd + bt[5]; blk_.rs = {P}_dqp_bd + bt[6];
       nv = B->nv;
@@ -306,7 +316,11 @@ int {P}_dqp_solve(const double *q, const double *l, const double *u, const doubl
         dlb[i] = dlb[i] * B->rs[i] + sh;
         dub[i] = dub[i] * B->rs[i] + sh;
       }}
-      st = {P}_dqp_ldp(B, {nm}, {int(cap)}, dlb, dub, flag + B->r0, wsr + B->r0, lamo + B->r0, v, iters, wd, Wi);
+      capb = {int(budget)} - *iters;  /* the step's remaining budget, at most the block cap */
+      if (capb > {int(cap)}) capb = {int(cap)};
+      if (capb < 1) {{ st = 2; break; }}
+      st = {P}_dqp_ldp(B, {nm}, capb, dlb, dub, flag + B->r0, wsr + B->r0, lamo + B->r0, v, iters, wd, Wi);
+      if (st == 1 && capb < {int(cap)}) st = 2;  /* stopped by the step budget */
       for (j = 0; j < nv; ++j) {{  /* w = R^-1 (v - gt) */
         double s = 0.0;
         for (k = j; k < nv; ++k) s += B->Rinv[j * nv + k] * (v[k] - gtb[k]);
@@ -331,6 +345,16 @@ int {P}_dqp_solve(const double *q, const double *l, const double *u, const doubl
               f"int {P}_dqp_solve(const double *q, const double *l, const double *u, const double *y0,\n"
               f"                  double *z, double *y, int *iters, double *w, long long *iw);\n#endif\n")
     return c_text, h_text
+
+
+def step_budget(cq: CondensedQP, cap: int, budget: int | None) -> int:
+    """The effective per-step iteration budget: ``min(budget, n_blocks * cap)``."""
+    full = len(cq.blocks) * int(cap)
+    if budget is None:
+        return full
+    if int(budget) < 1:
+        raise ConfigError(f"dense QP step budget must be >= 1, got {budget}")
+    return min(int(budget), full)
 
 
 class _CSolver:
@@ -376,13 +400,17 @@ class DenseMPCLaw(CasadiLaw):
         The dynamics rows of the sparse QP (``range(mpc.qp.m_dyn)``).
     cap : int
         Iteration cap per decoupled block.
+    budget : int or None
+        Iteration budget of one step over all blocks (:data:`DEFAULT_BUDGET`; ``None``:
+        ``n_blocks * cap``). A block cut short by it gives status ``budget``, ``diag[2] = 3``.
     prefix : str
         C prefix of the ctypes build (the package's core uses its own).
     """
 
     fusable = False
 
-    def __init__(self, base: CasadiLaw, eq_rows, cap: int = DEFAULT_CAP, prefix: str = "optctl") -> None:
+    def __init__(self, base: CasadiLaw, eq_rows, cap: int = DEFAULT_CAP, prefix: str = "optctl",
+                 budget: int | None = DEFAULT_BUDGET) -> None:
         for a in ("qp_pre", "qp_post", "qp_P", "qp_A"):
             if not hasattr(base, a):
                 raise ConfigError(f"{base.name}: not a QP law split at the QP (missing {a}); "
@@ -395,6 +423,7 @@ class DenseMPCLaw(CasadiLaw):
         self.eq_rows = [int(i) for i in eq_rows]
         self.bounded_rows = self._bounded_rows()
         self.cq = CondensedQP(self.P, self.A, self.eq_rows, self.bounded_rows)
+        self.budget = step_budget(self.cq, self.cap, budget)
         self._prefix = prefix
         self._solver = None
         self._pre_c = self._post_c = None
@@ -412,7 +441,7 @@ class DenseMPCLaw(CasadiLaw):
         return [int(i) for i in np.flatnonzero(bounded)]
 
     def c_source(self, prefix: str) -> tuple[str, str]:
-        return dense_qp_c_source(self.cq, prefix, self.cap)
+        return dense_qp_c_source(self.cq, prefix, self.cap, self.budget)
 
     def _qp(self) -> _CSolver:
         if self._solver is None:
@@ -441,8 +470,8 @@ class DenseMPCLaw(CasadiLaw):
         uk, xn, st, dg = (np.asarray(v, float).ravel() for v in post(x, yy, rr, p, z, lam))
         dg = dg.copy()
         dg[0] = iters
-        if code != 0:  # diag qp_status: 2 iteration cap, -1 infeasible, -2 non-finite data
-            dg[2] = 2.0 if code == 1 else float(code)
+        if code != 0:  # diag qp_status: 2 block cap, 3 step budget, -1 infeasible, -2 non-finite data
+            dg[2] = {1: 2.0, 2: 3.0}.get(code, float(code))
         return uk, xn, np.array([float(st[0])]), dg
 
     def compiled(self) -> "DenseMPCLaw":
@@ -457,7 +486,7 @@ class DenseMPCLaw(CasadiLaw):
 
     def codegen_hash_parts(self) -> list[bytes]:
         parts = [self.pre.serialize().encode(), self.post.serialize().encode(), _SRC.read_bytes(),
-                 repr((self.cap, self.eq_rows, self.bounded_rows)).encode()]
+                 repr((self.cap, self.budget, self.eq_rows, self.bounded_rows)).encode()]
         for M in (self.P, self.A):
             parts += [M.indptr.tobytes(), M.indices.tobytes(), np.asarray(M.data, float).tobytes()]
         return parts
@@ -493,8 +522,8 @@ _CORE_C = r"""
 /* ---- optctl composite core: pre -> dense QP (@P@_dqp_solve) -> post --------------------
  * arg[0..3] = x, y, r, p; res[0..3] = u, x_next, status, diag. w holds the QP vectors,
  * the solver's memory and pre's/post's work; iw the solver's integers (pre/post use none
- * at the same time). Solver status != 0 (cap, infeasible, non-finite) -> post gets NaN:
- * its fallback branch. diag[0] = total active-set iterations. */
+ * at the same time). Solver status != 0 (cap, step budget, infeasible, non-finite) -> post
+ * gets NaN: its fallback branch. diag[0] = total active-set iterations. */
 int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   const casadi_real** a = arg + 4;
   casadi_real** r = res + 4;
@@ -511,19 +540,21 @@ int @P@_core(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
   if (@P@_post(a, r, iw, wk, 0)) return 1;
   if (res[3]) {
     res[3][0] = (casadi_real)iters;
-    /* diag qp_status: 2 iteration cap, -1 infeasible, -2 non-finite data */
-    if (st != 0) res[3][2] = st == 1 ? 2.0 : (casadi_real)st;
+    /* diag qp_status: 2 block cap, 3 step budget, -1 infeasible, -2 non-finite data */
+    if (st != 0) res[3][2] = st == 1 ? 2.0 : (st == 2 ? 3.0 : (casadi_real)st);
   }
   return 0;
 }
 """
 
 
-def dense_mpc_law(mpc, name: str | None = None, cap: int = DEFAULT_CAP, viol_tol: float = 1e-5) -> DenseMPCLaw:
+def dense_mpc_law(mpc, name: str | None = None, cap: int = DEFAULT_CAP, viol_tol: float = 1e-5,
+                  budget: int | None = DEFAULT_BUDGET) -> DenseMPCLaw:
     """The condensed dense active-set form of ``mpc``'s step (``viol_tol``: ``post``'s
-    acceptance bound on the sparse rows, scaled units, as the qrqp form)."""
+    acceptance bound on the sparse rows, scaled units, as the qrqp form; ``cap`` per
+    block, ``budget`` per step over the blocks)."""
     base = mpc.casadi_law(name=name, viol_tol=viol_tol)
-    return DenseMPCLaw(base, range(mpc.qp.m_dyn), cap, prefix=(name or mpc.name).replace("-", "_"))
+    return DenseMPCLaw(base, range(mpc.qp.m_dyn), cap, prefix=(name or mpc.name).replace("-", "_"), budget=budget)
 
 
 def stress_closed_loop(law, model: dict, *, steps: int = 400, seed: int = 0, stroke_m: float = 0.22,
