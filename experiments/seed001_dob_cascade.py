@@ -45,7 +45,9 @@ seed-000 calibration target is not reached with the sourced levels, ``docs/plant
 Calibration measurement on that plant switched on (a temporary copy of the file with
 ``enabled = true`` as ``--rig FILE``; the shipped file unchanged): tuned **once** by
 the policy (reported seed 0 -> tuning seed 1000), the same gains run on noise seeds
-0 / 7 / 11 (32 s, mismatch seed 0), ``rmse_joint_mm``:
+0 / 7 / 11 (32 s, mismatch seed 0; seeds 7 and 11 through :func:`optctl.tuning.fixed_gains`
+with seed 0's gains — ``optctl run --seed 7`` would tune on noise seed 1007),
+``rmse_joint_mm``:
 
 - cascade-dob 0.525 / 0.563 / 0.538, ``robust_ok`` false on all three (no candidate
   met the policy);
