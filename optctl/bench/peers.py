@@ -259,7 +259,9 @@ def _acados():
     return at, str(lib), acados.INCLUDE_DIR
 
 
-def _optctl_slot(target: str, pkg: Path, ny: int, nr: int, yid: int, rid: int) -> _Slot:
+def _optctl_slot(target: str, pkg: Path, ny: int, nr: int, yid: int, rid: int, x0id: int | None = None) -> _Slot:
+    """The package's ``<P>_step``; ``x0id``: data id of the state it starts from (the law's
+    ``initial_state`` of the first measurement, as the peers' ``u_prev``), else ``<P>_init``'s."""
     P = target
     dims = json.loads((pkg / f"{P}.json").read_text())["dims"]
     if dims["ny"] != ny or dims["nr"] != nr:
@@ -267,6 +269,8 @@ def _optctl_slot(target: str, pkg: Path, ny: int, nr: int, yid: int, rid: int) -
     _run(["make", "-s", "-C", str(pkg), f"OPT={_PKG_OPT[0]}", f"lib{P}.so"])
     decl = (f'#include "{P}.h"\nstatic {P}_ws o_ws; static {P}_params o_par; static double o_r0[{max(nr, 1)}];\n')
     reset = f"{P}_params_default(&o_par); if ({P}_init(&o_ws, &o_par)) return 1;"
+    if x0id is not None:
+        reset += f" if ({P}_set_state(&o_ws, D[{x0id}])) return 1;"
     rr = f"D[{rid}] + (size_t)i*{nr}" if nr else "o_r0"
     step = f"{{ {P}_info inf; {P}_step(&o_ws, D[{yid}] + (size_t)i*{ny}, {rr}, uo, &inf); }}"
     return _Slot(f"{P}_step", "optctl", decl, reset, step, incs=[str(pkg)],
@@ -655,9 +659,15 @@ def _linear_mpc(name: str, S: int, seed: int, work: Path, dense_max_n: int = 200
     rec = _mpc_closed_loop(mpc, mdl, S, kind, seed)
     target = _TARGET[name]
     pkg = generate(target, work / target)
-    data: dict = {0: _arr(rec["y"]), 1: _arr(rec["r"])}
+    from optctl.codegen.mpc_dense import dense_mpc_law
+
+    # the package starts where the peers start: the law's state of the first measurement
+    # (u_prev = the load-compensating force, as the Python MPC's and acados' u_prev); from
+    # <P>_init's state (u_prev = 0) its first command is rate-limited 4 kN away (mpc6 step 0)
+    x0 = np.asarray(dense_mpc_law(platform_mpc(N=20, n=n)[0], name=target).initial_state(rec["y"][0]), float)
+    data: dict = {0: _arr(rec["y"]), 1: _arr(rec["r"]), 2: _arr(x0)}
     skipped: dict[str, str] = {}
-    slots = [_optctl_slot(target, pkg, rec["y"].shape[1], rec["r"].shape[1], 0, 1)]
+    slots = [_optctl_slot(target, pkg, rec["y"].shape[1], rec["r"].shape[1], 0, 1, x0id=2)]
     slots += _qp_slots(mpc, rec, data, skipped, work, S, dense_max_n)
     slots += _acados_linear_slots(mpc, rec, data, skipped, work, name.replace("-", "_"))
     if "q_su" not in "".join(s.decl for s in slots):  # acados alone needs the scale table
