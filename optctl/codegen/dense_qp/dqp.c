@@ -36,11 +36,19 @@ static void @P@_dqp_csr(int n, const int *ip, const int *ix, const double *ax, c
   }
 }
 
+/* four independent partial sums: the row checks of every iteration are a chain of short
+ * dot products, and one accumulator makes each a chain of dependent adds (latency-bound) */
 static double @P@_dqp_dot(int n, const double *a, const double *b) {
   int i;
-  double s = 0.0;
-  for (i = 0; i < n; ++i) s += a[i] * b[i];
-  return s;
+  double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+  for (i = 0; i + 3 < n; i += 4) {
+    s0 += a[i] * b[i];
+    s1 += a[i + 1] * b[i + 1];
+    s2 += a[i + 2] * b[i + 2];
+    s3 += a[i + 3] * b[i + 3];
+  }
+  for (; i < n; ++i) s0 += a[i] * b[i];
+  return (s0 + s1) + (s2 + s3);
 }
 
 /* working set: Wi[k] row in the block, Ws[k] = +1 upper / -1 lower, L (nmax x nmax
