@@ -27,13 +27,18 @@ The step of a :class:`optctl.mpc.linear.LinearMPC` is split at its QP as in
    LDL factor updated on every add (one row) and drop (rank-one update, Gill, Golub,
    Murray & Saunders, Math. Comp. 1974), warm-started from the previous plan's working
    set shifted by one sample (the signs of the shifted multipliers ``y0`` that ``pre``
-   returns), with a hard iteration cap per block (:data:`DEFAULT_CAP`).
+   returns), with a hard iteration cap per block (:data:`DEFAULT_CAP`) and an iteration
+   budget per step shared by the blocks in order (:data:`DEFAULT_BUDGET`: block ``b`` may
+   run ``min(cap, budget - iterations used by blocks < b)``), so a step runs at most
+   ``budget`` iterations however many blocks there are.
 
-On the cap, an infeasible QP (hard bounds the measured state cannot satisfy) or
+On the cap or the budget, an infeasible QP (hard bounds the measured state cannot satisfy) or
 non-finite data the solver returns no solution and ``post`` takes its fallback branch
 (the previous plan shifted with LQR feedback, or the clipped LQR law), status
-``FALLBACK``, a valid command: the step's time is bounded by the cap. ``diag[0]`` is
-the total iteration count. Multipliers returned to ``post`` (kept for the next warm
+``FALLBACK``, a valid command (``post``'s fallback acts on the whole plan: the legs
+whose blocks did solve fall back too; a per-leg fallback is not implemented): the step's time is bounded
+by the budget. ``diag[0]`` is the total iteration count, ``diag[2]`` says why a step fell
+back (2 block cap, 3 step budget, -1 infeasible, -2 non-finite data). Multipliers returned to ``post`` (kept for the next warm
 start) are those of the inequality rows; the dynamics rows' multipliers are not formed
 (this solver never reads them) and are 0.
 
@@ -81,7 +86,15 @@ DEFAULT_CAP = 70
 #: Iteration budget of one step, shared by its blocks in order (a block may run
 #: ``min(cap, budget - iterations used so far)``): bounds a capped step of a many-block
 #: law by ``budget`` iterations instead of ``n_blocks * cap``. Laws with
-#: ``n_blocks * cap <= budget`` (one leg) are unaffected.
+#: ``n_blocks * cap <= budget`` (one leg) are unaffected. The six-leg stress run needs at
+#: most 358 (seed 0) / 364 (seed 1) / 362 (seed 2) over its blocks (the square-wave edges,
+#: every leg at once), so 400 leaves it without a budget hit. Re-measured 2026-12-24 the
+#: same way as above (budgets 60/150/250/320/400, 10 passes, load 4.3-4.9, -O2, each step's
+#: fastest pass, 2000 steps): t = 105.8 + 0.548 it us (rms 14 us, largest +89.5 us:
+#: envelope 195 + 0.548 it), so a capped six-leg step is bounded by 415 us (2 ms goal);
+#: measured capped steps 138 / 204 / 283 / 293 us at budgets 60 / 150 / 250 / 320. The
+#: session-4 fit above (396 + 3.71 it) does not reproduce: the pre-budget solver in the same
+#: harness gave 208 + 0.713 it (507 us at 420 iterations).
 DEFAULT_BUDGET = 400
 #: Solver return codes (``budget``: a block stopped at the step's remaining budget,
 #: below its own cap).
