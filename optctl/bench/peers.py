@@ -26,7 +26,8 @@ Problems (issue #17, item 5):
   :func:`optctl.codegen.trajectories.masked_mpc_closed_loop`'s family. The measured
   sequence ``y = [x, d]`` comes from the Python :class:`~optctl.mpc.linear.LinearMPC`
   (native OSQP) in closed loop; every solver replays it and keeps its own previous
-  input (rate bound) and warm start. QP peers solve the very QP of that step
+  input (rate bound) and warm start, all starting from the same previous input (the
+  package: ``<P>_set_state`` with the law's ``initial_state`` of the first measurement). QP peers solve the very QP of that step
   (:class:`optctl.mpc.qp.MPCQP`, scaled variables): DAQP warm (``H`` and ``A`` fixed,
   ``daqp_update_ldp(v, d)`` + ``daqp_solve``), quadprog (``G`` and the constraint matrix
   copied outside the timed region, quadprog overwrites them), OSQP generated C
