@@ -199,11 +199,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     print(f"{args.name} / {args.controller}: {res.evaluations} evaluations on {res.workers} worker(s), "
           f"{res.wall_s:.1f} s; cost {res.cost:.6g}")
     print("gains: " + json.dumps(res.gains))
+    if res.record.get("robust_ok") is not None:  # the tuning policy (optctl.tuning_policy.tune)
+        print(f"robust_ok: {res.record.get('robust_ok')}, {res.record.get('simulations')} simulations (tuning policy"
+              + ("; the experiment tunes on every run)" if res.cache_file is None else ")"))
     if res.cache_file is not None:
         print(f"cache entry: {res.cache_file}")
-    else:  # a policy experiment (optctl.tuning_policy.tune): tuned on every run, no cache entry
-        print(f"robust_ok: {res.record.get('robust_ok')}, {res.record.get('simulations')} simulations "
-              "(tuning policy; the experiment tunes on every run)")
     if res.out is not None:
         print(f"wrote {res.out}")
     return 0

@@ -359,7 +359,9 @@ def tune_controller(
         atomic_write_json(out_path, {k: float(v) for k, v in done.gains.items()}, indent=1)
     t = done.tuning or {}
     cost = t.get("cost")
-    return TuneOutcome(dict(done.gains), math.nan if cost is None else float(cost), len(t.get("log") or []),
+    if cost is None:  # a policy record keeps an infeasible search's cost as null
+        cost = math.inf if t.get("robust_ok") is False else math.nan
+    return TuneOutcome(dict(done.gains), float(cost), len(t.get("log") or []),
                        Path(done.path), out_path, wall, n_workers, t)
 
 
