@@ -302,7 +302,8 @@ def run_stress(targets: tuple[str, ...] = ("mpc20_leg", "mpc20_leg_qrqp"), passe
     that suffered an involuntary context switch (``getrusage``); ``max_rowmin_us`` = the
     largest over the run's steps of that step's fastest pass (the step's own cost, free of
     preemption by the other jobs on the machine); the worst iteration count (``diag[0]``),
-    FALLBACK steps and iteration-cap steps (``diag[2] == 2``) per pass.
+    FALLBACK steps, iteration-cap steps (``diag[2] == 2``) and step-budget steps
+    (``diag[2] == 3``, the dense MPC's per-step budget over its blocks) per pass.
     """
     import re
     import shutil
@@ -349,6 +350,7 @@ def run_stress(targets: tuple[str, ...] = ("mpc20_leg", "mpc20_leg_qrqp"), passe
             "worst_row": int(np.argmax(rowmin)), "worst_iter": float(b[:, 5].max()),
             "fallback_per_pass": int(np.sum(b[:, 4] == 4)) // int(passes),
             "cap_per_pass": int(np.sum(b[:, 6] == 2)) // int(passes),
+            "budget_per_pass": int(np.sum(b[:, 6] == 3)) // int(passes),
         })
     return rows
 
@@ -367,10 +369,11 @@ def main(argv: list[str] | None = None) -> int:
     if a.stress is not None:
         rows = run_stress(tuple(a.stress) or ("mpc20_leg", "mpc20_leg_qrqp"), a.passes, a.out)
         keys = ("median_us", "p99_us", "p999_us", "max_us", "p99_noswitch_us", "max_noswitch_us", "max_rowmin_us")
-        print(f"{'target':18s} " + " ".join(f"{k[:-3]:>15s}" for k in keys) + "  worst_iter fallback/pass cap/pass")
+        print(f"{'target':18s} " + " ".join(f"{k[:-3]:>15s}" for k in keys) + "  worst_iter fallback/pass cap/pass budget/pass")
         for r in rows:
             print(f"{r['target']:18s} " + " ".join(f"{r[k]:15.1f}" for k in keys)
-                  + f"  {r['worst_iter']:10.0f} {r['fallback_per_pass']:13d} {r['cap_per_pass']:9d}")
+                  + f"  {r['worst_iter']:10.0f} {r['fallback_per_pass']:13d} {r['cap_per_pass']:9d}"
+                  f" {r['budget_per_pass']:12d}")
         if a.json:
             with open(a.json, "w") as fh:
                 json.dump(rows, fh, indent=2)
