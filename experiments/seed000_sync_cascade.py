@@ -40,8 +40,11 @@ Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
   seed; a reported seed 1000 is tuned for reported seed 1 instead);
 - subject to: stable with ``max_task_mm <= ERROR_BOUND_MM`` (20 mm) on every plant of
   ``tp.HYDRAULIC_SET`` (payload +50 %, bulk modulus x 0.6, flow gain +-15 %, loop gain
-  x 2) and valve-command roughness ``<= tp.ROUGHNESS_BUDGET`` (0.02 above 100 Hz, the
-  one budget of every controller);
+  x 2), each variant run ``VARIANT_RUN_FACTOR`` x the tuning run (20 s: with 8 s
+  variant runs the first policy-tuned package gains passed the set on the tuning seed
+  but failed it on the 20 s reported runs — PID at loop gain x 2 89-95 mm, cascades at
+  bulk modulus x 0.6 20-25 mm: slowly growing oscillations), and valve-command roughness
+  ``<= tp.ROUGHNESS_BUDGET`` (0.02 above 100 Hz, the one budget of every controller);
 - search: the policy's ``qmc-nm`` (scipy Sobol design + bounded Nelder-Mead) in log
   gain coordinates over :func:`gain_space` (fixed factors around a rig-relative design
   start: PID crossover 30 rad/s on the valve velocity gain; cascades' inner loop at a
@@ -219,6 +222,11 @@ TUNE_STRIDE = 5
 BETA_SWEEP = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0,
               5000.0, 1e4)
 SWEEP_S = 4.0  # [s]
+#: Variant runs of the tuning are this many times the tuning run (8 s -> 20 s, the
+#: default reported length): measured, the coordinate-search-era 8 s window missed
+#: slowly growing oscillations (package PID at loop gain x 2: 6.2 mm at 8 s, 89.6 mm at
+#: 20 s; cascades at bulk modulus x 0.6: 17-18 mm at 8 s, 23-25 mm at 20 s).
+VARIANT_RUN_FACTOR = 2.5
 LEGS = 6
 SYNC_GAINS = ("k_inner_per_s", "K2_N_per_m", "K1_Ns_per_m", "Lam_per_s", "wc_v_rad_s")
 
@@ -267,23 +275,35 @@ def gain_space(name: str, rig=None) -> tuple[dict[str, tp.GainRange], dict[str, 
     return space, start
 
 
-def _evaluate(gains: dict, variant: "tp.PlantVariant", seed: int, *, name: str, duration_s: float, rig=None) -> dict:
+def _evaluate(gains: dict, variant: "tp.PlantVariant", seed: int, *, name: str, duration_s: float, rig=None,
+              variant_s: float | None = None) -> dict:
     """The policy's ``evaluate`` (:func:`optctl.tuning_policy.tune`): controller ``name``
     with ``gains`` on ``variant``'s plant (built from the rig, the experiment's mismatch
-    draw and payload offset), ``duration_s`` run, noise ``seed``; metric and bounded
-    error both ``max_task_mm`` (FK every ``TUNE_STRIDE``-th sample). Module level and
-    keyword-bound by :func:`functools.partial`: picklable with a picklable rig."""
+    draw and payload offset), noise ``seed``; metric and bounded error both
+    ``max_task_mm`` (FK every ``TUNE_STRIDE``-th sample). The nominal run is
+    ``duration_s`` long, every other variant's ``variant_s`` (default
+    ``VARIANT_RUN_FACTOR * duration_s``): slowly growing oscillations need the time to
+    show. Module level and keyword-bound by :func:`functools.partial`: picklable with a
+    picklable rig."""
     ex = EXPERIMENT
     b = ex.setup(rig)
     r = _builtin_rig() if rig is None else rig
     plant = variant.cached_hydraulic_plant(r, mismatch=True, mismatch_seed=MISMATCH_SEED,
                                            payload_com_m=tuple(b["payload_com_m"]))
-    tr, X, jref = ex.simulate_one(name, ex.params_of(name, gains, rig=rig), duration_s, seed, rig=rig, plant=plant)
+    run_s = float(duration_s) if variant.is_nominal else (
+        VARIANT_RUN_FACTOR * float(duration_s) if variant_s is None else float(variant_s))
+    tr, X, jref = ex.simulate_one(name, ex.params_of(name, gains, rig=rig), run_s, seed, rig=rig, plant=plant)
     if tr.diverged:
         return tp.summarise(tr, metric=math.inf, error=math.inf)
-    m = ex.metrics(name, tr, X, jref, stride=TUNE_STRIDE, rig=rig).metrics
-    return tp.summarise(tr, metric=m["max_task_mm"], error=m["max_task_mm"], sat_fraction=m["sat_fraction"],
-                        rmse_sync_mm=m["rmse_sync_mm"], rmse_task_mm=m["rmse_task_mm"])
+    if variant.is_nominal:
+        m = ex.metrics(name, tr, X, jref, stride=TUNE_STRIDE, rig=rig).metrics
+        return tp.summarise(tr, metric=m["max_task_mm"], error=m["max_task_mm"], sat_fraction=m["sat_fraction"],
+                            rmse_sync_mm=m["rmse_sync_mm"], rmse_task_mm=m["rmse_task_mm"])
+    # a variant needs its peak only (the same definition as metrics(): FK of the measured legs)
+    mask = settle_mask(tr.t_s, RAMP_S)
+    pos, _ = task_errors(b["design"], tr.y[:, :LEGS], X[: tr.n], stride=TUNE_STRIDE)
+    e_mm = 1e3 * peak(np.linalg.norm(pos, axis=1)[mask[::TUNE_STRIDE]])
+    return tp.summarise(tr, metric=e_mm, error=e_mm, sat_fraction=_sat_fraction(tr.status[mask]), run_s=run_s)
 
 
 def policy_metrics(record: dict) -> dict:
@@ -505,13 +525,16 @@ class SyncCascadeExperiment(Experiment):
         space, start = gain_space(name, rig)
         return tp.tune(self._evaluator(name, duration_s, rig), space, initial=start, uncertainty=tp.HYDRAULIC_SET, budget=budget, seed=int(seed),
                        error_bound=ERROR_BOUND_MM,
-                       description=f"seed000 {name}: max_task_mm after the {RAMP_S} s fade-in, {duration_s} s run, "
-                                   f"mismatch seed {MISMATCH_SEED}; bounded: max_task_mm [mm]")
+                       description=f"seed000 {name}: max_task_mm after the {RAMP_S} s fade-in, {duration_s} s run "
+                                   f"(variants {VARIANT_RUN_FACTOR * float(duration_s):g} s), mismatch seed "
+                                   f"{MISMATCH_SEED}; bounded: max_task_mm [mm]")
 
     @staticmethod
-    def _evaluator(name: str, duration_s: float, rig=None):
-        """The policy's ``evaluate`` of ``name`` on ``duration_s`` runs (picklable partial)."""
-        return functools.partial(_evaluate, name=name, duration_s=float(duration_s), rig=rig)
+    def _evaluator(name: str, duration_s: float, rig=None, variant_s: float | None = None):
+        """The policy's ``evaluate`` of ``name``: ``duration_s`` nominal runs, ``variant_s``
+        (default ``VARIANT_RUN_FACTOR * duration_s``) variant runs (picklable partial)."""
+        return functools.partial(_evaluate, name=name, duration_s=float(duration_s), rig=rig,
+                                 variant_s=None if variant_s is None else float(variant_s))
 
     def procedure(self, name: str, tune_s: float, seed: int, budget: int | None, rig=None) -> dict:
         """What defines ``name``'s tuning on ``rig`` (hashed into its cache entry)."""
@@ -523,6 +546,7 @@ class SyncCascadeExperiment(Experiment):
                 "error_bound_mm": ERROR_BOUND_MM, "roughness_budget": tp.ROUGHNESS_BUDGET,
                 "uncertainty_set": tp.HYDRAULIC_SET.to_dict(), "space": {k: v.to_dict() for k, v in space.items()},
                 "start": start, "mismatch_seed": MISMATCH_SEED, "stride": TUNE_STRIDE,
+                "variant_run_factor": VARIANT_RUN_FACTOR,
                 "axes": [[a.axis, a.A, a.f, a.phase] for a in b["axes"]], "payload_com_m": list(b["payload_com_m"])}
 
     def load_gains(self) -> dict:
@@ -623,7 +647,7 @@ class SyncCascadeExperiment(Experiment):
             # extra["gain_sources"] only: run metrics are numbers
             r.metrics.update({k: v for k, v in policy_metrics(cg[name].tuning).items() if v is not None})
             # the same checks on the reported seed and run length (docs/tuning.md)
-            a = tp.assess(self._evaluator(name, duration_s, rig), G[name], tp.HYDRAULIC_SET, seed=seed,
+            a = tp.assess(self._evaluator(name, duration_s, rig, duration_s), G[name], tp.HYDRAULIC_SET, seed=seed,
                           error_bound=ERROR_BOUND_MM)
             r.metrics["robust_ok_reported_seed"] = bool(a.robust_ok)
             assessed[name] = a.to_dict()
@@ -636,7 +660,7 @@ class SyncCascadeExperiment(Experiment):
             g = self.paper_gains(name)
             tr, Xr, jr = self.simulate_one(name, self.params_of(name, g, rig=rig), duration_s, seed, rig=rig)
             m = self.metrics(name, tr, Xr, jr, rig=rig).metrics
-            pa = tp.assess(self._evaluator(name, duration_s, rig), g, tp.HYDRAULIC_SET, seed=seed,
+            pa = tp.assess(self._evaluator(name, duration_s, rig, duration_s), g, tp.HYDRAULIC_SET, seed=seed,
                            error_bound=ERROR_BOUND_MM)
             paper[name] = {"gains": g, "diverged": bool(tr.diverged), "roughness": tp.roughness(tr.u, b["dt"]),
                            **{k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "sat_fraction")},
@@ -768,12 +792,13 @@ def tune_package(write: bool = True, verbose: bool = True, budget: int | None = 
     t0 = time.perf_counter()
     out: dict = {
         "procedure": (f"optctl.tuning_policy.tune per controller (SyncCascadeExperiment.tune): cost max_task_mm, "
-                      f"{TUNE_S} s run, reported seed {POLICY_SEED} -> noise seed "
+                      f"{TUNE_S} s run (variants {VARIANT_RUN_FACTOR * TUNE_S} s), reported seed {POLICY_SEED} -> noise seed "
                       f"{POLICY_SEED + tp.TUNING_SEED_OFFSET}, mismatch seed {MISMATCH_SEED}, bounded max_task_mm <= "
                       f"{ERROR_BOUND_MM} mm on {[v.name for v in tp.HYDRAULIC_SET.variants]}, roughness <= "
                       f"{tp.ROUGHNESS_BUDGET}; see experiments/seed000_sync_cascade.py"),
         "rig": "zju6dof (built-in, [imperfections] enabled = false)",
-        "tune_s": TUNE_S, "reported_seed": POLICY_SEED, "error_bound_mm": ERROR_BOUND_MM,
+        "tune_s": TUNE_S, "variant_run_s": VARIANT_RUN_FACTOR * TUNE_S, "reported_seed": POLICY_SEED,
+        "error_bound_mm": ERROR_BOUND_MM,
     }
 
     def say(msg):

@@ -114,6 +114,7 @@ def test_tuned_gains_are_cached_by_rig_content(mod, monkeypatch, tmp_path):
 def test_package_file_is_the_policy_record(mod, saved):
     assert "optctl.tuning_policy.tune" in saved["procedure"]
     assert saved["tune_s"] == mod.TUNE_S and saved["reported_seed"] == 0
+    assert saved["variant_run_s"] == mod.VARIANT_RUN_FACTOR * mod.TUNE_S == 20.0
     names = [v.name for v in tp.HYDRAULIC_SET.variants]
     for name in mod.TUNED:
         r = saved[name]
@@ -132,6 +133,8 @@ def test_package_file_is_the_policy_record(mod, saved):
         assert set(r["variants"]) == set(names)
         for v, run in r["variants"].items():
             assert not run["diverged"] and run["error"] <= mod.ERROR_BOUND_MM, (name, v)
+            if v != "nominal":  # the robustness runs are the long ones
+                assert run["run_s"] == 20.0, (name, v)
     assert 0 < saved["sync-cascade"]["gains"]["beta_m2_s"]
 
 
@@ -141,3 +144,19 @@ def test_package_gains_reproduce_their_tuning_cost(mod, saved, name):
     r = mod._evaluate(saved[name]["gains"], tp.NOMINAL, 1000, name=name, duration_s=mod.TUNE_S)
     assert r["metric"] == pytest.approx(saved[name]["cost"], rel=1e-9)
     assert r["roughness"] == pytest.approx(saved[name]["roughness"], rel=1e-9)
+
+
+def test_variant_peak_is_the_metrics_peak(mod, saved):
+    """The lean variant path of the policy's evaluate gives metrics()' max_task_mm (same
+    stride) of the same run on the same variant plant."""
+    from optctl.rig import Rig
+
+    ex, g, v = mod.EXPERIMENT, saved["pid"]["gains"], tp.HYDRAULIC_SET["loop_gain_x2"]
+    r = mod._evaluate(g, v, 1000, name="pid", duration_s=1.5, variant_s=3.0)
+    assert r["run_s"] == 3.0
+    plant = v.cached_hydraulic_plant(Rig.builtin("zju6dof"), mismatch=True, mismatch_seed=mod.MISMATCH_SEED,
+                                     payload_com_m=tuple(mod.PAYLOAD_COM_M))
+    tr, X, jref = ex.simulate_one("pid", ex.params_of("pid", g), 3.0, 1000, plant=plant)
+    m = ex.metrics("pid", tr, X, jref, stride=mod.TUNE_STRIDE).metrics
+    assert r["metric"] == r["error"] == pytest.approx(m["max_task_mm"], rel=1e-12)
+    assert r["sat_fraction"] == pytest.approx(m["sat_fraction"])
