@@ -65,8 +65,8 @@ Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
 - ``extra["beta_sweep"]``: the tuned sync-cascade gains with beta over ``BETA_SWEEP`` (0
   up), ``min(SWEEP_S, duration)`` = 4 s runs on the reported seed, until the first run
   diverges or leaves the 20 mm bound; part of every run, CI duration included (10 runs of
-  4 s on the package plant, 9 with the section on; the whole 8 s CI run took 14 s wall
-  at load 6.4).
+  4 s on the package plant and with the section on; the whole 8 s CI run, with the
+  ``assess`` runs, took 44 s wall at load 4.6).
 
 Metrics (after the ``RAMP_S`` fade-in): ``max_task_mm`` / ``rmse_task_mm`` (norm of the
 position part of the task-space error, pose from forward kinematics of the *measured*
@@ -89,52 +89,58 @@ Calibration target: PID ``max_task_mm`` in 0.5-2 x the paper's 6.6 mm.
 
 Measured on the package plant (section off; package gains of this policy, tuning noise
 seed 1000, mismatch seed 0, 20 s, noise seeds 0 / 7 / 11): ``max_task_mm`` sync-cascade
-0.119 / 0.122 / 0.128, cascade-nosync 0.117 / 0.130 / 0.122, pid 1.495 / 1.498 / 1.491;
-PID/sync 11.6-12.5; sync vs nosync -2.3 / +6.2 / -5.0 % (no gain from synchronisation
-on the ideal plant); all ``robust_ok``, none saturates. The robustness set detunes the
-PID (Kp 13.0, Ki 1329, Kd 0.040; the coordinate-search gains 23.8 / 2037 / 0.017 reach
-80 mm at bulk modulus x 0.6 and 66 mm at loop gain x 2 there, 8 s, noise seed 1000)
-from 0.97 to 1.50 mm.
+0.302 / 0.224 / 0.311, cascade-nosync 0.118 / 0.137 / 0.122, pid 1.554 / 1.571 / 1.553;
+PID/sync 5.0-7.0; sync is 1.6-2.6 x *worse* than nosync (on the tuning seed 0.109 vs
+0.090 mm: the sync gains, wc_v 27.5 rad/s, K1 2354, beta 1.65, have seed-dependent
+peaks); ``rmse_sync_mm`` sync 0.066-0.088, nosync 0.078. ``robust_ok_reported_seed``
+(the set on the reported seed, 20 s): pid on every seed; sync-cascade on seed 0 only
+and nosync on 7 and 11 only — each fails only bulk modulus x 0.6, at 20.6-22.3 mm
+against the 20 mm bound (17.4 / 17.9 mm on the tuning seed): the optimum sits on that
+constraint, so another seed can cross it. The robustness set detunes the PID (Kp 12.8,
+Ki 1295, Kd 0.030; the coordinate-search gains 23.8 / 2037 / 0.017 reach 80 mm at bulk
+modulus x 0.6 and 66 mm at loop gain x 2, 8 s, noise seed 1000) from 0.97 to 1.55 mm.
 
 With the section on (a copy of the file with ``enabled = true`` as ``--rig``; every
 controller tuned once by the policy on that plant, reported seed 0 -> noise seed 1000,
-8 s runs; gains: pid Kp 18.26, Ki 852.8, Kd 0.00337 (Kd range extended down once);
-sync-cascade k 333.7, K2 4.88e6, K1 3927, Lam 62.0, wc_v 33.5, beta 1.092; cascade-nosync
-k 427.7, K2 4.91e6, K1 9279, Lam 27.9, wc_v 165.6), 20 s runs on noise seeds 0 / 7 / 11:
+8 s runs, 20 s variant runs; gains: pid Kp 18.26, Ki 852.8, Kd 0.00337 (Kd range
+extended down once); sync-cascade k 330.8, K2 4.30e6, K1 4796, Lam 47.6, wc_v 35.2,
+beta 1.007; cascade-nosync k 393.0, K2 4.83e6, K1 14820, Lam 21.3, wc_v 123.5), 20 s
+runs on noise seeds 0 / 7 / 11:
 
 ============  ========================  ====================  ==========  ==================
 noise seed    max_task_mm sync/nosync   max_task_mm pid       PID/sync    sync below nosync
 ============  ========================  ====================  ==========  ==================
-0             0.506 / 0.564             4.413                 8.72        10.3 %
-7             0.496 / 0.585             4.453                 8.97        15.2 %
-11            0.525 / 0.533             4.418                 8.41        1.5 %
+0             0.543 / 0.627             4.413                 8.12        13.4 %
+7             0.590 / 0.594             4.453                 7.54        0.6 %
+11            0.608 / 0.671             4.418                 7.27        9.4 %
 ============  ========================  ====================  ==========  ==================
 
-every controller ``robust_ok`` (its worst plant: bulk modulus x 0.6, 13.5 mm for both
-cascades, 5.1 mm for the PID), no saturation, roughness 0.0046 / 0.0060 / 0.0001.
-Issue 15's done-when: PID in [3.3, 13.2] mm holds on all three seeds (the policy
-detuned it: the coordinate-search PID was 3.15-3.27 mm and limit-cycled at loop gain
-x 2); PID/sync >= 2.5 holds; **sync >= 15 % below nosync fails on seeds 0 and 11**
-(10.3 %, 1.5 %): with cascade-nosync tuned by the same policy (not the sync gains with
-beta = 0) synchronisation buys little. On the tuning seed the sync search ended above
-nosync (0.418 vs 0.403 mm) although beta -> 0.01 nearly contains nosync: its 6-gain
-search ends in a local optimum. Budget study (same plant, ``tune_budget=300``, same
-Sobol design, Nelder-Mead continued; 249 s wall, load 4.5-6): best tuning cost after
-50 / 100 / 150 / 250 candidates 0.615 / 0.448 / 0.418 / 0.410 mm (gains within 3 % of the
-150-candidate ones, beta 1.081), still above nosync; on the reported seeds 0 / 7 / 11
-sync 0.534 / 0.507 / 0.544 mm, 5.4 / 13.3 / -2.0 % below nosync: more budget does not
-rescue the 15 % criterion (the default stays 150). Within the tuned sync
-gains the beta sweep (4 s, seed 0) gives 0.527 mm at beta 0, 0.397 at the tuned 1.09,
-0.523 at 2 and 22.0 mm (unbounded) at 5 m^2/s. Paper gains (``PAPER_GAINS`` as SI) on
-this plant: 78.7 / 78.7 mm (cascades), the PID design start 38.2 mm; on the ideal plant
-the cascades diverge at those gains. Remaining disagreements: PID/sync 8.4-9.0 is ~3 x
-the paper's 3.0 (the model-based cascades profit more from the policy's free gains
-than the PID, which the loop-gain x 2 and bulk-modulus runs hold back); cascade-nosync
-has the lower ``rmse_task_mm`` (0.230-0.231 vs 0.256-0.260) and ``rmse_sync_mm`` (0.33-0.34
-vs 0.42-0.44) on every seed; the joint-centre error is invisible to ``max_task_mm`` (forward kinematics
-of measured lengths with the design geometry) and on the true pose
-(``max_task_true_mm``) sync 1.65, nosync 1.52-1.57, pid 4.02-4.05 mm: PID/sync 2.44-2.45,
-synchronisation 5-9 % *worse* than no-sync.
+Every controller ``robust_ok`` on the tuning seed (worst plant bulk modulus x 0.6: 16.5
+/ 15.7 / 5.1 mm) and on the reported seeds except cascade-nosync on seed 7; no
+saturation; roughness 0.0041 / 0.0053 / 0.0001. Issue 15's done-when: PID in [3.3,
+13.2] mm holds on all three seeds (the policy detuned it: the coordinate-search PID was
+3.15-3.27 mm and limit-cycled at loop gain x 2); PID/sync >= 2.5 holds; **sync >= 15 %
+below nosync fails on every seed** (13.4 / 0.6 / 9.4 %): with cascade-nosync tuned by
+the same policy (not the sync gains with beta = 0) synchronisation buys little. The
+sync search ends above nosync on its own tuning seed (0.500 vs 0.424 mm) although beta
+-> 0.01 nearly contains nosync: its six-gain search ends in a local optimum. Budget
+study (with the earlier 8 s variant runs, same plant, ``tune_budget=300``, same Sobol
+design, Nelder-Mead continued; 249 s wall, load 4.5-6): best tuning cost after 50 / 100
+/ 150 / 250 candidates 0.615 / 0.448 / 0.418 / 0.410 mm, still above nosync's 0.403;
+on seeds 0 / 7 / 11 sync 5.4 / 13.3 / -2.0 % below nosync: more budget does not rescue
+the 15 % criterion (the default stays 150). Within the tuned sync gains the beta sweep
+(4 s, seed 0) gives 0.630 mm at beta 0, 0.477 at the tuned 1.007, 0.473 at 2, 0.888 at 5
+and 38.0 mm (unbounded: the sweep stops) at 10 m^2/s — synchronisation does help a
+cascade whose other gains were tuned with it. Paper gains (``PAPER_GAINS`` as SI) on
+this plant: 78.7 / 78.7 mm (cascades), the PID design start 38.2 mm, none robust; on
+the ideal plant the cascades diverge at those gains. Remaining disagreements: PID/sync
+7.3-8.1 is 2.4-2.7 x the paper's 3.0 (the model-based cascades profit more from the
+policy's free gains than the PID, which bulk modulus x 0.6 holds back); cascade-nosync
+has the lower ``rmse_task_mm`` (0.248-0.251 vs 0.285) and ``rmse_sync_mm`` (0.315-0.321
+vs 0.357-0.358) on every seed; the joint-centre error is invisible to ``max_task_mm``
+(forward kinematics of measured lengths with the design geometry) and on the true pose
+(``max_task_true_mm``) sync 1.72-1.73, nosync 1.55-1.60, pid 4.02-4.05 mm: PID/sync
+2.32-2.35 (< 2.5), synchronisation 8-12 % *worse* than no-sync.
 
 On a user's rig (``optctl run seed000-sync-cascade --rig FILE``, 6 legs;
 :mod:`experiments._rig`): plant ``rig.plant(mismatch=True, mismatch_seed=0,
@@ -148,12 +154,12 @@ the payload offset scales with the platform-joint radius. The gains file above i
 ``cascade-nosync``, ``pid``) on a ``min(TUNE_S, duration)`` run and the gains are
 cached by rig content hash and procedure (:func:`optctl.tuning.tuned_gains`; one tuning
 per rig for every reported seed); ``tune_budget`` sets the candidates per round (at
-least 2). Tuning cost measured (2026-12-24, 2 shared cores, load 5-7): one 8 s
+least 2). Tuning cost measured (2026-12-24, 2 shared cores, load 4-7): one 8 s
 closed-loop evaluation 0.25-0.29 s (0.08 s simulation, the rest forward kinematics
 every 5th sample), a variant plant's first build 1.3-1.8 s; the package file
-(``TUNE_BUDGET`` 150 / 120 / 80 candidates, one round each, 364 / 289 / 154
-simulations) took 712 s wall; on the imperfect plant 327 / 194 / 260 s (pid two rounds,
-158 candidates). The result is cached, so the cost is paid once per rig.
+(``TUNE_BUDGET`` 150 / 120 / 80 candidates, one round each, 374 / 299 / 204
+simulations, 20 s variant runs) took 1061 s wall at load 4.5-6.3 (712 s with 8 s variant
+runs); on the imperfect plant 481 / 301 / 266 s (pid two rounds, 158 candidates). The result is cached, so the cost is paid once per rig.
 """
 
 from __future__ import annotations
