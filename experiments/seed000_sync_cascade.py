@@ -24,8 +24,9 @@ Controllers:
   synchronous outer loop (coupled error ``E = e + beta T^T int(eps)``, sliding variable,
   model-based desired leg forces with ``F_ip`` along the desired motion) composed with
   the seed-001 force inner loop (:func:`optctl.laws.cascade.inner_loop_expr`).
-- ``cascade-nosync``: the same law with ``beta = 0``, tuned by the same policy (so the
-  sync gain is not judged against a cascade tuned for it).
+- ``cascade-nosync``: the same law with ``beta = 0``, tuned by the same policy (so
+  synchronisation is judged against a cascade tuned for beta = 0, not against the sync
+  gains with beta switched off).
 - ``pid``: joint-space PID with anti-windup (:func:`optctl.laws.baselines.pid_law`),
   no feed-forward (the paper's baseline).
 
@@ -59,8 +60,7 @@ Tuning (issue 15 section 3; :meth:`SyncCascadeExperiment.tune`, one call of
   (:func:`optctl.tuning_policy.assess` of the gains on the reported seed and run length;
   the record in ``extra["assessment_reported_seed"]``); ``extra["paper_gain_runs"]`` has
   each law at the paper's gains (``PAPER_GAINS``, printed without units: taken as SI,
-  no rescaling — the outer gains are then ~4-5 orders of magnitude below what the plant
-  needs; PID: the paper prints none, so the design start), each with its ``assess``
+  no rescaling — K1 and K2 are then 3-6 orders of magnitude below the tuned ones; PID: the paper prints none, so the design start), each with its ``assess``
   ``robust_ok`` and failures;
 - ``extra["beta_sweep"]``: the tuned sync-cascade gains with beta over ``BETA_SWEEP`` (0
   up), ``min(SWEEP_S, duration)`` = 4 s runs on the reported seed, until the first run
