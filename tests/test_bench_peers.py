@@ -62,3 +62,14 @@ def test_unknown_problem_is_a_config_error():
 
     with pytest.raises(ConfigError, match="choose from"):
         main(["--problems", "mpc7"])
+
+
+def test_pkg_opt_holds_for_one_call_only(tmp_path):
+    """``--pkg-opt=-O0`` of one call must not stay for later builds in the process (it did:
+    a -O0 test run left ``bench alloc --callgrind`` in the same pytest worker at -O0)."""
+    from optctl.bench import peers
+
+    before = peers._PKG_OPT[0]
+    assert main(["--problems", "alloc8", "--instances", "5", "--reps", "1", "--pkg-opt=-O0",
+                 "--keep", str(tmp_path / "k")]) == 0
+    assert peers._PKG_OPT[0] == before

@@ -1078,9 +1078,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="largest QP (variables) given to quadprog's dense solver (mpc6 has 498)")
     ap.add_argument("--pkg-opt", default="-O2", help="compiler optimisation of the optctl packages (timing: -O2)")
     a = ap.parse_args(argv)
-    _PKG_OPT[0] = a.pkg_opt
     if a.steps < 1 or a.instances < 1 or a.reps < 1:
         raise ConfigError("--steps, --instances and --reps must be >= 1")
+    # --pkg-opt holds for this call only: a -O0 test run must not leave later builds in the
+    # same process (e.g. bench alloc --callgrind) at -O0 (it did: 18.1k vs 5.5k instructions)
+    saved, _PKG_OPT[0] = _PKG_OPT[0], a.pkg_opt
+    try:
+        return _main(a)
+    finally:
+        _PKG_OPT[0] = saved
+
+
+def _main(a: argparse.Namespace) -> int:
     la = os.getloadavg()
     print(f"# optctl bench peers: load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} on {os.cpu_count()} cores; "
           f"seed {a.seed}; one process, timed in C (clock_gettime), solver order rotated every step")

@@ -40,6 +40,7 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "RIG_AWARE": "mpc_law",
     "CondensedQP": "mpc_dense", "condense_qp": "mpc_dense", "dense_qp_c_source": "mpc_dense",
     "DenseMPCLaw": "mpc_dense", "dense_mpc_law": "mpc_dense", "DEFAULT_CAP": "mpc_dense", "DQP_STATUS": "mpc_dense",
+    "DEFAULT_BUDGET": "mpc_dense",
     "stress_closed_loop": "mpc_dense",
     "DenseRTILaw": "nmpc_dense", "dense_rti_law": "nmpc_dense", "nmpc_rti_target": "nmpc_dense",
     "DEFAULT_RTI_CAP": "nmpc_dense",
