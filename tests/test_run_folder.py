@@ -271,7 +271,12 @@ def test_interrupt_at_any_moment_leaves_complete_or_no_folder(sig, tiny, tmp_pat
         _, err = p.communicate(timeout=60)
         outcomes.append(_complete_or_absent(out))
         if sig == signal.SIGINT:
-            if p.returncode != 0:  # the interrupt arrived before the publish
+            if p.returncode == -signal.SIGINT:
+                # after main() returned, interpreter teardown restores the default SIGINT
+                # action (the child's, from _default_sigint), so a late interrupt kills it by
+                # the signal: seen once at load ~5. Only legitimate once the run was published.
+                assert outcomes[-1] == "complete", err
+            elif p.returncode != 0:  # the interrupt arrived before the publish
                 assert p.returncode == 130, err
                 assert "interrupted" in _one_line_error(err)
             assert _siblings(out) == [], "SIGINT must remove the temporary folder"
