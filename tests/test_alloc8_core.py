@@ -11,7 +11,7 @@ quadprog = pytest.importorskip("quadprog")
 
 from optctl.codegen.alloc_fast import fast_qp_function  # noqa: E402
 from optctl.codegen.alloc_law import AllocationLaw, alloc_trajectory, allocation_law, home_jacobian  # noqa: E402
-from optctl.models.alloc_geometry import leg_jacobian, shaking_table_geometry  # noqa: E402
+from _alloc_instances import quadprog_reference, random_instances  # noqa: E402
 from optctl.protocol import CasadiLaw, Status  # noqa: E402
 
 N, K = 8, 6
@@ -35,31 +35,7 @@ def cctl(law, tmp_path_factory):
     return CController(pkg, law)
 
 
-def _quadprog(J, F, lo, hi, w, rho, fref):
-    """min 1/2 |w (x - xref)|^2 + rho x' P_N x, J^T x = F/s, lo/s <= x <= hi/s (None: infeasible)."""
-    s = max(np.max(np.abs(lo)), np.max(np.abs(hi)), 1.0)
-    PN = np.eye(N) - J @ np.linalg.solve(J.T @ J, J.T)
-    H = np.diag(w**2) + 2 * rho * PN
-    C = np.hstack([J, np.eye(N), -np.eye(N)])
-    b = np.r_[F / s, lo / s, -hi / s]
-    try:
-        return quadprog.solve_qp(H, w**2 * fref / s, C, b, meq=6)[0], s
-    except ValueError:
-        return None, s
-
-
-def _random(n_inst, seed, overshoot):
-    """Random poses, bounds, wrenches (``overshoot`` of a feasible force), weights, rho, f_pref."""
-    p_m, b_m = shaking_table_geometry(perturb_m=0.005, seed=0)
-    rng = np.random.default_rng(seed)
-    for _ in range(n_inst):
-        q = rng.normal(0, 1, 6) * np.r_[0.05, 0.05, 0.05, 0.1, 0.1, 0.1]
-        J = leg_jacobian(q, p_m, b_m)
-        lo = -36400.0 * rng.uniform(0.3, 1, N)
-        hi = 36400.0 * rng.uniform(0.3, 1, N)
-        f_true = rng.uniform(lo, hi) * rng.uniform(*overshoot)
-        yield (J, J.T @ f_true, lo, hi, rng.uniform(0.5, 2, N), float(rng.uniform(0, 1)),
-               rng.uniform(-1, 1, N) * 60000.0)
+_quadprog, _random = quadprog_reference, random_instances
 
 
 def _y(J, F, lo, hi):
