@@ -442,10 +442,9 @@ def mpc_targets() -> list[tuple]:
 
         return traj
 
-    def crosscoupled(rig=None):
+    def crosscoupled_mpc(rig=None, name="ccmpc20"):
         if rig is not None:
-            cc = _rig_design(rig, None)[0].build("crosscoupled", name="ccmpc20")
-            return osqp_mpc_law(cc, name="ccmpc20", setup=_leg_setup(6, cc.nr))
+            return _rig_design(rig, None)[0].build("crosscoupled", name=name)
         from optctl.mpc.crosscoupled import CrossCoupledMPC
 
         from optctl.codegen.mpc_osqp import platform_mpc_kwargs
@@ -455,9 +454,19 @@ def mpc_targets() -> list[tuple]:
         q0 = np.asarray(pf.ik(pf.X0), float).ravel()  # [m] neutral leg lengths
         mdl, kw = platform_mpc_kwargs(20, 6)
         # W_sync = q_p q_n^2 / 4, the rule of experiments/compare_analytic_mpc.py (q_p = 1e6 /m^2)
-        cc = CrossCoupledMPC(mdl["A"], mdl["B"], W_sync=1e6 * float(np.mean(q0)) ** 2 / 4.0, q0_m=q0,
-                             T_update="nominal", name="ccmpc20", **kw)
-        return osqp_mpc_law(cc, name="ccmpc20", setup=_leg_setup(6, cc.nr))
+        return CrossCoupledMPC(mdl["A"], mdl["B"], W_sync=1e6 * float(np.mean(q0)) ** 2 / 4.0, q0_m=q0,
+                               T_update="nominal", name=name, **kw)
+
+    def crosscoupled(rig=None):
+        # one coupled 120-input block: the stress run needs up to 351 iterations (at the
+        # default cap 70 every stress step capped), so cap = budget = CC_CAP
+        from optctl.codegen.mpc_dense import dense_mpc_law
+
+        return dense_mpc_law(crosscoupled_mpc(rig), name="ccmpc20", cap=CC_CAP, budget=CC_CAP)
+
+    def crosscoupled_osqp(rig=None):
+        cc = crosscoupled_mpc(rig, "ccmpc20_osqp")
+        return osqp_mpc_law(cc, name="ccmpc20_osqp", setup=_leg_setup(6, cc.nr))
 
     def offset_free(rig=None):
         if rig is not None:
@@ -474,9 +483,15 @@ def mpc_targets() -> list[tuple]:
         return osqp_mpc_law(of, name="ofmpc20_leg", setup=(np.zeros(3), np.zeros(of.nr), x_s))
 
     def alloc_aware():
+        # two blocks of 60 inputs; the stress run needs up to 203 iterations over both
+        from optctl.codegen.mpc_dense import dense_mpc_law
+
+        return dense_mpc_law(_alloc_mpc()[0], name="mpc_alloc8", cap=ALLOC_CAP, budget=2 * ALLOC_CAP)
+
+    def alloc_aware_osqp():
         mpc, _ = _alloc_mpc()
         wg = np.array([0, 0, 700 * 9.81, 0, 0, 0])  # [N, N m] gravity wrench of the 700 kg table
-        return osqp_mpc_law(mpc, name="mpc_alloc8", setup=(np.r_[np.zeros(20), wg], np.zeros(mpc.nr)))
+        return osqp_mpc_law(mpc, name="mpc_alloc8_osqp", setup=(np.r_[np.zeros(20), wg], np.zeros(mpc.nr)))
 
     def alloc_traj(law):
         return tj.masked_mpc_closed_loop(law, _alloc_mpc()[1], steps=150, d_max=2000.0)
@@ -496,12 +511,26 @@ def mpc_targets() -> list[tuple]:
         ("mpc20_osqp_law", "the same 6-leg MPC law with the sparse QP by embedded OSQP (the previous mpc20)",
          linear_osqp(6, "mpc20_osqp_law"), stress(6)),
         ("ccmpc20", "cross-coupled (seed-000 synchronisation error in the cost, nominal T) linear MPC law, "
-         "6 legs, N = 20, embedded OSQP", crosscoupled, masked(6)),
+         "6 legs, N = 20, condensed QP (one coupled 120-input block) by the dense dual active set of "
+         "optctl.codegen.mpc_dense, cap = budget = 400", crosscoupled, masked(6)),
+        ("ccmpc20_osqp", "the same cross-coupled MPC law with the sparse QP by embedded OSQP (the previous "
+         "ccmpc20)", crosscoupled_osqp, masked(6)),
         ("ofmpc20_leg", "offset-free linear MPC law of one leg with its internal disturbance estimator, "
          "N = 20, embedded OSQP", offset_free, masked(1, internal_d=True)),
         ("mpc_alloc8", "allocation-aware linear MPC law, 8-actuator table (4 vertical, 2 x, 2 y legs), forces "
-         "and internal-force penalty in one QP, N = 15, embedded OSQP", alloc_aware, alloc_traj),
+         "and internal-force penalty in one QP, N = 15, condensed QP (two 60-input blocks) by the dense dual "
+         "active set of optctl.codegen.mpc_dense, cap 200 per block, budget 400", alloc_aware, alloc_traj),
+        ("mpc_alloc8_osqp", "the same allocation-aware MPC law with the sparse QP by embedded OSQP (the previous "
+         "mpc_alloc8)", alloc_aware_osqp, alloc_traj),
     ]
+
+
+#: Dense-QP iteration cap (= step budget) of ``ccmpc20``'s one coupled block: its stress run
+#: (optctl.bench.mpc_dense_vs_osqp, seed 0) needs at most 351 iterations.
+CC_CAP = 400
+#: Dense-QP iteration cap per block of ``mpc_alloc8`` (two blocks, step budget 2 x this): its
+#: replay run needs up to 136 iterations in a block, its stress run 203 over both.
+ALLOC_CAP = 200
 
 
 def _alloc_mpc():
