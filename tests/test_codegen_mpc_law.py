@@ -34,7 +34,8 @@ def _make(d: Path, *goals: str, **var: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=900)
 
 
-@pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ccmpc20", "mpc_alloc8"])
+@pytest.mark.parametrize("name", ["mpc20_leg", "mpc20_leg_osqp", "ofmpc20_leg", "ofmpc20_leg_osqp", "ccmpc20",
+                                  "mpc_alloc8"])
 def test_mpc_law_package_replay_sil_symbols(tmp_path, name):
     d = pkg.generate(name, tmp_path / name)
     # the MB-size cores of the 6/8-leg laws build at -O0 here (the -O2 build took 5-13 min on
@@ -102,7 +103,7 @@ def test_failed_qp_runs_the_fallback_in_c_as_in_python(tmp_path):
 
 
 def test_osqp_law_package_under_sanitizers(tmp_path):
-    d = pkg.generate("ofmpc20_leg", tmp_path / "of")
+    d = pkg.generate("ofmpc20_leg_osqp", tmp_path / "of")
     r = _make(d, "sanitize", FUZZ_N="3000", SAN_CORE_OPT="-O0")  # -O0 core: the instrumented -O2 build of the MPC core took minutes
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "runtime error" not in r.stderr and "AddressSanitizer" not in r.stderr
@@ -135,7 +136,7 @@ def test_osqp_law_package_reproducible_and_cmake(tmp_path):
     """Byte-identical regeneration (no cache) and the CMake build + ctest replay."""
     import filecmp
 
-    name = "ofmpc20_leg"
+    name = "ofmpc20_leg_osqp"
     tr = trajectory_for(name)(targets()[name][1]())
     a = pkg.generate_package(targets()[name][1](), tmp_path / "a", name, trajectory=tr, use_cache=False)
     b = pkg.generate_package(targets()[name][1](), tmp_path / "b", name, trajectory=tr, use_cache=False)

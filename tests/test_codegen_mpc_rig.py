@@ -25,7 +25,7 @@ RIGS = Path(__file__).parent / "rigs"
 
 def test_mpc_targets_accept_a_six_leg_rig():
     legs = rig_legs()
-    assert set(RIG_AWARE) == {"mpc20_leg", "mpc20_leg_osqp", "mpc20", "ccmpc20", "ofmpc20_leg"}
+    assert set(RIG_AWARE) == {"mpc20_leg", "mpc20_leg_osqp", "mpc20", "ccmpc20", "ofmpc20_leg", "ofmpc20_leg_osqp"}
     assert {name: legs.get(name) for name in RIG_AWARE} == {name: 6 for name in RIG_AWARE}
     assert rig_legs("mpc_alloc8") is None  # the 8-actuator table's MPC stays tied
 

@@ -30,7 +30,7 @@ def test_design_is_the_targets_mpc():
     from optctl.codegen.targets import targets
 
     reg = targets()
-    for which, target in (("ofmpc20_leg", "ofmpc20_leg"), ("mpc_alloc8", "mpc_alloc8_osqp")):
+    for which, target in (("ofmpc20_leg", "ofmpc20_leg_osqp"), ("mpc_alloc8", "mpc_alloc8_osqp")):
         _, osqp, _, _ = dvo.laws(which)  # ccmpc20: test_ccmpc20_target_is_the_dense_law_and_osqp_kept
         tgt = reg[target][1]()
         assert (osqp.P != tgt.P).nnz == 0 and (osqp.A != tgt.A).nnz == 0
@@ -113,3 +113,23 @@ def test_mpc_alloc8_target_is_the_dense_law_and_osqp_kept():
     assert isinstance(dense, DenseMPCLaw) and isinstance(osqp, OSQPMPCLaw)
     assert dense.cap == ALLOC_CAP == dvo.CAPS["mpc_alloc8"] and dense.budget == 2 * ALLOC_CAP
     assert (dense.P != osqp.P).nnz == 0 and (dense.A != osqp.A).nnz == 0
+
+
+def test_ofmpc20_leg_target_is_the_dense_law_and_osqp_kept():
+    """By the measurement (docs/codegen.md: exact, 11-53x faster) ofmpc20_leg is the dense
+    law, the OSQP law kept as ofmpc20_leg_osqp; both of the same QP, and the dense target's
+    commands equal the bench's dense law's on replay steps."""
+    from optctl.codegen.mpc_law import OSQPMPCLaw
+    from optctl.codegen.targets import targets, trajectory_for
+
+    reg = targets()
+    dense, osqp = reg["ofmpc20_leg"][1](), reg["ofmpc20_leg_osqp"][1]()
+    assert isinstance(dense, DenseMPCLaw) and isinstance(osqp, OSQPMPCLaw)
+    assert (dense.P != osqp.P).nnz == 0 and (dense.A != osqp.A).nnz == 0
+    ref, _, _, _ = dvo.laws("ofmpc20_leg")
+    Y, R = trajectory_for("ofmpc20_leg")(dense)
+    s = dense.initial_state(Y[0])
+    for k in range(5):
+        u, s_next, _ = dense.step(s, Y[k], R[k])
+        np.testing.assert_allclose(u, ref.step(s, Y[k], R[k])[0], rtol=0, atol=1e-6)
+        s = s_next

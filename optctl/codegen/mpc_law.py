@@ -339,7 +339,7 @@ def osqp_mpc_law(mpc, rho: float = DEFAULT_RHO, name: str | None = None, setting
 
 
 #: The MPC targets that accept any 6-leg rig (:func:`mpc_targets`).
-RIG_AWARE = ("mpc20_leg", "mpc20_leg_osqp", "mpc20", "ccmpc20", "ofmpc20_leg")
+RIG_AWARE = ("mpc20_leg", "mpc20_leg_osqp", "mpc20", "ccmpc20", "ofmpc20_leg", "ofmpc20_leg_osqp")
 
 
 def _leg_setup(n: int, nr: int):
@@ -371,7 +371,7 @@ def _rig_amp_scale(rig) -> float:
 def mpc_targets() -> list[tuple]:
     """``(name, description, factory, trajectory)`` of the complete MPC laws.
 
-    ``mpc20_leg``, ``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20`` and ``ofmpc20_leg`` accept
+    ``mpc20_leg``, ``mpc20_leg_osqp``, ``mpc20``, ``ccmpc20``, ``ofmpc20_leg`` and ``ofmpc20_leg_osqp`` accept
     a 6-leg rig (:data:`RIG_AWARE`): ``factory(rig=None)`` is the generic masked leg
     (500 kg, 30 /s, +-0.22 m) as always; with a rig the law is the public recipe
     :func:`optctl.mpc.builders.linear_mpc_for_rig` (leg 0 alone for the one-leg laws,
@@ -468,19 +468,27 @@ def mpc_targets() -> list[tuple]:
         cc = crosscoupled_mpc(rig, "ccmpc20_osqp")
         return osqp_mpc_law(cc, name="ccmpc20_osqp", setup=_leg_setup(6, cc.nr))
 
-    def offset_free(rig=None):
+    def offset_free_mpc(rig=None, name="ofmpc20_leg"):
         if rig is not None:
-            of = _rig_design(rig, 0)[0].build("offset-free", name="ofmpc20_leg", estimator="internal", ell=0.2)
-        else:
-            from optctl.mpc.offset_free import OffsetFreeMPC
+            return _rig_design(rig, 0)[0].build("offset-free", name=name, estimator="internal", ell=0.2)
+        from optctl.mpc.offset_free import OffsetFreeMPC
 
-            from optctl.codegen.mpc_osqp import platform_mpc_kwargs
+        from optctl.codegen.mpc_osqp import platform_mpc_kwargs
 
-            mdl, kw = platform_mpc_kwargs(20, 1)
-            of = OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", ell=0.2, name="ofmpc20_leg", **kw)
+        mdl, kw = platform_mpc_kwargs(20, 1)
+        return OffsetFreeMPC(mdl["A"], mdl["B"], estimator="internal", ell=0.2, name=name, **kw)
+
+    def offset_free(rig=None):
+        # one block; its stress run needs at most 61 iterations (optctl.bench.mpc_dense_vs_osqp)
+        from optctl.codegen.mpc_dense import dense_mpc_law
+
+        return dense_mpc_law(offset_free_mpc(rig), name="ofmpc20_leg")
+
+    def offset_free_osqp(rig=None):
+        of = offset_free_mpc(rig, "ofmpc20_leg_osqp")
         x_s = of.initial_state(np.zeros(3))
         x_s[of._sl_d] = 2000.0  # nominal estimate [N]: the QP scaling of a loaded leg
-        return osqp_mpc_law(of, name="ofmpc20_leg", setup=(np.zeros(3), np.zeros(of.nr), x_s))
+        return osqp_mpc_law(of, name="ofmpc20_leg_osqp", setup=(np.zeros(3), np.zeros(of.nr), x_s))
 
     def alloc_aware():
         # two blocks of 60 inputs; the stress run needs up to 203 iterations over both
@@ -516,7 +524,10 @@ def mpc_targets() -> list[tuple]:
         ("ccmpc20_osqp", "the same cross-coupled MPC law with the sparse QP by embedded OSQP (the previous "
          "ccmpc20)", crosscoupled_osqp, masked(6)),
         ("ofmpc20_leg", "offset-free linear MPC law of one leg with its internal disturbance estimator, "
-         "N = 20, embedded OSQP", offset_free, masked(1, internal_d=True)),
+         "N = 20, condensed QP by the dense dual active set of optctl.codegen.mpc_dense", offset_free,
+         masked(1, internal_d=True)),
+        ("ofmpc20_leg_osqp", "the same offset-free MPC law with the sparse QP by embedded OSQP (the previous "
+         "ofmpc20_leg)", offset_free_osqp, masked(1, internal_d=True)),
         ("mpc_alloc8", "allocation-aware linear MPC law, 8-actuator table (4 vertical, 2 x, 2 y legs), forces "
          "and internal-force penalty in one QP, N = 15, condensed QP (two 60-input blocks) by the dense dual "
          "active set of optctl.codegen.mpc_dense, cap 200 per block, budget 400", alloc_aware, alloc_traj),
