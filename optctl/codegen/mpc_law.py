@@ -423,6 +423,24 @@ def mpc_targets() -> list[tuple]:
 
         return traj
 
+    def stress_of(n, internal_d=False):
+        """The dense targets' replay/bench run on the built-in design: the saturating stress
+        run as :func:`stress`; a law that measures ``y = x`` only (internal disturbance
+        estimator) gets the run's ``[x, d]`` without ``d``. For a rig: :func:`masked`."""
+        def traj(law, rig=None):
+            from optctl.codegen.mpc_dense import stress_closed_loop
+
+            if rig is not None:
+                return masked(n, **({"internal_d": True} if internal_d else {}))(law, rig)
+            mdl = platform(n)[1]
+            if not internal_d:
+                return stress_closed_loop(law, mdl, stroke_m=0.22)
+            nx = np.asarray(mdl["A"]).shape[0]
+            Y, R = stress_closed_loop(_MeasuresX(law, nx), mdl, stroke_m=0.22)
+            return Y[:, :nx], R
+
+        return traj
+
     def linear_osqp(n, name):
         def make(rig=None):
             if rig is None:
@@ -504,6 +522,13 @@ def mpc_targets() -> list[tuple]:
     def alloc_traj(law):
         return tj.masked_mpc_closed_loop(law, _alloc_mpc()[1], steps=150, d_max=2000.0)
 
+    def alloc_stress(law):
+        # square wave of 0.9 x 0.05 m pose amplitude (no stroke bound in the table's model:
+        # force and rate bounds become active), 2 kN loads and a 2 kN step half way
+        from optctl.codegen.mpc_dense import stress_closed_loop
+
+        return stress_closed_loop(law, _alloc_mpc()[1], stroke_m=0.05, d_max_N=2000.0, d_step_N=2000.0)
+
     return [
         ("mpc20_leg", "complete linear MPC law of one leg (masked model, N = 20): targets, bounds, warm start, "
          "condensed QP by a warm-started dense dual active set with LDL updates and an iteration cap "
@@ -520,20 +545,35 @@ def mpc_targets() -> list[tuple]:
          linear_osqp(6, "mpc20_osqp_law"), stress(6)),
         ("ccmpc20", "cross-coupled (seed-000 synchronisation error in the cost, nominal T) linear MPC law, "
          "6 legs, N = 20, condensed QP (one coupled 120-input block) by the dense dual active set of "
-         "optctl.codegen.mpc_dense, cap = budget = 400", crosscoupled, masked(6)),
+         "optctl.codegen.mpc_dense, cap = budget = 400; replay/bench on the stress run", crosscoupled, stress_of(6)),
         ("ccmpc20_osqp", "the same cross-coupled MPC law with the sparse QP by embedded OSQP (the previous "
          "ccmpc20)", crosscoupled_osqp, masked(6)),
         ("ofmpc20_leg", "offset-free linear MPC law of one leg with its internal disturbance estimator, "
-         "N = 20, condensed QP by the dense dual active set of optctl.codegen.mpc_dense", offset_free,
-         masked(1, internal_d=True)),
+         "N = 20, condensed QP by the dense dual active set of optctl.codegen.mpc_dense; replay/bench on the "
+         "stress run", offset_free, stress_of(1, internal_d=True)),
         ("ofmpc20_leg_osqp", "the same offset-free MPC law with the sparse QP by embedded OSQP (the previous "
          "ofmpc20_leg)", offset_free_osqp, masked(1, internal_d=True)),
         ("mpc_alloc8", "allocation-aware linear MPC law, 8-actuator table (4 vertical, 2 x, 2 y legs), forces "
          "and internal-force penalty in one QP, N = 15, condensed QP (two 60-input blocks) by the dense dual "
-         "active set of optctl.codegen.mpc_dense, cap 200 per block, budget 400", alloc_aware, alloc_traj),
+         "active set of optctl.codegen.mpc_dense, cap 200 per block, budget 400; replay/bench on a stress run",
+         alloc_aware, alloc_stress),
         ("mpc_alloc8_osqp", "the same allocation-aware MPC law with the sparse QP by embedded OSQP (the previous "
          "mpc_alloc8)", alloc_aware_osqp, alloc_traj),
     ]
+
+
+class _MeasuresX:
+    """``law`` seen with ``y = [x, d]`` (the stress run's inputs) for a law that measures
+    ``y = x`` only (its internal estimator estimates ``d``)."""
+
+    def __init__(self, law, nx: int) -> None:
+        self.law, self.nx, self.nr, self.dt_s = law, nx, law.nr, law.dt_s
+
+    def initial_state(self, y):
+        return self.law.initial_state(np.asarray(y)[: self.nx])
+
+    def step(self, s, y, r):
+        return self.law.step(s, np.asarray(y)[: self.nx], r)
 
 
 #: Dense-QP iteration cap (= step budget) of ``ccmpc20``'s one coupled block: its stress run
