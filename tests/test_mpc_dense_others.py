@@ -88,7 +88,7 @@ def test_ccmpc20_target_is_the_dense_law_and_osqp_kept():
     CC_CAP), the OSQP law kept as ccmpc20_osqp; both of the same QP, and the dense target's
     command equals the bench's dense law's on a replay step."""
     from optctl.codegen.mpc_law import CC_CAP, OSQPMPCLaw
-    from optctl.codegen.targets import targets, trajectory_for
+    from optctl.codegen.targets import targets
 
     reg = targets()
     dense, osqp = reg["ccmpc20"][1](), reg["ccmpc20_osqp"][1]()
@@ -96,12 +96,7 @@ def test_ccmpc20_target_is_the_dense_law_and_osqp_kept():
     assert dense.cap == dense.budget == CC_CAP >= dvo.CAPS["ccmpc20"]
     assert (dense.P != osqp.P).nnz == 0 and (dense.A != osqp.A).nnz == 0
     ref, _, _, _ = dvo.laws("ccmpc20")
-    Y, R = trajectory_for("ccmpc20")(dense)
-    s = dense.initial_state(Y[0])
-    for k in range(5):
-        u, s_next, _ = dense.step(s, Y[k], R[k])
-        np.testing.assert_allclose(u, ref.step(s, Y[k], R[k])[0], rtol=0, atol=1e-6)
-        s = s_next
+    _same_commands_on_replay("ccmpc20", dense, ref)
 
 
 def test_mpc_alloc8_target_is_the_dense_law_and_osqp_kept():
@@ -120,16 +115,23 @@ def test_ofmpc20_leg_target_is_the_dense_law_and_osqp_kept():
     law, the OSQP law kept as ofmpc20_leg_osqp; both of the same QP, and the dense target's
     commands equal the bench's dense law's on replay steps."""
     from optctl.codegen.mpc_law import OSQPMPCLaw
-    from optctl.codegen.targets import targets, trajectory_for
+    from optctl.codegen.targets import targets
 
     reg = targets()
     dense, osqp = reg["ofmpc20_leg"][1](), reg["ofmpc20_leg_osqp"][1]()
     assert isinstance(dense, DenseMPCLaw) and isinstance(osqp, OSQPMPCLaw)
     assert (dense.P != osqp.P).nnz == 0 and (dense.A != osqp.A).nnz == 0
     ref, _, _, _ = dvo.laws("ofmpc20_leg")
-    Y, R = trajectory_for("ofmpc20_leg")(dense)
+    _same_commands_on_replay("ofmpc20_leg", dense, ref)
+
+
+def _same_commands_on_replay(name, dense, ref, steps=5):
+    """The target's dense law and the bench's give the same commands on replay steps."""
+    from optctl.codegen.targets import trajectory_for
+
+    Y, R = trajectory_for(name)(dense)
     s = dense.initial_state(Y[0])
-    for k in range(5):
+    for k in range(steps):
         u, s_next, _ = dense.step(s, Y[k], R[k])
         np.testing.assert_allclose(u, ref.step(s, Y[k], R[k])[0], rtol=0, atol=1e-6)
         s = s_next

@@ -94,20 +94,6 @@ def laws(which: str, dense_name: str | None = None, osqp_name: str | None = None
     return dense, osqp, mdl, tkw
 
 
-class _DropD:
-    """``law`` seen with ``y = [x, d]`` (``stress_closed_loop``'s inputs) for a law that
-    measures ``y = x`` only (the internal disturbance estimator estimates ``d``)."""
-
-    def __init__(self, law, nx: int) -> None:
-        self.law, self.nx, self.nr, self.dt_s = law, nx, law.nr, law.dt_s
-
-    def initial_state(self, y):
-        return self.law.initial_state(np.asarray(y)[: self.nx])
-
-    def step(self, s, y, r):
-        return self.law.step(s, np.asarray(y)[: self.nx], r)
-
-
 #: Stress-run stroke amplitude [m] per target (square wave at 0.9 x this): the legs' 0.22 m
 #: stroke bound for the leg MPCs (as mpc20_leg's stress run), 0.05 m pose amplitude for the
 #: 8-actuator table (its model has no stroke bound; 0.05 m drives force and rate bounds).
@@ -120,13 +106,14 @@ def inputs(which: str, law, mdl, tkw: dict, kind: str = "replay", steps: int = 1
     square wave through the bounds, load step half way), closed by ``law``."""
     from optctl.codegen import trajectories as tj
     from optctl.codegen.mpc_dense import stress_closed_loop
+    from optctl.codegen.mpc_law import _MeasuresX
 
     if kind == "replay":
         return tj.masked_mpc_closed_loop(law, mdl, steps=steps, **tkw)
     nx = np.asarray(mdl["A"]).shape[0]
     internal = tkw.get("internal_d", False)
     kw = {"d_max_N": tkw["d_max"], "d_step_N": tkw["d_max"]} if "d_max" in tkw else {}
-    Y, R = stress_closed_loop(_DropD(law, nx) if internal else law, mdl, steps=steps,
+    Y, R = stress_closed_loop(_MeasuresX(law, nx) if internal else law, mdl, steps=steps,
                               stroke_m=STRESS_STROKE[which], **kw)
     return (Y[:, :nx] if internal else Y), R
 
