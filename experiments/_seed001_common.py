@@ -111,7 +111,8 @@ from optctl.sim.reference import SineAxis, joint_reference, sine_pose_trajectory
 from optctl.experiments._rig import RigScale, check_rig, gains_for, reference_scale, rig_record
 
 __all__ = ["Seed001Experiment", "PRIOR_FACTORS", "CONTROLLERS", "TUNED", "TUNE_BUDGET_PER_GAIN", "ERROR_BOUND_FRACTION",
-           "PAPER_GAINS", "evaluate_candidate", "EvalSpec", "pff_dir_gains", "controller_law", "controller_params"]
+           "PAPER_GAINS", "evaluate_candidate", "EvalSpec", "pff_dir_gains", "controller_law", "controller_params",
+           "PRIOR_CURVE_FACTORS", "PRIOR_CURVE_SEEDS", "PRIOR_CURVE_S"]
 
 DT = 0.002  # [s] 500 Hz control (paper: xPC Target at 500 Hz)
 RAMP_S = 1.0  # [s] fade-in of the sinusoid
@@ -119,7 +120,17 @@ VELOCITY = "kalman"  # velocity estimator inside the cascade law ("diff" = seeds
 PRIOR_FACTORS = {"cascade-prior-lo": 0.96, "cascade-prior-mid": 1.00, "cascade-prior-hi": 1.04}
 #: The controllers tuned by :func:`optctl.tuning_policy.tune` (the priors keep ``cascade-dob``'s gains).
 TUNED = ("cascade-dob", "p-ff", "p-ff-dir", "pid")
-CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "p-ff", "p-ff-dir", "pid")
+#: ``cascade-nofl``: cascade-dob's law and gains without the feedback linearisation of the
+#: force loop (:func:`optctl.laws.cascade.inner_loop_expr`, ``feedback_linearisation=False``).
+CONTROLLERS = ("cascade-dob", *PRIOR_FACTORS, "cascade-nofl", "p-ff", "p-ff-dir", "pid")
+#: Fixed-prior sensitivity curve (``extra["prior_curve"]``): the "no DOB" cascade with
+#: cascade-dob's gains and the prior ``f x`` the mean true load, for these factors ``f`` ...
+PRIOR_CURVE_FACTORS = (0.25, 0.5, 0.75, 0.96, 1.0, 1.04, 1.25, 1.5, 2.0)
+#: ... on these noise seeds (the reported seed is added when it is not among them) ...
+PRIOR_CURVE_SEEDS = (0, 7, 11)
+#: ... over runs of ``min(PRIOR_CURVE_S, duration)`` [s] (the fade-in plus one period of the
+#: slow heave: both directions and both reversals).
+PRIOR_CURVE_S = 17.0
 #: Candidates per search round of :func:`optctl.tuning_policy.tune`, per searched gain (the
 #: same rule for every controller: P+FF 50, P+FF-dir and PID 75, cascade 125; the measured
 #: cost is in the seed001_dob_cascade docstring).
@@ -187,13 +198,14 @@ _LAWS: dict[tuple, Any] = {}
 
 def controller_law(name: str, design, dt_s: float):
     """The compiled law of controller ``name`` on ``design`` (built once per process and
-    design content): the cascade with DOB (``cascade-dob``) or fixed prior
-    (``cascade-prior-*``), ``p-ff``, ``p-ff-dir``, ``pid``."""
+    design content): the cascade with DOB (``cascade-dob``), with fixed prior
+    (``cascade-prior-*``) or with DOB but no feedback linearisation (``cascade-nofl``),
+    ``p-ff``, ``p-ff-dir``, ``pid``."""
     if name not in CONTROLLERS:
         raise ConfigError(f"seed001: unknown controller {name!r}; controllers: {list(CONTROLLERS)}")
     n = design.n
-    dob = name == "cascade-dob"
-    kind = "cascade-dob" if dob else "cascade-prior" if name.startswith("cascade-prior") else name
+    dob = name in ("cascade-dob", "cascade-nofl")
+    kind = "cascade-prior" if name.startswith("cascade-prior") else name
     key = (kind, id(design), float(dt_s))
     law = _LAWS.get(key)
     if law is not None and law[0] is design:
@@ -201,7 +213,8 @@ def controller_law(name: str, design, dt_s: float):
     if kind.startswith("cascade"):
         law = build_cascade_law(design, dob=dob, Fd_prior_N=0.0, velocity=VELOCITY, dt_s=dt_s,
                                 kalman_R_m2=sensor_variance_m2(design),
-                                name="cascade_dob" if dob else "cascade_prior").compiled()
+                                feedback_linearisation=kind != "cascade-nofl",
+                                name=kind.replace("-", "_")).compiled()
     elif kind == "p-ff":
         law = p_ff_law(n, dt_s).compiled()
     elif kind == "p-ff-dir":
@@ -220,7 +233,7 @@ def controller_params(name: str, law, gains: dict[str, float], prior_N: float = 
         p = law.default_params()
         for k, v in gains.items():
             p[law.param_names.index(k)] = v
-        if name != "cascade-dob":
+        if name.startswith("cascade-prior"):
             p[len(law.param_names) - n :] = prior_N
         return p
     if name == "p-ff":
@@ -314,7 +327,7 @@ class Seed001Experiment(Experiment):
 
     def __init__(self, name: str, description: str, omega_rad_s: float, amplitude_m: float,
                  default_duration_s: float, ci_duration_s: float, tune_s: float,
-                 valve_attribution: bool = False) -> None:
+                 valve_attribution: bool = False, prior_curve: bool = False) -> None:
         self.name = name
         self.description = description
         self.omega_rad_s = float(omega_rad_s)
@@ -323,6 +336,7 @@ class Seed001Experiment(Experiment):
         self.ci_duration_s = float(ci_duration_s)
         self.tune_s = float(tune_s)
         self.valve_attribution = valve_attribution
+        self.prior_curve = prior_curve
 
     # -- set-up ----------------------------------------------------------------------
     rig_legs = 6
@@ -645,6 +659,25 @@ class Seed001Experiment(Experiment):
             r.metrics.update(m_)
             runs.append(r)
 
+        # no feedback linearisation: cascade-dob's law (with the observer) and gains, the force
+        # loop's f, g inversion (eq. 34) replaced by the constant gain g_0 (the per-term switch)
+        _, _, trn = one("cascade-nofl", g)
+        r = self._metrics("cascade-nofl", S, trn, cascade=True, m_kg=m_design)
+        m_, extra["robustness"]["cascade-nofl"] = self._policy_metrics(
+            self._assess("cascade-nofl", g, rig_, seed, tune_len, scale), None)
+        r.metrics.update(m_)
+        runs.append(r)
+
+        # the fixed-prior sensitivity curve over the prior factor and several noise seeds
+        if self.prior_curve:
+            curve_s = min(PRIOR_CURVE_S, float(duration_s))
+            extra["prior_curve"] = self.prior_curve_rows(g, mean_load, curve_s, seed, rig, progress)
+            extra["prior_curve_settings"] = {
+                "duration_s": curve_s, "factors": list(PRIOR_CURVE_FACTORS),
+                "seeds": sorted(set(PRIOR_CURVE_SEEDS) | {int(seed)}), "mean_true_load_N": mean_load,
+                "gains": "cascade-dob's (tuned), no observer: prior_N = factor x mean_true_load_N on every leg",
+                "mismatch_seed": 0}
+
         # baselines: the paper-literal P+FF, the direction-dependent one, PID
         for name in ("p-ff", "p-ff-dir", "pid"):
             _, _, trb = one(name, tuned[name])
@@ -670,6 +703,53 @@ class Seed001Experiment(Experiment):
         if self.valve_attribution:
             extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress, rig, scale)
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def prior_curve_rows(self, gains: dict[str, float], mean_load_N: float, duration_s: float, seed: int,
+                         rig=None, progress: Progress | None = None) -> list[dict[str, Any]]:
+        r"""The fixed-prior sensitivity curve: rows ``{factor, prior_N, seed, rmse_joint_mm,
+        max_joint_mm, mean_joint_mm, sat_fraction, roughness, diverged}``.
+
+        The "no DOB" cascade (``cascade-prior-*``'s law) with ``gains`` (cascade-dob's) and
+        the constant prior :math:`\hat F_d = f \bar F_d` on every leg, :math:`f` over
+        :data:`PRIOR_CURVE_FACTORS`, :math:`\bar F_d` = ``mean_load_N`` (the mean true
+        lumped disturbance of eq. 11 in the reported ``cascade-dob`` run: the load hardly
+        depends on the noise seed), on the noise seeds :data:`PRIOR_CURVE_SEEDS` (plus
+        ``seed``), runs of ``duration_s`` on ``rig``'s plant (mismatch seed 0). One row per
+        seed with ``factor = None`` is ``cascade-dob`` itself on that seed (the observer's
+        reference line). Metrics after the 1 s fade-in; a diverged run has ``nan`` metrics
+        and ``sat_fraction`` 1.
+        """
+        plant = self._plant(rig)
+        scale = reference_scale(rig, "zju6dof", plant.design)
+        S = self._setup(plant, duration_s, scale)
+        seeds = sorted(set(PRIOR_CURVE_SEEDS) | {int(seed)})
+        rows: list[dict[str, Any]] = []
+        cases = [("cascade-dob", None)] + [("cascade-prior-mid", f) for f in PRIOR_CURVE_FACTORS]
+        for s_ in seeds:
+            for name, fac in cases:
+                prior = 0.0 if fac is None else float(fac) * float(mean_load_N)
+                law = controller_law(name, plant.design, plant.dt_s)
+                p = controller_params(name, law, gains, prior)
+                if progress is not None:
+                    progress.start(f"prior curve seed {s_} " + ("cascade-dob" if fac is None else f"f = {fac:g}"))
+                tr = simulate(plant, law, S.ref, seed=s_, params=p,
+                              progress=None if progress is None else progress.update)
+                if progress is not None:
+                    progress.done()
+                row: dict[str, Any] = {"factor": None if fac is None else float(fac), "prior_N": prior,
+                                       "seed": int(s_), "controller": name, "diverged": bool(tr.diverged)}
+                m = settle_mask(tr.t_s, RAMP_S)
+                if tr.diverged or not m.any():
+                    row.update(rmse_joint_mm=math.nan, max_joint_mm=math.nan, mean_joint_mm=math.nan,
+                               sat_fraction=1.0, roughness=math.nan)
+                else:
+                    e = tr.ref[m, : plant.n] - tr.truth["q"][m]
+                    row.update(rmse_joint_mm=1e3 * rms(e), max_joint_mm=1e3 * peak(e),
+                               mean_joint_mm=1e3 * float(np.mean(e)),
+                               sat_fraction=float(np.mean(tr.status[m] == 1)),
+                               roughness=tp.roughness(tr.u, plant.dt_s) if tr.n > 4 else math.nan)
+                rows.append(row)
+        return rows
 
     # -- diagnostics ------------------------------------------------------------------
     @staticmethod
@@ -758,7 +838,7 @@ class Seed001Experiment(Experiment):
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         s0 = result.run("cascade-dob").series
         ax[0].plot(s0["t_s"], s0["q_ref_m"][:, leg], "k--", label="reference")
-        for name in ("cascade-dob", "p-ff", "p-ff-dir", "pid"):
+        for name in ("cascade-dob", "cascade-nofl", "p-ff", "p-ff-dir", "pid"):
             s = result.run(name).series
             ax[0].plot(s["t_s"], s["q_true_m"][:, leg], label=name)
             ax[1].plot(s["t_s"], 1e3 * (s["q_ref_m"][:, leg] - s["q_true_m"][:, leg]), label=name)
@@ -809,7 +889,40 @@ class Seed001Experiment(Experiment):
         ax.legend(fontsize=8)
         fig.suptitle(f"{self.name}: without observer, fixed prior estimates (paper Fig. 12)")
         paths.append(self._save(fig, out_dir / "priors_leg1.png"))
+        if result.extra.get("prior_curve"):
+            paths.append(self._plot_prior_curve(result, out_dir / "prior_sensitivity.png"))
         return paths
+
+    def _plot_prior_curve(self, result: ExperimentResult, path: Path) -> Path:
+        """The fixed-prior sensitivity curve (``extra["prior_curve"]``): RMS joint error and
+        saturated fraction over the prior factor, one line per noise seed, cascade-dob on
+        the same seed dashed."""
+        import matplotlib.pyplot as plt
+
+        rows = result.extra["prior_curve"]
+        cs = result.extra.get("prior_curve_settings", {})
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for i, s_ in enumerate(sorted({r["seed"] for r in rows})):
+            col = f"C{i}"
+            pts = sorted((r["factor"], r["rmse_joint_mm"], r["sat_fraction"]) for r in rows
+                         if r["seed"] == s_ and r["factor"] is not None)
+            f = [p[0] for p in pts]
+            ax[0].plot(f, [p[1] for p in pts], "o-", color=col, label=f"no DOB, fixed prior, seed {s_}")
+            ax[1].plot(f, [p[2] for p in pts], "o-", color=col, label=f"seed {s_}")
+            for r in rows:
+                if r["seed"] == s_ and r["factor"] is None:
+                    ax[0].axhline(r["rmse_joint_mm"], color=col, ls="--", lw=0.8, label=f"cascade-dob, seed {s_}")
+        ax[0].set_yscale("log")
+        ax[0].set_ylabel("rmse_joint_mm [mm]")
+        ax[1].set_ylabel("saturated fraction")
+        ax[1].set_xlabel("prior factor f (prior = f x mean true load)")
+        ax[1].set_ylim(-0.05, 1.05)
+        for a in ax:
+            a.grid(True, which="both")
+            a.legend(fontsize=7)
+        fig.suptitle(f"{self.name}: fixed-prior sensitivity ({cs.get('duration_s', float('nan')):g} s runs, "
+                     f"mean true load {cs.get('mean_true_load_N', float('nan')):.0f} N)")
+        return self._save(fig, path)
 
     @staticmethod
     def _save(fig, path: Path) -> Path:

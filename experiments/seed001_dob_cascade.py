@@ -11,8 +11,12 @@ the one policy :func:`optctl.tuning_policy.tune` (:meth:`Seed001Experiment.tune`
 ``rmse_joint_mm`` on the nominal plant over a 17 s tuning run = fade-in + one period, noise
 seed ``seed + 1000``, robust on ``HYDRAULIC_SET`` with peak joint error <= 10 mm, valve
 roughness <= 0.02; see :mod:`optctl.experiments._seed001_common`, which holds the whole
-procedure, metrics and plots). The per-term switch "no feedback linearisation" is not
-implemented (the cascade law has no such option).
+procedure, metrics and plots). The per-term switch "no feedback linearisation" is
+``cascade-nofl``: cascade-dob's law (observer on) and tuned gains with the force loop's
+inversion of eqs. 31-33 (eq. 34, :math:`u = (v - f)/g`) replaced by the constant gain
+:math:`u = v/g_0` (``feedback_linearisation=False`` of
+:func:`optctl.laws.cascade.build_cascade_law`). ``extra["prior_curve"]`` is the fixed-prior
+sensitivity curve (``prior_sensitivity.png``).
 
 Tuning budget (measured, 2026-12-24, this machine: 2 cores shared with four other jobs,
 load average 4-6): one 6 s closed loop costs 0.045 s after compilation (the first run of
@@ -102,4 +106,5 @@ EXPERIMENT = Seed001Experiment(
     default_duration_s=32.0,  # two periods
     ci_duration_s=8.0,  # half a period: includes the velocity reversal at t = 4 s
     tune_s=17.0,  # the 1 s fade-in + one whole period: both directions and both reversals (t = 4, 12 s)
+    prior_curve=True,  # extra["prior_curve"]: the fixed-prior sensitivity curve (docstring)
 )

@@ -66,7 +66,7 @@ def results():
 def test_ranking(results, name):
     r = results[name]
     M = {run.name: run.metrics for run in r.runs}
-    assert set(M) == {"cascade-dob", *PRIORS, "p-ff", "p-ff-dir", "pid"}
+    assert set(M) == {"cascade-dob", *PRIORS, "cascade-nofl", "p-ff", "p-ff-dir", "pid"}
     assert all(v["source"] == "fixed" for v in r.extra["tuning"].values())
     dob = M["cascade-dob"]["rmse_joint_mm"]
     # the proposed law beats P + velocity feed-forward (paper: yes)
@@ -106,6 +106,13 @@ def test_ranking(results, name):
     for k in TUNED:
         assert M[k]["roughness"] <= tp.ROUGHNESS_BUDGET, (k, M[k]["roughness"])
     assert M["cascade-dob"]["robust_ok"] and M["pid"]["robust_ok"]
+    # without the feedback linearisation of the force loop (cascade-dob's gains, issue 15 s.4)
+    # the cascade is far worse and not robust (measured, seed 0: 1.59 vs 0.0235 mm at 8 s slow,
+    # 14.6 vs 0.496 mm at 4 s fast)
+    assert M["cascade-nofl"]["rmse_joint_mm"] > 10 * dob
+    assert not M["cascade-nofl"]["robust_ok"]
+    # the fixed-prior curve is part of the slow experiment only
+    assert ("prior_curve" in r.extra) == (name == "seed001-dob-cascade")
     # the paper's cascade gains (design mass: leg share) are not robust on this plant
     assert not r.extra["paper_gain_runs"]["cascade-dob"]["robust_ok"]
 

@@ -43,6 +43,12 @@ no forward kinematics):
    with the flow branch chosen by :math:`\mathrm{sign}(v - f)` (:math:`g > 0` on
    both branches, so :math:`\mathrm{sign}\,u = \mathrm{sign}(v - f)`).
 
+   The feedback-linearising part is eq. 34's :math:`-f` and :math:`1/g` (the drift of
+   eq. 32 and the :math:`\sqrt{\Delta P}`/volume-dependent gain of eq. 33);
+   ``feedback_linearisation=False`` replaces them by the constant :math:`1/g_0`
+   (:func:`inner_loop_expr`, :func:`g_linear`): the per-term ablation of issue 15
+   section 4 (``cascade-nofl`` in seed 001).
+
 Discrete implementation choices (documented deviations from the continuous paper):
 
 - :math:`\dot F_{pd}` is a **filtered backward difference**,
@@ -128,13 +134,53 @@ def g_floor(cyl: CylinderParams, fraction: float = 0.02) -> float:
     return fraction * float(g)
 
 
-def inner_loop_expr(cyl: CylinderParams, xL, vL, P1, P2, Fpd, dFpd, ki, *, u_max: float | None = None):
+def g_linear(cyl: CylinderParams) -> float:
+    r"""The constant input gain :math:`g_0` [N/s] of the force loop without feedback
+    linearisation: eq. 33 at mid-stroke, zero velocity, both chambers at
+    :math:`(P_s + P_r)/2` (the branches coincide there), i.e. ``g_floor(cyl, 1.0)``."""
+    return g_floor(cyl, 1.0)
+
+
+def inner_loop_expr(cyl: CylinderParams, xL, vL, P1, P2, Fpd, dFpd, ki, *, u_max: float | None = None,
+                    feedback_linearisation: bool = True):
     r"""Feedback-linearising force loop for one or more legs (casadi expressions).
 
     .. math::
 
         v = \dot F_{pd} - k_i (F_p - F_{pd}),\quad
         u = \mathrm{sat}_{u_{max}}\!\left(\frac{v - f}{g_{\mathrm{sign}(v-f)}}\right)
+
+    The **feedback linearisation** is the inversion of the force dynamics
+    :math:`\dot F_p = f + g u` (seed 001 eqs. 31-33) in the control choice
+    :math:`u = (v - f)/g` (eq. 34): subtracting the drift
+
+    .. math::
+
+        f = -\dot x_L \beta_e \Big(\frac{A_1^2}{V_1} + \frac{A_2^2}{V_2}\Big)
+            - \beta_e C_t (P_1 - P_2)\Big(\frac{A_1}{V_1} + \frac{A_2}{V_2}\Big)
+        \qquad \text{(eq. 32: motion-induced compression and leakage)}
+
+    and dividing by the state-dependent input gain
+
+    .. math::
+
+        g = \beta_e k_a k_q \Big(\frac{A_1\sqrt{\Delta P_1}}{V_1} + \frac{A_2\sqrt{\Delta P_2}}{V_2}\Big)
+        \qquad \text{(eq. 33: orifice law } \sqrt{P_s - P}\text{ and chamber volumes)},
+
+    which together make :math:`\dot e_F = -k_i e_F` (eq. 36) exact on the design model.
+    With ``feedback_linearisation=False`` (the ablation "no feedback linearisation",
+    issue 15 section 4) both are removed: :math:`f` is dropped and :math:`g` is frozen
+    at its value :math:`g_0` at mid-stroke, zero velocity and both chambers at the mean
+    pressure :math:`(P_s + P_r)/2` (where the two flow branches coincide,
+    :math:`\Delta P_{1,2} = (P_s - P_r)/2`),
+
+    .. math::
+
+        u = \mathrm{sat}_{u_{max}}\!\left(\frac{v}{g_0}\right)
+          = \mathrm{sat}_{u_{max}}\!\left(\frac{\dot F_{pd} - k_i (F_p - F_{pd})}{g_0}\right),
+
+    a linear force loop (proportional force feedback plus force-rate feed-forward) with
+    the same gain :math:`k_i` at the linearisation point. Eq. 35 (:math:`v`) is unchanged.
 
     Parameters
     ----------
@@ -145,21 +191,29 @@ def inner_loop_expr(cyl: CylinderParams, xL, vL, P1, P2, Fpd, dFpd, ki, *, u_max
     Fpd, dFpd : desired net force [N] and its time derivative [N/s]
     ki : force error gain [1/s] (paper: 30)
     u_max : command limit (default ``cyl.u_max``)
+    feedback_linearisation : bool
+        ``True`` (default): the paper's law, eq. 34. ``False``: :math:`u = v/g_0` (above).
 
     Returns
     -------
     dict
-        ``u`` saturated command, ``u_raw``, ``Fp`` measured force [N], ``f`` [N/s],
-        ``g`` [N/s], ``v`` [N/s], ``sat`` (1 where the command saturated).
+        ``u`` saturated command, ``u_raw``, ``Fp`` measured force [N], ``f`` [N/s]
+        (the model drift, eq. 32; computed in both modes, used only with the
+        linearisation), ``g`` [N/s] (the gain divided by: eq. 33 or :math:`g_0`),
+        ``v`` [N/s], ``sat`` (1 where the command saturated).
     """
     umax = cyl.u_max if u_max is None else u_max
     Fp = fluid_force(P1, P2, cyl)
     v = dFpd - ki * (Fp - Fpd)
     f, g_ext = inner_loop_fg(xL, vL, P1, P2, 1.0, cyl)
     _, g_ret = inner_loop_fg(xL, vL, P1, P2, -1.0, cyl)
-    g = ca.if_else(v - f >= 0, g_ext, g_ret)
-    g = ca.fmax(g, g_floor(cyl))
-    u_raw = (v - f) / g
+    if feedback_linearisation:
+        g = ca.if_else(v - f >= 0, g_ext, g_ret)
+        g = ca.fmax(g, g_floor(cyl))
+        u_raw = (v - f) / g
+    else:
+        g = g_linear(cyl) + 0 * v  # the constant g_0, shaped like v
+        u_raw = v / g
     u = ca.fmin(ca.fmax(u_raw, -umax), umax)
     return {"u": u, "u_raw": u_raw, "Fp": Fp, "f": f, "g": g, "v": v, "sat": ca.fabs(u_raw) > umax}
 
@@ -229,6 +283,7 @@ def build_cascade_law_n(
     dob: bool = True,
     Fd_prior_N: float | Sequence[float] = 0.0,
     velocity: str = "diff",
+    feedback_linearisation: bool = True,
     ki: float = 30.0,
     ko: float = 60.0,
     m_kg: float = 12.0,
@@ -266,6 +321,13 @@ def build_cascade_law_n(
     velocity : {"diff", "kalman"}
         Difference + LPF (seeds) or the steady-state Kalman filter (gain fixed at
         build from ``kalman_q_jerk`` [m^2/s^5] and ``kalman_R_m2`` [m^2]).
+    feedback_linearisation : bool
+        ``True`` (default): the paper's feedback-linearising force loop, eq. 34
+        :math:`u = (v - f)/g` with :math:`f, g` of eqs. 32-33. ``False``: the ablation
+        without it, :math:`u = v/g_0` with the constant gain :math:`g_0` of
+        :func:`g_linear` (:func:`inner_loop_expr`); everything else (velocity estimate,
+        observer or prior, outer loop, clamps, parameter vector, state) is unchanged,
+        so the same gains run in both.
     ki, ko : float
         Force loop and observer gains [1/s] (paper: 30, 60).
     m_kg : float
@@ -359,7 +421,8 @@ def build_cascade_law_n(
     Fpd = ca.fmin(ca.fmax(Fpd_raw, Fmin), Fmax)
     dF = lowpass_expr(dF_prev, (Fpd - Fpd_prev) / dt_s, wcF, dt_s)
     # 4. inner loop
-    il = inner_loop_expr(cylinder, xL, v_hat, P1, P2, Fpd, kff_ * dF, ki_)
+    il = inner_loop_expr(cylinder, xL, v_hat, P1, P2, Fpd, kff_ * dF, ki_,
+                         feedback_linearisation=bool(feedback_linearisation))
     sat_any = ca.SX(0)
     for i in range(n):
         sat_any = ca.fmax(sat_any, ca.fmax(il["sat"][i], ca.fabs(Fpd_raw[i] - Fpd[i]) > 0))
