@@ -10,8 +10,12 @@ reproduced in simulation:
   (``null_bias_sd = 0.002`` of full command), valve flow-gain spread (5 %) and
   bandwidth spread (10 %) between actuators, and geometric model error (true joint
   positions off the design file by N(0, 2 mm²) per coordinate). The null-bias level
-  is a choice: it is the one that gives the position-only controller a redundant-DOF
-  force of the paper's order (3.5 MPa); the plant's other defaults (bulk modulus
+  is a choice: it was meant to give the position-only controller a redundant-DOF
+  force of the paper's order (3.5 MPa) — measured later, the seed-0 plant gives 3.78
+  MPa without any bias (geometry and spreads) and 3.81 MPa with it, and over other
+  null-bias draws at this level the median is ~9.2 MPa (:class:`NullBiasPlant`,
+  :func:`null_bias_draw`, the distribution rows of ``seed002b-shaking-table``); the
+  plant's other defaults (bulk modulus
   x0.85, friction x1.3 +-20 %, leakage x2, payload x1.1) stay on as in every
   experiment.
 - **Reference**: heave ``z = h0 + 0.060 sin(2 pi 2 t)`` m with a 1 s sin² fade-in
@@ -72,6 +76,7 @@ from optctl.experiments._rig import scale_axes
 __all__ = [
     "DT", "RAMP_S", "HEAVE", "MISMATCH", "JOINT_ERROR_M", "TUNE_S", "STAGES", "A_EFF_M2",
     "ROBUST_PLANTS", "FAIL_LEG", "FAIL_T_S", "DETECT_DELAY_S", "BYPASS_CT",
+    "NULL_BIAS_DRAWS", "NULL_BIAS_STREAM", "null_bias_draw", "NullBiasPlant", "null_bias_plant", "distribution",
     "FailingPlant", "make_plant", "reference", "internal_force_MPa", "table_metrics",
     "GAIN_MARGIN", "ScaledCommand", "margin_cost", "tune", "hybrid_gains_params", "cascade_params", "tracking_cost", "plot_forces",
 ]
@@ -88,6 +93,8 @@ STAGES = (((0.25, 4.0), 2), ((0.5, 2.0), 2), ((0.7, 1.4), 1))
 GAIN_MARGIN = 1.5  # valve-command scale of the tuning's robustness run [-]
 A_EFF_M2 = 0.0013  # [m^2] seed 002 (b): force = differential pressure x 0.0013 m^2
 ROBUST_PLANTS = (1, 2)  # other imperfection draws the tuned controllers are also run on
+NULL_BIAS_DRAWS = 10  # null-bias draws of the distribution rows (the other imperfections at mismatch seed 0)
+NULL_BIAS_STREAM = 23  # numpy seed-sequence tag of the null-bias draws: default_rng([MISMATCH_SEED, 23, k])
 FAIL_LEG = 4  # 0-based: actuator 5, the first of the x pair (horizontal)
 FAIL_T_S = 2.0  # [s] failure time
 DETECT_DELAY_S = 0.010  # [s] valve-monitor latency before the health mask shows the failure
@@ -140,6 +147,74 @@ class FailingPlant(HydraulicPlatformPlant):
         """Not available: the failure switches the period map, so this plant runs in the
         Python loop (``hasattr(plant, "fused_period")`` is false, so ``simulate`` never fuses)."""
         raise AttributeError("FailingPlant runs in the Python loop (the failure switches the period map)")
+
+
+def null_bias_draw(k: int, n: int = 8, sd: float | None = None) -> np.ndarray:
+    r"""Null-bias draw ``k`` of the distribution rows: :math:`b_i = \sigma_b\, z_i`, :math:`z \sim N(0, I_n)`.
+
+    ``z`` comes from ``numpy.random.default_rng([MISMATCH_SEED, NULL_BIAS_STREAM, k])``
+    (a stream of its own, so draw ``k`` is the same whatever else is drawn);
+    :math:`\sigma_b` = ``sd`` (default ``MISMATCH.null_bias_sd`` = 0.002 of full
+    valve command). Returns the ``n`` per-valve biases [normalised command].
+    """
+    sd = MISMATCH.null_bias_sd if sd is None else float(sd)
+    return sd * np.random.default_rng([MISMATCH_SEED, NULL_BIAS_STREAM, int(k)]).standard_normal(int(n))
+
+
+class NullBiasPlant(HydraulicPlatformPlant):
+    r"""The experiment plant (mismatch seed 0) with its valve null biases replaced.
+
+    Every other imperfection — valve flow-gain and bandwidth spread, friction
+    spread, geometric model error, the bulk-modulus / leakage / payload biases — is
+    the mismatch-seed-0 draw of :func:`make_plant`; only the per-valve null bias
+    ``u_bias`` [normalised command] (added to each valve's command inside the plant,
+    :func:`optctl.sim.hydraulic_platform.platform_rates`) is ``u_bias_override``.
+
+    Built as a *parametric* plant (``parametric=True``): the bias is the last ``n``
+    entries of :attr:`fused_theta`, an input of the compiled period map, so all draws
+    share one compiled plant and one compiled fused loop per law (no compile per draw).
+    The override is written into :attr:`fused_theta` in place: the array the fused
+    loop passes as ``theta`` and the one the Python-loop step closes over are the
+    same object (``HydraulicPlatformPlant.__init__``); ``tests/test_seed002b.py``
+    checks that both paths see the new bias and that the seed-0 bias reproduces
+    :func:`make_plant`'s plant. (The plant's fixed-``theta`` ``(x, u, w)`` CasADi
+    views, used only by FMI export, keep the seed-0 bias: do not export this plant.)
+    """
+
+    def __init__(self, design, u_bias_override, *, dt_s: float = DT) -> None:
+        super().__init__(design, dt_s=dt_s, accelerometers=True, joint_error_m=JOINT_ERROR_M, mismatch=MISMATCH,
+                         mismatch_seed=MISMATCH_SEED, parametric=True)
+        ub = np.asarray(u_bias_override, dtype=float).reshape(-1)
+        if ub.size != self.n:
+            raise ValueError(f"u_bias_override: {self.n} values expected, got {ub.size}")
+        self.fused_theta[-self.n:] = ub  # in place (see the class docstring)
+        self.u_bias = ub.copy()
+        self.mismatch_report["u_bias"] = ub.tolist()
+        self.mismatch_report["u_bias_source"] = "override (null-bias draw)"
+
+
+def null_bias_plant(k: int, rig=None) -> NullBiasPlant:
+    """:class:`NullBiasPlant` on ``rig`` (``None``: ``shaking_table``) with the biases of
+    :func:`null_bias_draw` ``k``."""
+    design, dt = ("shaking_table", DT) if rig is None else (rig.platform(), rig.dt_s)
+    n = 8 if rig is None else int(rig.platform().n)
+    return NullBiasPlant(design, null_bias_draw(k, n), dt_s=dt)
+
+
+def distribution(values) -> dict[str, float]:
+    """``{median, min, max, p5, p95, mean, n}`` of ``values`` over draws.
+
+    NaN entries are dropped; ``+inf`` (a diverged draw) is kept, so it counts as worse
+    than every finite draw. Percentiles by linear interpolation (``numpy.percentile``),
+    by the nearest rank when an ``inf`` is present (interpolating to it is undefined).
+    """
+    v = np.asarray([x for x in values if not np.isnan(x)], dtype=float)
+    if v.size == 0:
+        return {"n": 0}
+    method = "linear" if np.all(np.isfinite(v)) else "nearest"
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
+            "p5": float(np.percentile(v, 5, method=method)), "p95": float(np.percentile(v, 95, method=method)),
+            "mean": float(v.mean()), "n": int(v.size)}
 
 
 _PLANTS: dict[tuple[str, bool, int], HydraulicPlatformPlant] = {}

@@ -1,4 +1,4 @@
-"""seed002b-shaking-table — internal-force suppression on the redundant HPM-2AR table.
+r"""seed002b-shaking-table — internal-force suppression on the redundant HPM-2AR table.
 
 Seed 002, Section III.C (Fig. 6), in simulation (plant, imperfections, reference,
 tuning procedure and metrics: :mod:`experiments._seed002b_common`): a 60 mm, 2 Hz
@@ -33,6 +33,92 @@ Robustness rows ``<controller> (plant k)``: the same tuned controllers (gains no
 retuned) on other draws of the imperfections (mismatch seeds in ``ROBUST_PLANTS``),
 metrics only.
 
+Null-bias distribution rows ``<controller> (null bias, median of K)`` (issue 15, 002b:
+the baseline's internal force over several null-bias draws, not one chosen draw;
+:meth:`ShakingTable.null_bias_distribution`): the plant of draw ``k = 0 .. K-1``
+(``K = null_bias_draws``, default 10) is the experiment plant with only its eight
+valve null biases redrawn, :math:`b = 0.002\, z`, :math:`z \sim N(0, I_8)` from
+``default_rng([0, NULL_BIAS_STREAM, k])``; the flow-gain, bandwidth and friction
+spreads and the geometric error stay at the mismatch-seed-0 draw. Why this and not
+the whole mismatch seed: the null bias is the imperfection whose level was chosen
+(see below) and the one the issue questions; holding the others isolates its
+effect, and the whole-mismatch draws are already the robustness rows (mismatch
+seeds 1, 2). Every controller keeps its recorded tuned gains (not retuned per
+draw), noise seed = the reported seed. Each row's metrics are the medians over the
+draws plus ``peak_internal_cut_x`` / ``rms_internal_cut_x`` = position-only median /
+this controller's median and ``draws_diverged`` (a diverged draw counts as +inf);
+its note (in ``report.md``) gives min / 5 % / median / 95 % / max; ``settings.json``
+``null_bias_distribution`` holds every draw (biases, metrics), the per-controller
+distributions, the cut on the median and per draw, and where the experiment's own
+draw sits. ``mpc-alloc`` is left out of these rows by default (its OSQP step runs in
+Python at ~25 ms per step: 10 draws x 6 s would add ~12 min; ask for it with
+``distribution_controllers``).
+
+Measured (noise seed 0, 6 s, 10 draws, this machine ~17 s for the 30 extra runs;
+gains of the recorded procedure, seed 0: position-only kP 20, kI 7, k_af 0.0015;
+internal-force-pi + k_fP 0.7, k_fI 44.8; cascade-qp kp 8960, kd 112, ki 15.6,
+ki_force 336; none diverged):
+
+- position-only: peak internal min 3.59 / p5 4.13 / median 9.19 / p95 32.3 / max
+  35.1 MPa; RMS internal median 6.15 MPa (2.29 .. 23.8).
+- internal-force-pi: peak 0.218 / 0.218 / 0.220 / 0.220 / 0.220 MPa; RMS median
+  0.081 MPa; cut on the median x41.8 (peak), x76.0 (RMS).
+- cascade-qp: peak 0.545 / 0.546 / 0.586 / 0.637 / 0.643 MPa; RMS median 0.253 MPa;
+  cut on the median x15.7 (peak), x24.3 (RMS).
+
+With 40 draws (42 s): position-only median 9.36 MPa (p5 4.21, p95 21.1, max 35.1),
+internal-force-pi 0.220 (x42.6), cascade-qp 0.567 (x16.5). The done-when "cut >= 8x
+on the median" holds for both force-controlling laws. Per draw the cut of
+cascade-qp ranges x6.6 .. x60 (below 8x on the mildest draws, whose baseline is
+~3.6 MPa: the cascade's residual ~0.55 MPa does not depend on the bias);
+internal-force-pi x16.5 .. x160. The force loops' internal force is almost
+independent of the draw (0.216 - 0.223 MPa, 0.537 - 0.667 MPa over 40 draws): what
+remains comes from the flow-gain / bandwidth spread and the geometric error, not
+from the bias. At the CI length (3 s, 10 draws, ``tests/test_seed002b.py``): x41.4
+and x16.0 on the median peak.
+
+Imperfection levels in effect (``shaking_table`` has no ``[imperfections]``
+section, so none of issue 15 §1's hardware imperfections — DAC quantisation, spool
+lap, hysteresis, Stribeck friction, supply dynamics, sensor offsets, computation
+delay — is on): :data:`MISMATCH` (null bias sd 0.002 of full command, flow-gain
+spread 5 %, valve-bandwidth spread 10 %, bulk modulus x0.85, friction x1.3 +- 20 %,
+leakage x2, payload x1.1), geometric error 2 mm sd per joint coordinate, sensor
+noise and quantisation of the rig file.
+
+Calibration, and where the result still disagrees with the paper: the one
+calibrated level is the null bias, 0.002 (0.2 % of full command; inside the < 2 %
+servo-valve figure, below the 1 % that ``zju6dof.toml`` states as representative),
+chosen so that position-only on mismatch seed 0 gives the paper's 3.5 MPa order
+(3.81 MPa peak here). Measured now, that choice does not do what it was meant to:
+with *no* null bias the seed-0 plant's position-only peak is already 3.78 MPa (the
+geometric error and the actuator spreads; internal-force-pi 0.221, cascade-qp 0.537
+MPa), so the seed-0 bias adds almost nothing (it projects weakly on the null space)
+and the seed-0 draw is the second lowest of 10 and of 40 (only draw 3, 3.59 MPa, is
+below). The median baseline over the draws is 9.2 - 9.4 MPa, ~2.7x the paper's 3.5
+MPa; the worst draws pass the 28 MPa supply in this null-space measure (35 MPa: a
+combination of 4 cylinders' pressures, each below 28 MPa). Median over the same 10
+draws against the bias level (6 s, peak internal force, position-only /
+internal-force-pi / cascade-qp): sd 0: 3.78 / 0.221 / 0.537 MPa (x17.1, x7.0); sd
+0.00076: 4.82 / 0.220 / 0.557 (x21.9, x8.7); sd 0.001: 5.66 / 0.219 / 0.563 (x25.8,
+x10.1); sd 0.002: 9.19 / 0.220 / 0.586 (x41.8, x15.7). So the median cut grows with
+the bias level (the force loops' residual does not), and the cascade-qp's >= 8x
+holds only from a bias sd of ~0.0007 up; the paper's 3.5 MPa baseline is not reached
+on the median at any bias level on this plant (its floor is ~3.8 MPa without bias).
+The paper's cut (3.5 -> < 0.4 MPa, >= 8.75x) is matched by internal-force-pi at
+every level; cascade-qp's residual (0.54 - 0.59 MPa) stays above the paper's 0.4 MPa.
+Peak thrust / tension of the
+vertical actuators (seed-0 plant): position-only 7.79 / 2.23 MPa, internal-force-pi
+6.45 / 1.27 MPa (paper 5.5 -> 4.4 and 0.8 -> 0.4 MPa): the direction agrees, the
+levels are higher.
+
+The null-bias draw cannot be expressed as an ``optctl sweep --vary`` of the rig: the
+bias is a :class:`~optctl.sim.hydraulic_platform.MismatchSpec` draw in the code, not
+a rig-file key (``shaking_table`` has no ``[imperfections]`` section), and a campaign
+varies one scalar per key, not a per-valve draw. (Also: this experiment builds its
+plant from ``rig.platform()``, so a campaign's sampled rig values do not reach its
+plant today; the campaign varies only the noise seed here.) A bigger distribution is
+``ShakingTable.null_bias_distribution`` / ``run(..., null_bias_draws=N)``.
+
 Paper (hardware): redundant-DOF force 3.5 MPa -> below 0.4 MPa; vertical actuators'
 peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
 
@@ -51,24 +137,32 @@ run diverges (4 evaluations do not find a robust one) and tracks poorly there.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
 from optctl.experiments._rig import check_rig, gains_for, reference_scale, rig_record
 from optctl.experiments._seed002b_common import (
-    CASCADE_START, DT, FORCE_START, HEAVE, MISMATCH, JOINT_ERROR_M, MPC_ALLOC_START, POSITION_START, ROBUST_PLANTS,
-    STAGES, TUNE_S, cascade_params, hybrid_gains_params, internal_force_MPa, make_plant, plot_forces, reference,
-    table_metrics, tune,
+    CASCADE_START, DT, FORCE_START, HEAVE, MISMATCH, JOINT_ERROR_M, MPC_ALLOC_START, NULL_BIAS_DRAWS, NULL_BIAS_STREAM,
+    POSITION_START, ROBUST_PLANTS, STAGES, TUNE_S, cascade_params, distribution, hybrid_gains_params,
+    internal_force_MPa, make_plant, null_bias_draw, null_bias_plant, plot_forces, reference, table_metrics, tune,
 )
 from optctl.laws.mpc_alloc import MPCAllocController
 from optctl.laws.shaking_table import CascadeQPController, build_hybrid_law
 from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
 from optctl.sim import simulate
 
-__all__ = ["EXPERIMENT", "ShakingTable", "CONTROLLERS"]
+__all__ = ["EXPERIMENT", "ShakingTable", "CONTROLLERS", "DISTRIBUTION_CONTROLLERS", "BASELINE"]
 
 CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp", "mpc-alloc")
+#: Controllers of the null-bias distribution rows by default (``mpc-alloc`` runs its
+#: OSQP step from Python, ~25 ms per control step here: 10 draws x 6 s would add
+#: ~12 min, so it is left out unless asked for, ``distribution_controllers=``).
+DISTRIBUTION_CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp")
+BASELINE = "position-only"
+DIST_METRICS = ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm",
+                "rmse_task_mm")
 
 
 class ShakingTable(Experiment):
@@ -85,6 +179,10 @@ class ShakingTable(Experiment):
     cascade_qp_form: str = "auto"
     rig_legs = 8
     min_duration_s = 1.2  # the 1 s fade-in plus a few samples
+    #: Null-bias draws of the distribution rows (:meth:`null_bias_distribution`); a
+    #: ``module:factory`` returning ``ShakingTable`` with a larger value, or
+    #: ``run(..., null_bias_draws=N)``, gives a bigger distribution.
+    null_bias_draws: int = NULL_BIAS_DRAWS
 
     def tuned_on_rig(self, rig, seed: int, progress: Progress, scale, retune: bool = False,
                      tune_budget: int | None = None, tune_s: float = TUNE_S,
@@ -118,13 +216,17 @@ class ShakingTable(Experiment):
 
     def run(self, duration_s: float, seed: int, progress: Progress, rig=None, retune: bool = False,
             tune_budget: int | None = None, controllers: tuple[str, ...] | None = None,
-            robustness: bool = True) -> ExperimentResult:
+            robustness: bool = True, null_bias_draws: int | None = None,
+            distribution_controllers: tuple[str, ...] = DISTRIBUTION_CONTROLLERS) -> ExperimentResult:
         """Run every controller on ``rig`` (``None``: the built-in ``shaking_table``).
 
         ``retune``: re-run the tuning procedure even where a cached result exists;
         ``tune_budget``: at most that many distinct evaluations per search;
         ``controllers``: a subset of :data:`CONTROLLERS` (on a user's rig only the
-        needed searches run); ``robustness``: also the rows on the other plant draws.
+        needed searches run); ``robustness``: also the rows on the other plant draws;
+        ``null_bias_draws``: number of null-bias draws of the distribution rows
+        (``None``: :attr:`null_bias_draws`; 0: none), run for the chosen controllers
+        among ``distribution_controllers`` (:meth:`null_bias_distribution`).
         """
         chosen = tuple(CONTROLLERS if controllers is None else controllers)
         unknown = [c for c in chosen if c not in CONTROLLERS]
@@ -171,6 +273,13 @@ class ShakingTable(Experiment):
                                   progress=progress.update)
                 progress.done()
                 runs.append(self._run(label, design, E_ref, tr, X_ref, series=ms == 0))
+        K = self.null_bias_draws if null_bias_draws is None else int(null_bias_draws)
+        dist_names = tuple(c for c in chosen if c in distribution_controllers)
+        dist = None
+        if K > 0 and dist_names:
+            dist = self.null_bias_distribution(K, tuned, dist_names, duration_s, seed, progress, rig=rig,
+                                               scale=scale, chosen_draw=runs)
+            runs += dist.pop("rows")
         extra = {
             "tuning": tuned,
             "gains": {k: tuned[k]["gains"] for k in chosen},
@@ -184,7 +293,116 @@ class ShakingTable(Experiment):
             "cascade_qp_form": "python controller (DAQP)" if cqp_law is None
             else "CasadiLaw cascade_qp8 (closed-form QP)",
         }
+        if dist is not None:
+            extra["null_bias_distribution"] = dist
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
+
+    def null_bias_distribution(self, draws: int, tuned: dict, names: tuple[str, ...], duration_s: float, seed: int,
+                               progress: Progress, rig=None, scale=None, chosen_draw=None) -> dict:
+        r"""The controllers over ``draws`` null-bias draws, gains not retuned.
+
+        Draw ``k`` (``k = 0 .. draws-1``) is the experiment plant with its eight valve
+        null biases replaced by :func:`experiments._seed002b_common.null_bias_draw`
+        ``k`` (:math:`b = 0.002\, z`, :math:`z \sim N(0, I_8)`, stream
+        ``[0, NULL_BIAS_STREAM, k]``); every other imperfection stays at the
+        mismatch-seed-0 draw (:class:`~experiments._seed002b_common.NullBiasPlant`).
+        Each controller runs with its recorded tuned gains (``tuned``), the reported
+        noise seed, the experiment's reference and duration.
+
+        Returns
+        -------
+        dict
+            ``"draws"``: per draw ``{"draw", "u_bias", "controllers": {name: metrics +
+            diverged}}``; ``"summary"``: per controller ``{metric: distribution}``
+            (:func:`~experiments._seed002b_common.distribution`: median, min, max, 5/95 %
+            percentiles, mean over the draws; a diverged draw counts as +inf, so it
+            moves the median the wrong way, and ``draws_diverged`` counts it);
+            ``"cut_on_median"``: per controller ``baseline median / controller median``
+            of the peak and RMS internal force; ``"chosen_draw"``: where the experiment
+            plant's own draw (mismatch seed 0) sits among the baseline's draws; ``"rows"``:
+            one :class:`ControllerRun` per controller, ``"<name> (null bias, median of
+            K)"``, for the table (removed by :meth:`run`).
+        """
+        plant0 = make_plant(rig=rig)
+        design = plant0.design
+        dt = plant0.dt_s
+        law = build_hybrid_law(design, dt).compiled()
+        E_ref = law.E_ref
+        per_draw = []
+        for k in range(int(draws)):
+            pl = null_bias_plant(k, rig=rig)
+            _, X_ref, r = reference(pl, duration_s, scale=scale)
+            row = {"draw": k, "u_bias": pl.u_bias.tolist(), "controllers": {}}
+            for name in names:
+                g = tuned[name]["gains"]
+                progress.start(f"{name} (null-bias draw {k})")
+                if name == "mpc-alloc":
+                    tr = simulate(pl, MPCAllocController(design, dt, weights=g), r, seed=seed, fused=False,
+                                  progress=progress.update)
+                elif name == "cascade-qp":
+                    ctrl = CascadeQPController(design, dt)
+                    tr = simulate(pl, ctrl, r, seed=seed, params=cascade_params(ctrl, g), fused=False,
+                                  progress=progress.update)
+                else:
+                    tr = simulate(pl, law, r, seed=seed, params=hybrid_gains_params(design.n, g),
+                                  progress=progress.update)
+                progress.done()
+                m = table_metrics(design, E_ref, tr, X_ref)
+                row["controllers"][name] = {**m, "diverged": bool(tr.diverged),
+                                            "message": tr.message if tr.diverged else ""}
+            per_draw.append(row)
+
+        def values(name, key):
+            return [math.inf if d["controllers"][name]["diverged"] else d["controllers"][name].get(key, math.nan)
+                    for d in per_draw]
+
+        summary = {}
+        for name in names:
+            summary[name] = {key: distribution(values(name, key)) for key in DIST_METRICS}
+            summary[name]["draws_diverged"] = int(sum(d["controllers"][name]["diverged"] for d in per_draw))
+        cut = {}
+        base = BASELINE if BASELINE in names else None
+        if base is not None:
+            for name in names:
+                cut[name] = {}
+                for key in ("peak_internal_MPa", "rms_internal_MPa"):
+                    b, c = summary[base][key]["median"], summary[name][key]["median"]
+                    per = [bv / cv for bv, cv in zip(values(base, key), values(name, key))
+                           if np.isfinite(bv) and np.isfinite(cv) and cv > 0]
+                    cut[name][key] = {"on_median": float(b / c) if np.isfinite(c) and c > 0 else 0.0,
+                                      "per_draw": distribution(per)}
+        chosen = None
+        if base is not None and chosen_draw:
+            own = [r for r in chosen_draw if r.name == base]
+            if own:
+                v = own[0].metrics["peak_internal_MPa"]
+                bv = np.asarray(values(base, "peak_internal_MPa"))
+                chosen = {"peak_internal_MPa": v, "draws_below": int(np.sum(bv < v)), "draws": int(bv.size)}
+        rows = []
+        K = len(per_draw)
+        for name in names:
+            sm = summary[name]
+            met = {key: sm[key]["median"] for key in DIST_METRICS}
+            met["draws_diverged"] = float(sm["draws_diverged"])
+            if name in cut:
+                met["peak_internal_cut_x"] = cut[name]["peak_internal_MPa"]["on_median"]
+                met["rms_internal_cut_x"] = cut[name]["rms_internal_MPa"]["on_median"]
+            pk, rm = sm["peak_internal_MPa"], sm["rms_internal_MPa"]
+            note = (f"{K} null-bias draws (sd {MISMATCH.null_bias_sd:g}, other imperfections at mismatch seed 0, "
+                    f"gains not retuned): peak internal min {pk['min']:.3g} / p5 {pk['p5']:.3g} / median "
+                    f"{pk['median']:.3g} / p95 {pk['p95']:.3g} / max {pk['max']:.3g} MPa; RMS internal min "
+                    f"{rm['min']:.3g} / median {rm['median']:.3g} / max {rm['max']:.3g} MPa")
+            if name in cut and name != base:
+                note += (f"; {base}/{name} on the median: peak x{met['peak_internal_cut_x']:.3g}, RMS "
+                         f"x{met['rms_internal_cut_x']:.3g} (per draw peak x{cut[name]['peak_internal_MPa']['per_draw'].get('min', math.nan):.3g}"
+                         f" .. x{cut[name]['peak_internal_MPa']['per_draw'].get('max', math.nan):.3g})")
+            rows.append(ControllerRun(f"{name} (null bias, median of {K})", met, False, note))
+        out = _json_safe({"draws": per_draw, "summary": summary, "cut_on_median": cut, "chosen_draw": chosen,
+                          "null_bias_sd": MISMATCH.null_bias_sd, "stream": [0, NULL_BIAS_STREAM, "k"],
+                          "controllers": list(names), "not_in_distribution": [c for c in CONTROLLERS if c not in names],
+                          "gains": {n: tuned[n]["gains"] for n in names}})
+        out["rows"] = rows
+        return out
 
     def _cascade_qp_law(self, design):
         """The CasadiLaw form of ``cascade-qp`` when :attr:`cascade_qp_form` asks for it, else None."""
@@ -251,6 +469,17 @@ class ShakingTable(Experiment):
         fig.savefig(p, dpi=100)
         plt.close(fig)
         return paths + [p]
+
+
+def _json_safe(v):
+    """``v`` with every non-finite float replaced by ``None`` (``settings.json`` is strict JSON)."""
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, (float, np.floating)) and not np.isfinite(v):
+        return None
+    return v
 
 
 EXPERIMENT = ShakingTable()

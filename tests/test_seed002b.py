@@ -20,6 +20,11 @@ from optctl.sim import simulate
 POS = {"kP": 20.0, "kI": 7.0, "k_af": 0.0015}
 CQP = {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 43.75, "ki_force_per_s": 336.0}
 MPCA = {"omega_c_rad_s": 210.0, "W_internal": 1.87e-8}  # the recorded procedure's pick (seed 0)
+# the recorded procedure's picks, seed 0 (common.tune(0, which=(...)): 27, 19 and 41 evaluations, 24 s)
+TUNED = {"position-only": {"gains": POS},
+         "internal-force-pi": {"gains": {**POS, "k_fP": 0.7, "k_fI": 44.8}},
+         "cascade-qp": {"gains": {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 15.625,
+                                  "ki_force_per_s": 336.0}}}
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +106,17 @@ def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
              "cascade-qp": {"gains": CQP}, "mpc-alloc": {"gains": MPCA}, "procedure": "fixed for the test"}
     monkeypatch.setattr(table_exp, "tune", lambda seed, say=None, which=None: gains)
     monkeypatch.setattr(loss_exp, "tune", lambda seed, say=None, which=None: gains)
-    res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False))
+    res = table_exp.EXPERIMENT.run(1.6, 0, Progress(False), null_bias_draws=2)
     names = ["position-only", "internal-force-pi", "cascade-qp", "mpc-alloc"]
-    assert [r.name for r in res.runs] == names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
+    dist = [f"{n} (null bias, median of 2)" for n in table_exp.DISTRIBUTION_CONTROLLERS]
+    assert [r.name for r in res.runs] == (names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
+                                          + dist)
+    nb = res.extra["null_bias_distribution"]
+    assert len(nb["draws"]) == 2 and nb["not_in_distribution"] == ["mpc-alloc"]
+    assert "median" in res.run(dist[0]).message and res.run(dist[1]).metrics["peak_internal_cut_x"] > 1.0
+    import json
+
+    json.dumps(res.extra, allow_nan=False, default=lambda v: v.tolist())  # settings.json is strict JSON
     for r in res.runs:
         assert not r.diverged
         for k in ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm"):
@@ -185,6 +198,59 @@ def test_mpc_alloc_state_is_explicit(setup):
         c.step(states[0], ys[0], r[50])  # disturb whatever the solver object holds
         u, _, _ = c.step(states[k], ys[k], r[50 + k])
         np.testing.assert_allclose(u, us[k], atol=1e-9)  # measured: identical; |u| ~ 0.25, step-to-step 0.03-0.06
+
+
+def test_null_bias_plant_changes_only_the_valve_bias(setup):
+    plant, law = setup
+    g = common.hybrid_gains_params(plant.design.n, POS)
+    _, _, r = common.reference(plant, 1.2)
+    # the seed-0 bias through the override reproduces the experiment plant (measured: identical, 0.0 N)
+    same = common.NullBiasPlant("shaking_table", plant.u_bias)
+    a, b = simulate(plant, law, r, seed=0, params=g), simulate(same, law, r, seed=0, params=g)
+    np.testing.assert_allclose(b.truth["Fp"], a.truth["Fp"], rtol=0, atol=1e-6)
+    # another draw: the fused loop and the Python loop both see it (measured: identical)
+    pl = common.null_bias_plant(4)
+    assert np.allclose(pl.u_bias, common.null_bias_draw(4)) and not np.allclose(pl.u_bias, plant.u_bias, atol=1e-4)
+    assert np.allclose(pl.cylinders[3].kq, plant.cylinders[3].kq)  # the other imperfections are seed 0's
+    f, py = simulate(pl, law, r, seed=0, params=g), simulate(pl, law, r, seed=0, params=g, fused=False)
+    np.testing.assert_allclose(py.truth["Fp"], f.truth["Fp"], rtol=0, atol=1e-6)
+    assert np.abs(f.truth["Fp"] - a.truth["Fp"]).max() > 1e3  # [N] the new bias changes the forces (16 kN)
+    # open valves at rest: each spool settles on its own null bias
+    x = pl.initial_state(np.random.default_rng(0))
+    for _ in range(200):
+        x = pl.advance(x, np.zeros(pl.n), np.zeros(6))
+    np.testing.assert_allclose(pl.truth(x)["xv"], pl.u_bias, rtol=1e-3, atol=1e-7)
+
+
+def test_distribution_counts_a_diverged_draw_as_worst():
+    d = common.distribution([1.0, 2.0, 3.0, 4.0])
+    assert d["median"] == 2.5 and d["min"] == 1.0 and d["max"] == 4.0 and d["p5"] == pytest.approx(1.15)
+    d = common.distribution([1.0, 2.0, np.inf, np.nan])  # nan dropped, inf kept
+    assert d["n"] == 3 and d["median"] == 2.0 and d["max"] == np.inf and d["p95"] == np.inf
+
+
+def test_null_bias_distribution_internal_force_cut_on_the_median():
+    # issue 15 done-when (seed002b): internal force cut >= 8x on the median of the null-bias
+    # draws. CI length (3 s), 10 draws, the recorded tuned gains (not retuned per draw), noise
+    # seed 0. Measured: position-only peak 3.59 .. 34.9 MPa (median 8.98), internal-force-pi
+    # 0.213 .. 0.220 (median 0.217, x41.4), cascade-qp 0.525 .. 0.622 (median 0.563, x16.0);
+    # per draw the cascade-qp cut drops to x6.7 on the mildest draws (not asserted: the done-when
+    # is on the median).
+    names = ("position-only", "internal-force-pi", "cascade-qp")
+    nb = table_exp.EXPERIMENT.null_bias_distribution(10, TUNED, names, 3.0, 0, Progress(False))
+    assert len(nb["draws"]) == 10
+    s, cut = nb["summary"], nb["cut_on_median"]
+    for n in names:
+        assert s[n]["draws_diverged"] == 0
+    assert s["position-only"]["peak_internal_MPa"]["max"] > 3.0 * s["position-only"]["peak_internal_MPa"]["min"]
+    for n in ("internal-force-pi", "cascade-qp"):
+        assert cut[n]["peak_internal_MPa"]["on_median"] >= 8.0
+        assert cut[n]["rms_internal_MPa"]["on_median"] >= 8.0
+        # the force loops remove the bias-driven part: their internal force hardly moves with the draw
+        assert s[n]["peak_internal_MPa"]["max"] < 1.3 * s[n]["peak_internal_MPa"]["min"]
+        # and tracking is not traded for it (median max error vs position-only's)
+        assert s[n]["max_task_mm"]["median"] < 1.1 * s["position-only"]["max_task_mm"]["median"]
+    assert [r.name for r in nb["rows"]] == [f"{n} (null bias, median of 10)" for n in names]
 
 
 def test_ci_durations_and_registry():
