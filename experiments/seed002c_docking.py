@@ -1,4 +1,4 @@
-"""seed002c-docking — hybrid impedance control for auto-docking with a task sequencer (seed 002 §IV).
+r"""seed002c-docking — hybrid impedance control for auto-docking with a task sequencer (seed 002 §IV).
 
 Plant (:class:`optctl.sim.contact_plant.DockingPlant`): the realistic 6-DOF hydraulic
 platform (``zju6dof``, mismatched, mismatch seed 0) starting 90 mm above neutral,
@@ -42,6 +42,59 @@ run), ``peak_contact_locked_N`` (same, locked-and-tracking stage),
 latched), ``safety_entries``. Paper: relative error < 10 mm while approaching, contact
 forces < 300 N (limit 1000 N).
 
+Paper criteria (issue 15, 002c: keep them; :func:`paper_criteria`): boolean metrics
+``meets_stages`` (all 7 stages, not diverged), ``meets_contact_300N`` (peak lateral
+contact force < :data:`CONTACT_LIMIT_N` = 300 N over the whole run),
+``meets_approach_10mm`` (max true |e_y|, |e_z| < :data:`APPROACH_LIMIT_MM` = 10 mm
+while approaching) and ``meets_paper_criteria`` (all three), for both controllers;
+``settings.json`` ``paper_criteria`` holds, per controller and criterion, the value,
+the margin to the limit, when and in which stage the worst value occurred, when the
+limit was first crossed and every interval beyond it with its stages; the report
+carries one sentence per controller (:func:`criteria_note`: which criterion is
+missed, where, by how much).
+
+Measured (duration, noise seed: hybrid-impedance | position-only; the run takes
+4 - 10 s here):
+
+- 58 s (default), seed 0: 7 stages, contact 227 N (in CONTACT, 11.40 s), approach
+  4.99 mm: meets all | 7 stages, approach 4.31 mm, contact **451 N**: misses 300 N by
+  151 N (x1.50), peak in y at 25.66 s in LOCKED, first above 300 N at 11.85 s
+  (CONTACT, 0.06 s), then 28.2 s of the 34 s LOCKED stage above 300 N.
+- 58 s, seed 7: 7, 194 N, 4.81 mm: meets all | 7, 3.92 mm, **448 N** (+148 N, y,
+  25.67 s, LOCKED; first above at 12.68 s on entering LOCKED; 27.7 s above).
+- 58 s, seed 11: 7, 197 N, 5.61 mm: meets all | 7, 4.21 mm, **435 N** (+135 N, y,
+  14.43 s, LOCKED; first above at 12.66 s; 27.5 s above).
+- 30 s (CI, 6 s locked), seeds 0 / 7 / 11: hybrid-impedance 227 / 194 / 197 N,
+  4.99 / 4.81 / 5.61 mm, meets all; position-only 397 / 430 / 435 N (+97 / +130 /
+  +135 N, all in LOCKED, 5.0 - 5.5 s of the 6 s above 300 N), 4.31 / 3.92 / 4.21 mm.
+
+So position-only fails exactly one criterion, the contact force, and fails it in the
+locked-and-tracking stage (the latched interface follows the moving target on the
+position loop alone); it completes the sequence, and its approach error is below
+10 mm too (3.9 - 4.3 mm, vs 4.8 - 5.6 mm for hybrid-impedance). The
+hybrid-impedance peak is in the CONTACT stage (pin insertion), its locked-stage peak
+is 208 / 181 / 181 N. The axial (x) contact force, outside the paper's y/z
+criterion, reaches 650 - 725 N for both (pin pushed home; below the 1000 N limit).
+
+Imperfection levels in effect: ``zju6dof`` with the default
+:class:`~optctl.sim.hydraulic_platform.MismatchSpec` (mismatch seed 0: valve
+flow-gain spread 5 %, valve-bandwidth spread 10 %, bulk modulus x0.85, friction x1.3
++- 20 %, leakage x2, payload x1.1, no null bias, no geometric error); the rig file's
+issue-15 ``[imperfections]`` are off (``enabled = false``, not switched here), and
+the contact plant's period map
+(:func:`optctl.sim.contact_plant.build_contact_functions`) takes no imperfection
+input, so their valve / friction / supply / delay terms would not reach this plant
+even when switched on. Sensors: vision 50 Hz, 40 ms latency, noise 0.5 / 0.3 / 0.3
+mm; force plate 3 N noise; leg and pressure sensors of ``zju6dof.toml``.
+
+Calibration and where the result still disagrees with the paper: nothing is
+calibrated to the paper's numbers here. The contact stiffnesses are representative
+values, not the paper's (``environment.toml``: wall and lock 1e5 N/m, face 2e5 N/m),
+so 300 N is 3 mm of relative error on the latched interface, and position-only's
+miss by 100 - 150 N depends on that choice; the paper reports only the compliant
+controller (< 300 N, < 10 mm), which this plant reproduces; it gives no
+position-only docking run to compare with.
+
 Sequencer: by default the numpy FSM :class:`optctl.sequencer.SequencedController`
 around the compiled law. ``Docking002c(sequencer="casadi")`` — and the ``c`` backend
 (``optctl run seed002c-docking --backend c``) — instead run the whole controller as one
@@ -71,7 +124,12 @@ from optctl.sim import simulate
 from optctl.sim.contact_plant import DockingPlant
 
 __all__ = ["EXPERIMENT", "Docking002c", "docking_setup", "docking_params", "TUNED_SHARED", "TUNED_K_FI",
-           "tune_shared_gains", "tune_force_gain", "docking_gains"]
+           "tune_shared_gains", "tune_force_gain", "docking_gains", "paper_criteria", "criteria_note",
+           "PAPER_STAGES", "CONTACT_LIMIT_N", "APPROACH_LIMIT_MM"]
+
+PAPER_STAGES = 7  # seed 002 (c): all seven stages of the task sequence, initialisation .. finalisation
+CONTACT_LIMIT_N = 300.0  # [N] seed 002 (c): "contact forces in y and z kept below 300 N"
+APPROACH_LIMIT_MM = 10.0  # [mm] seed 002 (c): "relative position error < 10 mm while approaching"
 
 DT = 0.002  # [s] inner rate 500 Hz
 DT_OUTER = 0.01  # [s] outer rate 100 Hz
@@ -165,6 +223,135 @@ def _summary(tr) -> dict[str, float]:
     }
 
 
+def _stage_name(v) -> str:
+    return Stage(int(v)).name
+
+
+def _runs_of(mask: np.ndarray, t_s: np.ndarray, stage: np.ndarray, dt_s: float) -> list[dict[str, Any]]:
+    """Contiguous runs of ``mask``: ``[{"t_start_s", "t_end_s", "duration_s", "stages"}]``."""
+    if not mask.any():
+        return []
+    m = mask.astype(int)
+    starts = list(np.nonzero(np.diff(np.r_[0, m]) == 1)[0])
+    ends = list(np.nonzero(np.diff(np.r_[m, 0]) == -1)[0])
+    return [{"t_start_s": float(t_s[a]), "t_end_s": float(t_s[b]) + dt_s, "duration_s": float(b - a + 1) * dt_s,
+             "stages": sorted({_stage_name(v) for v in stage[a:b + 1]})} for a, b in zip(starts, ends)]
+
+
+def paper_criteria(tr, summary: dict[str, float] | None = None) -> tuple[dict[str, bool], dict[str, Any]]:
+    r"""The paper's three acceptance criteria on a docking run, and where each is missed.
+
+    Seed 002 (c) (``shared/docs/seed-equations.md``): all :data:`PAPER_STAGES` = 7
+    stages completed; the lateral contact force kept below :data:`CONTACT_LIMIT_N`,
+    :math:`\max_t \max(|f_{c,y}|, |f_{c,z}|) < 300` N over the whole run (true contact
+    force on the end-effector); the relative position error below
+    :data:`APPROACH_LIMIT_MM` while approaching,
+    :math:`\max_{t \in \text{APPROACH}} \max(|e_y|, |e_z|) < 10` mm (true relative pose).
+
+    Parameters
+    ----------
+    tr : Trace
+        A docking run (:func:`docking_setup` controller: stage in ``diag[:, -2]``).
+    summary : dict, optional
+        :func:`_summary` of ``tr`` (computed if not given).
+
+    Returns
+    -------
+    flags : dict
+        ``meets_stages``, ``meets_contact_300N``, ``meets_approach_10mm`` and
+        ``meets_paper_criteria`` (all three).
+    detail : dict
+        Per criterion the measured value, the limit, the margin (``limit - value``:
+        negative = missed by that much), when and in which stage the worst value
+        occurred, when the limit was first crossed, and the intervals spent beyond it
+        (with the stages they cover); for the stages, the stage the run ended in and
+        since when. ``failed`` lists the missed criteria.
+    """
+    m = _summary(tr) if summary is None else summary
+    t = tr.t_s
+    dt = float(t[1] - t[0]) if len(t) > 1 else DT
+    stage = tr.diag[:, -2].astype(int)
+    fy, fz = np.abs(tr.truth["fc_y_N"]), np.abs(tr.truth["fc_z_N"])
+    fyz = np.maximum(fy, fz)
+    ey, ez = np.abs(tr.truth["e_y_m"]), np.abs(tr.truth["e_z_m"])
+    eyz = 1e3 * np.maximum(ey, ez)
+    detail: dict[str, Any] = {}
+    # stages
+    trans = transitions_from_stages(t, stage)
+    n_done = int(m["stages_completed"])
+    detail["stages"] = {"required": PAPER_STAGES, "completed": n_done, "margin": n_done - PAPER_STAGES,
+                        "final_stage": _stage_name(stage[-1]),
+                        "final_stage_since_s": float(trans[-1][0]) if trans else float(t[0]),
+                        "diverged": bool(tr.diverged), "message": tr.message if tr.diverged else ""}
+    # contact
+    k = int(np.argmax(fyz))
+    above = fyz >= CONTACT_LIMIT_N
+    first = int(np.argmax(above)) if above.any() else None
+    detail["contact"] = {
+        "limit_N": CONTACT_LIMIT_N, "peak_N": float(fyz[k]), "margin_N": CONTACT_LIMIT_N - float(fyz[k]),
+        "peak_ratio": float(fyz[k]) / CONTACT_LIMIT_N, "peak_t_s": float(t[k]), "peak_stage": _stage_name(stage[k]),
+        "peak_axis": "y" if fy[k] >= fz[k] else "z",
+        "first_above_t_s": None if first is None else float(t[first]),
+        "first_above_stage": None if first is None else _stage_name(stage[first]),
+        "time_above_s": float(above.sum()) * dt,
+        "time_above_by_stage_s": {_stage_name(v): float(np.sum(above & (stage == v))) * dt
+                                  for v in np.unique(stage[above])},
+        "intervals_above": _runs_of(above, t, stage, dt),
+    }
+    # approach
+    app = stage == Stage.APPROACH
+    if app.any():
+        ia = np.nonzero(app)[0]
+        j = int(ia[np.argmax(eyz[app])])
+        over = app & (eyz >= APPROACH_LIMIT_MM)
+        f2 = int(np.argmax(over)) if over.any() else None
+        detail["approach"] = {
+            "limit_mm": APPROACH_LIMIT_MM, "max_mm": float(eyz[j]), "margin_mm": APPROACH_LIMIT_MM - float(eyz[j]),
+            "max_t_s": float(t[j]), "max_axis": "y" if ey[j] >= ez[j] else "z",
+            "approach_from_s": float(t[ia[0]]), "approach_to_s": float(t[ia[-1]]) + dt,
+            "first_above_t_s": None if f2 is None else float(t[f2]), "time_above_s": float(over.sum()) * dt,
+            "intervals_above": _runs_of(over, t, stage, dt),
+        }
+    else:
+        detail["approach"] = {"limit_mm": APPROACH_LIMIT_MM, "max_mm": None, "margin_mm": None,
+                              "note": "never approached"}
+    flags = {
+        "meets_stages": bool(n_done == PAPER_STAGES and not tr.diverged),
+        "meets_contact_300N": bool(fyz[k] < CONTACT_LIMIT_N),
+        "meets_approach_10mm": bool(app.any() and detail["approach"]["max_mm"] < APPROACH_LIMIT_MM),
+    }
+    flags["meets_paper_criteria"] = bool(all(flags.values()))
+    detail["failed"] = [c for c, f in (("stages", flags["meets_stages"]), ("contact_300N", flags["meets_contact_300N"]),
+                                       ("approach_10mm", flags["meets_approach_10mm"])) if not f]
+    return flags, detail
+
+
+def criteria_note(flags: dict[str, bool], detail: dict[str, Any]) -> str:
+    """One sentence per missed criterion (which, when, in which stage, by how much), for the report."""
+    if flags["meets_paper_criteria"]:
+        c, a = detail["contact"], detail["approach"]
+        return (f"meets the paper's criteria: 7/7 stages, peak contact {c['peak_N']:.0f} N < 300 N, approach "
+                f"error {a['max_mm']:.2f} mm < 10 mm")
+    parts = []
+    st = detail["stages"]
+    if not flags["meets_stages"]:
+        parts.append(f"stages {st['completed']}/7: ended in {st['final_stage']} (since t = "
+                     f"{st['final_stage_since_s']:.2f} s)" + (f", {st['message']}" if st["message"] else ""))
+    c = detail["contact"]
+    if not flags["meets_contact_300N"]:
+        parts.append(f"contact {c['peak_N']:.0f} N > 300 N by {-c['margin_N']:.0f} N (x{c['peak_ratio']:.2f}; peak in "
+                     f"{c['peak_axis']} at t = {c['peak_t_s']:.2f} s, {c['peak_stage']}; first above 300 N at t = "
+                     f"{c['first_above_t_s']:.2f} s, {c['first_above_stage']}; {c['time_above_s']:.2f} s above)")
+    a = detail["approach"]
+    if not flags["meets_approach_10mm"]:
+        if a["max_mm"] is None:
+            parts.append("approach error: the sequence never reached APPROACH")
+        else:
+            parts.append(f"approach error {a['max_mm']:.2f} mm > 10 mm by {-a['margin_mm']:.2f} mm (in "
+                         f"{a['max_axis']} at t = {a['max_t_s']:.2f} s; {a['time_above_s']:.2f} s above)")
+    return "fails the paper's criteria: " + "; ".join(parts)
+
+
 def tune_shared_gains(seed: int = 1000):
     """Rerun procedure 1 (see the module docstring); returns ``(best, cost, log)``."""
     from optctl.tuning import coordinate_search
@@ -252,7 +439,14 @@ class Docking002c(Experiment):
             units = {"t_s": "s", "stage": "1 (Stage enum)", "x_cmd_m": "m", "e_true_m": "m", "e_vision_m": "m",
                      "f_contact_N": "N (on the end-effector)", "F_plate_N": "N", "X_true": "m, rad",
                      "target_m": "m", "latched": "1", "u": "1"}
-            runs.append(ControllerRun(name, _summary(tr), tr.diverged, tr.message, series, units))
+            summ = _summary(tr)
+            flags, detail = paper_criteria(tr, summ)
+            extra.setdefault("paper_criteria", {})[name] = {**flags, **detail}
+            note = criteria_note(flags, detail)
+            msg = f"{tr.message}; {note}" if tr.message else note
+            runs.append(ControllerRun(name, {**summ, **flags}, tr.diverged, msg, series, units))
+        extra["paper_criteria_limits"] = {"stages": PAPER_STAGES, "contact_N": CONTACT_LIMIT_N,
+                                          "approach_mm": APPROACH_LIMIT_MM}
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 
     def plot(self, result: ExperimentResult, out_dir: Path) -> list[Path]:

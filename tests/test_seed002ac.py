@@ -294,3 +294,68 @@ def test_seed002c_docking_completes_under_force_limit_and_compliance_helps(tmp_p
     assert order == ["RETRACT", "APPROACH", "CONTACT", "LOCKED", "RETURN", "FINAL", "DONE"]
     paths = EXPERIMENT.plot(res, tmp_path)
     assert len(paths) == 2 and all(p.stat().st_size > 10_000 for p in paths)
+    # the paper's criteria (issue 15, 002c), CI length, noise seed 0. Measured: hybrid-impedance
+    # 7 stages, 227 N, 4.99 mm (meets all); position-only 7 stages, 4.31 mm, 397 N: misses 300 N
+    # by 97 N, peak at 14.53 s in LOCKED, first above 300 N at 11.85 s (CONTACT), 5.45 s above
+    assert m["meets_stages"] and m["meets_contact_300N"] and m["meets_approach_10mm"] and m["meets_paper_criteria"]
+    p = po.metrics
+    assert p["meets_stages"] and p["meets_approach_10mm"]
+    assert not p["meets_contact_300N"] and not p["meets_paper_criteria"]
+    crit = res.extra["paper_criteria"]
+    assert crit["hybrid-impedance"]["failed"] == [] and crit["position-only"]["failed"] == ["contact_300N"]
+    c = crit["position-only"]["contact"]
+    assert c["peak_N"] == pytest.approx(p["peak_contact_N"]) and c["margin_N"] == pytest.approx(300.0 - c["peak_N"])
+    assert c["peak_stage"] == "LOCKED"  # the latched interface tracking the moving target
+    assert c["first_above_stage"] in ("CONTACT", "LOCKED") and c["first_above_t_s"] <= c["peak_t_s"]
+    assert c["time_above_s"] == pytest.approx(sum(i["duration_s"] for i in c["intervals_above"]))
+    assert "contact" in po.message and "LOCKED" in po.message and "meets the paper's criteria" in hi.message
+
+
+def test_seed002c_paper_criteria_locate_each_miss():
+    """:func:`paper_criteria` on a made-up run: which criterion, when, in which stage, by how much."""
+    from types import SimpleNamespace
+
+    from optctl.experiments.seed002c_docking import criteria_note, paper_criteria
+    from optctl.sequencer import Stage
+
+    dt = 0.002
+    t = np.arange(5000) * dt  # 10 s
+    stage = np.full(t.size, int(Stage.INIT))
+    for t0, st in ((1.0, Stage.RETRACT), (2.0, Stage.APPROACH), (4.0, Stage.CONTACT), (5.0, Stage.LOCKED),
+                   (8.0, Stage.RETURN), (9.0, Stage.FINAL), (9.5, Stage.DONE)):
+        stage[t >= t0] = int(st)
+    z = np.zeros(t.size)
+    fy, fz, ey, ez = z.copy(), z.copy(), z.copy(), z.copy()
+    fy[(t >= 6.0) & (t < 6.5)] = 450.0  # 0.5 s above 300 N in LOCKED, 150 N over
+    fz[(t >= 4.5) & (t < 4.6)] = -320.0  # first above at 4.5 s, CONTACT, in z
+    ez[(t >= 3.0) & (t < 3.2)] = -0.012  # 12 mm while approaching
+    ey[t < 2.0] = 0.05  # retracting far off: not the approach criterion
+    diag = np.zeros((t.size, 2))
+    diag[:, 0] = stage
+    tr = SimpleNamespace(t_s=t, diag=diag, status=np.zeros(t.size), diverged=False, message="",
+                         truth={"fc_x_N": z, "fc_y_N": fy, "fc_z_N": fz, "e_x_m": z, "e_y_m": ey, "e_z_m": ez})
+    flags, d = paper_criteria(tr)
+    assert flags == {"meets_stages": True, "meets_contact_300N": False, "meets_approach_10mm": False,
+                     "meets_paper_criteria": False}
+    c, a = d["contact"], d["approach"]
+    assert c["peak_N"] == 450.0 and c["margin_N"] == -150.0 and c["peak_stage"] == "LOCKED" and c["peak_axis"] == "y"
+    assert c["first_above_t_s"] == pytest.approx(4.5) and c["first_above_stage"] == "CONTACT"
+    assert c["time_above_s"] == pytest.approx(0.6) and c["time_above_by_stage_s"]["LOCKED"] == pytest.approx(0.5)
+    assert [(round(i["t_start_s"], 3), round(i["t_end_s"], 3)) for i in c["intervals_above"]] == [(4.5, 4.6), (6.0, 6.5)]
+    assert a["max_mm"] == pytest.approx(12.0) and a["margin_mm"] == pytest.approx(-2.0) and a["max_axis"] == "z"
+    assert a["max_t_s"] == pytest.approx(3.0) and a["time_above_s"] == pytest.approx(0.2)
+    assert d["failed"] == ["contact_300N", "approach_10mm"]
+    note = criteria_note(flags, d)
+    assert "450 N > 300 N by 150 N" in note and "12.00 mm > 10 mm by 2.00 mm" in note
+    # stopped before the end: the stage criterion names where it stuck
+    stage2 = np.where(stage >= int(Stage.RETURN), int(Stage.LOCKED), stage)
+    tr.diag = np.column_stack([stage2, np.zeros(t.size)])
+    flags, d = paper_criteria(tr)
+    assert not flags["meets_stages"] and d["stages"]["final_stage"] == "LOCKED"
+    assert d["stages"]["final_stage_since_s"] == pytest.approx(5.0) and d["stages"]["completed"] < 7
+    fy[:] = 0.0
+    fz[:] = 0.0
+    ez[:] = 0.0
+    tr.diag = diag
+    flags, d = paper_criteria(tr)
+    assert flags["meets_paper_criteria"] and d["failed"] == []
