@@ -223,10 +223,12 @@ class ShakingTable(Experiment):
         ``retune``: re-run the tuning procedure even where a cached result exists;
         ``tune_budget``: at most that many distinct evaluations per search;
         ``controllers``: a subset of :data:`CONTROLLERS` (on a user's rig only the
-        needed searches run); ``robustness``: also the rows on the other plant draws;
+        needed searches run); ``robustness``: also the rows on the other plant draws
+        (the other mismatch seeds and, by default, the null-bias draws);
         ``null_bias_draws``: number of null-bias draws of the distribution rows
-        (``None``: :attr:`null_bias_draws`; 0: none), run for the chosen controllers
-        among ``distribution_controllers`` (:meth:`null_bias_distribution`).
+        (``None``: :attr:`null_bias_draws` with ``robustness``, none without; 0: none),
+        run for the chosen controllers among ``distribution_controllers``
+        (:meth:`null_bias_distribution`).
         """
         chosen = tuple(CONTROLLERS if controllers is None else controllers)
         unknown = [c for c in chosen if c not in CONTROLLERS]
@@ -273,7 +275,7 @@ class ShakingTable(Experiment):
                                   progress=progress.update)
                 progress.done()
                 runs.append(self._run(label, design, E_ref, tr, X_ref, series=ms == 0))
-        K = self.null_bias_draws if null_bias_draws is None else int(null_bias_draws)
+        K = (self.null_bias_draws if robustness else 0) if null_bias_draws is None else int(null_bias_draws)
         dist_names = tuple(c for c in chosen if c in distribution_controllers)
         dist = None
         if K > 0 and dist_names:
