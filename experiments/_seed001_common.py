@@ -21,6 +21,11 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
     load (the paper's 1200 / 1250 / 1300 N pattern, Fig. 12). The mean true load is
     the mean over legs and time of the true lumped disturbance
     :math:`F_d = F_p - m \ddot x_L` (eq. 11) in the ``cascade-dob`` run.
+  - ``cascade-nofl``: ``cascade-dob``'s law (observer on) and gains without the
+    feedback linearisation of the force loop, :math:`u = v/g_0` instead of eq. 34's
+    :math:`u = (v - f)/g` (``feedback_linearisation=False``,
+    :func:`optctl.laws.cascade.inner_loop_expr`): the "no feedback linearisation"
+    per-term switch of issue 15 section 4, not tuned on its own.
   - ``p-ff``: P + velocity feed-forward, one gain (the paper's baseline, literal);
     ``p-ff-dir``: the same with a separate feed-forward gain for extending and
     retracting references (:mod:`optctl.laws.pff_directional`: the single-rod
@@ -60,6 +65,16 @@ Pi & Wang, Mechatronics 20 (2010) 648-655, Section 4, reproduced in simulation:
   grid/coordinate procedure (:data:`GRIDS`, :data:`STAGES`, :data:`COST_TEXT`,
   :meth:`Seed001Experiment.cost_function`) is kept only because compare-analytic-mpc's
   built-in cascade tuning still runs it.
+
+- **Fixed-prior sensitivity curve** (experiments built with ``prior_curve=True``:
+  seed001-dob-cascade): :meth:`Seed001Experiment.prior_curve_rows`, the "no DOB" cascade
+  with ``cascade-dob``'s gains and the prior :data:`PRIOR_CURVE_FACTORS` x the mean true
+  load, on the noise seeds :data:`PRIOR_CURVE_SEEDS` (and the reported one), runs of
+  ``min(PRIOR_CURVE_S, duration)``; ``rmse_joint_mm``, ``max_joint_mm``,
+  ``mean_joint_mm``, ``sat_fraction``, ``valve_sat_fraction`` per (factor, seed), plus
+  ``cascade-dob`` per seed, in ``settings.json`` ``prior_curve`` (settings in
+  ``prior_curve_settings``) and the plot ``prior_sensitivity.png``. 30 runs: cheap enough
+  for every run, CI included (cost in the seed001_dob_cascade docstring).
 
 - **Metrics**: ``rmse_joint_mm``, ``max_joint_mm`` (true lengths vs reference),
   ``mean_joint_mm`` (signed mean of ``q_d - q``: the offset a wrong prior causes),
@@ -706,8 +721,9 @@ class Seed001Experiment(Experiment):
 
     def prior_curve_rows(self, gains: dict[str, float], mean_load_N: float, duration_s: float, seed: int,
                          rig=None, progress: Progress | None = None) -> list[dict[str, Any]]:
-        r"""The fixed-prior sensitivity curve: rows ``{factor, prior_N, seed, rmse_joint_mm,
-        max_joint_mm, mean_joint_mm, sat_fraction, roughness, diverged}``.
+        r"""The fixed-prior sensitivity curve: rows ``{factor, prior_N, seed, controller,
+        rmse_joint_mm, max_joint_mm, mean_joint_mm, sat_fraction, valve_sat_fraction,
+        roughness, diverged}``.
 
         The "no DOB" cascade (``cascade-prior-*``'s law) with ``gains`` (cascade-dob's) and
         the constant prior :math:`\hat F_d = f \bar F_d` on every leg, :math:`f` over
@@ -716,12 +732,16 @@ class Seed001Experiment(Experiment):
         depends on the noise seed), on the noise seeds :data:`PRIOR_CURVE_SEEDS` (plus
         ``seed``), runs of ``duration_s`` on ``rig``'s plant (mismatch seed 0). One row per
         seed with ``factor = None`` is ``cascade-dob`` itself on that seed (the observer's
-        reference line). Metrics after the 1 s fade-in; a diverged run has ``nan`` metrics
-        and ``sat_fraction`` 1.
+        reference line). Metrics after the 1 s fade-in: ``sat_fraction`` is the fraction of
+        samples with status ``SATURATED`` (valve command or force demand clamped: the
+        experiment's ``sat_fraction``), ``valve_sat_fraction`` the fraction with some leg's
+        valve command at :math:`\pm u_{max}`; a diverged run has ``nan`` metrics and both
+        fractions 1.
         """
         plant = self._plant(rig)
         scale = reference_scale(rig, "zju6dof", plant.design)
         S = self._setup(plant, duration_s, scale)
+        u_lim = (1.0 - 1e-9) * float(plant.design.cylinder.u_max)  # a valve command at its limit
         seeds = sorted(set(PRIOR_CURVE_SEEDS) | {int(seed)})
         rows: list[dict[str, Any]] = []
         cases = [("cascade-dob", None)] + [("cascade-prior-mid", f) for f in PRIOR_CURVE_FACTORS]
@@ -741,12 +761,13 @@ class Seed001Experiment(Experiment):
                 m = settle_mask(tr.t_s, RAMP_S)
                 if tr.diverged or not m.any():
                     row.update(rmse_joint_mm=math.nan, max_joint_mm=math.nan, mean_joint_mm=math.nan,
-                               sat_fraction=1.0, roughness=math.nan)
+                               sat_fraction=1.0, valve_sat_fraction=1.0, roughness=math.nan)
                 else:
                     e = tr.ref[m, : plant.n] - tr.truth["q"][m]
                     row.update(rmse_joint_mm=1e3 * rms(e), max_joint_mm=1e3 * peak(e),
                                mean_joint_mm=1e3 * float(np.mean(e)),
                                sat_fraction=float(np.mean(tr.status[m] == 1)),
+                               valve_sat_fraction=float(np.mean(np.any(np.abs(tr.u[m]) >= u_lim, axis=1))),
                                roughness=tp.roughness(tr.u, plant.dt_s) if tr.n > 4 else math.nan)
                 rows.append(row)
         return rows
@@ -901,20 +922,29 @@ class Seed001Experiment(Experiment):
 
         rows = result.extra["prior_curve"]
         cs = result.extra.get("prior_curve_settings", {})
+        finite = [r["rmse_joint_mm"] for r in rows if not r["diverged"] and math.isfinite(r["rmse_joint_mm"])]
+        y_div = 2.0 * max(finite) if finite else 1.0  # where diverged runs are marked
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for i, s_ in enumerate(sorted({r["seed"] for r in rows})):
-            col = f"C{i}"
-            pts = sorted((r["factor"], r["rmse_joint_mm"], r["sat_fraction"]) for r in rows
+            col, mk = f"C{i}", "os^vD<>"[i % 7]
+            pts = sorted((r["factor"], r["rmse_joint_mm"], r["sat_fraction"], r["diverged"]) for r in rows
                          if r["seed"] == s_ and r["factor"] is not None)
             f = [p[0] for p in pts]
-            ax[0].plot(f, [p[1] for p in pts], "o-", color=col, label=f"no DOB, fixed prior, seed {s_}")
-            ax[1].plot(f, [p[2] for p in pts], "o-", color=col, label=f"seed {s_}")
+            ax[0].plot(f, [math.nan if p[3] else p[1] for p in pts], mk + "-", color=col, ms=5, alpha=0.8,
+                       label=f"no DOB, fixed prior, seed {s_}")
+            div = [p[0] for p in pts if p[3]]
+            if div:
+                ax[0].plot(div, [y_div] * len(div), "x", color=col, ms=8, label=f"diverged, seed {s_}")
+            ax[1].plot(f, [p[2] for p in pts], mk + "-", color=col, ms=5, alpha=0.8, label=f"status saturated, seed {s_}")
+            vs = sorted((r["factor"], r.get("valve_sat_fraction", math.nan)) for r in rows if r["seed"] == s_ and r["factor"] is not None)
+            ax[1].plot([p[0] for p in vs], [p[1] for p in vs], mk + ":", color=col, ms=3, alpha=0.8,
+                       label=f"valve at limit, seed {s_}")
             for r in rows:
                 if r["seed"] == s_ and r["factor"] is None:
                     ax[0].axhline(r["rmse_joint_mm"], color=col, ls="--", lw=0.8, label=f"cascade-dob, seed {s_}")
         ax[0].set_yscale("log")
         ax[0].set_ylabel("rmse_joint_mm [mm]")
-        ax[1].set_ylabel("saturated fraction")
+        ax[1].set_ylabel("fraction of samples")
         ax[1].set_xlabel("prior factor f (prior = f x mean true load)")
         ax[1].set_ylim(-0.05, 1.05)
         for a in ax:

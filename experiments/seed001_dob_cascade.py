@@ -43,6 +43,44 @@ the paper-literal one (tuned ``Kv_ratio`` = Kv_ret / Kv_ext = 1.45), more than i
 1.34x at the slow trajectory; the cascade wins only at the faster one
 (``seed001-fast``).
 
+Per-term ablations (issue 15 section 4; measured 2026-12-24 on the built-in rig as it
+ships, ``[imperfections] enabled = false``; mismatch seed 0; the cached gains of noise
+seed 0's tuning above, on seeds 7 and 11 through :func:`optctl.tuning.fixed_gains`):
+
+- **No feedback linearisation** (``cascade-nofl``, cascade-dob's gains, observer on):
+  ``rmse_joint_mm`` 1.403 / 1.402 / 1.407 on noise seeds 0 / 7 / 11 (32 s) against
+  cascade-dob's 0.0218 / 0.0215 / 0.0216 (64x); peak 3.4 mm, mean offset -0.46 mm,
+  force-tracking error ``rmse_force_N`` 1467 N (cascade-dob 110 N), roughness 0.039 (over
+  the 0.02 budget), no saturation; ``robust_ok`` false on every seed (17 s assessment:
+  bulk modulus x 0.6 216-262 mm, loop gain x 2 188-189 mm peak error; the other variants
+  seed 0: 3.1-3.6 mm). The removed term is not small: on cascade-dob's own 17 s run (seed 0) the
+  drift :math:`f` of eq. 32 has RMS 1.36e5 N/s, the order of the whole command
+  :math:`g_0 u` (1.67e5 N/s), and :math:`g/g_0` (eq. 33 over the run) spans 0.74-1.19
+  (1st-99th percentile). The gains were tuned *with* the linearisation, so this measures
+  the term inside the tuned law, not the best a linear force loop could do (not tuned).
+- **No DOB, fixed prior: the sensitivity curve** (``extra["prior_curve"]``,
+  ``prior_sensitivity.png``): prior = f x the mean true load (1325 N in the 32 s
+  cascade-dob run of seed 0), runs of ``min(17 s, duration)``, seeds 0 / 7 / 11;
+  ``rmse_joint_mm`` at f = 0.25 / 0.5 / 0.75 / 1 / 1.25 / 1.5 / 2: 0.585 / 0.415 / 0.265 /
+  0.189 / 0.262 / 0.411 / 0.757 (the three seeds agree within 0.0005 mm), signed mean
+  offset +0.55 mm at f = 0.25 to -0.73 mm at f = 2, saturated fraction 0 everywhere;
+  cascade-dob on the same runs 0.0218 / 0.0213 / 0.0215. On this plant the curve is a
+  smooth V with no knife edge and no seed dependence: the issue's "seed 7 saturates 75 %"
+  is not reproduced with these gains. Cost: 30 runs (9 factors incl. the lo/mid/hi 0.96 /
+  1.00 / 1.04, plus cascade-dob per seed), 5.2 s wall at 17 s and 3.0 s at the CI duration
+  (8 s), so it is part of every run, CI included.
+
+With imperfections on (the ``enabled = true`` copy as ``--rig``, its cached tuned gains
+below; 32 s, seeds 0 / 7 / 11): ``cascade-nofl`` 26.4 / 26.6 / 26.0 mm RMS (cascade-dob
+0.525 / 0.563 / 0.538; mean offset q_d - q of -19 to -20 mm: the legs run long; no saturation,
+roughness 0.032-0.033, ``robust_ok`` false, nominal peak 65-69 mm). Fixed-prior curve (17 s, mean true
+load 1397 N): f = 0.25 31.8 / 26.0 / 38.0 mm and f = 0.5 3.96 / 11.7 / 5.14 mm, valve at its
+limit 99-100 % of the time (a bang-bang limit cycle; with the tuned boundary layer phi =
+0.004 m/s the sliding term is nearly a sign function);
+every f >= 0.75 diverges on all three seeds (both saturation fractions 1). Here the
+knife edge is real: the only prior that keeps the reference is a low one, and the seed
+moves its error by 3x (f = 0.5).
+
 Plant imperfections (issue 15; ``[imperfections]`` of ``models/params/zju6dof.toml``,
 ``docs/plant.md``): the built-in rig ships the section with ``enabled = false`` (the
 seed-000 calibration target is not reached with the sourced levels, ``docs/plant.md``).
@@ -56,6 +94,7 @@ with seed 0's gains — ``optctl run --seed 7`` would tune on noise seed 1007),
 - cascade-dob 0.525 / 0.563 / 0.538, ``robust_ok`` false on all three (no candidate
   met the policy);
 - cascade-prior-lo/mid/hi 60-74 (lose the reference, saturated >= 99 %), false;
+- cascade-nofl 26.4 / 26.6 / 26.0 (measured later, above: the tuned gains from the cache), false;
 - p-ff 0.530 / 0.531 / 0.530, ``robust_ok`` true / false / false (loop gain x 2: 17 mm);
 - p-ff-dir 0.528 / 0.528 / 0.527, true / true / false (loop gain x 2: 16.9 mm);
 - pid 0.283 / 0.285 / 0.283, true / true / false (loop gain x 2: 14.9 mm).

@@ -167,10 +167,10 @@ def test_prior_curve_rows_have_the_shape_and_the_sign_of_the_offset():
     seeds = sorted(set(PRIOR_CURVE_SEEDS) | {0})
     assert len(rows) == len(seeds) * (1 + len(PRIOR_CURVE_FACTORS))
     keys = {"factor", "prior_N", "seed", "controller", "diverged", "rmse_joint_mm", "max_joint_mm",
-            "mean_joint_mm", "sat_fraction", "roughness"}
+            "mean_joint_mm", "sat_fraction", "valve_sat_fraction", "roughness"}
     for r in rows:
         assert set(r) == keys, r
-        assert not r["diverged"] and 0.0 <= r["sat_fraction"] <= 1.0
+        assert not r["diverged"] and 0.0 <= r["valve_sat_fraction"] <= r["sat_fraction"] <= 1.0
         assert all(math.isfinite(r[k]) for k in ("rmse_joint_mm", "max_joint_mm", "mean_joint_mm", "roughness"))
         if r["factor"] is None:
             assert r["controller"] == "cascade-dob" and r["prior_N"] == 0.0
