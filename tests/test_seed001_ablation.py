@@ -61,13 +61,18 @@ def _replay(law, Y, R, p):
 
 @pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.parametrize("flag", [None, True])
-def test_default_law_is_the_recorded_paper_law_bit_for_bit(pf, golden, case, flag):
+def test_default_law_is_the_recorded_paper_law(pf, golden, case, flag):
+    # bit for bit on the CasADi build that recorded it (3.8.2); 1e-12 relative leaves room for
+    # another build's operation order, still far below any change of the law (>= 0.05 of full
+    # scale on this input: test_no_fl_law_on_the_recorded_input_is_v_over_g0)
     kw = dict(CASES[case]) if flag is None else dict(CASES[case], feedback_linearisation=flag)
     law = build_cascade_law(pf, dt_s=0.002, **kw)
     p = golden[f"{case}_p"]
     rec = _replay(law, golden["Y"], golden["R"], p)
-    for k in ("u", "x", "status", "diag"):
-        np.testing.assert_array_equal(rec[k], golden[f"{case}_{k}"], err_msg=f"{case} {k}")
+    np.testing.assert_array_equal(rec["status"], golden[f"{case}_status"], err_msg=f"{case} status")
+    for k in ("u", "x", "diag"):
+        np.testing.assert_allclose(rec[k], golden[f"{case}_{k}"], rtol=1e-12, atol=1e-12 * np.abs(golden[f"{case}_{k}"]).max(),
+                                   err_msg=f"{case} {k}")
 
 
 def test_g0_is_eq33_at_the_linearisation_point(pf):
