@@ -217,7 +217,7 @@ def distribution(values) -> dict[str, float]:
             "mean": float(v.mean()), "n": int(v.size)}
 
 
-_PLANTS: dict[tuple[str, bool, int], HydraulicPlatformPlant] = {}
+_PLANTS: dict[tuple, HydraulicPlatformPlant] = {}
 
 
 def make_plant(failing: bool = False, mismatch_seed: int = MISMATCH_SEED, rig=None) -> HydraulicPlatformPlant:
@@ -225,14 +225,26 @@ def make_plant(failing: bool = False, mismatch_seed: int = MISMATCH_SEED, rig=No
     and rig content (the compiled maps are reused).
 
     ``mismatch_seed`` draws the imperfections (0 = the experiment's plant; others are
-    the robustness check's other plant draws, same :data:`MISMATCH` spread).
+    the robustness check's other plant draws, same :data:`MISMATCH` spread). On a rig
+    the plant is ``rig.plant(...)`` (the same plant as
+    ``HydraulicPlatformPlant(rig.platform(), dt_s=rig.dt_s, ...)`` on a
+    :class:`~optctl.rig.Rig`), so a campaign sample's rig
+    (:class:`optctl.campaign.engine.SampledRig`: its sampled values, the nominal design
+    shown) reaches the plant; its ``overrides`` are part of the cache key (a sampled
+    rig has the nominal rig's content hash). The failing plant is built from
+    ``rig.platform()`` (the nominal values).
     """
-    key = ("shaking_table" if rig is None else str(rig.content_hash), bool(failing), int(mismatch_seed))
+    over = tuple(sorted((str(k), float(v) if np.isscalar(v) else str(v))
+                        for k, v in dict(getattr(rig, "overrides", None) or {}).items()))
+    key = ("shaking_table" if rig is None else str(rig.content_hash), over, bool(failing), int(mismatch_seed))
     if key not in _PLANTS:
-        cls = FailingPlant if failing else HydraulicPlatformPlant
-        design, dt = ("shaking_table", DT) if rig is None else (rig.platform(), rig.dt_s)
-        _PLANTS[key] = cls(design, dt_s=dt, accelerometers=True, joint_error_m=JOINT_ERROR_M,
-                           mismatch=MISMATCH, mismatch_seed=int(mismatch_seed))
+        kw = dict(accelerometers=True, joint_error_m=JOINT_ERROR_M, mismatch=MISMATCH, mismatch_seed=int(mismatch_seed))
+        if rig is None:
+            _PLANTS[key] = (FailingPlant if failing else HydraulicPlatformPlant)("shaking_table", dt_s=DT, **kw)
+        elif failing:
+            _PLANTS[key] = FailingPlant(rig.platform(), dt_s=rig.dt_s, **kw)
+        else:
+            _PLANTS[key] = rig.plant(**kw)
     return _PLANTS[key]
 
 

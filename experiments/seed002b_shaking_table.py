@@ -50,14 +50,16 @@ this controller's median and ``draws_diverged`` (a diverged draw counts as +inf)
 its note (in ``report.md``) gives min / 5 % / median / 95 % / max; ``settings.json``
 ``null_bias_distribution`` holds every draw (biases, metrics), the per-controller
 distributions, the cut on the median and per draw, and where the experiment's own
-draw sits. ``mpc-alloc`` is left out of these rows by default (its OSQP step runs in
-Python at ~25 ms per step: 10 draws x 6 s would add ~12 min; ask for it with
-``distribution_controllers``).
+draw sits. All four controllers are in these rows by default
+(``distribution_controllers`` selects; ``mpc-alloc``'s OSQP step from Python now
+measures 0.9 ms per control step here, not the ~25 ms quoted below for the lab8
+tuning).
 
-Measured (noise seed 0, 6 s, 10 draws, this machine ~17 s for the 30 extra runs;
-gains of the recorded procedure, seed 0: position-only kP 20, kI 7, k_af 0.0015;
-internal-force-pi + k_fP 0.7, k_fI 44.8; cascade-qp kp 8960, kd 112, ki 15.6,
-ki_force 336; none diverged):
+Measured (noise seed 0, 6 s, 10 draws, ~37 s for the 40 extra runs on this loaded
+2-core machine; gains of the recorded procedure, seed 0, ``tune(0)``: position-only
+kP 20, kI 7, k_af 0.0015; internal-force-pi + k_fP 0.7, k_fI 44.8; cascade-qp kp
+8960, kd 112, ki 15.6, ki_force 336; mpc-alloc omega_c 210 rad/s, W_internal
+1.87e-8 (19 evaluations, 54 s); none diverged):
 
 - position-only: peak internal min 3.59 / p5 4.13 / median 9.19 / p95 32.3 / max
   35.1 MPa; RMS internal median 6.15 MPa (2.29 .. 23.8).
@@ -65,17 +67,19 @@ ki_force 336; none diverged):
   0.081 MPa; cut on the median x41.8 (peak), x76.0 (RMS).
 - cascade-qp: peak 0.545 / 0.546 / 0.586 / 0.637 / 0.643 MPa; RMS median 0.253 MPa;
   cut on the median x15.7 (peak), x24.3 (RMS).
+- mpc-alloc: peak 0.450 / 0.452 / 0.481 / 0.527 / 0.528 MPa; RMS median 0.197 MPa;
+  cut on the median x19.1 (peak), x31.2 (RMS).
 
-With 40 draws (42 s): position-only median 9.36 MPa (p5 4.21, p95 21.1, max 35.1),
-internal-force-pi 0.220 (x42.6), cascade-qp 0.567 (x16.5). The done-when "cut >= 8x
-on the median" holds for both force-controlling laws. Per draw the cut of
-cascade-qp ranges x6.6 .. x60 (below 8x on the mildest draws, whose baseline is
-~3.6 MPa: the cascade's residual ~0.55 MPa does not depend on the bias);
-internal-force-pi x16.5 .. x160. The force loops' internal force is almost
-independent of the draw (0.216 - 0.223 MPa, 0.537 - 0.667 MPa over 40 draws): what
-remains comes from the flow-gain / bandwidth spread and the geometric error, not
-from the bias. At the CI length (3 s, 10 draws, ``tests/test_seed002b.py``): x41.4
-and x16.0 on the median peak.
+With 40 draws (139 s): position-only median 9.36 MPa (p5 4.21, p95 21.1, max 35.1),
+internal-force-pi 0.220 (x42.6), cascade-qp 0.567 (x16.5), mpc-alloc 0.472 (x19.8).
+The done-when "cut >= 8x on the median" holds for all three force-controlling laws.
+Per draw the cut of cascade-qp ranges x6.6 .. x60 and of mpc-alloc x7.9 .. x73
+(below 8x on the mildest draws, whose baseline is ~3.6 MPa: their residual ~0.5 MPa
+does not depend on the bias); internal-force-pi x16.5 .. x160. The force laws'
+internal force is almost independent of the draw (over 40 draws 0.216 - 0.223,
+0.537 - 0.667, 0.449 - 0.550 MPa): what remains comes from the flow-gain /
+bandwidth spread and the geometric error, not from the bias. At the CI length (3 s,
+10 draws, ``tests/test_seed002b.py``): x41.4, x16.0 and x19.7 on the median peak.
 
 Imperfection levels in effect (``shaking_table`` has no ``[imperfections]``
 section, so none of issue 15 §1's hardware imperfections — DAC quantisation, spool
@@ -101,11 +105,12 @@ draws against the bias level (6 s, peak internal force, position-only /
 internal-force-pi / cascade-qp): sd 0: 3.78 / 0.221 / 0.537 MPa (x17.1, x7.0); sd
 0.00076: 4.82 / 0.220 / 0.557 (x21.9, x8.7); sd 0.001: 5.66 / 0.219 / 0.563 (x25.8,
 x10.1); sd 0.002: 9.19 / 0.220 / 0.586 (x41.8, x15.7). So the median cut grows with
-the bias level (the force loops' residual does not), and the cascade-qp's >= 8x
-holds only from a bias sd of ~0.0007 up; the paper's 3.5 MPa baseline is not reached
-on the median at any bias level on this plant (its floor is ~3.8 MPa without bias).
-The paper's cut (3.5 -> < 0.4 MPa, >= 8.75x) is matched by internal-force-pi at
-every level; cascade-qp's residual (0.54 - 0.59 MPa) stays above the paper's 0.4 MPa.
+the bias level (the force loops' residual does not): cascade-qp's >= 8x holds at sd
+0.00076 (x8.7) and above, not without bias (x7.0); the paper's 3.5 MPa baseline is
+not reached on the median at any bias level on this plant (its floor is ~3.8 MPa
+without bias). The paper's cut (3.5 -> < 0.4 MPa, >= 8.75x) is matched by
+internal-force-pi at every level; the residual of cascade-qp (0.54 - 0.67 MPa) and
+of mpc-alloc (0.45 - 0.55 MPa) stays above the paper's 0.4 MPa.
 Peak thrust / tension of the
 vertical actuators (seed-0 plant): position-only 7.79 / 2.23 MPa, internal-force-pi
 6.45 / 1.27 MPa (paper 5.5 -> 4.4 and 0.8 -> 0.4 MPa): the direction agrees, the
@@ -114,10 +119,17 @@ levels are higher.
 The null-bias draw cannot be expressed as an ``optctl sweep --vary`` of the rig: the
 bias is a :class:`~optctl.sim.hydraulic_platform.MismatchSpec` draw in the code, not
 a rig-file key (``shaking_table`` has no ``[imperfections]`` section), and a campaign
-varies one scalar per key, not a per-valve draw. (Also: this experiment builds its
-plant from ``rig.platform()``, so a campaign's sampled rig values do not reach its
-plant today; the campaign varies only the noise seed here.) A bigger distribution is
-``ShakingTable.null_bias_distribution`` / ``run(..., null_bias_draws=N)``.
+varies one scalar per key, not a per-valve draw. A bigger distribution is
+``run(..., null_bias_draws=N)`` (or :meth:`ShakingTable.null_bias_distribution`).
+A campaign does vary the rig's own values for this experiment (e.g.
+``optctl sweep seed002b-shaking-table --vary body.m_payload_kg=+0..400 --gains
+FILE``): :func:`~experiments._seed002b_common.make_plant` builds ``rig.plant(...)``,
+so a sample's values reach the main and robustness rows (before 2026-12-24 it built
+the plant from ``rig.platform()``, the nominal values, and such a campaign varied
+only the noise seed); the null-bias distribution rows of each sample stay on the
+nominal rig's values (their plant is built from ``rig.platform()``). Checked: 2
+samples, 1.5 s, payload 908 / 1023 kg: position-only peak thrust 8.17 / 8.60 MPa,
+the distribution rows identical in both.
 
 Paper (hardware): redundant-DOF force 3.5 MPa -> below 0.4 MPa; vertical actuators'
 peak thrust 5.5 -> 4.4 MPa, tension 0.8 -> 0.4 MPa; null-bias offsets removed.
@@ -156,10 +168,10 @@ from optctl.sim import simulate
 __all__ = ["EXPERIMENT", "ShakingTable", "CONTROLLERS", "DISTRIBUTION_CONTROLLERS", "BASELINE"]
 
 CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp", "mpc-alloc")
-#: Controllers of the null-bias distribution rows by default (``mpc-alloc`` runs its
-#: OSQP step from Python, ~25 ms per control step here: 10 draws x 6 s would add
-#: ~12 min, so it is left out unless asked for, ``distribution_controllers=``).
-DISTRIBUTION_CONTROLLERS = ("position-only", "internal-force-pi", "cascade-qp")
+#: Controllers of the null-bias distribution rows by default: all four (``mpc-alloc``
+#: runs its OSQP step from Python, measured 0.9 ms per control step on this machine,
+#: 2026-12-24: its 10 draws x 6 s take ~30 s).
+DISTRIBUTION_CONTROLLERS = CONTROLLERS
 BASELINE = "position-only"
 DIST_METRICS = ("peak_internal_MPa", "rms_internal_MPa", "peak_thrust_MPa", "peak_tension_MPa", "max_task_mm",
                 "rmse_task_mm")

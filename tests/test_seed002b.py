@@ -24,7 +24,8 @@ MPCA = {"omega_c_rad_s": 210.0, "W_internal": 1.87e-8}  # the recorded procedure
 TUNED = {"position-only": {"gains": POS},
          "internal-force-pi": {"gains": {**POS, "k_fP": 0.7, "k_fI": 44.8}},
          "cascade-qp": {"gains": {"kp_per_s2": 8960.0, "kd_per_s": 112.0, "ki_per_s3": 15.625,
-                                  "ki_force_per_s": 336.0}}}
+                                  "ki_force_per_s": 336.0}},
+         "mpc-alloc": {"gains": MPCA}}  # tune(0, which=("mpc-alloc",)): 210, 1.866e-8 (19 evaluations, 54 s)
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +113,7 @@ def test_experiments_run_report_and_plot(monkeypatch, tmp_path):
     assert [r.name for r in res.runs] == (names + [f"{n} (plant {k})" for k in common.ROBUST_PLANTS for n in names]
                                           + dist)
     nb = res.extra["null_bias_distribution"]
-    assert len(nb["draws"]) == 2 and nb["not_in_distribution"] == ["mpc-alloc"]
+    assert len(nb["draws"]) == 2 and nb["not_in_distribution"] == []
     assert "median" in res.run(dist[0]).message and res.run(dist[1]).metrics["peak_internal_cut_x"] > 1.0
     import json
 
@@ -233,17 +234,17 @@ def test_null_bias_distribution_internal_force_cut_on_the_median():
     # issue 15 done-when (seed002b): internal force cut >= 8x on the median of the null-bias
     # draws. CI length (3 s), 10 draws, the recorded tuned gains (not retuned per draw), noise
     # seed 0. Measured: position-only peak 3.59 .. 34.9 MPa (median 8.98), internal-force-pi
-    # 0.213 .. 0.220 (median 0.217, x41.4), cascade-qp 0.525 .. 0.622 (median 0.563, x16.0);
-    # per draw the cascade-qp cut drops to x6.7 on the mildest draws (not asserted: the done-when
-    # is on the median).
-    names = ("position-only", "internal-force-pi", "cascade-qp")
+    # 0.213 .. 0.220 (median 0.217, x41.4), cascade-qp 0.525 .. 0.622 (median 0.563, x16.0),
+    # mpc-alloc 0.428 .. 0.509 (median 0.456, x19.7); per draw the cascade-qp cut drops to x6.7
+    # on the mildest draws (not asserted: the done-when is on the median). ~17 s.
+    names = ("position-only", "internal-force-pi", "cascade-qp", "mpc-alloc")
     nb = table_exp.EXPERIMENT.null_bias_distribution(10, TUNED, names, 3.0, 0, Progress(False))
     assert len(nb["draws"]) == 10
     s, cut = nb["summary"], nb["cut_on_median"]
     for n in names:
         assert s[n]["draws_diverged"] == 0
     assert s["position-only"]["peak_internal_MPa"]["max"] > 3.0 * s["position-only"]["peak_internal_MPa"]["min"]
-    for n in ("internal-force-pi", "cascade-qp"):
+    for n in ("internal-force-pi", "cascade-qp", "mpc-alloc"):
         assert cut[n]["peak_internal_MPa"]["on_median"] >= 8.0
         assert cut[n]["rms_internal_MPa"]["on_median"] >= 8.0
         # the force loops remove the bias-driven part: their internal force hardly moves with the draw
@@ -251,6 +252,23 @@ def test_null_bias_distribution_internal_force_cut_on_the_median():
         # and tracking is not traded for it (median max error vs position-only's)
         assert s[n]["max_task_mm"]["median"] < 1.1 * s["position-only"]["max_task_mm"]["median"]
     assert [r.name for r in nb["rows"]] == [f"{n} (null bias, median of 10)" for n in names]
+
+
+def test_campaign_sample_values_reach_the_plant():
+    # a campaign sample's rig (SampledRig: the nominal rig's content hash, sampled values)
+    # builds its own plant, with the nominal design shown to the controllers
+    from optctl.campaign.engine import SampledRig
+    from optctl.rig import Rig
+
+    nom = Rig.builtin("shaking_table")
+    a = common.make_plant(rig=SampledRig(nom, {"body__m_payload_kg": 2000.0}))
+    b = common.make_plant(rig=SampledRig(nom, {"body__m_payload_kg": 1000.0}))
+    n = common.make_plant(rig=nom)
+    assert common.make_plant(rig=SampledRig(nom, {"body__m_payload_kg": 2000.0})) is a  # cached by values
+    pay = [p.mismatch_report["payload_kg"] for p in (a, b, n)]
+    assert pay == pytest.approx([2200.0, 1100.0, 880.0])  # x MISMATCH.payload_scale 1.1
+    assert a.design.lengths(a.design.X0) == pytest.approx(n.design.lengths(n.design.X0))
+    assert a.u_bias == pytest.approx(n.u_bias)  # the same mismatch draw (seed 0)
 
 
 def test_ci_durations_and_registry():
