@@ -2,7 +2,7 @@ r"""seed002b-shaking-table — internal-force suppression on the redundant HPM-2
 
 Seed 002, Section III.C (Fig. 6), in simulation (plant, imperfections, reference,
 tuning procedure and metrics: :mod:`experiments._seed002b_common`): a 60 mm, 2 Hz
-heave sinusoid at 28 MPa supply with ``F_rd = 0``, three controllers:
+heave sinusoid at 28 MPa supply with ``F_rd = 0``, four controllers:
 
 - ``position-only``: the paper's task-space PI position loop with acceleration
   feedback (eqs. 9-10) and no internal-force loop
@@ -55,11 +55,12 @@ draw sits. All four controllers are in these rows by default
 measures 0.9 ms per control step here, not the ~25 ms quoted below for the lab8
 tuning).
 
-Measured (noise seed 0, 6 s, 10 draws, ~37 s for the 40 extra runs on this loaded
+Measured (noise seed 0, 6 s, 10 draws, ~40 s for the 40 extra runs on this loaded
 2-core machine; gains of the recorded procedure, seed 0, ``tune(0)``: position-only
 kP 20, kI 7, k_af 0.0015; internal-force-pi + k_fP 0.7, k_fI 44.8; cascade-qp kp
 8960, kd 112, ki 15.6, ki_force 336; mpc-alloc omega_c 210 rad/s, W_internal
-1.87e-8 (19 evaluations, 54 s); none diverged):
+1.87e-8 (19 evaluations, 54 s); none diverged; the whole ``optctl run
+seed002b-shaking-table``, tuning included, took 2 min 22 s and gives these numbers):
 
 - position-only: peak internal min 3.59 / p5 4.13 / median 9.19 / p95 32.3 / max
   35.1 MPa; RMS internal median 6.15 MPa (2.29 .. 23.8).
@@ -102,7 +103,9 @@ below). The median baseline over the draws is 9.2 - 9.4 MPa, ~2.7x the paper's 3
 MPa; the worst draws pass the 28 MPa supply in this null-space measure (35 MPa: a
 combination of 4 cylinders' pressures, each below 28 MPa). Median over the same 10
 draws against the bias level (6 s, peak internal force, position-only /
-internal-force-pi / cascade-qp): sd 0: 3.78 / 0.221 / 0.537 MPa (x17.1, x7.0); sd
+internal-force-pi / cascade-qp, then their cuts; mpc-alloc not run for this; script
+run outside the experiment with ``NullBiasPlant(..., null_bias_draw(k, 8, sd))``):
+sd 0: 3.78 / 0.221 / 0.537 MPa (x17.1, x7.0); sd
 0.00076: 4.82 / 0.220 / 0.557 (x21.9, x8.7); sd 0.001: 5.66 / 0.219 / 0.563 (x25.8,
 x10.1); sd 0.002: 9.19 / 0.220 / 0.586 (x41.8, x15.7). So the median cut grows with
 the bias level (the force loops' residual does not): cascade-qp's >= 8x holds at sd
@@ -110,9 +113,8 @@ the bias level (the force loops' residual does not): cascade-qp's >= 8x holds at
 not reached on the median at any bias level on this plant (its floor is ~3.8 MPa
 without bias). The paper's cut (3.5 -> < 0.4 MPa, >= 8.75x) is matched by
 internal-force-pi at every level; the residual of cascade-qp (0.54 - 0.67 MPa) and
-of mpc-alloc (0.45 - 0.55 MPa) stays above the paper's 0.4 MPa.
-Peak thrust / tension of the
-vertical actuators (seed-0 plant): position-only 7.79 / 2.23 MPa, internal-force-pi
+of mpc-alloc (0.45 - 0.55 MPa) stays above the paper's 0.4 MPa. Peak thrust /
+tension of the vertical actuators (seed-0 plant): position-only 7.79 / 2.23 MPa, internal-force-pi
 6.45 / 1.27 MPa (paper 5.5 -> 4.4 and 0.8 -> 0.4 MPa): the direction agrees, the
 levels are higher.
 
