@@ -263,6 +263,11 @@ def _cmd_run_sample(args: argparse.Namespace) -> int:
         raise ConfigError(f"--rig {args.rig} is not the campaign's nominal rig ({spec.rig_name}); drop --rig")
     if args.out is not None:
         check_output_dir(args.out, args.force)
+    from optctl.campaign import code_digest
+
+    if spec.code is not None and spec.code != code_digest():
+        print(f"note: this optctl's code (digest {code_digest()}) is not the one that ran the campaign "
+              f"({spec.code}): the numbers may differ from its table", file=sys.stderr)
     res, noise_seed, values = sample_result(spec, args.sample, exp)
     print(f"sample {args.sample}: noise seed {noise_seed}"
           + "".join(f", {k} = {v!r}" for k, v in values.items()))

@@ -273,6 +273,45 @@ def test_resume_runs_only_missing_and_gives_same_table(client, reference, tmp_pa
     assert _rows(out).replace(str(out), "") == _rows(reference.out_dir).replace(str(reference.out_dir), "")
 
 
+def test_code_digest_follows_the_files_and_is_cached_per_process(tmp_path, monkeypatch):
+    from optctl.campaign import engine
+
+    pkg = tmp_path / "digestpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("X = 1\n")
+    (pkg / "gains.json").write_text("{}\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(engine, "CODE_PACKAGES", ("digestpkg",))
+    monkeypatch.setattr(engine, "_CODE_DIGEST", None)
+    d0 = engine.code_digest()
+    (pkg / "gains.json").write_text('{"Kp": 2}\n')  # recorded gains are code too
+    assert engine.code_digest() == d0  # a process keeps the digest of the code it imported
+    d1 = engine.code_digest(cached=False)
+    assert d1 != d0 and engine.code_digest() == d1
+    (pkg / "gains.json").write_text("{}\n")
+    assert engine.code_digest(cached=False) == d0
+
+
+def test_worker_with_other_code_returns_failed_rows_and_resume_refuses(client, reference, tmp_path):
+    import shutil
+
+    from optctl.campaign import code_digest
+
+    spec = dict(reference.spec.to_dict(), code="0" * 16)
+    assert reference.spec.code == code_digest()
+    rec = run_sample(spec, 0)
+    assert rec["status"] == "failed" and "other optctl code" in rec["reason"] and not rec["controllers"]
+    out = tmp_path / "other"
+    shutil.copytree(reference.out_dir, out)
+    (out / "samples" / "000001.json").unlink()
+    stored = json.loads((out / "campaign.json").read_text())
+    stored["spec"]["code"] = "0" * 16
+    (out / "campaign.json").write_text(json.dumps(stored))
+    with pytest.raises(ConfigError, match="other optctl code"):
+        run_campaign("pid-sine", out, samples=N, vary=[], duration_s=DUR, seed=5, client=client, resume=True,
+                     progress=False)
+
+
 def test_ctrl_c_keeps_finished_rows(tmp_path):
     out = tmp_path / "int"
     gf = tmp_path / "gains.json"

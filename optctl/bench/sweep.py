@@ -39,7 +39,7 @@ Goals (issue 16): speed-up >= 1.8 on 2 workers, overhead <= 5 %. On a shared mac
 the numbers include whatever else runs; the load average is printed.
 
 Usage: ``optctl bench sweep [--experiment NAME] [--samples N] [--duration S]
-[--vary SPEC ... | --vary none] [--bare K] [--tune-budget N]``.
+[--vary SPEC ... | --vary none] [--bare K] [--tune-budget N] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ import argparse
 import os
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Sequence
 
@@ -170,7 +171,12 @@ def main(argv: list[str]) -> int:
                     help="samples timed interleaved, bare and on the engine, for the overhead (default 6)")
     ap.add_argument("--tune-budget", type=int, default=None, help="cap on the nominal rig's gain searches")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="keep the two campaign folders here (w1/, w2/) instead of a temporary folder")
     a = ap.parse_args(argv)
+    if a.keep is not None and a.keep.exists() and any(a.keep.iterdir()):
+        print(f"optctl bench sweep: error: --keep {a.keep} is not empty; give a new or empty folder")
+        return 2
 
     from optctl.campaign import load_spec, run_campaign
 
@@ -178,7 +184,9 @@ def main(argv: list[str]) -> int:
     rows = []
     gains = None
     tables = []
-    with tempfile.TemporaryDirectory(prefix="optctl-bench-sweep-") as tmp:
+    codes: list[str | None] = []
+    with (nullcontext(str(a.keep)) if a.keep is not None
+          else tempfile.TemporaryDirectory(prefix="optctl-bench-sweep-")) as tmp:
         for k in (1, 2):
             out = Path(tmp) / f"w{k}"
             t0 = time.perf_counter()
@@ -186,6 +194,7 @@ def main(argv: list[str]) -> int:
                                workers=k, gains=gains, tune_budget=a.tune_budget, progress=True, report=False)
             total = time.perf_counter() - t0
             gains = res.spec.gains
+            codes.append(res.spec.code)
             tables.append((out / "samples.csv").read_bytes())
             busy = [r["elapsed_s"] for r in res.records if r.get("elapsed_s") is not None]
             rows.append((k, res.wall_s, total, a.samples / res.wall_s, sum(busy) / max(len(busy), 1), res.failed))
@@ -213,5 +222,12 @@ def main(argv: list[str]) -> int:
               f"{sum(ov['bare_cpu_s']) / n:.3f} s -> {100 * ov['overhead_cpu']:+.1f} %")
         print(f"  first sample (one-time warm-up per process, not counted): engine {ov['warm_s']['engine']:.2f} s, "
               f"bare {ov['warm_s']['bare']:.2f} s")
-    print("1-worker and 2-worker tables identical: " + ("yes" if tables[0] == tables[1] else "NO"))
+    if codes[0] != codes[1]:
+        # the optctl files changed on disk between the two campaigns (an edit while the bench
+        # ran): the tables come from two versions and their comparison says nothing
+        print(f"the optctl code changed between the two campaigns (digest {codes[0]} -> {codes[1]}): "
+              "the tables are not comparable; rerun on a checkout nobody edits")
+        return 1
+    print(f"1-worker and 2-worker tables identical: {'yes' if tables[0] == tables[1] else 'NO'} "
+          f"(code digest {codes[0]})")
     return 0 if tables[0] == tables[1] else 1

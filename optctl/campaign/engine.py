@@ -80,6 +80,8 @@ __all__ = [
     "VM_BELOW_S",
     "SPEC_FILE",
     "SAMPLES_DIR",
+    "CODE_PACKAGES",
+    "code_digest",
 ]
 
 MAX_SAMPLES = 1_000_000
@@ -95,6 +97,49 @@ MAX_SAMPLES = 1_000_000
 VM_BELOW_S = 20.0
 SPEC_FILE = "campaign.json"
 SAMPLES_DIR = "samples"
+#: The packages whose files make up :func:`code_digest` (the code a sample runs).
+CODE_PACKAGES = ("optctl", "optctl.models", "optctl.estimators", "optctl.experiments")
+_CODE_SUFFIXES = (".py", ".toml", ".json", ".c", ".h")
+_CODE_DIGEST: str | None = None
+
+
+def code_digest(cached: bool = True) -> str:
+    """Digest of the optctl code on disk (cached per process unless ``cached=False``).
+
+    SHA-256 over the relative path and content of every ``.py``, ``.toml``, ``.json``,
+    ``.c`` and ``.h`` file of :data:`CODE_PACKAGES` (the laws, plants, experiments, their
+    recorded gains and the rig files), first 16 hex digits. A campaign stores the
+    client's digest; a worker running other code returns its samples as failed rows
+    instead of mixing numbers of two versions into one table, and ``resume`` refuses
+    a folder written by other code. A sample rerun alone (``optctl run --campaign``)
+    says so when the digests differ.
+
+    A worker keeps the digest of its first call (it imported its modules then); the
+    client computes it afresh for every campaign (``cached=False``): the files its new
+    workers will import.
+    """
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None or not cached:
+        import importlib.util
+
+        h = hashlib.sha256()
+        seen: set[Path] = set()
+        for pkg in CODE_PACKAGES:
+            spec = importlib.util.find_spec(pkg)
+            for root in list(spec.submodule_search_locations or []) if spec else []:
+                root_p = Path(root).resolve()
+                if root_p in seen:
+                    continue
+                seen.add(root_p)
+                files = sorted(f for f in root_p.rglob("*") if f.suffix in _CODE_SUFFIXES and f.is_file()
+                               and "__pycache__" not in f.parts
+                               and not any(part.startswith(".") for part in f.relative_to(root_p).parts))
+                for f in files:
+                    h.update(f"{pkg}/{f.relative_to(root_p).as_posix()}\0".encode())
+                    h.update(f.read_bytes())
+                    h.update(b"\0")
+        _CODE_DIGEST = h.hexdigest()[:16]
+    return _CODE_DIGEST
 
 
 @dataclass(frozen=True)
@@ -125,6 +170,9 @@ class CampaignSpec:
         fused loop per law for the whole campaign) or run in the CasADi virtual
         machine in the Python loop (no compile, much slower per simulated second);
         see :data:`VM_BELOW_S`.
+    code : str or None
+        :func:`code_digest` of the client that made the specification (``None``: a
+        campaign written before it was recorded; not checked).
     """
 
     experiment: str
@@ -137,6 +185,7 @@ class CampaignSpec:
     duration_s: float
     gains: dict[str, dict[str, float]] = field(default_factory=dict)
     plant_compiled: bool = True
+    code: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -149,21 +198,21 @@ class CampaignSpec:
                    rig_hash=d.get("rig_hash"), vary=tuple(d.get("vary", ())), samples=int(d["samples"]),
                    seed=int(d["seed"]), duration_s=float(d["duration_s"]),
                    gains={c: {k: float(v) for k, v in g.items()} for c, g in dict(d.get("gains") or {}).items()},
-                   plant_compiled=bool(d.get("plant_compiled", True)))
+                   plant_compiled=bool(d.get("plant_compiled", True)), code=d.get("code"))
 
     def specs(self) -> list[VarySpec]:
         return [parse_vary(t) for t in self.vary]
 
     def identity(self) -> dict[str, Any]:
-        """What two runs of one campaign must share (all but ``samples`` and ``gains``)."""
+        """What two runs of one campaign must share (all but ``samples``, ``gains`` and ``code``)."""
         return {"experiment": self.experiment, "rig_hash": self.rig_hash, "vary": list(self.vary),
                 "seed": self.seed, "duration_s": self.duration_s}
 
     @property
     def key(self) -> str:
         """Short digest of :meth:`identity` and the gains (task keys, file headers)."""
-        blob = json.dumps({**self.identity(), "gains": self.gains, "plant_compiled": self.plant_compiled},
-                          sort_keys=True)
+        blob = json.dumps({**self.identity(), "gains": self.gains, "plant_compiled": self.plant_compiled,
+                           **({"code": self.code} if self.code is not None else {})}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -312,7 +361,7 @@ def make_spec(experiment: str, *, samples: int, rig: Any = None, vary: Sequence[
     spec = CampaignSpec(exp.name if ":" not in experiment else experiment,
                         None if rig is None else str(rig.name), None if rig is None else rig.sections,
                         None if rig is None else str(rig.content_hash), tuple(s.text for s in specs),
-                        int(samples), int(seed), float(dur), g)
+                        int(samples), int(seed), float(dur), g, code=code_digest(cached=False))
     return spec, exp, rig
 
 
@@ -389,6 +438,9 @@ def run_sample(spec_dict: Mapping[str, Any], index: int) -> dict[str, Any]:
         nominal = _nominal_rig(spec)
         rec["noise_seed"], rec["params"] = draw_sample(spec.seed, index, spec.specs(),
                                                        nominal.sections if nominal is not None else {})
+        if spec.code is not None and spec.code != code_digest():
+            raise ExperimentError(f"this worker runs other optctl code (digest {code_digest()}) than the "
+                                  f"campaign's ({spec.code}); install the same optctl on every worker")
         res, _, _ = sample_result(spec, index)
         for r in res.runs:
             row = {k: _clean(v) for k, v in r.metrics.items()}
@@ -635,6 +687,9 @@ def run_campaign(
                               "give the same options, or choose another folder")
         if spec.gains and spec.gains != old.gains:
             raise ConfigError(f"--resume: the given gains differ from the campaign's in {out / SPEC_FILE}")
+        if old.code is not None and old.code != spec.code:
+            raise ConfigError(f"--resume: {out} was written by other optctl code (digest {old.code}, this one "
+                              f"{spec.code}): its rows would mix two versions; rerun into a new folder")
         spec = CampaignSpec(**{**asdict(old), "samples": max(spec.samples, old.samples), "vary": old.vary})
         nominal_metrics = old_rec.get("nominal")
     else:
