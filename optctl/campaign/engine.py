@@ -108,7 +108,8 @@ def code_digest(cached: bool = True) -> str:
 
     SHA-256 over the relative path and content of every ``.py``, ``.toml``, ``.json``,
     ``.c`` and ``.h`` file of :data:`CODE_PACKAGES` (the laws, plants, experiments, their
-    recorded gains and the rig files), first 16 hex digits. A campaign stores the
+    recorded gains and the rig files), each named by package and path inside it (the
+    same for a source checkout and an installed copy), first 16 hex digits. A campaign stores the
     client's digest; a worker running other code returns its samples as failed rows
     instead of mixing numbers of two versions into one table, and ``resume`` refuses
     a folder written by other code. A sample rerun alone (``optctl run --campaign``)
@@ -131,8 +132,12 @@ def code_digest(cached: bool = True) -> str:
                 if root_p in seen:
                     continue
                 seen.add(root_p)
+                # a code package inside this one (installed layout: optctl/models) is hashed
+                # under its own name, as in the source layout (models/): same code, same digest
+                nested = {q[len(pkg) + 1:].split(".")[0] for q in CODE_PACKAGES if q.startswith(pkg + ".")}
                 files = sorted(f for f in root_p.rglob("*") if f.suffix in _CODE_SUFFIXES and f.is_file()
                                and "__pycache__" not in f.parts
+                               and f.relative_to(root_p).parts[0] not in nested
                                and not any(part.startswith(".") for part in f.relative_to(root_p).parts))
                 for f in files:
                     h.update(f"{pkg}/{f.relative_to(root_p).as_posix()}\0".encode())
