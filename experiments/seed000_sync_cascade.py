@@ -763,7 +763,54 @@ class SyncCascadeExperiment(Experiment):
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
+        if result.extra.get("beta_sweep"):
+            paths.append(self.plot_beta_sweep(result, out_dir / "beta_sweep.png"))
         return paths
+
+    @staticmethod
+    def plot_beta_sweep(result: ExperimentResult, path: Path) -> Path:
+        """The sync-gain ablation (``extra["beta_sweep"]``): ``max_task_mm``, RMS task and
+        sync errors of the tuned sync-cascade gains over beta (beta = 0 is the
+        synchronisation switched off, drawn at the left edge), the tuned beta and
+        ``cascade-nosync`` (tuned separately by the same policy) marked, the first run
+        that diverges or leaves the error bound crossed."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        rows = result.extra["beta_sweep"]
+        pos = [r["beta_m2_s"] for r in rows if r["beta_m2_s"] > 0]
+        x0 = min(pos) / 3.0 if pos else 1e-2  # where beta = 0 is drawn on the log axis
+        xs = [r["beta_m2_s"] if r["beta_m2_s"] > 0 else x0 for r in rows]
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for key, lab, mk in (("max_task_mm", "max task error", "o-"), ("rmse_task_mm", "RMS task error", "s-"),
+                             ("rmse_sync_mm", "RMS sync error", "^-")):
+            ax.plot(xs, [r.get(key, math.nan) for r in rows], mk, ms=4, label=f"sync-cascade, {lab}")
+        bad = [(x, r) for x, r in zip(xs, rows) if r["diverged"] or not r.get("max_task_mm", math.inf) <= ERROR_BOUND_MM]
+        top = max([r.get("max_task_mm", 0.0) for r in rows if not r["diverged"]] + [1e-3])
+        for x, r in bad:
+            ax.plot([x], [min(r.get("max_task_mm", math.inf), 2 * top)], "rx", ms=10,
+                    label="diverged" if r["diverged"] else f"max task > {ERROR_BOUND_MM:g} mm")
+        gains = (result.extra.get("gains") or {}).get("sync-cascade") or {}
+        if "beta_m2_s" in gains:
+            ax.axvline(float(gains["beta_m2_s"]), color="k", ls=":", lw=1, label="tuned beta")
+        nosync = next((r for r in result.runs if r.name == "cascade-nosync"), None)
+        if nosync is not None and "max_task_mm" in nosync.metrics:
+            ax.axhline(float(nosync.metrics["max_task_mm"]), color="C3", ls="--", lw=1,
+                       label=f"cascade-nosync (own tuning), max task, {result.duration_s:g} s run")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(f"beta [m^2/s] (leftmost point: beta = 0, drawn at {x0:.3g})")
+        ax.set_ylabel("[mm]")
+        ax.grid(True, which="both")
+        ax.legend(fontsize=7)
+        ax.set_title(f"Sync-gain sweep, tuned sync-cascade gains, {result.extra.get('beta_sweep_s', float('nan')):g} s "
+                     f"runs, noise seed {result.seed}", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
 
 
 EXPERIMENT = SyncCascadeExperiment()

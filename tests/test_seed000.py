@@ -124,6 +124,7 @@ def test_metrics_consistent_with_truth(result):
 def test_plots(result, tmp_path):
     ex, res = result
     paths = ex.plot(res, tmp_path)
-    assert len(paths) == 4
+    assert res.extra["beta_sweep"]  # so the report shows the sync-gain ablation (issue 15 s. 4)
+    assert [p.name for p in paths][-1] == "beta_sweep.png" and len(paths) == 5
     for p in paths:
         assert p.is_file() and p.stat().st_size > 10_000
