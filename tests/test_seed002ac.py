@@ -73,7 +73,7 @@ def test_spring_damper_constraint_force_moment_and_jacobian():
 def test_articulated_link_tension_swing_and_seventh_actuator(ep):
     sec = ep["test_rig"]
     A0 = np.array([0.0, 0.0, 2.0])
-    env = ArticulatedLink(sec, load_cylinder(), A0)
+    env = ArticulatedLink(sec, load_cylinder("testrig6dof"), A0)  # the rig [test_rig] is sized for
     _, call = env_function(env)
     rA = np.asarray(sec["r_A_m"])
     p0 = A0 - rA
@@ -103,7 +103,9 @@ def test_articulated_link_tension_swing_and_seventh_actuator(ep):
     # 7th actuator at rest, valve closed: its equilibrium pressures hold zero force
     assert names["f7_N"] == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ConfigError, match="x7_mid_m"):
-        ArticulatedLink({**sec, "x7_mid_m": 0.6}, load_cylinder(), A0)
+        ArticulatedLink({**sec, "x7_mid_m": 1.2}, load_cylinder("testrig6dof"), A0)
+    with pytest.raises(ConfigError, match="x7_mid_m"):  # the full-scale section does not fit zju6dof's 0.5 m stroke
+        ArticulatedLink(sec, load_cylinder("zju6dof"), A0)
 
 
 def _dock_call(ep):
@@ -261,19 +263,49 @@ def test_docking_plant_contact_inside_integration_is_passive(ep):
 
 
 def test_seed002a_parallel_force_reduces_contact_forces():
-    from optctl.experiments.seed002a_test_rig import EXPERIMENT
+    """Issue 15 item 002a on its CI length: the test rig sized for the paper's workspace,
+    no motion scaling, contact force cut >= 2x in y and z (noise seed 0; measured 2.14 /
+    2.14 at 21 s and at the default 41 s), and the link-stiffness sweep."""
+    from optctl.experiments.seed002a_test_rig import EXPERIMENT, LINK_STIFFNESS_SWEEP_N_PER_M, default_rig
+    from optctl.models.environment import load_environment_params
     from optctl.runner import Progress
 
+    # the rig file through the public rig API: validates, checks ok without warnings, and
+    # environment.toml [test_rig] is sized for it (7th actuator = a leg cylinder, mid-stroke)
+    rig = default_rig()
+    chk = rig.check()
+    assert rig.n_legs == 6 and chk.ok and not chk.warnings, chk.text
+    sec = load_environment_params()["test_rig"]
+    assert sec["x7_mid_m"] == pytest.approx(0.5 * rig.stroke_m) and sec["workspace_scale"] == 1.0
+
     res = EXPERIMENT.run(EXPERIMENT.ci_duration_s, 0, Progress(False))
+    assert res.extra["workspace_scale"] == 1.0  # the paper's motion, unscaled
+    fit = res.extra["rig_fit"]
+    assert min(fit["leg_margin_retracted_m"], fit["leg_margin_extended_m"], fit["seventh_margin_m"]) >= 0.04
+    assert res.extra["link_length_m"] == pytest.approx(0.30 / (1.0 - np.cos(np.radians(35.0))), rel=1e-3)
+    assert res.extra["tuning"]["source"] == "package"
     po, pf = res.run("position-only"), res.run("parallel-force")
     assert not po.diverged and not pf.diverged
     for r in (po, pf):
         assert r.metrics["max_swing_deg"] > 34.0  # the paper's 35 deg swing reached
-        assert r.metrics["max_task_mm"] < 5.0
+        assert r.metrics["max_task_mm"] < 20.0  # P-loop lag at the paper's 0.08 m/s: ~12 mm (measured 11.7 / 13.0)
         assert r.metrics["sat_fraction"] == 0.0
-    # paper: y 6.5 -> 2.5 kN, z 9.6 -> 5.0 kN (factor ~2); require at least a 1.5x reduction
-    assert pf.metrics["peak_contact_y_kN"] < po.metrics["peak_contact_y_kN"] / 1.5
-    assert pf.metrics["peak_contact_z_kN"] < po.metrics["peak_contact_z_kN"] / 1.5
+    # paper: y 6.5 -> 2.5 kN, z 9.6 -> 5.0 kN; issue 15: a cut of at least 2x in y and z
+    cut_y = po.metrics["peak_contact_y_kN"] / pf.metrics["peak_contact_y_kN"]
+    cut_z = po.metrics["peak_contact_z_kN"] / pf.metrics["peak_contact_z_kN"]
+    assert cut_y >= 2.0 and cut_z >= 2.0, (cut_y, cut_z)
+    assert pf.metrics["contact_cut_y"] == pytest.approx(cut_y) and res.extra["contact_cut_z"] == pytest.approx(cut_z)
+    # link-stiffness sweep: every stiffness run, none diverges, the force loop lowers both
+    # peaks everywhere, and on the stiffest link the cut exceeds 2x by far (measured 5.4 / 5.7)
+    rows = res.extra["link_stiffness_sweep"]
+    assert [r["k_axial_N_per_m"] for r in rows] == list(LINK_STIFFNESS_SWEEP_N_PER_M)
+    for r in rows:
+        assert not r["diverged"]
+        assert r["contact_cut_y"] > 1.0 and r["contact_cut_z"] > 1.0, r
+    nominal = next(r for r in rows if r["k_axial_N_per_m"] == sec["k_axial_N_per_m"])
+    assert nominal["contact_cut_y"] == pytest.approx(cut_y) and nominal["contact_cut_z"] == pytest.approx(cut_z)
+    assert min(rows[-1]["contact_cut_y"], rows[-1]["contact_cut_z"]) > 4.0
+    assert "link-stiffness sweep" in pf.message
 
 
 def test_seed002c_docking_completes_under_force_limit_and_compliance_helps(tmp_path):

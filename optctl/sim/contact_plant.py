@@ -221,12 +221,21 @@ class TestRigPlant(ContactPlant):
     (the layout of :func:`optctl.laws.compliant.parallel_force_law`). ``l`` are the leg
     lengths, ``f`` the load cells (rod force, positive pushes), ``l7`` the 7th piston
     displacement.
+
+    The platform defaults to ``testrig6dof`` (``models/params/testrig6dof.toml``), the
+    rig the ``[test_rig]`` section of ``environment.toml`` is sized for (full-scale
+    link, 7th actuator mid-stroke of its 1.0 m cylinder). Any other platform is given
+    as ``platform=`` (e.g. ``"zju6dof"``, the rig before issue 15) with an
+    ``env_params`` whose ``[test_rig]`` fits it (link length, ``x7_mid_m`` inside its
+    stroke): :func:`optctl.experiments.seed002a_test_rig.rig_environment` derives one.
+    The 7th actuator is the first leg's cylinder of the true platform.
     """
 
     __test__ = False  # not a pytest class
 
     def __init__(self, env_params: dict[str, Any] | None = None, **kw) -> None:
         sec = (env_params or load_environment_params())["test_rig"]
+        kw.setdefault("platform", "testrig6dof")
 
         def build(tp, cyls, X_init):
             from optctl.models.stewart import rotation_zyx
