@@ -299,7 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=_seed, default=0,
                    help="random seed of noise and disturbances, 0 <= N < 2**32 (default 0)")
     r.add_argument("--rig", type=Path, default=None, metavar="FILE",
-                   help="run on this rig (TOML) instead of the built-in one; see `optctl rig check`")
+                   help="run on this rig (TOML, or a built-in rig's name) instead of the built-in one; "
+                        "see `optctl rig check`")
     r.add_argument("--retune", action="store_true", help="re-run the tuning procedure (ignore cached gains)")
     r.add_argument("--tune-budget", type=int, default=None, metavar="N",
                    help="cap each tuning search at N evaluations (a quick look on a new rig; cached apart "
@@ -372,8 +373,10 @@ def _cmd_list() -> int:
 def _load_rig(path: Path | None) -> Any:
     if path is None:
         return None
-    from optctl.rig import Rig
+    from optctl.rig import BUILTIN_RIGS, Rig
 
+    if not Path(path).exists() and str(path) in BUILTIN_RIGS:
+        return Rig.builtin(str(path))  # a built-in rig by name (a file of that name wins)
     return Rig.from_toml(path)
 
 

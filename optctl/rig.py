@@ -63,7 +63,7 @@ DEFAULT_DT_S = 0.002  # [s] 500 Hz control, the seeds' rate
 # [m/s] platform speed of the default flow check: the peak velocity of a 50 mm heave
 # at 0.64 Hz, a typical motion-platform acceptance test (and of the seed-001 references)
 DEFAULT_CHECK_SPEED_M_S = 0.2
-BUILTIN_RIGS = ("zju6dof", "shaking_table")
+BUILTIN_RIGS = ("zju6dof", "shaking_table", "testrig6dof")
 
 _CONTROL = {"dt_s": Field(positive=True, optional=True, default=DEFAULT_DT_S)}
 
@@ -252,13 +252,14 @@ class Rig:
         p = Path(path)
         if p.suffix != ".toml" or not p.is_file():
             raise ConfigError(f"{p}: rig file not found (give the path of a .toml file, "
-                              f"or use Rig.builtin(name) for one of {list(BUILTIN_RIGS)})")
+                              f"or a built-in rig's name (Rig.builtin): {list(BUILTIN_RIGS)})")
         src, data = read_toml(p)
         return cls(data, name or p.stem, source=src)
 
     @classmethod
     def builtin(cls, name: str) -> "Rig":
-        """A rig shipped in the package: ``"zju6dof"`` or ``"shaking_table"``."""
+        """A rig shipped in the package: ``"zju6dof"``, ``"shaking_table"`` or ``"testrig6dof"``
+        (the seed-002a test rig sized for the paper's ±0.51 m workspace)."""
         if name not in BUILTIN_RIGS:
             raise ConfigError(f"unknown built-in rig {name!r}; built-in rigs: {list(BUILTIN_RIGS)}")
         src, data = read_toml(name)

@@ -218,6 +218,12 @@ def test_rig_check_exit_codes(tmp_path, capsys):
     broken.write_text(good.read_text().replace("q_min_m = 1.4471", "q_min_m = 1.80"))
     assert main(["rig", "check", str(broken)]) == 1
     assert "stroke" in capsys.readouterr().out
+    # a built-in rig by name (the seed-002a test rig): checked like its file
+    assert main(["rig", "check", "testrig6dof"]) == 0
+    assert "6 legs" in capsys.readouterr().out
+    assert main(["rig", "check", "testrig7dof"]) == 2
+    err = capsys.readouterr().err
+    assert "testrig7dof" in err and "'testrig6dof'" in err
 
 
 LAW_MOD = '''
