@@ -20,6 +20,21 @@ equations are the same calls (:func:`optctl.models.hydraulics.pressure_rates`,
 ``valve_rates``, ``friction_force``, ``Platform.ne_rates``). The period map (RK4
 substeps via ``mapaccum``, quaternion renormalisation) is compiled to C once.
 
+The rig's hardware imperfections (``[imperfections]``, :mod:`optctl.models.imperfections`)
+reach the contact plants the same way: ``imperfections=`` has the meaning and the
+default of the platform plant (``None``: the file's section, on when ``enabled =
+true``); the levels and per-valve draws are the platform plant's
+(:class:`~optctl.sim.hydraulic_platform.PlantImperfections`), the legs' command
+passes the same command path
+(:func:`~optctl.sim.hydraulic_platform.imperfect_command_path`: one-sample delay,
+DAC, valve hysteresis), the RK4 stages call the same
+:func:`~optctl.sim.hydraulic_platform.platform_rates` with the imperfections (lap,
+flow-gain asymmetry and nonlinearity, null bias and drift, Stribeck friction, pump +
+accumulator supply state, hose compliance in the chamber volumes) with the
+environment's states integrated in the same stages, and the sensors carry the
+offset and span errors (:class:`ContactPlant`). Off, every map is the ideal one bit
+for bit.
+
 Discrete environment states (the docking latch) are updated once per control period
 after the integration, from the true signals at the end of the period. They are part
 of the plant state vector, so ``advance`` stays a function of ``(x, u, w)``.
@@ -45,24 +60,42 @@ import casadi as ca
 import numpy as np
 
 from optctl.codegen.build import compile_function
+from optctl.models import imperfections as im
 from optctl.models.environment import ArticulatedLink, DockingTarget, Environment, load_environment_params
 from optctl.models.stewart import Platform, quat_to_rot
-from optctl.sim.hydraulic_platform import HydraulicPlatformPlant, platform_rates, rk4_period_function
+from optctl.sim.hydraulic_platform import (HydraulicPlatformPlant, PlantImperfections, imperfect_command_path,
+                                           platform_rates, rk4_period_function)
 from optctl.sim.loop import Plant
 
 __all__ = ["ContactPlant", "TestRigPlant", "DockingPlant", "build_contact_functions"]
 
 
 def build_contact_functions(platform: Platform, cylinders, u_bias: np.ndarray, env: Environment,
-                            dt_s: float, n_sub: int, name: str = "cpl") -> tuple[ca.Function, ca.Function]:
+                            dt_s: float, n_sub: int, name: str = "cpl",
+                            imperfections: PlantImperfections | None = None) -> tuple[ca.Function, ca.Function]:
     """Period map ``(x, u, w, d) -> x_next`` and output map ``(x, u, w, d) -> o``.
 
     ``x = [platform (13 + 4n), environment (env.nx)]``, ``u = [legs (n), env inputs]``,
     ``d`` the environment's discrete state (held over the period). Output rows:
     ``q, qd, P1, P2, Fp, Fleg, xv`` (n each), ``X (6), twist (6), a_com (3)``, then
     ``env.sig_names``.
+
+    With ``imperfections`` (:class:`~optctl.sim.hydraulic_platform.PlantImperfections`)
+    the platform part is the imperfect plant's: ``x = [platform (13 + 4n), p_s, t,
+    u_delayed (n), u_play (n), environment (env.nx)]`` (the layout of
+    :func:`~optctl.sim.hydraulic_platform.build_plant_functions`, then the
+    environment); per period the legs' command passes
+    :func:`~optctl.sim.hydraulic_platform.imperfect_command_path` (delay, DAC, play)
+    and is held over the RK4 substeps, in which
+    :func:`~optctl.sim.hydraulic_platform.platform_rates` with the imperfections
+    (shaped opening, null bias and drift, Stribeck friction, supply state) and the
+    environment are integrated together. The environment's inputs ``u[n:]`` are not
+    delayed. The output map has one more, last row: the supply pressure ``p_s`` [Pa];
+    it reads the legs' held command from ``u_play`` in ``x``.
     """
     n = platform.n
+    if imperfections is not None:
+        return _build_imperfect_contact_functions(platform, cylinders, u_bias, env, dt_s, n_sub, name, imperfections)
     npx = 13 + 4 * n
     nx = npx + env.nx
     nu = n + env.nu
@@ -70,17 +103,62 @@ def build_contact_functions(platform: Platform, cylinders, u_bias: np.ndarray, e
     u = ca.SX.sym("u", nu)
     w = ca.SX.sym("w", 6)
     d = ca.SX.sym("d", max(env.nd, 1))
-    s = x[:13]
-    xe = x[npx:]
-    X, tw = platform.ne_pose(s)
-    R = quat_to_rot(s[3:7])
-    xe_dot, w_env, sig = env.rates(X[:3], R, tw[:3], tw[3:], xe, u[n:], d)
-    xp_dot, ps = platform_rates(platform, cylinders, u_bias, x[:npx], u[:n], w + w_env)
-    xdot = ca.vertcat(xp_dot, xe_dot)
+    xdot, o = _contact_rates(platform, cylinders, u_bias, env, x[:npx], x[npx:], u[:n], u[n:], w, d, None)
     ode = ca.Function(f"{name}_ode", [x, u, w, d], [xdot], ["x", "u", "w", "d"], ["xdot"], {"cse": True})
     step = rk4_period_function(ode, dt_s, n_sub, name)
-    o = ca.vertcat(ps["q"], ps["qd"], ps["P1"], ps["P2"], ps["Fp"], ps["Fleg"], ps["xv"], X, tw, ps["sdot"][7:10], sig)
     out = ca.Function(f"{name}_out", [x, u, w, d], [o], ["x", "u", "w", "d"], ["o"])
+    return step, out
+
+
+def _contact_rates(platform, cylinders, u_bias, env, xp, xe, u_legs, u_env, w, d, pim):
+    """Platform and environment rates at one stage and the output rows (see
+    :func:`build_contact_functions`): the environment's wrench on the platform at the
+    stage's pose and twist, the platform's legs of
+    :func:`~optctl.sim.hydraulic_platform.platform_rates` (``pim``: with the
+    imperfections; the output then ends with ``p_s``)."""
+    s = xp[:13]
+    X, tw = platform.ne_pose(s)
+    R = quat_to_rot(s[3:7])
+    xe_dot, w_env, sig = env.rates(X[:3], R, tw[:3], tw[3:], xe, u_env, d)
+    xp_dot, ps = platform_rates(platform, cylinders, u_bias, xp, u_legs, w + w_env, imperfections=pim)
+    rows = [ps["q"], ps["qd"], ps["P1"], ps["P2"], ps["Fp"], ps["Fleg"], ps["xv"], X, tw, ps["sdot"][7:10], sig]
+    if pim is not None:
+        rows.append(ps["p_s"])
+    return ca.vertcat(xp_dot, xe_dot), ca.vertcat(*rows)
+
+
+def _build_imperfect_contact_functions(platform, cylinders, u_bias, env, dt_s, n_sub, name, pim):
+    """:func:`build_contact_functions` with :class:`PlantImperfections` (see there)."""
+    n = platform.n
+    nc = 13 + 4 * n + 2  # continuous platform states: ideal + [p_s, t]
+    ne = env.nx
+    nu = n + env.nu
+    # continuous part [platform (nc), environment (ne)], integrated together in every RK4 stage
+    xc = ca.SX.sym("x", nc + ne)
+    uh = ca.SX.sym("u", nu)
+    w = ca.SX.sym("w", 6)
+    d = ca.SX.sym("d", max(env.nd, 1))
+    xdot, _ = _contact_rates(platform, cylinders, u_bias, env, xc[:nc], xc[nc:], uh[:n], uh[n:], w, d, pim)
+    ode = ca.Function(f"{name}_ode", [xc, uh, w, d], [xdot], ["x", "u", "w", "d"], ["xdot"], {"cse": True})
+    cstep = rk4_period_function(ode, dt_s, n_sub, name)
+    # the discrete command path of the legs, once per period (the platform plant's)
+    x = ca.MX.sym("x", nc + 2 * n + ne)
+    u = ca.MX.sym("u", nu)
+    wm = ca.MX.sym("w", 6)
+    dm = ca.MX.sym("d", max(env.nd, 1))
+    ud, up = x[nc:nc + n], x[nc + n:nc + 2 * n]
+    up_next, ud_next = imperfect_command_path(pim.levels, cylinders[0].u_max, ud, up, u[:n])
+    xcn = cstep(ca.vertcat(x[:nc], x[nc + 2 * n:]), ca.vertcat(up_next, u[n:]), wm, dm)
+    x_next = ca.vertcat(xcn[:nc], ud_next, up_next, xcn[nc:])
+    step = ca.Function(f"{name}_step", [x, u, wm, dm], [x_next], ["x", "u", "w", "d"], ["x_next"])
+    # output map: the signals at x, the legs' spool command held in x (u_play)
+    xs = ca.SX.sym("x", nc + 2 * n + ne)
+    us = ca.SX.sym("u", nu)
+    ws = ca.SX.sym("w", 6)
+    ds = ca.SX.sym("d", max(env.nd, 1))
+    _, o = _contact_rates(platform, cylinders, u_bias, env, xs[:nc], xs[nc + 2 * n:], xs[nc + n:nc + 2 * n], us[n:],
+                          ws, ds, pim)
+    out = ca.Function(f"{name}_out", [xs, us, ws, ds], [o], ["x", "u", "w", "d"], ["o"])
     return step, out
 
 
@@ -96,32 +174,57 @@ class ContactPlant(Plant):
         As :class:`~optctl.sim.hydraulic_platform.HydraulicPlatformPlant`.
     compiled : bool
         Compile the period and output maps to C (cached).
+    imperfections : None, bool or Imperfections
+        The hardware imperfections of the platform, with the meaning and default of
+        :class:`~optctl.sim.hydraulic_platform.HydraulicPlatformPlant`: ``None`` the
+        design's ``[imperfections]`` section (on when ``enabled = true``), ``False``
+        the ideal plant, ``True`` the file's levels even when ``enabled = false``, an
+        :class:`~optctl.models.imperfections.Imperfections` those levels. The levels,
+        the per-valve draws, the line compliance and the kinematic calibration error
+        are those of the platform plant built with the same arguments (its
+        :attr:`~HydraulicPlatformPlant.imperfections`), integrated by the same calls
+        (:func:`build_contact_functions`). The sensors get the offset and span errors
+        of the section, ``y_j = (1 + s_j) y_j,true + o_j`` before noise,
+        quantisation and low-pass: the leg lengths, chamber pressures and leg load
+        cells take the platform plant's draws for those channels; the environment's
+        own length / force sensors (7th actuator, force plate forces) are drawn from
+        the stream ``[mismatch_seed, 15, 2]`` with the ``q_*`` / ``f_*`` levels (the
+        force plate's torques, the vision and the latch have no level and are not
+        changed). The environment's own actuators (the 7th actuator, the latch) keep
+        their ideal models and undelayed commands.
 
-    Plant state ``[platform (37), environment (env.nx), discrete (env.nd)]``.
+    Plant state ``[platform (37), environment (env.nx), discrete (env.nd)]``; with the
+    imperfections ``[platform (37), p_s, t, u_delayed (n), u_play (n), environment
+    (env.nx), discrete (env.nd)]`` (the platform plant's state, then the environment).
     """
 
     def __init__(self, env_builder, platform: str | Platform = "zju6dof", *, dt_s: float = 0.002,
                  plant_rate_hz: float = 5000.0, mismatch=True, mismatch_seed: int = 0,
                  X_init: np.ndarray | None = None, noise: bool = True, payload_kg: float | None = None,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, imperfections: bool | im.Imperfections | None = None) -> None:
         base = HydraulicPlatformPlant(platform, dt_s=dt_s, plant_rate_hz=plant_rate_hz, mismatch=mismatch,
                                       mismatch_seed=mismatch_seed, load_cells=True, X_init=X_init,
-                                      noise=noise, payload_kg=payload_kg, compiled=False)
+                                      noise=noise, payload_kg=payload_kg, compiled=False,
+                                      imperfections=imperfections)
         self.base = base
         self.design = base.design
         self.true_platform = base.true_platform
         self.cylinders = base.cylinders
         self.mismatch_report = base.mismatch_report
+        self.mismatch_seed = int(mismatch_seed)
+        #: :class:`~optctl.sim.hydraulic_platform.PlantImperfections` of the platform, or ``None``
+        self.imperfections: PlantImperfections | None = base.imperfections
         self.dt_s = base.dt_s
         self.n = base.n
         self.X_init = base.X_init
         self.noise = noise
         self.env = env_builder(self.true_platform, self.cylinders, self.X_init)
-        self.npx = 13 + 4 * self.n
+        self.npx = base.nx  # 13 + 4n (+ 2 + 2n with the imperfections)
         self.nu = self.n + self.env.nu
         self.nw = 6
         self._step_f, self._out_f = build_contact_functions(
-            self.true_platform, self.cylinders, base.u_bias, self.env, self.dt_s, base.n_sub)
+            self.true_platform, self.cylinders, base.u_bias, self.env, self.dt_s, base.n_sub,
+            imperfections=self.imperfections)
         if compiled:
             self._step = compile_function(self._step_f)
             self._out = compile_function(self._out_f)
@@ -163,6 +266,8 @@ class ContactPlant(Plant):
         out["a_com"] = o[b + 12:b + 15].copy()
         for j, k in enumerate(self.env.sig_names):
             out[k] = np.array(o[self._o_sig + j])
+        if self.imperfections is not None:
+            out["p_s"] = o[self._o_sig + len(self.env.sig_names):].copy()
         # measure, truth and the discrete update evaluate the same state: evaluate once
         self._cache = (np.array(x, copy=True), np.array(uu, copy=True), out)
         return out
@@ -206,6 +311,47 @@ class ContactPlant(Plant):
         return None
 
     # -- sensor helpers -------------------------------------------------------------------
+    def _sensor_calibration(self, channels) -> None:
+        """Per-channel span and offset errors of the measured (low-passed) channels.
+
+        ``channels``: ``(kind, count)`` in measurement order; ``"q"``, ``"P1"``,
+        ``"P2"``, ``"Fleg"`` take the platform plant's draws of those leg channels
+        (its layout ``[q, P1, P2, F]``, load cells on); ``"length"`` / ``"force"`` are
+        environment sensors, drawn (span, then offset, per entry of ``channels``) from
+        the stream ``[mismatch_seed, 15, 2]`` with the ``q_*`` / ``f_*`` levels;
+        ``"none"`` is left exact. Without imperfections nothing is applied.
+        """
+        self._calibrated = self.imperfections is not None
+        if not self._calibrated:
+            return
+        lv = self.imperfections.levels
+        n = self.n
+        brep = self.base.mismatch_report["imperfections"]
+        bg, bo = np.asarray(brep["sensor_gain"], dtype=float), np.asarray(brep["sensor_offset"], dtype=float)
+        leg = {"q": slice(0, n), "P1": slice(n, 2 * n), "P2": slice(2 * n, 3 * n), "Fleg": slice(3 * n, 4 * n)}
+        extra = {"length": (lv.q_scale_sd, lv.q_offset_sd_m), "force": (lv.f_scale_sd, lv.f_offset_sd_N)}
+        rng = np.random.default_rng([self.mismatch_seed, 15, 2])
+        g, o = [], []
+        for kind, k in channels:
+            if kind in leg:
+                g.append(bg[leg[kind]])
+                o.append(bo[leg[kind]])
+            elif kind in extra:
+                sc, off = extra[kind]
+                g.append(1.0 + sc * rng.standard_normal(k))
+                o.append(off * rng.standard_normal(k))
+            else:
+                g.append(np.ones(k))
+                o.append(np.zeros(k))
+        self._s_gain, self._s_off = np.concatenate(g), np.concatenate(o)
+        rep = dict(self.mismatch_report["imperfections"])
+        rep["sensor_channels"] = [[kind, int(k)] for kind, k in channels]
+        rep["sensor_gain"], rep["sensor_offset"] = self._s_gain.tolist(), self._s_off.tolist()
+        self.mismatch_report = {**self.mismatch_report, "imperfections": rep}
+
+    def _calibrate(self, raw: np.ndarray) -> np.ndarray:
+        return self._s_gain * raw + self._s_off if self._calibrated else raw
+
     def _noisy(self, raw, sd, quant, rng):
         if not self.noise:
             return raw
@@ -253,11 +399,12 @@ class TestRigPlant(ContactPlant):
         self._sd = np.array(sd) if self.noise else np.zeros(self.ny)
         self._quant = np.array(qu) if self.noise else np.zeros(self.ny)
         self._alpha = math.exp(-2 * math.pi * s["f_lpf_Hz"] * self.dt_s)
+        self._sensor_calibration([("q", n), ("Fleg", n), ("length", 1), ("force", 1), ("P1", n), ("P2", n)])
 
     def _raw(self, x):
         o = self.outputs(x)
         xe = self.split(x)[1]
-        return np.concatenate([o["q"], o["Fleg"], [xe[0], float(o["f7_N"])], o["P1"], o["P2"]])
+        return self._calibrate(np.concatenate([o["q"], o["Fleg"], [xe[0], float(o["f7_N"])], o["P1"], o["P2"]]))
 
     def initial_sensor_state(self, x0):
         return self._raw(x0)
@@ -321,6 +468,7 @@ class DockingPlant(ContactPlant):
         a_leg = math.exp(-2 * math.pi * s["f_lpf_Hz"] * self.dt_s)
         a_fp = math.exp(-2 * math.pi * fp["lpf_Hz"] * self.dt_s)
         self._alpha = np.array([a_leg] * 3 * n + [a_fp] * 6)
+        self._sensor_calibration([("q", n), ("P1", n), ("P2", n), ("force", 3), ("none", 3)])
 
     def relative_pose(self, o: dict[str, np.ndarray]) -> np.ndarray:
         """True relative pose target − EE: translation and (target attitude 0) − EE attitude."""
@@ -329,7 +477,7 @@ class DockingPlant(ContactPlant):
     def _raw(self, o):
         f = np.array([float(o["fc_x_N"]), float(o["fc_y_N"]), float(o["fc_z_N"])])
         plate = np.concatenate([-f + self.m_E * o["a_com"], np.zeros(3)])
-        return np.concatenate([o["q"], o["P1"], o["P2"], plate])
+        return self._calibrate(np.concatenate([o["q"], o["P1"], o["P2"], plate]))
 
     # sensor state: [filtered (n_filt), held vision (6), frame counter, delay line ((delay+1) x 6)]
     def initial_sensor_state(self, x0):

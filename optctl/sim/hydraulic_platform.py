@@ -47,7 +47,8 @@ from optctl.models.stewart import PLATFORM_SCHEMA, Platform, composite_body, loa
 from optctl.sim.loop import Plant
 
 __all__ = ["MismatchSpec", "HydraulicPlatformPlant", "PlantImperfections", "build_plant_functions", "platform_rates",
-           "rk4_period_function", "true_platform", "THETA_CYLINDER_FIELDS", "plant_theta", "theta_size"]
+           "rk4_period_function", "true_platform", "imperfect_command_path", "THETA_CYLINDER_FIELDS", "plant_theta",
+           "theta_size"]
 
 #: Cylinder fields that a *parametric* plant takes as numeric inputs (``theta``, see
 #: :func:`plant_theta`): every number of the leg equations except those that decide
@@ -347,6 +348,49 @@ def _output_rows(platform: Platform, s, sig, body=None) -> ca.SX:
     return ca.vertcat(sig["q"], qd, qdd, sig["P1"], sig["P2"], sig["Fp"], sig["Fleg"], sig["xv"], X, tw, a_o, alpha)
 
 
+def imperfect_command_path(imp: im.Imperfections, u_max: float, u_delayed, u_play, u):
+    r"""The discrete valve command path of an imperfect plant, once per control period.
+
+    With computation delay :math:`d` (``computation_delay_samples``, 0 or 1) the
+    command reaching the DAC is :math:`u_{k-d}`; the DAC saturates and quantises it
+    (:func:`optctl.models.imperfections.dac` over :math:`[-u_{max}, u_{max}]`), and the
+    valve's hysteresis play operator of width ``valve_hysteresis`` acts on the result:
+
+    .. math::
+
+        u_{play,k+1} = \operatorname{play}\bigl(u_{play,k},\,
+                       \operatorname{DAC}(u_{k-d})\bigr),
+
+    which is the command held over the RK4 substeps of the period.
+
+    Parameters
+    ----------
+    imp : Imperfections
+        The levels.
+    u_max : float
+        Valve command range (the DAC range) [normalised command].
+    u_delayed, u_play : (n,) symbols
+        The states ``u_delayed`` (the command waiting one sample) and ``u_play`` (the
+        play operator's output).
+    u : (n,) symbols
+        The controller's command of this period.
+
+    Returns
+    -------
+    u_held : (n,)
+        The command held over this period (also the next ``u_play``).
+    u_delayed_next : (n,)
+        The next ``u_delayed`` (``u`` with the delay, else unchanged).
+
+    Shared by :func:`build_plant_functions` and the contact plants
+    (:func:`optctl.sim.contact_plant.build_contact_functions`).
+    """
+    u_cmd = u_delayed if imp.computation_delay_samples else u
+    u_dac = im.dac(u_cmd, u_max, imp.dac_bits, imp.amp_saturation)
+    up_next = im.play_operator(u_play, u_dac, imp.valve_hysteresis)
+    return up_next, (u if imp.computation_delay_samples else u_delayed)
+
+
 def _build_imperfect_functions(platform, cylinders, u_bias, dt_s, n_sub, name, fault_inputs, pim, th=None,
                                body=None):
     """:func:`build_plant_functions` with :class:`PlantImperfections` (see there; ``th``,
@@ -381,11 +425,9 @@ def _build_imperfect_functions(platform, cylinders, u_bias, dt_s, n_sub, name, f
     if th is not None:
         ins.append(ca.MX.sym("theta", th.shape[0]))
     ud, up = x[nc:nc + n], x[nc + n:]
-    u_cmd = ud if imp.computation_delay_samples else u
-    u_dac = im.dac(u_cmd, cylinders[0].u_max, imp.dac_bits, imp.amp_saturation)
-    up_next = im.play_operator(up, u_dac, imp.valve_hysteresis)
+    up_next, ud_next = imperfect_command_path(imp, cylinders[0].u_max, ud, up, u)
     xc_next = cstep(x[:nc], up_next, *ins[2:])
-    x_next = ca.vertcat(xc_next, u if imp.computation_delay_samples else ud, up_next)
+    x_next = ca.vertcat(xc_next, ud_next, up_next)
     step = ca.Function(f"{name}_step", ins, [x_next], names, ["x_next"])
     # output map: the signals at x, with the spool command held in x
     xs = ca.SX.sym("x", nc + 2 * n)
