@@ -80,12 +80,31 @@ Imperfection levels in effect: ``zju6dof`` with the default
 :class:`~optctl.sim.hydraulic_platform.MismatchSpec` (mismatch seed 0: valve
 flow-gain spread 5 %, valve-bandwidth spread 10 %, bulk modulus x0.85, friction x1.3
 +- 20 %, leakage x2, payload x1.1, no null bias, no geometric error); the rig file's
-issue-15 ``[imperfections]`` are off (``enabled = false``, not switched here), and
-the contact plant's period map
-(:func:`optctl.sim.contact_plant.build_contact_functions`) takes no imperfection
-input, so their valve / friction / supply / delay terms would not reach this plant
-even when switched on. Sensors: vision 50 Hz, 40 ms latency, noise 0.5 / 0.3 / 0.3
-mm; force plate 3 N noise; leg and pressure sensors of ``zju6dof.toml``.
+issue-15 ``[imperfections]`` are off (``enabled = false``, not switched here). The
+contact plant follows that section as the platform plant does
+(``DockingPlant(imperfections=...)``, default: the file's switch; same levels,
+per-valve draws, command path, leg physics, supply state and sensor offsets,
+``docs/plant.md``), so switching it on puts seed 000/001's imperfections on this
+plant; this experiment takes no rig option: measured with the plant built by
+:func:`docking_setup` with ``imperfections=True`` (identical to a copy of
+``zju6dof.toml`` with ``enabled = true``), gains as tuned on the ideal plant, not
+retuned. Noise seed 0, 30 s: hybrid-impedance 7 stages, approach 8.04 mm, contact
+**1199 N** (y, LOCKED, 17.42 s; first above 300 N at 11.69 s in CONTACT; 5.05 s
+above) | position-only 7 stages, 9.30 mm, **818 N** (y, LOCKED, 17.26 s; first above
+at 11.34 s in CONTACT; 5.62 s above): both miss 300 N, both still meet the stages and
+10 mm (approach 4.99 -> 8.04 and 4.31 -> 9.30 mm), and hybrid-impedance is now the
+worse one in contact force. 58 s, seed 0: 1373 N (26.2 s above 300 N) | 1047 N (24.4
+s), approach as at 30 s. 30 s, seeds 7 / 11: 1098 / 1140 N, 7.78 / 8.46 mm | 775 /
+661 N, 9.14 / 9.22 mm. The lateral peaks pass the 1000 N limit (hybrid-impedance on
+every run, position-only at 58 s; hybrid-impedance's axial force 1693 N on seed 7);
+SAFETY is not entered (``safety_entries`` 0). Supply
+minimum 13.42 MPa (of 14.0). One imperfection switched off at a time (30 s, seed 0,
+measured outside the experiment): the valve hysteresis (3 % play) causes it —
+without it hybrid-impedance gives 235 N, 7.04 mm and meets all three criteria,
+position-only 559 N, 5.41 mm; each other one off alone leaves hybrid-impedance at
+1003 - 1222 N (null bias and drift off 1003 N, lap off 1031 N, delay off 1056 N).
+Sensors: vision 50 Hz, 40 ms latency, noise 0.5 / 0.3 / 0.3 mm; force plate 3 N
+noise; leg and pressure sensors of ``zju6dof.toml``.
 
 Calibration and where the result still disagrees with the paper: nothing is
 calibrated to the paper's numbers here. The contact stiffnesses are representative
