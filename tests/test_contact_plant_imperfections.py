@@ -22,6 +22,7 @@ import pytest
 import casadi as ca
 
 from optctl.experiments import seed002c_docking as dk
+from optctl.models import imperfections as im
 from optctl.models.environment import Environment
 from optctl.rig import Rig
 from optctl.sim import simulate
@@ -184,3 +185,26 @@ def test_docking_under_the_experiment_law_differs_and_stays_finite(monkeypatch):
     assert np.max(np.abs(b.truth["q"] - a.truth["q"])) > 1e-5  # [m]
     assert np.max(np.abs(b.y[:, :6] - a.y[:, :6])) > 2e-5  # leg-length readings carry the offsets (50 um sd)
     assert np.min(b.truth["p_s"]) < 14.0e6 - 1e3  # [Pa] the supply moved
+
+
+def test_test_rig_plant_on_runs_finite_with_its_own_sensor_draws():
+    """TestRigPlant gets the imperfections through ``**kw`` (here an ``Imperfections``
+    object: zju6dof's levels, testrig6dof has no section): extra states, moving supply,
+    offsets on every measured channel (7th actuator's length and load cell included)."""
+    levels = im.imperfections_from_sections({**_rig().params.sections["imperfections"], "enabled": True})
+    off = TestRigPlant(compiled=False)
+    on = TestRigPlant(compiled=False, imperfections=levels)
+    assert on.imperfections.levels == levels
+    n = 6
+    assert off.imperfections is None and on.npx == 13 + 4 * n + 2 + 2 * n
+    rep = on.mismatch_report["imperfections"]
+    assert rep["sensor_channels"] == [["q", n], ["Fleg", n], ["length", 1], ["force", 1], ["P1", n], ["P2", n]]
+    o = np.array(rep["sensor_offset"])
+    assert o.size == on.ny and np.all(o[2 * n:2 * n + 2] != 0.0)
+    U = np.array([np.r_[_u(k), 0.05] for k in range(60)])
+    xa, ya = _run(off, U)
+    xb, yb = _run(on, U)
+    assert np.all(np.isfinite(xb)) and np.all(np.isfinite(yb))
+    assert np.max(np.abs(yb[:, :n] - ya[:, :n])) > 1e-5  # [m]
+    assert on.truth(xb[-1])["p_s"][0] < on.cylinders[0].p_supply_Pa
+    assert on.check(xb[-1]) is None
