@@ -186,6 +186,23 @@ def test_failed_sample_is_a_row_with_its_reason():
     assert rows[0][head.index("reason")] == rec["reason"]
 
 
+def test_table_columns_are_the_samples_metrics_not_how_the_nominal_gains_came():
+    """A campaign whose gains were given and one that tuned them have identical samples but
+    nominal runs with different metrics (robust_ok_tuning_seed only when tuned): same table."""
+    spec, _, _ = make_spec("pid-sine", samples=2, vary=[], duration_s=DUR, gains=GAINS)
+    recs = [{"sample": i, "noise_seed": 10 + i, "params": {}, "status": "ok", "reason": "",
+             "controllers": {"pid": {"rmse_joint_mm": 0.1 * (i + 1), "robust_ok": True, "diverged": False,
+                                     "reason": ""}}} for i in range(2)]
+    tuned = {"pid": {"max_joint_mm": 0.3, "rmse_joint_mm": 0.1, "robust_ok": True, "robust_ok_tuning_seed": True}}
+    given = {"pid": {"max_joint_mm": 0.3, "rmse_joint_mm": 0.1, "robust_ok": True}}
+    assert table_rows(spec, recs, tuned) == table_rows(spec, recs, given)
+    head, _ = table_rows(spec, recs, tuned)
+    assert head[-2:] == ["rmse_joint_mm", "robust_ok"]
+    failed = [{"sample": 0, "noise_seed": 1, "params": {}, "status": "failed", "reason": "x", "controllers": {}}]
+    assert table_rows(spec, failed, tuned)[0][-4:] == ["max_joint_mm", "rmse_joint_mm", "robust_ok",
+                                                       "robust_ok_tuning_seed"]
+
+
 # ---------------------------------------------------------------------------
 # campaigns on Dask
 

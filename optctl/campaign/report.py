@@ -42,10 +42,19 @@ def _controllers(records: Sequence[Mapping[str, Any]], nominal: Mapping[str, Any
 
 
 def _metrics(records: Sequence[Mapping[str, Any]], nominal: Mapping[str, Any] | None) -> list[str]:
+    """The metric columns: every metric of the samples, in the nominal run's order first.
+
+    Only what some sample reports: the nominal run can carry metrics of how its gains
+    were obtained (``robust_ok_tuning_seed`` when tuned or cached, absent when the gains
+    were given), which would make the header of two campaigns with identical samples
+    differ. Only when no sample has a metric (all failed) are the nominal run's used.
+    """
+    rows = [row for r in records for row in r.get("controllers", {}).values()]
     keys: list[str] = []
-    for src in [*(nominal or {}).values(), *(row for r in records for row in r.get("controllers", {}).values())]:
+    for src in [*(nominal or {}).values(), *rows]:
         keys += [k for k in src if k not in keys and k not in ("diverged", "reason")]
-    return keys
+    seen = {k for row in rows for k in row}
+    return [k for k in keys if k in seen] if seen else keys
 
 
 def _fmt(v: Any) -> str:
