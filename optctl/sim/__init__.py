@@ -19,6 +19,7 @@ _WHERE = {  # public name -> the submodule defining it (imported on first use)
     "platform_rates": "hydraulic_platform", "rk4_period_function": "hydraulic_platform",
     "true_platform": "hydraulic_platform", "THETA_CYLINDER_FIELDS": "hydraulic_platform",
     "plant_theta": "hydraulic_platform", "theta_size": "hydraulic_platform",
+    "imperfect_command_path": "hydraulic_platform",
     "rms": "metrics", "peak": "metrics", "task_errors": "metrics", "settle_mask": "metrics",
     "PlanarPlant": "planar_plant", "plant_step_function": "planar_plant",
     "SineAxis": "reference", "sine_pose_trajectory": "reference", "joint_reference": "reference",
