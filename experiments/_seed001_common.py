@@ -117,7 +117,7 @@ from optctl.exceptions import ConfigError
 from optctl.laws.baselines import p_ff_law, p_ff_params, pid_baseline_params, pid_law
 from optctl.laws.cascade import build_cascade_law
 from optctl.laws.pff_directional import p_ff_dir_law, p_ff_dir_params
-from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress, extras_wanted
 from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
@@ -684,7 +684,9 @@ class Seed001Experiment(Experiment):
         runs.append(r)
 
         # the fixed-prior sensitivity curve over the prior factor and several noise seeds
-        if self.prior_curve:
+        # (this, the paper-gain runs and the valve attribution feed only extra: skipped in a
+        # campaign sample, optctl.runner.metrics_only)
+        if self.prior_curve and extras_wanted():
             curve_s = min(PRIOR_CURVE_S, float(duration_s))
             extra["prior_curve"] = self.prior_curve_rows(g, mean_load, curve_s, seed, rig, progress)
             extra["prior_curve_settings"] = {
@@ -704,7 +706,7 @@ class Seed001Experiment(Experiment):
 
         # the paper's gains (cascade) and the searches' starts (baselines: the paper gives none)
         nominal = tp.NOMINAL.cached_hydraulic_plant(rig_, mismatch=True, mismatch_seed=0)
-        for name in TUNED:
+        for name in TUNED if extras_wanted() else ():
             g0 = self.start_gains(name, nominal)
             _, _, tr0 = one(name, g0, label=f"{name} (paper gains)")
             r0 = self._metrics(name, S, tr0, cascade=name == "cascade-dob", m_kg=g0.get("m_kg", 0.0))
@@ -715,7 +717,7 @@ class Seed001Experiment(Experiment):
                 "diverged": bool(tr0.diverged), **r0.metrics, **self._policy_metrics(a0, None)[0],
                 "robustness": self._policy_metrics(a0, None)[1]}
 
-        if self.valve_attribution:
+        if self.valve_attribution and extras_wanted():
             extra["valve_attribution"] = self._valve_attribution(duration_s, seed, p, progress, rig, scale)
         return ExperimentResult(self.name, seed, duration_s, runs, extra)
 

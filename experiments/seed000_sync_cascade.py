@@ -179,7 +179,7 @@ from optctl.exceptions import ConfigError, ExperimentError
 from optctl.laws.baselines import pid_baseline_params, pid_law
 from optctl.laws.synchronous import SYNC_CASCADE_PARAMS, PAPER_GAINS, build_sync_cascade_law, sync_matrices
 from optctl.models.stewart import load_platform
-from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, Progress, extras_wanted
 from optctl.sim import simulate
 from optctl.sim.hydraulic_platform import HydraulicPlatformPlant
 from optctl.sim.metrics import peak, rms, settle_mask, task_errors
@@ -662,7 +662,8 @@ class SyncCascadeExperiment(Experiment):
                                                  "least-violating gains") if x)
             runs.append(r)
         paper = {}
-        for name in TUNED:
+        # paper-gain runs and the beta sweep feed only extra: skipped in a campaign sample
+        for name in TUNED if extras_wanted() else ():
             g = self.paper_gains(name)
             tr, Xr, jr = self.simulate_one(name, self.params_of(name, g, rig=rig), duration_s, seed, rig=rig)
             m = self.metrics(name, tr, Xr, jr, rig=rig).metrics
@@ -672,7 +673,8 @@ class SyncCascadeExperiment(Experiment):
                            **{k: float(m[k]) for k in ("max_task_mm", "rmse_task_mm", "rmse_sync_mm", "sat_fraction")},
                            "robust_ok": bool(pa.robust_ok), "failures": dict(pa.failures)}
         sweep_s = min(SWEEP_S, float(duration_s))
-        sweep = self.beta_sweep(G["sync-cascade"], sweep_s, seed, rig=rig) if sweep_s > RAMP_S else []
+        sweep = (self.beta_sweep(G["sync-cascade"], sweep_s, seed, rig=rig) if sweep_s > RAMP_S and extras_wanted()
+                 else [])
         extra = {
             "mismatch": b["plant"].mismatch_report,
             "payload_com_m": list(b["payload_com_m"]),

@@ -49,6 +49,7 @@ import time
 import warnings
 from abc import ABC, abstractmethod
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -79,6 +80,8 @@ __all__ = [
     "is_run_folder",
     "write_report",
     "run_experiment",
+    "extras_wanted",
+    "metrics_only",
 ]
 
 #: Entry-point group of experiments contributed by installed packages.
@@ -215,6 +218,28 @@ def _json_default(v: Any) -> Any:
     if isinstance(v, Path):
         return str(v)
     return float(v)
+
+
+_EXTRAS: ContextVar[bool] = ContextVar("optctl_extras_wanted", default=True)
+
+
+def extras_wanted() -> bool:
+    """False inside :func:`metrics_only`: an experiment may then skip the work that feeds
+    only ``ExperimentResult.extra`` (sweeps, ablation curves, paper-gain comparison runs),
+    never a run of ``ExperimentResult.runs`` or any of its metrics."""
+    return _EXTRAS.get()
+
+
+@contextmanager
+def metrics_only() -> Iterator[None]:
+    """Inside the block :func:`extras_wanted` is False. A campaign sample
+    (:func:`optctl.campaign.run_sample`) runs the experiment this way: its table holds
+    the controllers' metrics only, so the extras would be computed and dropped."""
+    token = _EXTRAS.set(False)
+    try:
+        yield
+    finally:
+        _EXTRAS.reset(token)
 
 
 class Progress:

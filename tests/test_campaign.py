@@ -203,6 +203,47 @@ def test_table_columns_are_the_samples_metrics_not_how_the_nominal_gains_came():
                                                        "robust_ok_tuning_seed"]
 
 
+EXTRAS_MOD = '''
+from optctl.runner import ControllerRun, Experiment, ExperimentResult, extras_wanted
+
+class WithExtras(Experiment):
+    name = "with-extras"
+    description = "an experiment whose sweep feeds only extra"
+    default_duration_s = ci_duration_s = 0.1
+    min_duration_s = 0.05
+    sweeps = []
+
+    def run(self, duration_s, seed, progress, **kw):
+        extra = {"extras": extras_wanted()}
+        if extras_wanted():
+            extra["sweep"] = [seed * k for k in range(3)]
+            self.sweeps.append(seed)
+        return ExperimentResult(self.name, seed, duration_s, [ControllerRun("c", {"e_m": seed % 97 * 1e-3})], extra)
+
+def make():
+    return WithExtras()
+'''
+
+
+def test_campaign_samples_skip_the_work_that_feeds_only_extra(tmp_path, monkeypatch):
+    from optctl.campaign import sample_result
+    from optctl.runner import extras_wanted, metrics_only
+
+    (tmp_path / "withextras_mod.py").write_text(EXTRAS_MOD)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import withextras_mod
+
+    spec, exp, _ = make_spec("withextras_mod:make", samples=3, vary=[], duration_s=0.1)
+    rec = run_sample(spec.to_dict(), 1)  # what a worker runs
+    assert rec["status"] == "ok" and not withextras_mod.WithExtras.sweeps
+    alone, _, _ = sample_result(spec, 1)  # optctl run --campaign DIR --sample 1: everything
+    assert alone.extra["extras"] is True and alone.extra["sweep"] and withextras_mod.WithExtras.sweeps
+    assert rec["controllers"]["c"]["e_m"] == alone.runs[0].metrics["e_m"]
+    with metrics_only():
+        assert not extras_wanted()
+    assert extras_wanted()
+
+
 # ---------------------------------------------------------------------------
 # campaigns on Dask
 

@@ -63,7 +63,7 @@ def _bare_sample(spec_dict: dict, index: int) -> dict:
     from optctl.campaign.engine import CampaignSpec
 
     t0 = time.perf_counter()
-    sample_result(CampaignSpec.from_dict(spec_dict), index)
+    sample_result(CampaignSpec.from_dict(spec_dict), index, extras=False)  # the work of a campaign task
     return {"inside_s": time.perf_counter() - t0}
 
 

@@ -402,12 +402,15 @@ def _clean(v: Any) -> Any:
     return f if math.isfinite(f) else None
 
 
-def sample_result(spec: CampaignSpec, index: int, exp: Any = None):
+def sample_result(spec: CampaignSpec, index: int, exp: Any = None, extras: bool = True):
     """Run sample ``index`` of ``spec``: ``(ExperimentResult, noise_seed, {section.key: value})``.
 
-    Raises whatever the experiment raises (:func:`run_sample` turns it into a row).
+    ``extras=False`` (a campaign's task, :func:`run_sample`) runs the experiment under
+    :func:`optctl.runner.metrics_only`: the same runs and metrics, without the work that
+    feeds only ``extra`` (a sample rerun alone keeps it). Raises whatever the
+    experiment raises (:func:`run_sample` turns it into a row).
     """
-    from optctl.runner import Progress
+    from optctl.runner import Progress, metrics_only
     from optctl.tuning import fixed_gains
 
     exp = _experiment(spec.experiment) if exp is None else exp
@@ -418,7 +421,7 @@ def sample_result(spec: CampaignSpec, index: int, exp: Any = None):
     if nominal is not None:
         kw["rig"] = SampledRig(nominal, {k.replace(".", "__", 1): v for k, v in values.items()},
                                spec.plant_compiled)
-    with fixed_gains(spec.gains) if spec.gains else nullcontext():
+    with fixed_gains(spec.gains) if spec.gains else nullcontext(), nullcontext() if extras else metrics_only():
         res = exp.run(spec.duration_s, noise_seed, Progress(False), **kw)
     return res, noise_seed, values
 
@@ -446,7 +449,7 @@ def run_sample(spec_dict: Mapping[str, Any], index: int) -> dict[str, Any]:
         if spec.code is not None and spec.code != code_digest():
             raise ExperimentError(f"this worker runs other optctl code (digest {code_digest()}) than the "
                                   f"campaign's ({spec.code}); install the same optctl on every worker")
-        res, _, _ = sample_result(spec, index)
+        res, _, _ = sample_result(spec, index, extras=False)
         for r in res.runs:
             row = {k: _clean(v) for k, v in r.metrics.items()}
             row["diverged"] = bool(r.diverged)
