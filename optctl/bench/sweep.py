@@ -35,6 +35,18 @@ engine's (its event-loop thread 0.76 s -> 0.10 s over the run); ``optctl bench s
 --samples 8 --duration 4 --bare 8`` (load 3.9-4.2): wall -1.7 %, CPU +2.7 %; at load
 6.3-6.4 (``--bare 7``): wall +2.1 %, inside the task +1.5 %, CPU +2.0 %.
 
+Measured 2026-12-24 (``optctl bench sweep --samples 200 --duration 4 --bare 6`` from a
+pip-installed copy nobody edited, code digest ``dfcc20f5169959c3``; the samples run
+:func:`optctl.runner.metrics_only`, 3.4 s each): 1 worker 1156 s, 2 workers 451 s, the
+two tables identical; engine overhead +2.2 % wall, +1.9 % inside the task, +2.3 % CPU
+(load 2.0 -> 1.4). The 2.56x speed-up of that run is not a clean number: a CI run
+shared the cores during the 1-worker campaign (its samples took 5.8 s against 4.5 s
+on 2 workers); session 5's quieter run gave 1.95x. Comparing the tables showed two
+defects, both fixed: the table's header took the nominal run's metrics (the 2-worker
+campaign, given the 1-worker one's gains, has no ``robust_ok_tuning_seed``), and an
+edit of the checkout between the two campaigns changes the second one's samples
+(hence the code digest, :func:`optctl.campaign.code_digest`).
+
 Goals (issue 16): speed-up >= 1.8 on 2 workers, overhead <= 5 %. On a shared machine
 the numbers include whatever else runs; the load average is printed.
 
