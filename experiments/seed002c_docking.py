@@ -103,6 +103,18 @@ measured outside the experiment): the valve hysteresis (3 % play) causes it —
 without it hybrid-impedance gives 235 N, 7.04 mm and meets all three criteria,
 position-only 559 N, 5.41 mm; each other one off alone leaves hybrid-impedance at
 1003 - 1222 N (null bias and drift off 1003 N, lap off 1031 N, delay off 1056 N).
+**Retuned on that plant** by the same recorded procedure (:func:`tune_shared_gains`
+then :func:`tune_force_gain`, noise seed 1000, the plant built with
+``imperfections=True``; 24 s of tuning): shared ``kP`` 58.8, ``k_fp`` 1e-7, ``k_PI``
+10 (ideal plant, :data:`TUNED_SHARED`: 29.4, 5e-8, 14), cost 8.48 (24 evaluations); ``k_FI`` 4e-4 (grid 5e-5 / 1e-4 / 2e-4 / 4e-4 / 8e-4: peak contact 656 /
+648 / 566 / 254 N, 8e-4 completes only 2 stages). With those gains, 30 s: seed 0
+hybrid-impedance 244 N, 5.83 mm, 7 stages (meets all three criteria) | position-only
+544 N, 5.81 mm (fails contact); seed 7: 238 N, 6.02 mm | 581 N, 6.50 mm; seed 11:
+260 N, 5.96 mm | 551 N, 6.37 mm. 58 s, seed 0 (34 s locked): hybrid-impedance **307 N**
+(misses 300 N by 7 N; the grid chose ``k_FI`` on 30 s runs), 5.83 mm | position-only
+606 N. These gains are not the experiment's (the package ships the ideal-plant
+section off and :data:`TUNED_SHARED` / :data:`TUNED_K_FI` tuned for it); measured
+with ``/tmp`` scripts that set them, 2026-12-24.
 Sensors: vision 50 Hz, 40 ms latency, noise 0.5 / 0.3 / 0.3 mm; force plate 3 N
 noise; leg and pressure sensors of ``zju6dof.toml``.
 
