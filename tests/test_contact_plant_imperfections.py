@@ -87,7 +87,7 @@ def _dock_U(N):
 
 def test_off_is_the_ideal_contact_plant_bit_for_bit():
     """``enabled = false`` (levels non-zero) and ``imperfections=False`` build today's plant."""
-    ideal = DockingPlant(X_init=X_DOCK, compiled=False)
+    ideal = DockingPlant(X_init=X_DOCK, compiled=False, imperfections=False)
     off = DockingPlant(platform=_rig(enabled=False, spool_overlap=0.05), X_init=X_DOCK, compiled=False)
     forced = DockingPlant(platform=_rig(enabled=True), X_init=X_DOCK, compiled=False, imperfections=False)
     assert ideal.imperfections is None and off.imperfections is None and forced.imperfections is None

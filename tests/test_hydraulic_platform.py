@@ -52,7 +52,8 @@ def test_plant_rate_converged():
 
 
 def test_sensors_noise_quantisation_and_filter():
-    p = HydraulicPlatformPlant(mismatch=False, noise=True, load_cells=True)
+    # the ideal sensor chain (the imperfections' offsets and scale errors are tested apart)
+    p = HydraulicPlatformPlant(mismatch=False, noise=True, load_cells=True, imperfections=False)
     rng = np.random.default_rng(2)
     x = p.initial_state(rng)
     s = p.initial_sensor_state(x)

@@ -43,7 +43,8 @@ U_SINE = 0.3 * np.sin(2 * np.pi * 2.0 * 0.002 * np.arange(60)[:, None] + np.aran
 
 @pytest.fixture(scope="module")
 def ideal():
-    return HydraulicPlatformPlant(mismatch=True, mismatch_seed=2, compiled=False)
+    # explicitly ideal: the built-in rig's own switch may be on
+    return HydraulicPlatformPlant(mismatch=True, mismatch_seed=2, compiled=False, imperfections=False)
 
 
 def test_off_is_the_ideal_plant_bit_for_bit(ideal):

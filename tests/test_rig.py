@@ -24,7 +24,8 @@ RIGS = Path(__file__).parent / "rigs"
 def test_plant_keeps_in_memory_overrides():
     """mismatch=False: the plant's body and joints are the design's, overrides included."""
     design = load_platform("zju6dof", body__m_payload_kg=92.0, geometry__R0_m=1.0)
-    plant = HydraulicPlatformPlant(design, mismatch=False, compiled=False, noise=False)
+    # imperfections off: their kinematic calibration error moves the true joints on purpose
+    plant = HydraulicPlatformPlant(design, mismatch=False, compiled=False, noise=False, imperfections=False)
     tp = plant.true_platform.params
     assert tp.m_kg == pytest.approx(design.params.m_kg, abs=1e-9)
     np.testing.assert_allclose(tp.a, design.params.a)
