@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["DESCRIPTION", "main", "run", "run_stress"]
+__all__ = ["DESCRIPTION", "main", "run", "run_stress", "time_packages"]
 
 DESCRIPTION = "MPC variants: us per step (median, p99) in Python, QP iterations, warm vs cold, RTI vs IPOPT"
 
@@ -290,6 +290,42 @@ def _stress_harness(pkgs: list[tuple[str, int]], passes: int) -> str:
             .replace("@ROWS@", str(rows)).replace("@STEP@", "\n".join(step)).replace("@DUMP@", "\n".join(dump)))
 
 
+def time_packages(pkgs, passes: int, tmp, stem: str, make_args: tuple[str, ...] = ()):
+    """Build generated packages' static libraries and time them in one C process.
+
+    ``pkgs``: ``[(prefix, package folder)]``; each is built with ``make lib<prefix>.a``
+    (plus ``make_args``), then :func:`_stress_harness` runs all of them interleaved step
+    by step, ``passes`` passes over their replay data. Returns ``(built, a)``:
+    ``built = [(prefix, replay steps, folder)]`` and ``a`` the harness's rows
+    ``[package index, step, ns, involuntary switches, status, diag0, diag2]``.
+    """
+    import re
+    import shutil
+    import subprocess
+
+    built = []
+    for name, d in pkgs:
+        r = subprocess.run(["make", "-s", "-C", str(d), f"lib{name}.a", *make_args], capture_output=True,
+                           text=True, timeout=1800)
+        if r.returncode != 0:
+            raise RuntimeError(f"building {name} failed:\n{r.stderr[-2000:]}")
+        tdn = int(re.search(r"#define \w+_TD_N (\d+)", (d / f"{name}_testdata.h").read_text()).group(1))
+        built.append((name, tdn, d))
+    src = tmp / f"{stem}.c"
+    src.write_text(_stress_harness([(n, t) for n, t, _ in built], passes))
+    cmd = [shutil.which("cc") or "cc", "-std=c99", "-O2", str(src)]
+    for name, _, d in built:
+        cmd += ["-I", str(d), str(d / f"{name}_testdata.c"), str(d / f"lib{name}.a")]
+    cmd += ["-lm", "-o", str(tmp / stem)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"compiling the stress harness failed:\n{r.stderr[-2000:]}")
+    out = subprocess.run([str(tmp / stem), str(int(passes))], capture_output=True, text=True,
+                         timeout=3600).stdout
+    a = np.array([[float(v) for v in ln.split()] for ln in out.splitlines() if ln.strip()])
+    return built, a
+
+
 def run_stress(targets: tuple[str, ...] = ("mpc20_leg", "mpc20_leg_qrqp"), passes: int = 20,
                out_dir: str | None = None) -> list[dict]:
     r"""Worst-case timing of generated MPC packages on their saturating stress run.
@@ -305,35 +341,14 @@ def run_stress(targets: tuple[str, ...] = ("mpc20_leg", "mpc20_leg_qrqp"), passe
     FALLBACK steps, iteration-cap steps (``diag[2] == 2``) and step-budget steps
     (``diag[2] == 3``, the dense MPC's per-step budget over its blocks) per pass.
     """
-    import re
-    import shutil
-    import subprocess
     import tempfile
     from pathlib import Path
 
     from optctl.codegen import package as pkg
 
     tmp = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="optctl_stress_"))
-    built = []
-    for name in targets:
-        d = pkg.generate(name, tmp / name)
-        r = subprocess.run(["make", "-s", "-C", str(d), f"lib{name}.a"], capture_output=True, text=True, timeout=1800)
-        if r.returncode != 0:
-            raise RuntimeError(f"building {name} failed:\n{r.stderr[-2000:]}")
-        tdn = int(re.search(r"#define \w+_TD_N (\d+)", (d / f"{name}_testdata.h").read_text()).group(1))
-        built.append((name, tdn, d))
-    src = tmp / "stress_bench.c"
-    src.write_text(_stress_harness([(n, t) for n, t, _ in built], passes))
-    cmd = [shutil.which("cc") or "cc", "-std=c99", "-O2", str(src)]
-    for name, _, d in built:
-        cmd += ["-I", str(d), str(d / f"{name}_testdata.c"), str(d / f"lib{name}.a")]
-    cmd += ["-lm", "-o", str(tmp / "stress_bench")]
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"compiling the stress harness failed:\n{r.stderr[-2000:]}")
-    out = subprocess.run([str(tmp / "stress_bench"), str(int(passes))], capture_output=True, text=True,
-                         timeout=3600).stdout
-    a = np.array([[float(v) for v in ln.split()] for ln in out.splitlines() if ln.strip()])
+    built, a = time_packages([(name, pkg.generate(name, tmp / name)) for name in targets], passes, tmp,
+                             "stress_bench")
     rows = []
     for i, (name, tdn, _) in enumerate(built):
         b = a[a[:, 0] == i]

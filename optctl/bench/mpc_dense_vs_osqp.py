@@ -189,39 +189,17 @@ def accuracy(which: str, steps: int = 150, exact_every: int = 1, cap: int | None
 def timing(which: str, Y: np.ndarray, R: np.ndarray, passes: int = 20, out_dir: str | None = None,
            opt: str = "-O2", cap: int | None = None) -> list[dict]:
     """Both packages on the same inputs, interleaved in one C process (``run_stress`` rows)."""
-    import re
-    import shutil
-    import subprocess
     import tempfile
     from pathlib import Path
 
-    from optctl.bench.mpc import _stress_harness
+    from optctl.bench.mpc import time_packages
     from optctl.codegen.package import generate_package
 
     dense, osqp, _mdl, _tkw = laws(which, dense_name=f"{which}_dense", osqp_name=f"{which}_osqp", cap=cap)
     tmp = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="optctl_dvo_"))
-    built = []
-    for law, nm in ((dense, f"{which}_dense"), (osqp, f"{which}_osqp")):
-        d = generate_package(law, tmp / nm, prefix=nm, trajectory=(Y, R), trajectory_id=f"dvo:{which}:{len(Y)}")
-        mk = ["make", "-s", "-C", str(d), f"lib{nm}.a"]
-        r = subprocess.run(mk + [f"OPT={opt}"], capture_output=True,
-                           text=True, timeout=1800)
-        if r.returncode != 0:
-            raise RuntimeError(f"building {nm} failed:\n{r.stderr[-2000:]}")
-        tdn = int(re.search(r"#define \w+_TD_N (\d+)", (d / f"{nm}_testdata.h").read_text()).group(1))
-        built.append((nm, tdn, d))
-    src = tmp / "dvo_bench.c"
-    src.write_text(_stress_harness([(n, t) for n, t, _ in built], passes))
-    cmd = [shutil.which("cc") or "cc", "-std=c99", "-O2", str(src)]
-    for nm, _, d in built:
-        cmd += ["-I", str(d), str(d / f"{nm}_testdata.c"), str(d / f"lib{nm}.a")]
-    cmd += ["-lm", "-o", str(tmp / "dvo_bench")]
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"compiling the harness failed:\n{r.stderr[-2000:]}")
-    out = subprocess.run([str(tmp / "dvo_bench"), str(int(passes))], capture_output=True, text=True,
-                         timeout=3600).stdout
-    a = np.array([[float(v) for v in ln.split()] for ln in out.splitlines() if ln.strip()])
+    pkgs = [(nm, generate_package(law, tmp / nm, prefix=nm, trajectory=(Y, R), trajectory_id=f"dvo:{which}:{len(Y)}"))
+            for law, nm in ((dense, f"{which}_dense"), (osqp, f"{which}_osqp"))]
+    built, a = time_packages(pkgs, passes, tmp, "dvo_bench", make_args=(f"OPT={opt}",))
     rows = []
     for i, (nm, tdn, _) in enumerate(built):
         b = a[a[:, 0] == i]
