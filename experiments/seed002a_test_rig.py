@@ -175,15 +175,16 @@ GAIN_NAMES = ("k_l", "kP7", "kI7", "k_fp")
 
 
 def default_rig():
-    """The :class:`optctl.Rig` of ``models/params/testrig6dof.toml`` (public rig API)."""
-    from optctl.models.config import params_path
+    """The built-in :class:`optctl.Rig` ``testrig6dof`` (``models/params/testrig6dof.toml``)."""
     from optctl.rig import Rig
 
-    return Rig.from_toml(params_path(BUILTIN_RIG))
+    return Rig.builtin(BUILTIN_RIG)
 
 
 def _is_default(rig) -> bool:
-    return rig is None or str(rig.content_hash) == str(default_rig().content_hash)
+    from optctl.experiments._rig import is_package_rig
+
+    return is_package_rig(rig, BUILTIN_RIG)
 
 
 def _motion(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
