@@ -168,28 +168,17 @@ class NullBiasPlant(HydraulicPlatformPlant):
     spread, geometric model error, the bulk-modulus / leakage / payload biases — is
     the mismatch-seed-0 draw of :func:`make_plant`; only the per-valve null bias
     ``u_bias`` [normalised command] (added to each valve's command inside the plant,
-    :func:`optctl.sim.hydraulic_platform.platform_rates`) is ``u_bias_override``.
+    :func:`optctl.sim.hydraulic_platform.platform_rates`) is ``u_bias_override``
+    (``HydraulicPlatformPlant(u_bias=...)``).
 
-    Built as a *parametric* plant (``parametric=True``): the bias is the last ``n``
-    entries of :attr:`fused_theta`, an input of the compiled period map, so all draws
-    share one compiled plant and one compiled fused loop per law (no compile per draw).
-    The override is written into :attr:`fused_theta` in place: the array the fused
-    loop passes as ``theta`` and the one the Python-loop step closes over are the
-    same object (``HydraulicPlatformPlant.__init__``); ``tests/test_seed002b.py``
-    checks that both paths see the new bias and that the seed-0 bias reproduces
-    :func:`make_plant`'s plant. (The plant's fixed-``theta`` ``(x, u, w)`` CasADi
-    views, used only by FMI export, keep the seed-0 bias: do not export this plant.)
+    Built as a *parametric* plant (``parametric=True``): the bias is part of
+    :attr:`fused_theta`, an input of the compiled period map, so all draws share one
+    compiled plant and one compiled fused loop per law (no compile per draw).
     """
 
     def __init__(self, design, u_bias_override, *, dt_s: float = DT) -> None:
         super().__init__(design, dt_s=dt_s, accelerometers=True, joint_error_m=JOINT_ERROR_M, mismatch=MISMATCH,
-                         mismatch_seed=MISMATCH_SEED, parametric=True)
-        ub = np.asarray(u_bias_override, dtype=float).reshape(-1)
-        if ub.size != self.n:
-            raise ValueError(f"u_bias_override: {self.n} values expected, got {ub.size}")
-        self.fused_theta[-self.n:] = ub  # in place (see the class docstring)
-        self.u_bias = ub.copy()
-        self.mismatch_report["u_bias"] = ub.tolist()
+                         mismatch_seed=MISMATCH_SEED, parametric=True, u_bias=u_bias_override)
         self.mismatch_report["u_bias_source"] = "override (null-bias draw)"
 
 

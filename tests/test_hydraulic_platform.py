@@ -99,3 +99,28 @@ def test_divergence_guard_names_time_and_quantity(plant):
     assert tr.diverged
     assert "extended end stop" in tr.message and "t = " in tr.message
     assert tr.n < 2000
+
+
+def test_given_null_bias_replaces_only_the_drawn_one():
+    """``u_bias=``: the valves' null biases are the given ones in the constant and the
+    parametric form alike; every other mismatch draw is the default plant's."""
+    ub = np.linspace(-0.01, 0.01, 6)
+    ref = HydraulicPlatformPlant(mismatch=True, mismatch_seed=3, compiled=False, imperfections=False)
+    const = HydraulicPlatformPlant(mismatch=True, mismatch_seed=3, compiled=False, imperfections=False, u_bias=ub)
+    par = HydraulicPlatformPlant(mismatch=True, mismatch_seed=3, compiled=False, imperfections=False, u_bias=ub,
+                                 parametric=True)
+    assert np.array_equal(const.u_bias, ub) and const.mismatch_report["u_bias"] == ub.tolist()
+    assert const.mismatch_report["kq_rel"] == ref.mismatch_report["kq_rel"]
+    assert not np.allclose(ref.u_bias, ub)
+    x0 = ref.initial_state(np.random.default_rng(0))
+    xs = {}
+    for name, p in (("ref", ref), ("const", const), ("par", par)):
+        x = x0.copy()
+        for _ in range(100):
+            x = p.advance(x, np.zeros(6), np.zeros(6))
+        xs[name] = p.truth(x)["xv"]
+    np.testing.assert_allclose(xs["const"], ub, rtol=1e-3, atol=1e-7)  # each spool settles on its bias
+    np.testing.assert_allclose(xs["par"], xs["const"], rtol=1e-9, atol=1e-12)
+    assert np.abs(xs["ref"] - ub).max() > 1e-3
+    with pytest.raises(ValueError, match="u_bias"):
+        HydraulicPlatformPlant(mismatch=True, compiled=False, u_bias=[0.0] * 5)

@@ -488,6 +488,10 @@ class HydraulicPlatformPlant(Plant):
         friction, leakage, null bias, ...) share one compiled plant and one compiled
         fused loop per law (a campaign compiles once, not once per sample). Equal to
         the constant form to rounding; ``False`` (default) is the constant form.
+    u_bias : sequence of float, optional
+        The valves' null biases [normalised command], one per leg, instead of the
+        mismatch's draw (every other draw unchanged: the same random stream is
+        consumed); recorded in ``mismatch_report`` (``u_bias``, ``u_bias_source``).
     """
 
     def __init__(
@@ -508,6 +512,7 @@ class HydraulicPlatformPlant(Plant):
         joint_error_m: float = 0.0,
         imperfections: bool | im.Imperfections | None = None,
         parametric: bool = False,
+        u_bias: Sequence[float] | None = None,
     ) -> None:
         design = load_platform(platform) if isinstance(platform, str) else platform
         self.design = design
@@ -535,6 +540,7 @@ class HydraulicPlatformPlant(Plant):
         self.n = n
         c0 = design.cylinder
         cyls = []
+        u_bias_given = u_bias
         u_bias = np.zeros(n)
         report: dict[str, object] = {"payload_kg": pay}
         for i in range(n):
@@ -560,6 +566,12 @@ class HydraulicPlatformPlant(Plant):
                 beta_e_Pa=cyls[0].beta_e_Pa,
                 u_bias=u_bias.tolist(),
             )
+        if u_bias_given is not None:
+            ub = np.asarray(u_bias_given, dtype=float).reshape(-1)
+            if ub.size != n:
+                raise ValueError(f"u_bias: {n} values expected, got {ub.size}")
+            u_bias = ub.copy()
+            report.update(u_bias=u_bias.tolist(), u_bias_source="given (u_bias=)")
         levels = _resolve_imperfections(design, imperfections)
         irng = np.random.default_rng([mismatch_seed, 15])
         self.imperfections: PlantImperfections | None = None
